@@ -1,0 +1,192 @@
+"""Task objects built from primitives: toys (free bodies, 0.1-0.3 kg) and fixtures.
+
+Every builder adds one body named `name` under `parent` and returns it; all geoms of an object live in that
+body's subtree, which is how the env maps geoms to object ids for segmentation. Geoms carry group 0 (drawn)
+and collide by default. Dimensions are in metres; `pos` places the body's origin at the object's bottom
+centre so tasks can put objects "on" a surface at that surface's height.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+_G = mujoco.mjtGeom
+TOY_FRICTION = [1.2, 0.01, 0.001]
+
+
+VISUAL_ONLY = {"contype": 0, "conaffinity": 0}
+
+
+def _collider(body, name: str, radius: float, half_height: float) -> None:
+    """The toy's contact shape: an invisible flat-bottomed cylinder (group 4, never drawn), as a plush toy sits on its base.
+
+    Round collision shapes (ellipsoids, spheres) balance on a single contact point, roll away when bumped and
+    are numerically touchy under a stiff gripper; a cylinder gives a stable multi-point support.
+    """
+    g = body.add_geom(name=f"{name}/collision", type=_G.mjGEOM_CYLINDER, size=[radius, half_height, 0],
+                      pos=[0, 0, half_height], group=4, rgba=[0, 0, 0, 0], friction=TOY_FRICTION, condim=4)
+    g.mass = 0.0
+
+
+def _free_body(parent: mujoco.MjsBody, name: str, pos) -> mujoco.MjsBody:
+    body = parent.add_body(name=name, pos=list(pos))
+    body.add_freejoint(name=f"{name}/free")
+    return body
+
+
+def _geom(body, name, type_, size, pos=(0, 0, 0), rgba=(1, 1, 1, 1), mass=None, quat=None, **kw):
+    g = body.add_geom(name=name, type=type_, size=list(size) + [0] * (3 - len(size)), pos=list(pos), rgba=list(rgba), **kw)
+    if mass is not None:
+        g.mass = mass
+    if quat is not None:
+        g.quat = list(quat)
+    return g
+
+
+def add_pineapple(parent, name: str = "pineapple", pos=(0, 0, 0)) -> mujoco.MjsBody:
+    """Plush pineapple: a yellow-brown ellipsoid fruit (r 3.2 cm, 9 cm tall) with a crown of green leaves; 0.15 kg."""
+    body = _free_body(parent, name, pos)
+    _geom(body, f"{name}/fruit", _G.mjGEOM_ELLIPSOID, [0.032, 0.032, 0.045], pos=[0, 0, 0.045],
+          rgba=[0.85, 0.65, 0.1, 1], mass=0.13, **VISUAL_ONLY)
+    _collider(body, name, radius=0.03, half_height=0.042)
+    for k in range(5):
+        a = 2 * np.pi * k / 5
+        tilt = 0.45
+        axis = np.array([-np.sin(a), np.cos(a), 0.0])
+        quat = np.concatenate([[np.cos(tilt / 2)], np.sin(tilt / 2) * axis])
+        _geom(body, f"{name}/leaf{k}", _G.mjGEOM_CAPSULE, [0.006, 0.022],
+              pos=[0.012 * np.cos(a), 0.012 * np.sin(a), 0.105], quat=quat, rgba=[0.1, 0.55, 0.15, 1], mass=0.004,
+              contype=0, conaffinity=0)
+    return body
+
+
+def add_apple(parent, name: str = "apple", pos=(0, 0, 0), rgba=(0.8, 0.05, 0.05, 1)) -> mujoco.MjsBody:
+    """Toy apple: a red sphere (r 3.3 cm) with a brown stem and a green leaf; 0.12 kg."""
+    body = _free_body(parent, name, pos)
+    _geom(body, f"{name}/fruit", _G.mjGEOM_SPHERE, [0.033], pos=[0, 0, 0.033], rgba=list(rgba), mass=0.11,
+          **VISUAL_ONLY)
+    _collider(body, name, radius=0.031, half_height=0.031)
+    _geom(body, f"{name}/stem", _G.mjGEOM_CAPSULE, [0.004, 0.008], pos=[0, 0, 0.072], rgba=[0.35, 0.2, 0.05, 1],
+          mass=0.005, contype=0, conaffinity=0)
+    _geom(body, f"{name}/leaf", _G.mjGEOM_ELLIPSOID, [0.012, 0.006, 0.002], pos=[0.01, 0, 0.074],
+          rgba=[0.2, 0.6, 0.1, 1], mass=0.002, contype=0, conaffinity=0)
+    return body
+
+
+def add_banana(parent, name: str = "banana", pos=(0, 0, 0)) -> mujoco.MjsBody:
+    """Toy banana: a yellow capsule lying on the table (r 1.8 cm, 14 cm long) with brown tips; 0.12 kg."""
+    body = _free_body(parent, name, pos)
+    q = [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0]
+    _geom(body, f"{name}/fruit", _G.mjGEOM_CAPSULE, [0.018, 0.05], pos=[0, 0, 0.018], quat=q,
+          rgba=[0.95, 0.85, 0.15, 1], mass=0.11, friction=TOY_FRICTION, condim=4)
+    for s in (-1, 1):
+        _geom(body, f"{name}/tip{(s + 1) // 2}", _G.mjGEOM_SPHERE, [0.008], pos=[s * 0.068, 0, 0.018],
+              rgba=[0.3, 0.2, 0.05, 1], mass=0.005, contype=0, conaffinity=0)
+    return body
+
+
+def add_giraffe(parent, name: str = "giraffe", pos=(0, 0, 0), yaw: float = 0.0) -> mujoco.MjsBody:
+    """Toy giraffe (fixed on its surface): spotted yellow body on four legs, long neck and head; 12 cm tall."""
+    body = parent.add_body(name=name, pos=list(pos), quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+    yellow, brown = [0.95, 0.75, 0.25, 1], [0.55, 0.3, 0.1, 1]
+    for k, (x, y) in enumerate([(0.025, 0.012), (0.025, -0.012), (-0.025, 0.012), (-0.025, -0.012)]):
+        _geom(body, f"{name}/leg{k}", _G.mjGEOM_CAPSULE, [0.005, 0.022], pos=[x, y, 0.025], rgba=yellow)
+    _geom(body, f"{name}/body", _G.mjGEOM_ELLIPSOID, [0.04, 0.02, 0.018], pos=[0, 0, 0.058], rgba=yellow)
+    _geom(body, f"{name}/spot0", _G.mjGEOM_SPHERE, [0.008], pos=[0.01, 0.015, 0.064], rgba=brown)
+    _geom(body, f"{name}/spot1", _G.mjGEOM_SPHERE, [0.008], pos=[-0.015, -0.015, 0.062], rgba=brown)
+    q = [np.cos(-0.3), 0, np.sin(-0.3), 0]
+    _geom(body, f"{name}/neck", _G.mjGEOM_CAPSULE, [0.007, 0.03], pos=[0.045, 0, 0.092], quat=q, rgba=yellow)
+    _geom(body, f"{name}/head", _G.mjGEOM_ELLIPSOID, [0.016, 0.009, 0.009], pos=[0.066, 0, 0.122], rgba=yellow)
+    _geom(body, f"{name}/horn", _G.mjGEOM_CAPSULE, [0.003, 0.006], pos=[0.06, 0, 0.135], rgba=brown)
+    return body
+
+
+def add_chicken(parent, name: str = "chicken", pos=(0, 0, 0), yaw: float = 0.0) -> mujoco.MjsBody:
+    """Toy chicken (fixed on its surface): white body, red comb and wattle, orange beak and legs; 9 cm tall."""
+    body = parent.add_body(name=name, pos=list(pos), quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+    white, red, orange = [0.97, 0.97, 0.95, 1], [0.85, 0.05, 0.05, 1], [0.95, 0.55, 0.05, 1]
+    for k, y in enumerate((0.012, -0.012)):
+        _geom(body, f"{name}/leg{k}", _G.mjGEOM_CAPSULE, [0.004, 0.012], pos=[0, y, 0.012], rgba=orange)
+    _geom(body, f"{name}/body", _G.mjGEOM_ELLIPSOID, [0.04, 0.028, 0.028], pos=[0, 0, 0.05], rgba=white)
+    _geom(body, f"{name}/tail", _G.mjGEOM_ELLIPSOID, [0.012, 0.02, 0.02], pos=[-0.04, 0, 0.068], rgba=white)
+    _geom(body, f"{name}/head", _G.mjGEOM_SPHERE, [0.017], pos=[0.035, 0, 0.085], rgba=white)
+    _geom(body, f"{name}/comb", _G.mjGEOM_ELLIPSOID, [0.01, 0.004, 0.008], pos=[0.035, 0, 0.104], rgba=red)
+    _geom(body, f"{name}/beak", _G.mjGEOM_ELLIPSOID, [0.01, 0.005, 0.004], pos=[0.055, 0, 0.085], rgba=orange)
+    _geom(body, f"{name}/wattle", _G.mjGEOM_SPHERE, [0.005], pos=[0.048, 0, 0.072], rgba=red)
+    return body
+
+
+def add_bowl(parent, name: str = "bowl", pos=(0, 0, 0), radius: float = 0.085, height: float = 0.05,
+             rgba=(0.2, 0.45, 0.85, 1)) -> mujoco.MjsBody:
+    """Bowl fixed on the table: a disc bottom and a ring of 16 wall segments (inner radius `radius`)."""
+    body = parent.add_body(name=name, pos=list(pos))
+    _geom(body, f"{name}/bottom", _G.mjGEOM_CYLINDER, [radius + 0.005, 0.004], pos=[0, 0, 0.004], rgba=list(rgba))
+    n = 16
+    seg = np.pi * (radius + 0.006) / n * 1.15
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        _geom(body, f"{name}/wall{k}", _G.mjGEOM_BOX, [0.004, seg, height / 2],
+              pos=[(radius + 0.004) * np.cos(a), (radius + 0.004) * np.sin(a), height / 2],
+              quat=[np.cos(a / 2), 0, 0, np.sin(a / 2)], rgba=list(rgba))
+    return body
+
+
+def add_bookshelf(parent, name: str = "bookshelf", pos=(0, 0, 0), width: float = 0.5, depth: float = 0.22,
+                  level_height: float = 0.2, levels: int = 3, thickness: float = 0.015) -> mujoco.MjsBody:
+    """Bookshelf fixed on the table, open towards -x: `levels` boards, two sides, a back and a top.
+
+    Board k's top surface is at ``k * level_height + thickness`` above `pos`; see `bookshelf_level_heights`.
+    """
+    body = parent.add_body(name=name, pos=list(pos))
+    wood = [0.55, 0.38, 0.22, 1]
+    total = levels * level_height + thickness
+    for k in range(levels + 1):
+        _geom(body, f"{name}/board{k}", _G.mjGEOM_BOX, [depth / 2, width / 2, thickness / 2],
+              pos=[0, 0, k * level_height + thickness / 2], rgba=wood)
+    for s, side in ((1, "left"), (-1, "right")):
+        _geom(body, f"{name}/{side}", _G.mjGEOM_BOX, [depth / 2, thickness / 2, total / 2],
+              pos=[0, s * (width / 2 + thickness / 2), total / 2], rgba=wood)
+    _geom(body, f"{name}/back", _G.mjGEOM_BOX, [thickness / 2, width / 2, total / 2],
+          pos=[depth / 2 + thickness / 2, 0, total / 2], rgba=[0.45, 0.3, 0.18, 1])
+    return body
+
+
+def bookshelf_level_heights(levels: int = 3, level_height: float = 0.2, thickness: float = 0.015) -> np.ndarray:
+    """Heights of the level surfaces above the bookshelf origin."""
+    return np.arange(levels) * level_height + thickness
+
+
+def add_cabinet(parent, name: str = "cabinet", pos=(0, 0, 0), width: float = 0.34, depth: float = 0.3,
+                height: float = 0.2, drawer_travel: float = 0.2) -> tuple[mujoco.MjsBody, mujoco.MjsBody]:
+    """Cabinet fixed on the table, open towards -x, with one drawer on a slide joint ``{name}/drawer_slide``.
+
+    The slide is 0 when closed and `drawer_travel` when fully open (the drawer moves towards -x). Returns the
+    cabinet body and the drawer body; the drawer is its own object (a child body named ``{name}_drawer``).
+    """
+    body = parent.add_body(name=name, pos=list(pos))
+    wood, t = [0.8, 0.8, 0.78, 1], 0.012
+    _geom(body, f"{name}/top", _G.mjGEOM_BOX, [depth / 2, width / 2, t / 2], pos=[0, 0, height - t / 2], rgba=wood)
+    for s, side in ((1, "left"), (-1, "right")):
+        _geom(body, f"{name}/{side}", _G.mjGEOM_BOX, [depth / 2, t / 2, height / 2],
+              pos=[0, s * (width / 2 - t / 2), height / 2], rgba=wood)
+    _geom(body, f"{name}/back", _G.mjGEOM_BOX, [t / 2, width / 2, height / 2], pos=[depth / 2 - t / 2, 0, height / 2],
+          rgba=wood)
+    inner_w = width - 2 * t - 0.006
+    dh, dd = height - t - 0.02, depth - t - 0.01
+    drawer = body.add_body(name=f"{name}_drawer", pos=[-0.005, 0, 0.004])
+    drawer.add_joint(name=f"{name}/drawer_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[-1, 0, 0],
+                     range=[0, drawer_travel], damping=[5.0], frictionloss=0.5)
+    blue = [0.25, 0.55, 0.6, 1]
+    _geom(drawer, f"{name}_drawer/bottom", _G.mjGEOM_BOX, [dd / 2, inner_w / 2, 0.004], pos=[0, 0, 0.004],
+          rgba=blue, mass=0.3)
+    _geom(drawer, f"{name}_drawer/front", _G.mjGEOM_BOX, [0.006, width / 2, dh / 2 + 0.006],
+          pos=[-dd / 2 - 0.006, 0, dh / 2 + 0.004], rgba=blue, mass=0.2)
+    _geom(drawer, f"{name}_drawer/rear", _G.mjGEOM_BOX, [0.005, inner_w / 2, dh / 2.5], pos=[dd / 2 - 0.005, 0, dh / 2.5],
+          rgba=blue, mass=0.1)
+    for s, side in ((1, "left"), (-1, "right")):
+        _geom(drawer, f"{name}_drawer/{side}", _G.mjGEOM_BOX, [dd / 2, 0.004, dh / 2.5],
+              pos=[0, s * (inner_w / 2 - 0.004), dh / 2.5], rgba=blue, mass=0.1)
+    _geom(drawer, f"{name}_drawer/handle", _G.mjGEOM_CAPSULE, [0.008, 0.05], pos=[-dd / 2 - 0.025, 0, dh / 2 + 0.01],
+          quat=[np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0], rgba=[0.3, 0.3, 0.3, 1], mass=0.05)
+    return body, drawer
