@@ -12,20 +12,20 @@ import mujoco
 import numpy as np
 
 _G = mujoco.mjtGeom
-TOY_FRICTION = [1.2, 0.01, 0.001]
+TOY_FRICTION = [1.2, 0.05, 0.02]  # sliding, torsional, rolling (condim 6: toys do not roll away)
 
 
 VISUAL_ONLY = {"contype": 0, "conaffinity": 0}
 
 
-def _collider(body, name: str, radius: float, half_height: float) -> None:
-    """The toy's contact shape: an invisible flat-bottomed cylinder (group 4, never drawn), as a plush toy sits on its base.
+def _collider(body, name: str, half_xy: float, half_height: float) -> None:
+    """The toy's contact shape: an invisible box (group 4, never drawn), as a plush toy sits on a flat base.
 
-    Round collision shapes (ellipsoids, spheres) balance on a single contact point, roll away when bumped and
-    are numerically touchy under a stiff gripper; a cylinder gives a stable multi-point support.
+    Round collision shapes balance on one contact point, roll away when bumped and are squeezed out of a
+    parallel gripper by the recessed fingertip pads; a box gives stable support and flat grasp faces.
     """
-    g = body.add_geom(name=f"{name}/collision", type=_G.mjGEOM_CYLINDER, size=[radius, half_height, 0],
-                      pos=[0, 0, half_height], group=4, rgba=[0, 0, 0, 0], friction=TOY_FRICTION, condim=4)
+    g = body.add_geom(name=f"{name}/collision", type=_G.mjGEOM_BOX, size=[half_xy, half_xy, half_height],
+                      pos=[0, 0, half_height], group=4, rgba=[0, 0, 0, 0], friction=TOY_FRICTION, condim=6)
     g.mass = 0.0
 
 
@@ -49,7 +49,7 @@ def add_pineapple(parent, name: str = "pineapple", pos=(0, 0, 0)) -> mujoco.MjsB
     body = _free_body(parent, name, pos)
     _geom(body, f"{name}/fruit", _G.mjGEOM_ELLIPSOID, [0.032, 0.032, 0.045], pos=[0, 0, 0.045],
           rgba=[0.85, 0.65, 0.1, 1], mass=0.13, **VISUAL_ONLY)
-    _collider(body, name, radius=0.03, half_height=0.042)
+    _collider(body, name, half_xy=0.027, half_height=0.035)  # plush: squashes 2 cm at the top
     for k in range(5):
         a = 2 * np.pi * k / 5
         tilt = 0.45
@@ -66,7 +66,7 @@ def add_apple(parent, name: str = "apple", pos=(0, 0, 0), rgba=(0.8, 0.05, 0.05,
     body = _free_body(parent, name, pos)
     _geom(body, f"{name}/fruit", _G.mjGEOM_SPHERE, [0.033], pos=[0, 0, 0.033], rgba=list(rgba), mass=0.11,
           **VISUAL_ONLY)
-    _collider(body, name, radius=0.031, half_height=0.031)
+    _collider(body, name, half_xy=0.027, half_height=0.029)
     _geom(body, f"{name}/stem", _G.mjGEOM_CAPSULE, [0.004, 0.008], pos=[0, 0, 0.072], rgba=[0.35, 0.2, 0.05, 1],
           mass=0.005, contype=0, conaffinity=0)
     _geom(body, f"{name}/leaf", _G.mjGEOM_ELLIPSOID, [0.012, 0.006, 0.002], pos=[0.01, 0, 0.074],
@@ -79,7 +79,7 @@ def add_banana(parent, name: str = "banana", pos=(0, 0, 0)) -> mujoco.MjsBody:
     body = _free_body(parent, name, pos)
     q = [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0]
     _geom(body, f"{name}/fruit", _G.mjGEOM_CAPSULE, [0.018, 0.05], pos=[0, 0, 0.018], quat=q,
-          rgba=[0.95, 0.85, 0.15, 1], mass=0.11, friction=TOY_FRICTION, condim=4)
+          rgba=[0.95, 0.85, 0.15, 1], mass=0.11, friction=TOY_FRICTION, condim=6)
     for s in (-1, 1):
         _geom(body, f"{name}/tip{(s + 1) // 2}", _G.mjGEOM_SPHERE, [0.008], pos=[s * 0.068, 0, 0.018],
               rgba=[0.3, 0.2, 0.05, 1], mass=0.005, contype=0, conaffinity=0)
@@ -132,29 +132,33 @@ def add_bowl(parent, name: str = "bowl", pos=(0, 0, 0), radius: float = 0.085, h
     return body
 
 
-def add_bookshelf(parent, name: str = "bookshelf", pos=(0, 0, 0), width: float = 0.5, depth: float = 0.22,
-                  level_height: float = 0.2, levels: int = 3, thickness: float = 0.015) -> mujoco.MjsBody:
-    """Bookshelf fixed on the table, open towards -x: `levels` boards, two sides, a back and a top.
+def add_bookshelf(parent, name: str = "bookshelf", pos=(0, 0, 0), width: float = 0.5, depth: float = 0.4,
+                  levels: int = 3, step: float = 0.16, lip: float = 0.09, thickness: float = 0.015) -> mujoco.MjsBody:
+    """A stepped bookshelf fixed on the table, facing -x: `levels` boards rising towards the back.
 
-    Board k's top surface is at ``k * level_height + thickness`` above `pos`; see `bookshelf_level_heights`.
+    Board k (top surface ``k * step + thickness`` above `pos`) starts ``k * lip`` behind the front edge and runs
+    to the back panel, so each level has an open front lip of depth `lip` (reachable from above) and a covered
+    part under the next board (or the top board) that is seen only from the front. Origin: the front edge of
+    the bottom board, on the table, centred in y.
     """
     body = parent.add_body(name=name, pos=list(pos))
     wood = [0.55, 0.38, 0.22, 1]
-    total = levels * level_height + thickness
     for k in range(levels + 1):
-        _geom(body, f"{name}/board{k}", _G.mjGEOM_BOX, [depth / 2, width / 2, thickness / 2],
-              pos=[0, 0, k * level_height + thickness / 2], rgba=wood)
+        x0 = k * lip
+        _geom(body, f"{name}/board{k}", _G.mjGEOM_BOX, [(depth - x0) / 2, width / 2, thickness / 2],
+              pos=[(depth + x0) / 2, 0, k * step + thickness / 2], rgba=wood)
+    total = levels * step + thickness
     for s, side in ((1, "left"), (-1, "right")):
         _geom(body, f"{name}/{side}", _G.mjGEOM_BOX, [depth / 2, thickness / 2, total / 2],
-              pos=[0, s * (width / 2 + thickness / 2), total / 2], rgba=wood)
+              pos=[depth / 2, s * (width / 2 + thickness / 2), total / 2], rgba=wood)
     _geom(body, f"{name}/back", _G.mjGEOM_BOX, [thickness / 2, width / 2, total / 2],
-          pos=[depth / 2 + thickness / 2, 0, total / 2], rgba=[0.45, 0.3, 0.18, 1])
+          pos=[depth + thickness / 2, 0, total / 2], rgba=[0.45, 0.3, 0.18, 1])
     return body
 
 
-def bookshelf_level_heights(levels: int = 3, level_height: float = 0.2, thickness: float = 0.015) -> np.ndarray:
+def bookshelf_level_heights(levels: int = 3, step: float = 0.16, thickness: float = 0.015) -> np.ndarray:
     """Heights of the level surfaces above the bookshelf origin."""
-    return np.arange(levels) * level_height + thickness
+    return np.arange(levels) * step + thickness
 
 
 def add_cabinet(parent, name: str = "cabinet", pos=(0, 0, 0), width: float = 0.34, depth: float = 0.3,

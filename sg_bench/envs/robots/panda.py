@@ -52,14 +52,17 @@ def add_panda(spec: mujoco.MjSpec, *, pos=(0.0, 0.0, 0.0), prefix: str = "panda/
     finger_act.forcerange = [-200.0, 200.0]
     hand = panda.body("hand")
     hand.add_site(name="tcp", pos=[0.0, 0.0, 0.1034], size=[0.005, 0.005, 0.005], rgba=[1, 0, 0, 0], group=4)
-    # Camera on the hand's +x side, 6 cm off the gripper axis, tilted 20 degrees towards it so the fingertips
-    # sit at the bottom edge of the image. MuJoCo cameras look along -z: rotate the hand frame by pi about x.
-    tilt = np.deg2rad(20.0)
+    # Camera on the hand's -x side (towards the robot when the gripper points down), 6.5 cm off the gripper
+    # axis and tilted 15 degrees towards it, so it looks ahead of the gripper with the fingertips at the bottom
+    # edge of the image. MuJoCo cameras look along -z: rotate the hand frame by pi about x, then tilt.
+    tilt = np.deg2rad(15.0)
     q_flip = np.array([0.0, 1.0, 0.0, 0.0])
     q_tilt = np.array([np.cos(tilt / 2), 0.0, np.sin(tilt / 2), 0.0])
-    quat = np.empty(4)
-    mujoco.mju_mulQuat(quat, q_tilt, q_flip)
-    hand.add_camera(name="wrist", pos=[0.065, 0.0, 0.03], quat=quat, fovy=camera_fovy)
+    q_roll = np.array([np.cos(np.pi / 4), 0.0, 0.0, -np.sin(np.pi / 4)])  # image up = ahead of the gripper
+    quat, tmp = np.empty(4), np.empty(4)
+    mujoco.mju_mulQuat(tmp, q_tilt, q_flip)
+    mujoco.mju_mulQuat(quat, tmp, q_roll)
+    hand.add_camera(name="wrist", pos=[-0.065, 0.0, 0.03], quat=quat, fovy=camera_fovy)
     frame = spec.worldbody.add_frame(pos=list(pos))
     spec.attach(panda, frame=frame, prefix=prefix)
 

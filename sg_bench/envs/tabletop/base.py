@@ -33,7 +33,7 @@ class TabletopEnv(MujocoTaskEnv):
     camera_names = ("wrist",)
     camera_model_names = {"wrist": "panda/wrist"}
     overview_camera = "overview"
-    start_tcp = np.array([0.42, 0.0, 0.55])
+    start_tcp = np.array([0.38, 0.0, 0.52])
     """Where the tcp starts each episode (looking straight down)."""
     limits = VelocityLimits()
     ROBOT_VISUALS = ("collision", "visual")

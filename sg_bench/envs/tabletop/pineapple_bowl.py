@@ -19,8 +19,8 @@ class PineappleBowlEnv(TabletopEnv):
     uniform over a wide area, x [0.3, 0.68], y [-0.35, 0.35], at least 0.2 m from the pineapple.
 
     **Subtasks.** ``pick``: the pineapple is held by both fingers and lifted 5 cm off the table.
-    ``place``: the pineapple rests inside the bowl (its centre within the bowl's inner radius, below the
-    rim, not grasped).
+    ``place``: the pineapple rests inside the bowl (its centre of mass within the bowl's inner radius and
+    below 8 cm, released).
 
     **Success.** ``place`` (after ``pick``). The episode terminates on success.
     """
@@ -44,8 +44,8 @@ class PineappleBowlEnv(TabletopEnv):
         self.model.body("bowl").pos[:2] = bowl
 
     def in_bowl(self, body: str) -> bool:
-        p, c = self.data.body(body).xpos, self.data.body("bowl").xpos
-        return bool(np.linalg.norm(p[:2] - c[:2]) < self.bowl_radius - 0.01 and p[2] < 0.03 and not self.is_grasped(body))
+        p, c = self.data.body(body).xipos, self.data.body("bowl").xpos
+        return bool(np.linalg.norm(p[:2] - c[:2]) < self.bowl_radius - 0.01 and p[2] < 0.08 and not self.is_grasped(body))
 
     def _evaluate(self) -> np.ndarray:
         return np.array([self.is_lifted("pineapple"), self.in_bowl("pineapple")])
