@@ -132,6 +132,10 @@ class MujocoTaskEnv(gym.Env):
     def _proprio(self) -> np.ndarray:
         raise NotImplementedError
 
+    def _simulate(self) -> None:
+        """Advance the physics by one control period (suites may interpolate controls over the substeps)."""
+        mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+
     def _make_action_space(self) -> spaces.Box:
         raise NotImplementedError
 
@@ -219,7 +223,7 @@ class MujocoTaskEnv(gym.Env):
     def step(self, action):
         action = self._check_action(action)
         self._apply_action(action)
-        mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+        self._simulate()
         if not np.all(np.isfinite(self.data.qpos)):
             raise RuntimeError("the simulation diverged (non-finite qpos); please report the seed and actions")
         before = self.subtasks_completed

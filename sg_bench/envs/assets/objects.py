@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 
 _G = mujoco.mjtGeom
-TOY_FRICTION = [1.2, 0.05, 0.02]  # sliding, torsional, rolling (condim 6: toys do not roll away)
+TOY_FRICTION = [2.0, 0.05, 0.02]  # sliding, torsional, rolling (condim 6: toys do not roll away)
 
 
 VISUAL_ONLY = {"contype": 0, "conaffinity": 0}

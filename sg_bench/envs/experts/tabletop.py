@@ -119,8 +119,7 @@ class TabletopExpert:
         yield from self.move_to([*xy, grasp_z], rot, tol=0.006, speed=0.6)
         yield from self.set_gripper(CLOSE)
         p = self.env.tcp_pose()[0]
-        # Lift slowly: a fast lift makes the toy creep along the small fingertip pads.
-        yield from self.move_to([p[0], p[1], lift_to], rot, speed=0.3, tol=0.015)
+        yield from self.move_to([p[0], p[1], lift_to], rot, speed=0.6, tol=0.015)
 
     def place(self, xyz, rot=DOWN, carry_z: float = 0.22) -> Iterator[np.ndarray]:
         """Carry to above `xyz` at `carry_z`, go down to `xyz`, open, and back up."""
@@ -198,11 +197,11 @@ class CleanTableExpert(TabletopExpert):
             tcp = env.tcp_pose()[0]
             toy = min(remaining, key=lambda t: np.linalg.norm(env.body_pos(t)[:2] - tcp[:2]))
             remaining.remove(toy)
-            yield from self.pick(toy, grasp_z=GRASP_Z[toy], lift_to=0.24)
+            yield from self.pick(toy, grasp_z=GRASP_Z[toy], lift_to=0.3)
             drawer = env.body_pos("cabinet_drawer")
             inner_depth = CABINET_DEPTH - 0.022
             x = drawer[0] - inner_depth / 2 + 0.075
-            yield from self.place([x, drawer[1] + slots[k], 0.2], carry_z=0.24)
+            yield from self.place([x, drawer[1] + slots[k], 0.2], carry_z=0.3)  # toys clear the cabinet top
             k += 1
         # Push the drawer shut with the closed gripper, below the handle.
         drawer = env.body_pos("cabinet_drawer")

@@ -99,6 +99,7 @@ class PandaVelocityController:
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self.target = HOME_QPOS.copy()
+        self.previous_target = HOME_QPOS.copy()
 
     def reset(self, data: mujoco.MjData, qpos: np.ndarray) -> None:
         data.qpos[self.qpos_idx] = qpos
@@ -106,6 +107,7 @@ class PandaVelocityController:
         data.ctrl[self.actuator_ids] = qpos
         data.ctrl[self.gripper_actuator] = 255.0
         self.target = np.array(qpos, dtype=float)
+        self.previous_target = self.target.copy()
 
     def joint_velocities(self, data: mujoco.MjData, twist: np.ndarray) -> np.ndarray:
         mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.tcp_site)
@@ -127,9 +129,17 @@ class PandaVelocityController:
         q = data.qpos[self.qpos_idx]
         target = self.target + qdot * dt
         target = np.clip(target, q - self.max_lead, q + self.max_lead)
-        self.target = np.clip(target, self.lower, self.upper)
+        self.previous_target, self.target = self.target, np.clip(target, self.lower, self.upper)
         data.ctrl[self.actuator_ids] = self.target
         data.ctrl[self.gripper_actuator] = 255.0 * (1.0 - gripper) / 2.0
+
+    def interpolate(self, data: mujoco.MjData, fraction: float) -> None:
+        """Set the arm servo targets `fraction` (0..1] of the way from the previous to the new target.
+
+        Stepping the targets once per control period jerks the arm at 15 Hz, and the jerks ratchet a held toy
+        along the fingertip pads; a real arm's 1 kHz controller interpolates the same way.
+        """
+        data.ctrl[self.actuator_ids] = self.previous_target + fraction * (self.target - self.previous_target)
 
     def gripper_width(self, data: mujoco.MjData) -> float:
         return float(data.qpos[self.finger_qpos_idx].sum())

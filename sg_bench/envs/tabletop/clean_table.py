@@ -22,8 +22,8 @@ class CleanTableEnv(TabletopEnv):
     (pineapple, apple, banana) lie on it. A toy dropped into the drawer is out of sight once the camera moves
     on, so a policy has to keep track of which toys it has already stored and must not close the drawer early.
 
-    **Randomizations.** The number of toys (``num_toys`` 1-3, uniform when None), which toys, their xy and yaw;
-    the cabinet side (left/right, y = +-0.32) with 4 cm of jitter. Unused toys rest on a board under the table.
+    **Randomizations.** The number of toys (``num_toys`` 1-3, uniform when None), which toys, their xy (x [0.28, 0.55], at least 0.3 m in y from the cabinet) and
+    yaw; the cabinet side (left/right, y = +-0.32) with 4 cm of jitter. Unused toys rest on a board under the table.
 
     **Subtasks.** ``store_toy_k`` for k = 1..N (N = ``num_toys``, or 3 when it is random): at least
     min(k, toys this episode) toys lie inside the drawer (so with a random count, the unused ones complete with
@@ -83,10 +83,11 @@ class CleanTableEnv(TabletopEnv):
         self.model.body("cabinet").pos = [CABINET_X, cy, 0.0]
         self.data.qpos[self._drawer_qpos] = DRAWER_OPEN
         placed = []
-        y_lo, y_hi = (-0.3, 0.08) if self.cabinet_side > 0 else (-0.08, 0.3)
+        # Toys stay 0.3 m (in y) from the cabinet's centre line, so the hand clears the open drawer's side.
+        y_lo, y_hi = (-0.34, cy - 0.3) if self.cabinet_side > 0 else (cy + 0.3, 0.34)
         for k, toy in enumerate(TOYS):
             if toy in self.active_toys:
-                xy = self._sample_xy([0.3, y_lo], [0.5, y_hi], avoid=placed, min_dist=0.13)
+                xy = self._sample_xy([0.28, y_lo], [0.55, y_hi], avoid=placed, min_dist=0.12)
                 placed.append(xy)
                 self._set_free_pose(toy, [*xy, 0.0], yaw=self.np_random.uniform(-np.pi, np.pi))
             else:
