@@ -22,6 +22,7 @@ Contract (DESIGN.md section 4, v0):
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 import gymnasium as gym
@@ -67,7 +68,12 @@ class MujocoTaskEnv(gym.Env):
         render_mode: str | None = None,
         render_camera: str | None = None,
         terminate_on_success: bool = True,
+        **unknown,
     ):
+        if unknown:
+            raise TypeError(
+                f"unknown kwarg(s) {sorted(unknown)} for {type(self).__name__}; allowed: {self.allowed_kwargs()}"
+            )
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode={obs_mode!r} is not supported; choose one of {OBS_MODES}")
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -112,6 +118,19 @@ class MujocoTaskEnv(gym.Env):
 
         self.action_space = self._make_action_space()
         self.observation_space = self._make_observation_space()
+
+    @classmethod
+    def allowed_kwargs(cls) -> list[str]:
+        """Every keyword the env's constructors accept, along the class hierarchy."""
+        names = set()
+        for klass in cls.__mro__:
+            init = klass.__dict__.get("__init__")
+            if init is None:
+                continue
+            for p in inspect.signature(init).parameters.values():
+                if p.kind is p.KEYWORD_ONLY:
+                    names.add(p.name)
+        return sorted(names)
 
     # ------------------------------------------------------------------ hooks
     def _build(self, spec: mujoco.MjSpec) -> None:

@@ -1,0 +1,76 @@
+"""Env steps per second for every task, with the wrist RGB-D + segmentation camera and in obs_mode="state",
+against raw ``mj_step`` of the same model in the same run (one process, one core).
+
+    python benchmarks/env_throughput.py [--steps 300] [--size 128] [--env ID ...]
+
+Prints a markdown table: steps/s with cameras, steps/s in state mode, the physics-only rate (mj_step at the
+env's 15 Hz control period, i.e. `n_substeps` mj_steps), and the camera mode's cost as a ratio to physics.
+Actions are random (seeded), so the arm moves and collides as in a rollout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+import sg_bench  # noqa: E402,F401
+from sg_bench.envs import ALL_IDS  # noqa: E402
+
+
+def env_rate(env_id: str, steps: int, **kwargs) -> float:
+    env = gym.make(env_id, **kwargs)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    for _ in range(10):  # warm-up (GL context, caches)
+        env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        if terminated or truncated:
+            env.reset()
+    rate = steps / (time.perf_counter() - t0)
+    env.close()
+    return rate
+
+
+def physics_rate(env_id: str, steps: int) -> tuple[float, float]:
+    """Control periods per second of raw mj_step on the env's model, and raw mj_step calls per second."""
+    env = gym.make(env_id, obs_mode="state").unwrapped
+    env.reset(seed=0)
+    model, data, n = env.model, env.data, env.n_substeps
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(model, data, nstep=n)
+    dt = time.perf_counter() - t0
+    env.close()
+    return steps / dt, steps * n / dt
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--env", nargs="*", default=list(ALL_IDS))
+    args = parser.parse_args()
+    print(f"machine: {platform.node()} ({platform.processor() or platform.machine()}), mujoco {mujoco.__version__}, "
+          f"MUJOCO_GL={os.environ['MUJOCO_GL']}, image {args.size}x{args.size}, {args.steps} steps each\n")
+    print("| task | steps/s, wrist RGB-D + seg | steps/s, state | raw mj_step, control periods/s | mj_step/s "
+          "| camera step / physics |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for env_id in args.env:
+        cam = env_rate(env_id, args.steps, image_size=args.size)
+        state = env_rate(env_id, args.steps, obs_mode="state")
+        phys, raw = physics_rate(env_id, args.steps)
+        print(f"| {env_id} | {cam:.0f} | {state:.0f} | {phys:.0f} | {raw:.0f} | {phys / cam:.1f}x |")
+
+
+if __name__ == "__main__":
+    main()

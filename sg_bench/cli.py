@@ -1,0 +1,192 @@
+"""The ``sg-bench`` command line.
+
+Commands:
+    list                      the registered task ids with their subtasks and episode limits
+    rollout [--env ID] ...    run the scripted expert and write a video of what the wrist camera sees (default job)
+    expert-eval [--env ID]    expert success over many seeds, written incrementally to a JSON-lines file
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_ENV = "sg_bench/PineappleBowl-v0"
+
+
+def _parse_kwargs(items: list[str]) -> dict:
+    """``key=value`` pairs; values are parsed as JSON when they can be (ints, floats, null, true)."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"--kwarg expects key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def cmd_list(args) -> int:
+    import gymnasium as gym
+
+    from sg_bench.envs import ALL_IDS
+
+    for env_id in ALL_IDS:
+        spec = gym.spec(env_id)
+        env = gym.make(env_id, obs_mode="state")
+        names = env.unwrapped.subtask_names
+        print(f"{env_id:32s} max_steps={spec.max_episode_steps:<5d} subtasks={', '.join(names)}")
+        env.close()
+    return 0
+
+
+def cmd_rollout(args) -> int:
+    import gymnasium as gym
+    import imageio.v2 as imageio
+    import numpy as np
+
+    from sg_bench.envs.experts import make_expert
+
+    kwargs = _parse_kwargs(args.kwarg)
+    env = gym.make(args.env, image_size=args.size, render_mode="rgb_array", **kwargs)
+    expert = make_expert(env)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cam = env.unwrapped.camera_names[0]
+    summary = []
+    with imageio.get_writer(out, fps=int(env.unwrapped.control_hz), macro_block_size=1) as video:
+        for ep in range(args.episodes):
+            obs, info = env.reset(seed=args.seed + ep)
+            expert.reset()
+            steps, done = 0, False
+            while not done:
+                frame = obs[f"{cam}_rgb"]
+                if args.overview:
+                    frame = np.concatenate([frame, env.render()], axis=1)
+                video.append_data(frame)
+                obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+                steps += 1
+                done = terminated or truncated
+            summary.append({"seed": args.seed + ep, "steps": steps, "success": info["is_success"],
+                            "subtasks_completed": info["subtasks_completed"]})
+            print(f"episode {ep}: seed={args.seed + ep} steps={steps} success={info['is_success']} "
+                  f"subtasks={info['subtasks_completed']}/{len(info['subtask_names'])}")
+    env.close()
+    print(f"wrote {out} ({sum(s['steps'] for s in summary)} frames of the {cam} camera)")
+    return 0
+
+
+def cmd_expert_eval(args) -> int:
+    """Resumable: one JSON line per (env, seed); a rerun skips the seeds already in the file."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    from sg_bench.envs import ALL_IDS
+    from sg_bench.envs.experts import make_expert
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    done = set()
+    if out.exists():
+        for line in out.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut short by a killed run is redone
+            done.add((row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["seed"]))
+    kwargs = _parse_kwargs(args.kwarg)
+    env_ids = ALL_IDS if args.env == "all" else [args.env]
+    meta = {"git_commit": git_commit(), "machine": platform.node(), "python": platform.python_version()}
+    with out.open("a") as f:
+        for env_id in env_ids:
+            env = gym.make(env_id, obs_mode="state", **kwargs)
+            expert = make_expert(env)
+            key = json.dumps(kwargs, sort_keys=True)
+            todo = [s for s in range(args.seed, args.seed + args.episodes) if (env_id, key, s) not in done]
+            for seed in tqdm(todo, desc=env_id, disable=args.quiet):
+                t0 = time.perf_counter()
+                obs, info = env.reset(seed=seed)
+                expert.reset()
+                steps, finished = 0, False
+                while not finished:
+                    obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+                    steps += 1
+                    finished = terminated or truncated
+                row = {"env_id": env_id, "env_kwargs": kwargs, "seed": seed, "steps": steps,
+                       "success": bool(info["is_success"]), "subtasks_completed": int(info["subtasks_completed"]),
+                       "subtask_success": [bool(x) for x in info["subtask_success"]],
+                       "wall_s": round(time.perf_counter() - t0, 3), **meta}
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+            env.close()
+    _print_expert_summary(out)
+    return 0
+
+
+def _print_expert_summary(path: Path) -> None:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    groups: dict[tuple, list] = {}
+    for row in rows:
+        groups.setdefault((row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True)), []).append(row)
+    print(f"{'env':32s} {'kwargs':18s} {'episodes':>8s} {'success':>8s} {'mean steps':>10s} {'max steps':>9s}")
+    for (env_id, kw), rs in sorted(groups.items()):
+        succ = sum(r["success"] for r in rs) / len(rs)
+        steps = [r["steps"] for r in rs]
+        print(f"{env_id:32s} {kw:18s} {len(rs):8d} {succ:8.1%} {sum(steps) / len(steps):10.1f} {max(steps):9d}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sg-bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command")
+    sub.add_parser("list", help="list the registered tasks").set_defaults(func=cmd_list)
+
+    p = sub.add_parser("rollout", help="roll out the scripted expert and write a wrist-camera video")
+    p.add_argument("--env", default=DEFAULT_ENV, help=f"task id (default {DEFAULT_ENV})")
+    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", type=int, default=128, help="camera image size in pixels")
+    p.add_argument("--out", default="outputs/rollout.mp4", help="video file (.mp4 or .gif)")
+    p.add_argument("--overview", action="store_true", help="put the overview camera beside the wrist view")
+    p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE", help="env kwarg, e.g. num_toys=2")
+    p.set_defaults(func=cmd_rollout)
+
+    p = sub.add_parser("expert-eval", help="expert success over many seeds (resumable JSON lines)")
+    p.add_argument("--env", default="all", help="task id or 'all'")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--out", default="outputs/expert_eval.jsonl")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_expert_eval)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:  # the main job on its embedded default
+        args = parser.parse_args(["rollout", *([] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except (ValueError, KeyError) as exc:
+        print(f"sg-bench: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,153 @@
+"""Each subtask predicate, checked true and false on constructed states."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from sg_bench.envs.experts.tabletop import DOWN, GRASP_Z, TabletopExpert, grasp_rotation, rot_y
+from sg_bench.envs.tabletop.clean_table import CleanTableEnv
+from sg_bench.envs.tabletop.feed_animals import FeedAnimalsEnv
+from sg_bench.envs.tabletop.feed_giraffe import FeedGiraffeEnv
+from sg_bench.envs.tabletop.pineapple_bowl import PineappleBowlEnv
+
+
+def settle(env, steps=10):
+    for _ in range(steps):
+        env.step(np.array([0, 0, 0, 0, 0, 0, -1.0], np.float32))
+
+
+def grasp_and_lift(env, body):
+    """Use the expert's primitives to really grasp `body` and lift it (no teleporting)."""
+
+    class Lift(TabletopExpert):
+        def script(self):
+            yield from self.pick(body, grasp_z=GRASP_Z[body], lift_to=0.2)
+
+    lift = Lift(env)
+    lift.reset()
+    for _ in range(120):
+        env.step(lift.act())
+
+
+def test_pineapple_bowl_predicates():
+    env = PineappleBowlEnv(obs_mode="state")
+    env.reset(seed=0)
+    assert env._evaluate().tolist() == [False, False]
+    grasp_and_lift(env, "pineapple")
+    assert env.is_lifted("pineapple") and env._evaluate()[0]
+    # Released on the table outside the bowl: not placed; released inside the bowl: placed.
+    bowl = env.body_pos("bowl")
+    env._set_free_pose("pineapple", [bowl[0], bowl[1] + 0.25, 0.0])
+    env.controller.reset(env.data, env._start_qpos)
+    mujoco.mj_forward(env.model, env.data)
+    settle(env)
+    assert env._evaluate().tolist() == [False, False]
+    env._set_free_pose("pineapple", [bowl[0], bowl[1], 0.01])
+    mujoco.mj_forward(env.model, env.data)
+    settle(env)
+    assert env._evaluate().tolist() == [False, True]
+
+
+@pytest.mark.parametrize("animal", ["giraffe", "chicken"])
+def test_feed_animals_predicates(animal):
+    env = FeedAnimalsEnv(obs_mode="state", animal=animal)
+    _, info = env.reset(seed=1)
+    assert info["animal"] == animal
+    right, wrong = env.target_fruit, ({"pineapple", "apple"} - {env.target_fruit}).pop()
+    a = env.body_pos(animal)
+    near = a[:2] - 0.1 * a[:2] / np.linalg.norm(a[:2])
+    env._set_free_pose(wrong, [*near, 0.0])
+    mujoco.mj_forward(env.model, env.data)
+    settle(env)
+    assert not env._evaluate()[1], "the wrong fruit by the animal is no delivery"
+    env._set_free_pose(wrong, [0.35, -0.3 if near[1] > 0 else 0.3, 0.0])
+    env._set_free_pose(right, [*near, 0.0])
+    mujoco.mj_forward(env.model, env.data)
+    settle(env)
+    assert env._evaluate()[1]
+    assert not env._evaluate()[0], "delivered by hand-placement, never lifted"
+
+
+def test_feed_giraffe_predicates():
+    env = FeedGiraffeEnv(obs_mode="state", level=1)
+    _, info = env.reset(seed=2)
+    assert info["giraffe_level"] == 1
+    assert not env._evaluate()[0], "the giraffe is not visible from the start pose"
+    # Look into level 1 from the front, as the expert's scan does: now the giraffe is in view.
+    lip = env.lip_center(1)
+    q = env.solve_ik(np.array([0.3, lip[1], lip[2] + 0.12]), rot_y(-np.deg2rad(55)) @ DOWN, iters=400)
+    env.controller.reset(env.data, q)
+    mujoco.mj_forward(env.model, env.data)
+    assert env._evaluate()[0]
+    # The pineapple on the giraffe's level counts, on another level it does not.
+    for level, expected in [(0, False), (2, False), (1, True)]:
+        p = env.lip_center(level)
+        env._set_free_pose("pineapple", [p[0], p[1], p[2] + 0.002])
+        mujoco.mj_forward(env.model, env.data)
+        settle(env, 5)
+        assert env.shelf_level_of("pineapple") == level
+        assert env._evaluate()[2] == expected, f"pineapple on level {level}"
+
+
+def test_clean_table_predicates():
+    env = CleanTableEnv(obs_mode="state", num_toys=2)
+    _, info = env.reset(seed=3)
+    assert info["num_toys"] == 2 and env.subtask_names == ("store_toy_1", "store_toy_2", "close_drawer")
+    drawer = env.body_pos("cabinet_drawer")
+    first, second = env.active_toys
+    env._set_free_pose(first, [drawer[0] - 0.07, drawer[1], 0.02])
+    mujoco.mj_forward(env.model, env.data)
+    settle(env)
+    assert env._evaluate().tolist() == [True, False, False]
+    # Closing the drawer (the stored toy rides along) with a toy still on the table does not count.
+    env.data.qpos[env._drawer_qpos] = 0.0
+    mujoco.mj_forward(env.model, env.data)
+    drawer = env.body_pos("cabinet_drawer")
+    env._set_free_pose(first, [drawer[0], drawer[1] - 0.07, 0.02])
+    mujoco.mj_forward(env.model, env.data)
+    settle(env)
+    assert env.drawer_opening < 0.015 and env._evaluate().tolist() == [True, False, False]
+    # Both toys inside and the drawer closed: every subtask holds.
+    env._set_free_pose(second, [drawer[0], drawer[1] + 0.07, 0.02])
+    mujoco.mj_forward(env.model, env.data)
+    settle(env)
+    assert env._evaluate().tolist() == [True, True, True]
+
+
+def test_clean_table_random_count_completes_unused_subtasks():
+    env = CleanTableEnv(obs_mode="state")
+    counts = {env.reset(seed=s)[1]["num_toys"] for s in range(12)}
+    assert counts == {1, 2, 3}
+    assert env.subtask_names == ("store_toy_1", "store_toy_2", "store_toy_3", "close_drawer")
+    seed = next(s for s in range(12) if env.reset(seed=s)[1]["num_toys"] == 1)
+    env.reset(seed=seed)
+    drawer = env.body_pos("cabinet_drawer")
+    env._set_free_pose(env.active_toys[0], [drawer[0] - 0.07, drawer[1], 0.02])
+    mujoco.mj_forward(env.model, env.data)
+    settle(env)
+    assert env._evaluate().tolist() == [True, True, True, False]
+
+
+def test_grasp_rotation_turns_to_the_toy_faces():
+    env = CleanTableEnv(obs_mode="state", num_toys=3)
+    env.reset(seed=0)
+    for toy, period in [("banana", np.pi), ("apple", np.pi / 2)]:
+        q = env.data.body(toy).xquat
+        yaw = 2 * np.arctan2(q[3], q[0])
+        R = grasp_rotation(env, toy)
+        turn = np.arctan2(R[1, 0], R[0, 0])
+        assert abs(turn) <= period / 2 + 1e-9
+        assert np.isclose(np.cos((turn - yaw) * 2 * np.pi / period), 1.0)
+
+
+def test_out_of_range_task_kwargs_name_the_allowed_values():
+    with pytest.raises(ValueError, match=r"num_toys=5.*\(1, 2, 3\)"):
+        CleanTableEnv(num_toys=5)
+    with pytest.raises(ValueError, match="animal='cow'"):
+        FeedAnimalsEnv(animal="cow")
+    with pytest.raises(ValueError, match="level=3"):
+        FeedGiraffeEnv(level=3)
+    with pytest.raises(ValueError, match="robot_visual"):
+        PineappleBowlEnv(robot_visual="mesh")
