@@ -357,12 +357,29 @@ class MujocoTaskEnv(gym.Env):
                         break
         return out
 
+    def object_centers(self) -> np.ndarray:
+        """(K, 3) world centre of each object's drawn geometry (the middle of its world-frame bounding box)."""
+        out = np.zeros((len(self._object_bodies), 3))
+        signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+        for k, geoms in enumerate(self._object_geoms):
+            drawn = geoms[self.model.geom_group[geoms] <= 2]
+            geoms = drawn if len(drawn) else geoms
+            corners = []
+            for g in geoms:
+                center, half = self.model.geom_aabb[g, :3], self.model.geom_aabb[g, 3:]
+                local = center + signs * half
+                corners.append(local @ self.data.geom_xmat[g].reshape(3, 3).T + self.data.geom_xpos[g])
+            pts = np.concatenate(corners)
+            out[k] = (pts.min(axis=0) + pts.max(axis=0)) / 2
+        return out
+
     def scene_state(self) -> dict[str, Any]:
-        """Ground truth: object names, world poses and, per camera, which objects are in view."""
+        """Ground truth: object names, world poses and centres and, per camera, which objects are in view."""
         ids = self._object_body_ids
         return {
             "object_names": self.object_names,
             "object_pos": self.data.xpos[ids].copy(),
             "object_quat": self.data.xquat[ids].copy(),
+            "object_center": self.object_centers(),
             "in_view": {cam: self.in_view(cam) for cam in self.camera_names},
         }
