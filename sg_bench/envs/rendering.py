@@ -104,20 +104,38 @@ class CameraRenderer:
         d = -(2.0 * self.far * self.near) / (self.far - self.near)
         self._c, self._d = -0.5 * c - 0.5, -0.5 * d
 
+    def scene_camera_extrinsics(self) -> np.ndarray:
+        """World-from-camera (OpenCV axes) of the view last rendered, from the scene's GL camera (the mean of
+        the two eyes); equals `camera_extrinsics` for model cameras and also works for free cameras."""
+        cams = self._scene.camera
+        pos = (np.array(cams[0].pos) + np.array(cams[1].pos)) / 2
+        forward = np.array(cams[0].forward, dtype=float)
+        up = np.array(cams[0].up, dtype=float)
+        pose = np.eye(4)
+        pose[:3, 0] = np.cross(forward, up)
+        pose[:3, 1] = -up
+        pose[:3, 2] = forward
+        pose[:3, 3] = pos
+        return pose
+
     def set_visible_groups(self, groups: dict[int, bool]) -> None:
         """Show or hide geom groups (e.g. hide visual meshes and draw collision ones)."""
         for group, visible in groups.items():
             self._option.geomgroup[group] = visible
 
     def render(
-        self, data: mujoco.MjData, cam_id: int, *, rgb: bool = True, depth: bool = True, segmentation: bool = True
+        self, data: mujoco.MjData, cam_id: int | mujoco.MjvCamera, *, rgb: bool = True, depth: bool = True,
+        segmentation: bool = True
     ) -> dict[str, np.ndarray]:
-        """Render camera `cam_id`: returns a dict with the requested of ``rgb``, ``depth``, ``segmentation``."""
+        """Render model camera `cam_id` (or a free `MjvCamera`): a dict with the requested of ``rgb``,
+        ``depth``, ``segmentation``."""
         self._gl.make_current()
-        self._camera.fixedcamid = cam_id
-        mujoco.mjv_updateScene(
-            self._model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene
-        )
+        if isinstance(cam_id, mujoco.MjvCamera):
+            camera = cam_id
+        else:
+            camera = self._camera
+            camera.fixedcamid = cam_id
+        mujoco.mjv_updateScene(self._model, data, self._option, None, camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
         out: dict[str, np.ndarray] = {}
         if rgb or depth:
             mujoco.mjr_render(self._rect, self._scene, self._ctx)

@@ -19,7 +19,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from sg_bench.envs.rendering import CameraRenderer, camera_extrinsics, camera_intrinsics
+from sg_bench.envs.rendering import CameraRenderer, camera_intrinsics
 
 
 @dataclass
@@ -83,10 +83,11 @@ def name_words(name: str) -> tuple[str, ...]:
 
 
 class MujocoAdapter:
-    """Renders camera `camera` of any MuJoCo-backed env; instances are the model's named bodies.
+    """Renders a camera of any MuJoCo-backed env; instances are the model's named bodies.
 
     Args:
-        camera: a camera name in the model (required: third-party envs have no default observation camera).
+        camera: a camera name in the model, or ``"free"`` for MuJoCo's default free camera (many gymnasium
+            envs define no camera), optionally ``"free:azimuth,elevation,distance"`` to aim it.
         instruction: the task description (third-party envs carry none).
         image_size: rendered (height, width) or an int.
     """
@@ -94,12 +95,25 @@ class MujocoAdapter:
     def __init__(self, env: gym.Env, camera: str, instruction: str, image_size: int | tuple[int, int] = 128):
         model, _ = _model_and_data(env)
         cams = [model.camera(i).name for i in range(model.ncam)]
-        if camera not in cams:
-            raise ValueError(f"camera {camera!r} is not in {type(env.unwrapped).__name__}'s model; cameras: {cams}")
         if not instruction:
             raise ValueError("a third-party env has no instruction: pass instruction='...' to the wrapper")
         self.camera, self.instruction = camera, instruction
-        self.cam_id = cams.index(camera)
+        if camera.startswith("free"):
+            self.cam_id = mujoco.MjvCamera()
+            mujoco.mjv_defaultFreeCamera(model, self.cam_id)
+            if ":" in camera:
+                try:
+                    az, el, dist = (float(v) for v in camera.split(":", 1)[1].split(","))
+                except ValueError:
+                    raise ValueError(f"camera={camera!r}: write 'free:azimuth,elevation,distance'") from None
+                self.cam_id.azimuth, self.cam_id.elevation, self.cam_id.distance = az, el, dist
+            self._fovy = float(model.vis.global_.fovy)
+        elif camera in cams:
+            self.cam_id = cams.index(camera)
+            self._fovy = float(model.cam_fovy[self.cam_id])
+        else:
+            raise ValueError(f"camera {camera!r} is not in {type(env.unwrapped).__name__}'s model; cameras: {cams} "
+                             "or 'free'")
         h, w = (image_size, image_size) if np.isscalar(image_size) else image_size
         self.image_shape = (h, w, 3)
         body_of_geom = model.geom_bodyid.astype(np.int32)
@@ -118,8 +132,8 @@ class MujocoAdapter:
                 model.vis.global_.offwidth, model.vis.global_.offheight = max(w, 640), max(h, 480)
             self._renderer = CameraRenderer(model, w, h, self._geom_instance)
         frame = self._renderer.render(data, self.cam_id)
-        k = camera_intrinsics(model.cam_fovy[self.cam_id], w, h)
-        return CameraFrame(frame["rgb"], frame["depth"], k, camera_extrinsics(data, self.cam_id), self.max_depth,
+        k = camera_intrinsics(self._fovy, w, h)
+        return CameraFrame(frame["rgb"], frame["depth"], k, self._renderer.scene_camera_extrinsics(), self.max_depth,
                            frame["segmentation"], self.instance_names)
 
     def close(self) -> None:
@@ -129,10 +143,11 @@ class MujocoAdapter:
 
 
 def make_adapter(env: gym.Env, camera: str | None, instruction: str | None, image_size=128):
-    """`SgBenchAdapter` for sg_bench envs, `MujocoAdapter` for any other MuJoCo env."""
-    from sg_bench.envs.base import MujocoTaskEnv
-
-    if isinstance(env.unwrapped, MujocoTaskEnv):
+    """`SgBenchAdapter` for envs with sg_bench's contract (our tasks, or any env exposing ``camera_names``,
+    ``instruction``, ``vocabulary``, ``object_names`` and the camera observation keys), `MujocoAdapter` for any
+    other MuJoCo env."""
+    base = env.unwrapped
+    if all(hasattr(base, a) for a in ("camera_names", "instruction", "vocabulary", "object_names")):
         adapter = SgBenchAdapter(env, camera)
         if instruction:
             adapter.instruction = instruction

@@ -55,7 +55,8 @@ class SceneGraphObservation(gym.Wrapper):
         tracker: default `InstanceTracker` when the detector reports instance ids, else `ReprojectionTracker`.
         encoder: ``"crop"`` (default) or an encoder object such as `DinoV2Encoder`.
         crop_size: side of stored crops.
-        keep_original: keep the env's own observation keys alongside the graph.
+        keep_original: keep the env's own observation keys alongside the graph (a non-Dict observation is kept
+            under ``"observation"``).
         image_size: rendered size for third-party envs.
     """
 
@@ -83,8 +84,6 @@ class SceneGraphObservation(gym.Wrapper):
             raise ValueError(f"encoder={encoder!r}: use 'crop' or an encoder object (e.g. DinoV2Encoder)")
         self.encoder = encoder
         self.keep_original = keep_original
-        if keep_original and not isinstance(env.observation_space, spaces.Dict):
-            raise ValueError("keep_original=True needs a Dict observation space; pass keep_original=False")
         self.entities: list[str] = []
         self.entity_objects: dict[str, list[str]] = {}
         self._entities_for: str | None = None
@@ -108,7 +107,13 @@ class SceneGraphObservation(gym.Wrapper):
         graph["sg_node_centroid"] = spaces.Box(-np.inf, np.inf, (n, 3), np.float32)
         graph["sg_node_entity"] = spaces.Box(-1, n - 1, (n,), np.int64)
         graph["sg_node_last_seen"] = spaces.Box(-1, np.iinfo(np.int64).max, (n,), np.int64)
-        base = dict(self.env.observation_space.spaces) if self.keep_original else {}
+        space = self.env.observation_space
+        if not self.keep_original:
+            base = {}
+        elif isinstance(space, spaces.Dict):
+            base = dict(space.spaces)
+        else:  # a flat env observation rides along under one key
+            base = {"observation": space}
         clash = set(base) & set(graph)
         if clash:
             raise ValueError(f"the env's observation already has keys {sorted(clash)}")
@@ -200,7 +205,9 @@ class SceneGraphObservation(gym.Wrapper):
                 "sg_node_bbox": bbox, "sg_node_centroid": cent, "sg_node_entity": ent, "sg_node_last_seen": last}
 
     def _observation(self, obs, graph):
-        return {**obs, **graph} if self.keep_original else graph
+        if not self.keep_original:
+            return graph
+        return {**obs, **graph} if isinstance(obs, dict) else {"observation": obs, **graph}
 
     def close(self):
         close = getattr(self.adapter, "close", None)

@@ -5,7 +5,9 @@ its mask overlaps every tracked node's mask by less than ``tau_m``. Trackers her
 
 - `InstanceTracker`: the detector's own instance ids (simulator segmentation): identities never swap.
 - `ReprojectionTracker`: for detectors without ids; a node claims the detection of its entity whose mask holds
-  the projection of the node's remembered 3-D centroid, or that overlaps the node's last mask.
+  the projection of the node's remembered 3-D centroid, or that overlaps the node's last mask, or, failing
+  both, whose 3-D centroid lies within ``max_distance`` of the node's. Nodes only ever claim detections of
+  their own entity, so identities never swap between entities.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from sg_bench.envs.rendering import project_points
 from sg_bench.wrappers.adapters import CameraFrame
 from sg_bench.wrappers.perception.detectors import Detection
+from sg_bench.wrappers.perception.geometry import robust_centroid
 
 
 @dataclass
@@ -51,10 +54,13 @@ class InstanceTracker:
 
 
 class ReprojectionTracker:
-    """Args: min_overlap: mask overlap with the node's last mask that also claims a detection."""
+    """Args:
+        min_overlap: mask overlap with the node's last mask that claims a detection.
+        max_distance: 3-D distance (m) between centroids that claims a detection when nothing else does.
+    """
 
-    def __init__(self, min_overlap: float = 0.3):
-        self.min_overlap = min_overlap
+    def __init__(self, min_overlap: float = 0.3, max_distance: float = 0.1):
+        self.min_overlap, self.max_distance = min_overlap, max_distance
 
     def assign(self, nodes, detections, frame):
         if not nodes or not detections:
@@ -79,11 +85,31 @@ class ReprojectionTracker:
                     if overlap >= self.min_overlap:
                         s = max(s, overlap)
                 scores[i, j] = s
-        out = {}
+        out = self._greedy(scores)
+        # Nodes still unclaimed: nearest detection of the same entity in 3-D.
+        free_nodes = [i for i, n in enumerate(nodes) if i not in out and n.last_seen >= 0]
+        free_dets = [j for j in range(len(detections)) if j not in out.values()]
+        if free_nodes and free_dets:
+            dist = np.full((len(nodes), len(detections)), np.inf)
+            for j in free_dets:
+                c = robust_centroid(frame.depth, detections[j].mask, frame.intrinsics, frame.extrinsics, frame.max_depth)
+                if c is None:
+                    continue
+                for i in free_nodes:
+                    if nodes[i].entity == detections[j].entity:
+                        dist[i, j] = np.linalg.norm(c - nodes[i].centroid)
+            close = np.where(dist < self.max_distance, 1.0 / (1.0 + dist), 0.0)
+            out.update(self._greedy(close, taken=set(out.values())))
+        return out
+
+    @staticmethod
+    def _greedy(scores: np.ndarray, taken: set | None = None) -> dict[int, int]:
+        out, taken = {}, set(taken or ())
         for flat in np.argsort(-scores, axis=None):
-            i, j = divmod(int(flat), len(detections))
+            i, j = divmod(int(flat), scores.shape[1])
             if scores[i, j] <= 0:
                 break
-            if i not in out and j not in out.values():
+            if i not in out and j not in taken:
                 out[i] = j
+                taken.add(j)
         return out

@@ -1,0 +1,269 @@
+"""SceneGraphObservation: memory semantics, modes, tau_m, identities, accuracy, third-party envs, bad configs."""
+
+from __future__ import annotations
+
+import http.server
+import json
+import threading
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import sg_bench  # noqa: F401
+from sg_bench.envs.experts import make_expert
+from sg_bench.wrappers import SceneGraphObservation, to_graph_instance
+from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
+from sg_bench.wrappers.perception.entities import LLMExtractor, VocabularyExtractor, parse_entity_list
+from tests.fake_camera_env import FakeCameraEnv
+
+
+def node_of(env, name):
+    return next(i for i, n in enumerate(env.nodes) if env.adapter.instance_names[n.instance_id] == name)
+
+
+# ------------------------------------------------------------------ fake env (no MuJoCo)
+def test_entities_come_from_the_instruction():
+    env = SceneGraphObservation(FakeCameraEnv())
+    obs, info = env.reset(seed=0)
+    assert env.entities == ["cube", "plate"], "the lamp is not in the instruction"
+    assert info["sg_num_nodes"] == 1, "only the cube is in the first view"
+    assert env.observation_space.contains(obs)
+
+
+def test_memory_keeps_centroid_and_zeroes_box_out_of_view():
+    env = SceneGraphObservation(FakeCameraEnv())
+    obs, _ = env.reset(seed=0)
+    cube = node_of(env, "cube")
+    seen = obs["sg_node_centroid"][cube].copy()
+    np.testing.assert_allclose(seen[:2], [0.0, 0.0], atol=0.02)
+    assert obs["sg_node_bbox"][cube].any() and obs["sg_node_visible"][cube] == 1
+    obs, *_ = env.step(np.array([0.35]))
+    obs, *_ = env.step(np.array([0.35]))  # the view is now x in [0.2, 1.2]: cube out, plate in
+    assert obs["sg_node_visible"][cube] == 0 and obs["sg_node_mask"][cube] == 1
+    assert not obs["sg_node_bbox"][cube].any()
+    np.testing.assert_array_equal(obs["sg_node_centroid"][cube], env.nodes[cube].centroid)
+    assert obs["sg_node_last_seen"][cube] < 2
+    plate = node_of(env, "plate")  # the plate came into view meanwhile
+    assert obs["sg_node_visible"][plate] == 1
+    obs, *_ = env.step(np.array([-0.7]))  # back: the cube reappears and is updated
+    assert obs["sg_node_visible"][cube] == 1 and obs["sg_node_last_seen"][cube] == 3
+    assert obs["sg_node_bbox"][cube].any()
+
+
+def test_out_of_view_centroid_is_kept_exactly():
+    env = SceneGraphObservation(FakeCameraEnv())
+    obs, _ = env.reset(seed=0)
+    cube = node_of(env, "cube")
+    before = obs["sg_node_centroid"][cube].copy()
+    obs, *_ = env.step(np.array([0.7]))  # the view is now x in [0.2, 1.2]: the cube is out of it
+    env.unwrapped.objects["cube"] = (-0.2, 0.1, 0.05, 0.1)  # moved while unseen: memory cannot know
+    for _ in range(5):
+        obs, *_ = env.step(np.array([0.0]))
+    assert obs["sg_node_visible"][cube] == 0
+    np.testing.assert_array_equal(obs["sg_node_centroid"][cube], before)
+
+
+def test_visible_objects_mode_forgets_what_is_out_of_view():
+    env = SceneGraphObservation(FakeCameraEnv(), memory=False)
+    obs, _ = env.reset(seed=0)
+    cube = node_of(env, "cube")
+    env.step(np.array([0.35]))
+    obs, *_ = env.step(np.array([0.35]))
+    assert obs["sg_node_mask"][cube] == 0 and not obs["sg_node_centroid"][cube].any()
+    assert obs["sg_node_entity"][cube] == -1
+
+
+@pytest.mark.parametrize("drop", [("centroid",), ("centroid", "bbox")])
+def test_ablation_modes_zero_the_dropped_attributes(drop):
+    env = SceneGraphObservation(FakeCameraEnv(), drop=drop)
+    obs, _ = env.reset(seed=0)
+    assert not obs["sg_node_centroid"].any()
+    assert obs["sg_node_bbox"].any() == ("bbox" not in drop)
+    assert obs["sg_node_mask"].sum() == 1 and obs["sg_node_crop"].any()
+
+
+class DuplicatingDetector:
+    """Reports each object twice (the second mask shifted by a few pixels) and without instance ids."""
+
+    def __init__(self, shift):
+        self.gt, self.shift = GroundTruthDetector(), shift
+
+    def detect(self, frame, entities, entity_objects):
+        out = []
+        for d in self.gt.detect(frame, entities, entity_objects):
+            out.append(Detection(d.mask, d.entity))
+            out.append(Detection(np.roll(d.mask, self.shift, axis=1), d.entity))
+        return out
+
+
+@pytest.mark.parametrize("tau_m, expected_nodes", [(0.5, 1), (0.95, 2)])
+def test_tau_m_decides_when_a_detection_is_a_new_node(tau_m, expected_nodes):
+    # The cube's mask is 7 px wide: shifted by 2 px, the duplicate overlaps it by 5/7 = 0.71.
+    env = SceneGraphObservation(FakeCameraEnv(), detector=DuplicatingDetector(2), tau_m=tau_m)
+    _, info = env.reset(seed=0)
+    assert info["sg_num_nodes"] == expected_nodes
+
+
+def test_max_nodes_counts_dropped_detections():
+    objects = {f"cube{k}": (-0.4 + 0.1 * k, 0.0, 0.03, 0.1) for k in range(8)}
+    fake = FakeCameraEnv(objects)
+    fake.vocabulary = {n: ("cube",) for n in objects}
+    fake.instruction = "stack the cubes"
+    env = SceneGraphObservation(fake, max_nodes=5)
+    obs, info = env.reset(seed=0)
+    assert info["sg_num_nodes"] == 5 and info["sg_dropped"] == 3 and obs["sg_node_mask"].sum() == 5
+
+
+def test_graph_instance_is_a_two_level_tree():
+    env = SceneGraphObservation(FakeCameraEnv())
+    env.reset(seed=0)
+    obs, *_ = env.step(np.array([0.3]))
+    g = to_graph_instance(obs)
+    n = int(obs["sg_node_mask"].sum())
+    assert g.nodes.shape == (n + 1, 8)
+    np.testing.assert_array_equal(g.nodes[0, :4], [0, 1, 0, 1])
+    np.testing.assert_array_equal(g.edge_links[:, 0], 0)
+    assert sorted(g.edge_links[:, 1]) == list(range(1, n + 1))
+
+
+# ------------------------------------------------------------------------ real tasks
+def rollout(env, seed=0, steps=400):
+    expert = make_expert(env)
+    obs, info = env.reset(seed=seed)
+    expert.reset()
+    yield obs
+    for _ in range(steps):
+        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+        yield obs
+        if terminated or truncated:
+            break
+
+
+def test_real_task_identities_never_swap_and_centroids_are_accurate():
+    env = SceneGraphObservation(gym.make("sg_bench/CleanTable-v0", num_toys=3))
+    base = env.unwrapped
+    errors = {}
+    for obs in rollout(env, seed=0):
+        seg = obs["wrist_segmentation"]
+        centers = base.object_centers()
+        for i in np.flatnonzero(obs["sg_node_visible"]):
+            node = env.nodes[i]
+            name = base.object_names[node.instance_id]
+            assert name in env.entity_objects[env.entities[node.entity]], "node entity matches its object"
+            assert np.all(seg[node.mask] == node.instance_id), "the node's mask is its own object's"
+            errors.setdefault(name, []).append(np.linalg.norm(obs["sg_node_centroid"][i] - centers[node.instance_id - 1]))
+    assert {"pineapple", "apple", "banana", "cabinet_drawer"} <= set(errors)
+    for toy in ("pineapple", "apple", "banana"):
+        assert np.median(errors[toy]) < 0.025, f"{toy}: median centroid error {np.median(errors[toy]):.3f} m"
+
+
+class NoIdDetector(GroundTruthDetector):
+    def detect(self, frame, entities, entity_objects):
+        return [Detection(d.mask, d.entity) for d in super().detect(frame, entities, entity_objects)]
+
+
+def test_reprojection_tracker_keeps_identities_without_instance_ids():
+    env = SceneGraphObservation(gym.make("sg_bench/FeedAnimals-v0"), detector=NoIdDetector())
+    truth: dict[int, set] = {}
+    for obs in rollout(env, seed=1):
+        seg = obs["wrist_segmentation"]
+        for i in np.flatnonzero(obs["sg_node_visible"]):
+            ids, counts = np.unique(seg[env.nodes[i].mask], return_counts=True)
+            truth.setdefault(i, set()).add(int(ids[np.argmax(counts)]))
+    assert truth and all(len(v) == 1 for v in truth.values()), f"node -> objects seen: {truth}"
+    assert len({next(iter(v)) for v in truth.values()}) == len(truth), "two nodes never share an object"
+
+
+def test_feed_animals_graph_remembers_the_animal():
+    env = SceneGraphObservation(gym.make("sg_bench/FeedAnimals-v0", animal="chicken"))
+    frames = list(rollout(env, seed=2))
+    chicken = node_of(env, "chicken")
+    visible = [int(o["sg_node_visible"][chicken]) for o in frames]
+    assert visible[0] == 1 and 0 in visible, "seen at the start, then out of view"
+    later = [o for o, v in zip(frames, visible) if not v]
+    assert all(o["sg_node_mask"][chicken] == 1 for o in later)
+
+
+def test_third_party_gymnasium_mujoco_env():
+    env = SceneGraphObservation(gym.make("Pusher-v5"), instruction="push the object to the goal",
+                                camera="free:90,-60,2.5", image_size=96)
+    obs, info = env.reset(seed=0)
+    assert env.entities == ["object", "goal"] and info["sg_num_nodes"] == 2
+    data = env.unwrapped.data
+    for i, node in enumerate(env.nodes):
+        assert np.linalg.norm(obs["sg_node_centroid"][i] - data.xpos[node.instance_id]) < 0.04
+    assert obs["observation"].shape == env.unwrapped.observation_space.shape
+    obs, *_ = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
+# -------------------------------------------------------------------- bad configurations
+def test_bad_configurations_fail_at_construction_with_the_fix():
+    with pytest.raises(ValueError, match="obs_mode='rgbd'"):
+        SceneGraphObservation(gym.make("sg_bench/PineappleBowl-v0", obs_mode="state"))
+    with pytest.raises(ValueError, match="only .*centroid.*bbox"):
+        SceneGraphObservation(FakeCameraEnv(), drop=("embedding",))
+    with pytest.raises(ValueError, match="tau_m"):
+        SceneGraphObservation(FakeCameraEnv(), tau_m=0.0)
+    with pytest.raises(ValueError, match="name the camera"):
+        SceneGraphObservation(gym.make("Pusher-v5"), instruction="push")
+    with pytest.raises(ValueError, match=r"cameras: \[\]"):
+        SceneGraphObservation(gym.make("Pusher-v5"), instruction="push", camera="head")
+    with pytest.raises(ValueError, match="instruction"):
+        SceneGraphObservation(gym.make("Pusher-v5"), camera="free")
+    with pytest.raises(ValueError, match="no MuJoCo model"):
+        SceneGraphObservation(gym.make("CartPole-v1"), instruction="balance the pole", camera="free")
+
+
+# ---------------------------------------------------------------------------- entities
+def test_vocabulary_extractor_handles_plurals_and_phrases():
+    vocab = {"apple": ("apple", "fruit"), "bowl": ("bowl",), "cabinet_drawer": ("drawer",), "lamp": ()}
+    assert VocabularyExtractor().extract("Put the apples in the bowls, then close the drawer.", vocab) == [
+        "apple", "bowl", "cabinet_drawer"]
+    assert VocabularyExtractor().extract("Clean the cabinet drawer", vocab) == ["cabinet_drawer"]
+
+
+class FakeLLM(http.server.BaseHTTPRequestHandler):
+    requests = []
+
+    def do_POST(self):
+        body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+        FakeLLM.requests.append(body)
+        content = 'The task-relevant objects are: ["microwave", "cup"]'
+        data = json.dumps({"choices": [{"message": {"role": "assistant", "content": content}}]}).encode()
+        self.send_response(200)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
+    def log_message(self, *args):
+        pass
+
+
+def test_llm_extractor_against_a_local_fake_server_and_its_cache(tmp_path):
+    server = http.server.HTTPServer(("127.0.0.1", 0), FakeLLM)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        url = f"http://127.0.0.1:{server.server_port}/v1"
+        llm = LLMExtractor(url, model="gpt-test", cache_dir=tmp_path)
+        assert llm.extract("Heat up a cup of tea") == ["microwave", "cup"]
+        assert "Imagine you are a robot performing the task \"Heat up a cup of tea\"" in \
+            FakeLLM.requests[-1]["messages"][0]["content"]
+        assert FakeLLM.requests[-1]["model"] == "gpt-test"
+        n = len(FakeLLM.requests)
+        assert LLMExtractor(url, model="gpt-test", cache_dir=tmp_path).extract("Heat up a cup of tea") == ["microwave", "cup"]
+        assert len(FakeLLM.requests) == n, "a cached answer does not call the server"
+    finally:
+        server.shutdown()
+    with pytest.raises(ConnectionError, match="did not answer"):
+        LLMExtractor(url, model="gpt-test", cache_dir=tmp_path / "empty", timeout=2).extract("Throw the trash")
+
+
+def test_parse_entity_list_reads_lists_in_several_forms():
+    assert parse_entity_list('["Cup", "microwave"]') == ["cup", "microwave"]
+    assert parse_entity_list("1. trash can\n2. box\n") == ["trash can", "box"]
+    assert parse_entity_list("- cup\n- microwave") == ["cup", "microwave"]
