@@ -32,7 +32,7 @@ from sg_bench.wrappers.adapters import make_adapter
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.perception.encoders import CropStore
 from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_entities
-from sg_bench.wrappers.perception.geometry import mask_bbox, robust_centroid
+from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid
 from sg_bench.wrappers.perception.tracking import InstanceTracker, Node, ReprojectionTracker, mask_overlap
 
 DROPPABLE = ("centroid", "bbox")
@@ -166,11 +166,13 @@ class SceneGraphObservation(gym.Wrapper):
             tracked_masks.append(det.mask)
         # Features of every node seen in this frame.
         visible = sorted(seen)
-        bboxes = [mask_bbox(seen[i].mask) for i in visible]
+        windows = [mask_window(seen[i].mask) for i in visible]
+        bboxes = [mask_bbox(seen[i].mask, w) for i, w in zip(visible, windows)]
         appearances = self.encoder.encode(frame.rgb, bboxes, [seen[i].mask for i in visible]) if visible else []
-        for i, bbox, app in zip(visible, bboxes, appearances):
+        for i, window, bbox, app in zip(visible, windows, bboxes, appearances):
             node, det = self.nodes[i], seen[i]
-            centroid = robust_centroid(frame.depth, det.mask, frame.intrinsics, frame.extrinsics, frame.max_depth)
+            centroid = robust_centroid(frame.depth, det.mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
+                                       window=window)
             if centroid is not None:
                 node.centroid = centroid
             node.bbox, node.appearance, node.mask = bbox, app, det.mask

@@ -9,15 +9,21 @@ from __future__ import annotations
 import numpy as np
 
 
-def mask_bbox(mask: np.ndarray) -> np.ndarray:
+def mask_window(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """Tight pixel window ``(row0, row1, col0, col1)`` (end-exclusive) of a non-empty (H, W) mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def mask_bbox(mask: np.ndarray, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """Normalised box ``[x_min, x_max, y_min, y_max]`` in [0, 1] of a non-empty (H, W) mask.
 
     The format matches the paper's root box ``[0, 1, 0, 1]`` (the whole image).
     """
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
+    r0, r1, c0, c1 = window or mask_window(mask)
     h, w = mask.shape
-    return np.array([cols[0] / w, (cols[-1] + 1) / w, rows[0] / h, (rows[-1] + 1) / h], dtype=np.float32)
+    return np.array([c0 / w, c1 / w, r0 / h, r1 / h], dtype=np.float32)
 
 
 def erode(mask: np.ndarray) -> np.ndarray:
@@ -31,10 +37,12 @@ def erode(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def backproject(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> np.ndarray:
-    """World points (N, 3) of the masked pixels."""
+def backproject(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray,
+                offset: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """World points (N, 3) of the masked pixels; `depth`/`mask` may be a window whose top-left pixel is `offset`."""
     rows, cols = np.nonzero(mask)
     z = depth[rows, cols].astype(np.float64)
+    rows, cols = rows + offset[0], cols + offset[1]
     k = np.asarray(intrinsics, dtype=np.float64)
     x = (cols + 0.5 - k[0, 2]) / k[0, 0] * z
     y = (rows + 0.5 - k[1, 2]) / k[1, 1] * z
@@ -50,27 +58,36 @@ COMPACT_RADIUS = 0.06
 
 
 def robust_centroid(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray,
-                    max_depth: float, min_pixels: int = 3, to_centre: bool = True) -> np.ndarray | None:
+                    max_depth: float, min_pixels: int = 3, to_centre: bool = True,
+                    window: tuple[int, int, int, int] | None = None) -> np.ndarray | None:
     """World-frame 3-D centroid of an object from its mask and the depth image, or None if unusable.
 
-    Robust to mask edges (the mask is eroded by a pixel when enough pixels remain) and to depth holes (pixels
-    with no or far depth are dropped); the per-axis median rejects the remaining outliers (e.g. background
-    seen through a thin part). A camera sees only an object's near side: with `to_centre` the surface median is
-    pushed along the viewing ray by `SURFACE_TO_CENTRE` times the object's apparent radius (half the smaller
+    Robust to mask edges (the mask is eroded by a pixel when enough pixels remain), to depth holes (pixels
+    with no or far depth are dropped) and to depth outliers (e.g. background seen through a thin part: points
+    far from the median depth are dropped); the centroid is the mean of the remaining points. A camera sees
+    only an object's near side: with `to_centre` that surface centroid is pushed along the viewing ray by `SURFACE_TO_CENTRE` times the object's apparent radius (half the smaller
     side of its mask's box, in metres at the median depth), which brings it to the centre of a compact object;
     objects with an apparent radius above `COMPACT_RADIUS` keep the surface median.
     """
-    inner = erode(mask)
-    use = inner if inner.sum() >= min_pixels else mask
-    valid = use & np.isfinite(depth) & (depth > 1e-4) & (depth < 0.999 * max_depth)
-    if valid.sum() < 1:
+    r0, r1, c0, c1 = window or mask_window(mask)
+    # Work in the mask's window, padded by a pixel so that erosion sees the mask's true edge.
+    pr0, pc0 = max(r0 - 1, 0), max(c0 - 1, 0)
+    m = mask[pr0:r1 + 1, pc0:c1 + 1]
+    d = depth[pr0:r1 + 1, pc0:c1 + 1]
+    inner = erode(m)
+    use = inner if inner.sum() >= min_pixels else m
+    valid = use & np.isfinite(d) & (d > 1e-4) & (d < 0.999 * max_depth)
+    if not valid.any():
         return None
-    points = backproject(depth, valid, intrinsics, extrinsics)
-    centre = np.median(points, axis=0)
+    # Depth outliers (background through a gap, a mask bleeding onto a neighbour) are dropped around the
+    # median depth; the centroid is the mean of what remains.
+    zs = d[valid]
+    z = float(np.partition(zs, len(zs) // 2)[len(zs) // 2])
+    near = np.abs(d - z) < max(0.1, 0.5 * z * (c1 - c0 + r1 - r0) / (intrinsics[0, 0] + intrinsics[1, 1]))
+    points = backproject(d, valid & near, intrinsics, extrinsics, offset=(pr0, pc0))
+    centre = points.mean(axis=0)
     if to_centre:
-        rows, cols = np.nonzero(mask)
-        z = float(np.median(depth[valid]))
-        radius = 0.5 * min((cols.max() - cols.min() + 1) / intrinsics[0, 0], (rows.max() - rows.min() + 1) / intrinsics[1, 1]) * z
+        radius = 0.5 * min((c1 - c0) / intrinsics[0, 0], (r1 - r0) / intrinsics[1, 1]) * z
         if radius <= COMPACT_RADIUS:
             ray = centre - np.asarray(extrinsics)[:3, 3]
             centre = centre + SURFACE_TO_CENTRE * radius * ray / max(np.linalg.norm(ray), 1e-9)

@@ -1,0 +1,130 @@
+"""SceneGraphObservation cost per step, alone and as a fraction of the env step, at 1, 4 and 16 objects;
+and centroid accuracy of the nodes on expert rollouts of the tabletop tasks.
+
+    python benchmarks/scene_graph.py [--steps 200]
+
+Cost: a real tabletop scene (Panda, wrist camera, 128x128) with K toys in the start view, all named by the
+instruction, the ground-truth detector, crop appearance. The wrapper's own update is timed around each call;
+the env step is timed in the same run. Accuracy: distance between each visible node's centroid and the centre
+of its object's drawn geometry, over 3 expert episodes per task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+import sg_bench  # noqa: E402,F401
+from sg_bench.envs import ALL_IDS  # noqa: E402
+from sg_bench.envs.assets import add_apple  # noqa: E402
+from sg_bench.envs.experts import make_expert  # noqa: E402
+from sg_bench.envs.tabletop.base import TabletopEnv  # noqa: E402
+from sg_bench.wrappers import SceneGraphObservation  # noqa: E402
+
+
+class ManyToysEnv(TabletopEnv):
+    """K toy apples on a grid in the start view; no task (benchmark scene only)."""
+
+    subtask_names = ("none",)
+    instruction = "look at the toys"
+
+    def __init__(self, num_toys: int = 4, **kwargs):
+        self.num_toys = num_toys
+        self.vocabulary = {f"toy{k}": ("toy",) for k in range(num_toys)}
+        super().__init__(**kwargs)
+
+    def _build_task(self, spec):
+        for k in range(self.num_toys):
+            add_apple(spec.worldbody, f"toy{k}", rgba=(0.2 + 0.05 * k % 0.8, 0.3, 0.6, 1))
+            self._add_object(f"toy{k}")
+
+    def _initialize_episode(self):
+        self._reset_robot()
+        side = int(np.ceil(np.sqrt(self.num_toys)))
+        for k in range(self.num_toys):
+            r, c = divmod(k, side)
+            x = 0.36 + 0.3 * (r + 0.5) / side
+            y = -0.22 + 0.44 * (c + 0.5) / side
+            self._set_free_pose(f"toy{k}", [x, y, 0.0])
+
+    def _evaluate(self):
+        return np.array([False])
+
+
+def cost(num_toys: int, steps: int) -> tuple[float, float, int]:
+    env = ManyToysEnv(num_toys=num_toys)
+    wrapped = SceneGraphObservation(env, max_nodes=16)
+    times = []
+    update = wrapped._update
+
+    def timed(obs):
+        t0 = time.perf_counter()
+        out = update(obs)
+        times.append(time.perf_counter() - t0)
+        return out
+
+    wrapped._update = timed
+    _, info = wrapped.reset(seed=0)
+    nodes = info["sg_num_nodes"]
+    action = np.zeros(7, np.float32)
+    action[6] = -1.0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(action)
+    env_ms = (time.perf_counter() - t0) / steps * 1e3
+    times.clear()
+    for _ in range(steps):
+        wrapped.step(action)
+    wrapper_ms = float(np.median(times) * 1e3)
+    wrapped.close()
+    return wrapper_ms, env_ms, nodes
+
+
+def accuracy() -> dict[str, list[float]]:
+    errors: dict[str, list[float]] = {}
+    for env_id in ALL_IDS:
+        env = SceneGraphObservation(gym.make(env_id))
+        expert, base = make_expert(env), env.unwrapped
+        for seed in range(3):
+            obs, info = env.reset(seed=seed)
+            expert.reset()
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+                done = terminated or truncated
+                centers = base.object_centers()
+                for i in np.flatnonzero(obs["sg_node_visible"]):
+                    node = env.nodes[i]
+                    name = f"{env_id.split('/')[1].removesuffix('-v0')}/{base.object_names[node.instance_id]}"
+                    errors.setdefault(name, []).append(float(np.linalg.norm(obs["sg_node_centroid"][i] - centers[node.instance_id - 1])))
+        env.close()
+    return errors
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=200)
+    args = parser.parse_args()
+    print("| objects | nodes | wrapper ms/step (median) | env step ms | wrapper / env step |")
+    print("|---:|---:|---:|---:|---:|")
+    for k in (1, 4, 16):
+        w, e, n = cost(k, args.steps)
+        print(f"| {k} | {n} | {w:.2f} | {e:.2f} | {w / e:.1%} |")
+    print("\n| object | visible node-steps | median centroid error (cm) | 90th percentile (cm) |")
+    print("|---|---:|---:|---:|")
+    errors = accuracy()
+    for name, errs in sorted(errors.items()):
+        print(f"| {name} | {len(errs)} | {100 * np.median(errs):.1f} | {100 * np.percentile(errs, 90):.1f} |")
+    toys = [e for n, es in errors.items() if n.split("/")[1] in ("pineapple", "apple", "banana", "giraffe", "chicken") for e in es]
+    print(f"\nall visible toys: median {100 * np.median(toys):.1f} cm over {len(toys)} node-steps; "
+          f"all visible objects: median {100 * np.median([e for es in errors.values() for e in es]):.1f} cm")
+
+
+if __name__ == "__main__":
+    main()
