@@ -4,6 +4,8 @@ Commands:
     list                      the registered task ids with their subtasks and episode limits
     rollout [--env ID] ...    run the scripted expert and write a video of what the wrist camera sees (default job)
     expert-eval [--env ID]    expert success over many seeds, written incrementally to a JSON-lines file
+    view [ENV]                an expert rollout through SceneGraphObservation: boxes, node colours and a top-down
+                              map of remembered centroids, as a video or a PNG strip
 """
 
 from __future__ import annotations
@@ -103,15 +105,14 @@ def cmd_expert_eval(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     done = set()
     if out.exists():
-        for line in out.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut short by a killed run is redone
+        for row in _read_rows(out):  # a line cut short by a killed run is redone
             done.add((row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["seed"]))
     kwargs = _parse_kwargs(args.kwarg)
     env_ids = ALL_IDS if args.env == "all" else [args.env]
     meta = {"git_commit": git_commit(), "machine": platform.node(), "python": platform.python_version()}
+    if out.exists() and out.stat().st_size and not out.read_bytes().endswith(b"\n"):
+        with out.open("a") as f:
+            f.write("\n")  # close a line cut short by a killed run, so new rows start on their own line
     with out.open("a") as f:
         for env_id in env_ids:
             env = gym.make(env_id, obs_mode="state", **kwargs)
@@ -138,8 +139,55 @@ def cmd_expert_eval(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    import gymnasium as gym
+    import imageio.v2 as imageio
+    import numpy as np
+
+    from sg_bench.envs.experts import make_expert
+    from sg_bench.wrappers import SceneGraphObservation
+    from sg_bench.wrappers.visualize import graph_frame
+
+    env = SceneGraphObservation(gym.make(args.env, image_size=args.size, **_parse_kwargs(args.kwarg)),
+                                memory=not args.no_memory)
+    expert = make_expert(env)
+    cam = env.adapter.camera
+    obs, info = env.reset(seed=args.seed)
+    expert.reset()
+    frames, done = [], False
+    while True:
+        frames.append(graph_frame(obs[f"{cam}_rgb"], obs, obs[f"{cam}_extrinsics"][:3, 3]))
+        if done:
+            break
+        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+        done = terminated or truncated
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix.lower() == ".png":
+        picks = np.linspace(0, len(frames) - 1, min(args.strip, len(frames))).astype(int)
+        imageio.imwrite(out, np.concatenate([frames[i] for i in picks], axis=0))
+    else:
+        imageio.mimwrite(out, frames, fps=int(env.unwrapped.control_hz), macro_block_size=1)
+    legend = ", ".join(f"node {i}: {env.adapter.instance_names.get(n.instance_id, env.entities[n.entity])}"
+                       for i, n in enumerate(env.nodes))
+    print(f"wrote {out}: {len(frames)} steps, entities {env.entities}; {legend}; success={info['is_success']}")
+    env.close()
+    return 0
+
+
+def _read_rows(path: Path) -> list[dict]:
+    """The complete JSON lines of a results file (a line cut short by a killed run is skipped)."""
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
 def _print_expert_summary(path: Path) -> None:
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rows = _read_rows(path)
     groups: dict[tuple, list] = {}
     for row in rows:
         groups.setdefault((row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True)), []).append(row)
@@ -173,6 +221,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="outputs/expert_eval.jsonl")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_expert_eval)
+    p = sub.add_parser("view", help="see what the scene graph holds during an expert rollout")
+    p.add_argument("env", nargs="?", default=DEFAULT_ENV)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", type=int, default=128)
+    p.add_argument("--out", default="outputs/scene_graph.mp4", help=".mp4/.gif video, or .png for a strip")
+    p.add_argument("--strip", type=int, default=6, help="frames in a PNG strip")
+    p.add_argument("--no-memory", action="store_true", help="the Visible-Objects baseline")
+    p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
+    p.set_defaults(func=cmd_view)
     return parser
 
 
