@@ -4,6 +4,9 @@ Commands:
     list                      the registered task ids with their subtasks and episode limits
     rollout [--env ID] ...    run the scripted expert and write a video of what the wrist camera sees (default job)
     expert-eval [--env ID]    expert success over many seeds, written incrementally to a JSON-lines file
+    collect --env ID --episodes N --out DIR
+                              expert demos into a crash-safe, resumable zarr episode store
+    inspect DATASET           episodes, steps, success, size and a strip of frames of a stored dataset
     view [ENV]                an expert rollout through SceneGraphObservation: boxes, node colours and a top-down
                               map of remembered centroids, as a video or a PNG strip
 """
@@ -175,6 +178,51 @@ def cmd_view(args) -> int:
     return 0
 
 
+def cmd_collect(args) -> int:
+    import os
+
+    from sg_bench.data.collect import collect, default_episodes
+
+    episodes = args.episodes or default_episodes(args.env)
+    workers = args.workers or os.cpu_count() or 1
+    summary = collect(args.env, episodes, args.out, seed=args.seed, workers=workers,
+                      env_kwargs=_parse_kwargs(args.kwarg), image_size=args.size, overwrite=args.overwrite,
+                      progress=not args.quiet, git_commit=git_commit())
+    print(f"{args.out}: {summary['episodes']} demos ({summary['new_episodes']} new), {summary['failures']} failures "
+          f"kept apart ({summary['new_failures']} new), {summary['steps']} steps, {summary['bytes'] / 2**20:.1f} MiB"
+          + (f"; removed {summary['removed_in_flight']} half-written episode(s) of a killed run"
+             if summary["removed_in_flight"] else ""))
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    import imageio.v2 as imageio
+    import numpy as np
+
+    from sg_bench.data.store import EpisodeStore
+
+    store = EpisodeStore(args.dataset)
+    s = store.summary()
+    meta = store.meta
+    print(f"{args.dataset}: {meta.get('env_id')} {meta.get('env_kwargs')} image {meta.get('image_size')} "
+          f"(sg_bench {meta.get('package_version')}, commit {str(meta.get('git_commit'))[:10]})")
+    print(f"  demos {s['episodes']}, failures {s['failures']} (success rate {s['success_rate']:.1%}), "
+          f"steps {s['steps']}, {s['bytes'] / 2**20:.1f} MiB on disk, {s['bytes'] / max(s['steps'], 1) / 1024:.1f} KiB/step"
+          + (f", {s['in_flight']} half-written" if s["in_flight"] else ""))
+    names = store.episodes()
+    if args.strip and names:
+        key = next((k for k in store.open_episode(names[0]).array_keys() if k.endswith("_rgb")), None)
+        if key:
+            rows = []
+            for name in names[: args.episodes]:
+                frames = store.read_array(name, key)
+                picks = np.linspace(0, len(frames) - 1, args.frames).astype(int)
+                rows.append(np.concatenate(list(frames[picks]), axis=1))
+            imageio.imwrite(args.strip, np.concatenate(rows, axis=0))
+            print(f"  wrote {args.strip}: {args.frames} {key} frames of {len(rows)} episode(s)")
+    return 0
+
+
 def _read_rows(path: Path) -> list[dict]:
     """The complete JSON lines of a results file (a line cut short by a killed run is skipped)."""
     rows = []
@@ -221,6 +269,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="outputs/expert_eval.jsonl")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_expert_eval)
+    p = sub.add_parser("collect", help="collect expert demos into an episode store (resumable)")
+    p.add_argument("--env", default=DEFAULT_ENV)
+    p.add_argument("--episodes", type=int, default=None, help="successful demos wanted (default: 300 tabletop, 400 Spot)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
+    p.add_argument("--size", type=int, default=128, help="camera image size")
+    p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing store at --out")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("inspect", help="summarise a stored dataset")
+    p.add_argument("dataset")
+    p.add_argument("--strip", default=None, help="write a PNG strip of frames here")
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--frames", type=int, default=6)
+    p.set_defaults(func=cmd_inspect)
+
     p = sub.add_parser("view", help="see what the scene graph holds during an expert rollout")
     p.add_argument("env", nargs="?", default=DEFAULT_ENV)
     p.add_argument("--seed", type=int, default=0)
@@ -240,9 +307,12 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(["rollout", *([] if argv is None else argv)])
     try:
         return args.func(args)
-    except (ValueError, KeyError) as exc:
+    except (ValueError, KeyError, TypeError) as exc:
         print(f"sg-bench: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # StoreError and friends: say what is wrong, change nothing
+        print(f"sg-bench: error: {exc}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

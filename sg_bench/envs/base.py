@@ -243,6 +243,9 @@ class MujocoTaskEnv(gym.Env):
         action = self._check_action(action)
         self._apply_action(action)
         self._simulate()
+        # mj_step leaves positions, camera poses and contacts from before its last integration; recompute them
+        # so observations, ground truth and re-rendering from a stored state all see the same qpos.
+        mujoco.mj_forward(self.model, self.data)
         if not np.all(np.isfinite(self.data.qpos)):
             raise RuntimeError("the simulation diverged (non-finite qpos); please report the seed and actions")
         before = self.subtasks_completed

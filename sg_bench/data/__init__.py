@@ -1,0 +1,1 @@
+"""Demonstrations: the crash-safe episode store, collection and the window reader (needs the ``data`` extra)."""

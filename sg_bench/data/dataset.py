@@ -1,0 +1,82 @@
+"""Random access to training windows of an episode store (the sampler of Diffusion Policy, crash-safe store).
+
+A window starting at step ``s`` holds the observations of steps ``s .. s + n_obs_steps - 1`` and the actions of
+steps ``s .. s + horizon - 1``; windows start from ``-(n_obs_steps - 1)`` to ``T - horizon + n_action_steps - 1``
+and steps outside the episode repeat its first or last step (edge padding), as Diffusion Policy does.
+Low-dimensional arrays are cached in memory; images are read from the store on demand.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sg_bench.data.store import EPISODES, EpisodeStore, StoreError
+
+LOWDIM_MAX_BYTES_PER_STEP = 4096
+
+
+class EpisodeWindows:
+    """Args:
+        path: an episode store.
+        obs_keys: observation arrays to return (e.g. ``("proprio", "wrist_rgb")``).
+        horizon: action steps per window; n_obs_steps: observation steps; n_action_steps: steps executed.
+        split: ``"episodes"`` (successful demos, the default) or ``"failures"``.
+    """
+
+    def __init__(self, path: str | Path, obs_keys=("proprio",), horizon: int = 16, n_obs_steps: int = 2,
+                 n_action_steps: int = 8, split: str = EPISODES, action_key: str = "action"):
+        if not 1 <= n_obs_steps <= horizon or not 1 <= n_action_steps <= horizon:
+            raise ValueError(f"need 1 <= n_obs_steps ({n_obs_steps}), n_action_steps ({n_action_steps}) <= horizon ({horizon})")
+        self.store = EpisodeStore(path)
+        self.names = self.store.episodes(split)
+        if not self.names:
+            raise StoreError(f"{path} holds no episodes in {split!r}")
+        self.split, self.obs_keys, self.action_key = split, tuple(obs_keys), action_key
+        self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
+        self._groups = [self.store.open_episode(n, split) for n in self.names]
+        self.lengths = np.array([int(g.attrs["steps"]) for g in self._groups])
+        for key in (*self.obs_keys, action_key):
+            if key not in self._groups[0]:
+                raise StoreError(f"{path}: episodes have no array {key!r}; arrays: {sorted(self._groups[0].array_keys())}")
+        self._cache: dict[tuple[int, str], np.ndarray] = {}
+        self._lowdim = {k for k in (*self.obs_keys, action_key)
+                        if np.prod(self._groups[0][k].shape[1:]) * self._groups[0][k].dtype.itemsize <= LOWDIM_MAX_BYTES_PER_STEP}
+        pad_before, pad_after = n_obs_steps - 1, n_action_steps - 1
+        index = []
+        for e, t in enumerate(self.lengths):
+            for s in range(-pad_before, t - horizon + pad_after + 1):
+                index.append((e, s))
+        self.index = np.array(index, dtype=np.int64).reshape(-1, 2)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def _array(self, e: int, key: str, steps: np.ndarray) -> np.ndarray:
+        if key in self._lowdim:
+            if (e, key) not in self._cache:
+                self._cache[(e, key)] = self.store.read_array(self.names[e], key, self.split)
+            return self._cache[(e, key)][steps]
+        lo, hi = int(steps.min()), int(steps.max()) + 1
+        block = self.store.read_array(self.names[e], key, self.split, slice(lo, hi))
+        return block[steps - lo]
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        """Observations (n_obs_steps, ...) per obs key and ``action`` (horizon, A)."""
+        e, s = self.index[i]
+        t = self.lengths[e]
+        obs_steps = np.clip(np.arange(s, s + self.n_obs_steps), 0, t - 1)
+        act_steps = np.clip(np.arange(s, s + self.horizon), 0, t - 1)
+        out = {k: self._array(e, k, obs_steps) for k in self.obs_keys}
+        out[self.action_key] = self._array(e, self.action_key, act_steps)
+        return out
+
+    def stats(self, keys=None) -> dict[str, dict[str, np.ndarray]]:
+        """min / max / mean / std per dimension of low-dimensional arrays over every episode of the split."""
+        out = {}
+        for key in keys or sorted(self._lowdim):
+            data = np.concatenate([self.store.read_array(n, key, self.split) for n in self.names]).astype(np.float64)
+            data = data.reshape(len(data), -1)
+            out[key] = {"min": data.min(0), "max": data.max(0), "mean": data.mean(0), "std": data.std(0)}
+        return out

@@ -1,0 +1,155 @@
+"""Demonstrations: collection, the crash-safe store, kill-and-resume, the window reader, bad stores."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import sg_bench  # noqa: F401
+from sg_bench.cli import main
+from sg_bench.data.collect import collect, rerender
+from sg_bench.data.dataset import EpisodeWindows
+from sg_bench.data.store import EpisodeStore, StoreError
+
+ENV = "sg_bench/PineappleBowl-v0"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "pb"
+    summary = collect(ENV, 3, path, image_size=32, progress=False, git_commit="test")
+    assert summary["episodes"] == 3 and summary["new_episodes"] == 3
+    return path
+
+
+def test_store_layout_and_metadata(dataset):
+    store = EpisodeStore(dataset)
+    assert store.episodes() == ["ep_000000", "ep_000001", "ep_000002"]
+    assert store.meta["env_id"] == ENV and store.meta["env_version"] == "v0" and store.meta["image_size"] == 32
+    assert store.meta["git_commit"] == "test" and store.meta["package_version"] == sg_bench.__version__
+    ep = store.open_episode("ep_000001")
+    t = ep.attrs["steps"]
+    assert ep.attrs["seed"] == 1 and ep.attrs["success"] and ep.attrs["expert"] == "PineappleBowlExpert"
+    assert ep["wrist_rgb"].shape == (t, 32, 32, 3) and ep["wrist_depth"].shape == (t, 32, 32)
+    assert ep["action"].shape == (t, 7) and ep["subtask_success"].shape == (t, 2)
+    assert ep["in_view"].shape == (t, 1, 2) and ep["sim_state"].shape[0] == t
+    assert np.asarray(ep["subtask_success"])[-1].all()
+
+
+def test_stored_episode_replays_in_the_env(dataset):
+    """The actions, re-executed from the same seed, reproduce the stored proprio step by step."""
+    store = EpisodeStore(dataset)
+    actions = store.read_array("ep_000002", "action")
+    proprio = store.read_array("ep_000002", "proprio")
+    env = gym.make(ENV, obs_mode="state")
+    obs, _ = env.reset(seed=2)
+    for t, action in enumerate(actions):
+        np.testing.assert_allclose(obs["proprio"], proprio[t], atol=1e-6)
+        obs, *_ = env.step(action)
+
+
+def test_windows_pad_the_episode_edges(dataset):
+    ds = EpisodeWindows(dataset, obs_keys=("proprio", "wrist_rgb"), horizon=16, n_obs_steps=2, n_action_steps=8)
+    lengths = ds.lengths
+    assert len(ds) == sum(t - 16 + 7 + 1 + 1 for t in lengths)
+    first = ds[0]
+    assert first["proprio"].shape == (2, 22) and first["wrist_rgb"].shape == (2, 32, 32, 3)
+    assert first["action"].shape == (16, 7)
+    np.testing.assert_array_equal(first["proprio"][0], first["proprio"][1])  # step -1 repeats step 0
+    store = EpisodeStore(dataset)
+    acts = store.read_array("ep_000000", "action")
+    np.testing.assert_array_equal(first["action"][1:], acts[:15])
+    last = ds[int(lengths[0]) - 16 + 7]  # the last window of episode 0 runs past its end
+    np.testing.assert_array_equal(last["action"][-1], acts[-1])
+    np.testing.assert_array_equal(last["action"][-2], acts[-1])
+    stats = ds.stats(["action"])["action"]
+    assert stats["min"].shape == (7,) and np.all(stats["min"] >= -1) and np.all(stats["max"] <= 1)
+
+
+def test_rerender_from_sim_state(dataset):
+    store = EpisodeStore(dataset)
+    same = rerender(dataset, "ep_000000", image_size=32)
+    np.testing.assert_array_equal(same["wrist_rgb"], store.read_array("ep_000000", "wrist_rgb"))
+    bigger = rerender(dataset, "ep_000000", image_size=48)
+    assert bigger["wrist_rgb"].shape[1:] == (48, 48, 3)
+
+
+def test_collection_resumes_after_a_kill(tmp_path):
+    out = tmp_path / "killed"
+    code = ("from sg_bench.data.collect import collect; "
+            f"collect({ENV!r}, 8, {str(out)!r}, image_size=32, progress=False)")
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline:
+            if (out / "episodes").is_dir() and len(EpisodeStore(out).episodes()) >= 2:
+                break
+            time.sleep(0.05)
+        proc.kill()
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    before = EpisodeStore(out).episodes()
+    assert 2 <= len(before) < 8, "killed mid-way"
+    summary = collect(ENV, 5, out, image_size=32, progress=False)
+    store = EpisodeStore(out)
+    after = store.episodes()
+    assert set(before) <= set(after) and len(after) == max(5, len(before)), "nothing lost, nothing redone"
+    assert not store.in_flight()
+    assert summary["new_episodes"] == len(after) - len(before)
+    seeds = sorted(store.seeds_done())
+    assert seeds == list(range(len(seeds))), "each seed once"
+    for name in after:
+        assert store.read_array(name, "action").shape[0] == store.open_episode(name).attrs["steps"]
+
+
+def test_mismatched_or_existing_store_is_refused(dataset, tmp_path):
+    with pytest.raises(StoreError, match="image_size=32, not 64"):
+        collect(ENV, 3, dataset, image_size=64, progress=False)
+    with pytest.raises(StoreError, match="env_id="):
+        collect("sg_bench/FeedAnimals-v0", 3, dataset, image_size=32, progress=False)
+    assert len(EpisodeStore(dataset).episodes()) == 3, "nothing was overwritten"
+    with pytest.raises(StoreError, match="--overwrite"):
+        EpisodeStore(dataset, mode="w")
+    other = tmp_path / "not_a_store"
+    other.mkdir()
+    with pytest.raises(StoreError, match="not an sg_bench episode store"):
+        EpisodeStore(other)
+
+
+def test_corrupt_store_is_rejected_with_the_fix(dataset, tmp_path):
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(dataset, broken)
+    (broken / "episodes" / "ep_000001" / "zarr.json").write_text("{not json")
+    store = EpisodeStore(broken)
+    with pytest.raises(StoreError, match="ep_000001.*corrupt"):
+        store.open_episode("ep_000001")
+    with pytest.raises(StoreError, match="corrupt"):
+        EpisodeWindows(broken)
+    chunk = next(p for p in (broken / "episodes" / "ep_000002" / "action" / "c").rglob("*") if p.is_file())
+    chunk.write_bytes(b"garbage")
+    with pytest.raises(StoreError, match="unreadable chunk"):
+        EpisodeStore(broken).read_array("ep_000002", "action")
+    (broken / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {"format": "x"}}))
+    with pytest.raises(StoreError, match="format 'x'"):
+        EpisodeStore(broken)
+
+
+def test_cli_collect_and_inspect(tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert main(["collect", "--env", ENV, "--episodes", "1", "--out", str(out), "--size", "32", "--workers", "1",
+                 "--quiet"]) == 0
+    assert main(["inspect", str(out), "--strip", str(tmp_path / "s.png"), "--frames", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "demos 1, failures 0" in text and "KiB/step" in text
+    assert main(["collect", "--env", ENV, "--episodes", "1", "--out", str(out), "--size", "64", "--quiet"]) == 3
+    assert "image_size=32, not 64" in capsys.readouterr().err
