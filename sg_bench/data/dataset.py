@@ -3,7 +3,8 @@
 A window starting at step ``s`` holds the observations of steps ``s .. s + n_obs_steps - 1`` and the actions of
 steps ``s .. s + horizon - 1``; windows start from ``-(n_obs_steps - 1)`` to ``T - horizon + n_action_steps - 1``
 and steps outside the episode repeat its first or last step (edge padding), as Diffusion Policy does.
-Low-dimensional arrays are cached in memory; images are read from the store on demand.
+Low-dimensional arrays are cached in memory; images are decoded once per episode and cached while they fit in
+`cache_bytes` (a store larger than that is read slice by slice).
 """
 
 from __future__ import annotations
@@ -23,10 +24,12 @@ class EpisodeWindows:
         obs_keys: observation arrays to return (e.g. ``("proprio", "wrist_rgb")``).
         horizon: action steps per window; n_obs_steps: observation steps; n_action_steps: steps executed.
         split: ``"episodes"`` (successful demos, the default) or ``"failures"``.
+        cache_bytes: memory for decoded image arrays (default 4 GiB).
     """
 
     def __init__(self, path: str | Path, obs_keys=("proprio",), horizon: int = 16, n_obs_steps: int = 2,
-                 n_action_steps: int = 8, split: str = EPISODES, action_key: str = "action"):
+                 n_action_steps: int = 8, split: str = EPISODES, action_key: str = "action",
+                 cache_bytes: int = 4 << 30):
         if not 1 <= n_obs_steps <= horizon or not 1 <= n_action_steps <= horizon:
             raise ValueError(f"need 1 <= n_obs_steps ({n_obs_steps}), n_action_steps ({n_action_steps}) <= horizon ({horizon})")
         self.store = EpisodeStore(path)
@@ -41,6 +44,7 @@ class EpisodeWindows:
             if key not in self._groups[0]:
                 raise StoreError(f"{path}: episodes have no array {key!r}; arrays: {sorted(self._groups[0].array_keys())}")
         self._cache: dict[tuple[int, str], np.ndarray] = {}
+        self.cache_bytes, self._cached_bytes = cache_bytes, 0
         self._lowdim = {k for k in (*self.obs_keys, action_key)
                         if np.prod(self._groups[0][k].shape[1:]) * self._groups[0][k].dtype.itemsize <= LOWDIM_MAX_BYTES_PER_STEP}
         pad_before, pad_after = n_obs_steps - 1, n_action_steps - 1
@@ -58,6 +62,15 @@ class EpisodeWindows:
             if (e, key) not in self._cache:
                 self._cache[(e, key)] = self.store.read_array(self.names[e], key, self.split)
             return self._cache[(e, key)][steps]
+        cached = self._cache.get((e, key))
+        if cached is not None:
+            return cached[steps]
+        arr = self._groups[e][key]
+        nbytes = int(np.prod(arr.shape, dtype=np.int64)) * arr.dtype.itemsize
+        if self._cached_bytes + nbytes <= self.cache_bytes:
+            self._cache[(e, key)] = full = self.store.read_array(self.names[e], key, self.split)
+            self._cached_bytes += nbytes
+            return full[steps]
         lo, hi = int(steps.min()), int(steps.max()) + 1
         block = self.store.read_array(self.names[e], key, self.split, slice(lo, hi))
         return block[steps - lo]
