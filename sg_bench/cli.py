@@ -6,6 +6,7 @@ Commands:
     expert-eval [--env ID]    expert success over many seeds, written incrementally to a JSON-lines file
     collect --env ID --episodes N --out DIR
                               expert demos into a crash-safe, resumable zarr episode store
+    export-lerobot DATASET OUT  the successful demos as a LeRobotDataset (v2.1 layout)
     inspect DATASET           episodes, steps, success, size and a strip of frames of a stored dataset
     view [ENV]                an expert rollout through SceneGraphObservation: boxes, node colours and a top-down
                               map of remembered centroids, as a video or a PNG strip
@@ -223,6 +224,16 @@ def cmd_inspect(args) -> int:
     return 0
 
 
+def cmd_export_lerobot(args) -> int:
+    from sg_bench.data.lerobot import export_lerobot
+
+    out = export_lerobot(args.dataset, args.out, overwrite=args.overwrite)
+    info = json.loads((out / "meta" / "info.json").read_text())
+    print(f"wrote {out}: {info['total_episodes']} episodes, {info['total_frames']} frames, "
+          f"{info['total_videos']} videos")
+    return 0
+
+
 def _read_rows(path: Path) -> list[dict]:
     """The complete JSON lines of a results file (a line cut short by a killed run is skipped)."""
     rows = []
@@ -287,6 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--frames", type=int, default=6)
     p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("export-lerobot", help="export the successful demos as a LeRobotDataset")
+    p.add_argument("dataset")
+    p.add_argument("out")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_export_lerobot)
 
     p = sub.add_parser("view", help="see what the scene graph holds during an expert rollout")
     p.add_argument("env", nargs="?", default=DEFAULT_ENV)

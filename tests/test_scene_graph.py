@@ -267,3 +267,31 @@ def test_parse_entity_list_reads_lists_in_several_forms():
     assert parse_entity_list('["Cup", "microwave"]') == ["cup", "microwave"]
     assert parse_entity_list("1. trash can\n2. box\n") == ["trash can", "box"]
     assert parse_entity_list("- cup\n- microwave") == ["cup", "microwave"]
+
+
+def test_dinov2_encoder_with_a_tiny_random_model():
+    torch = pytest.importorskip("torch")
+    transformers = pytest.importorskip("transformers")
+    from sg_bench.wrappers.perception.encoders import DinoV2Encoder
+
+    cfg = transformers.Dinov2Config(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64,
+                                    patch_size=14, image_size=56)
+    torch.manual_seed(0)
+    encoder = DinoV2Encoder(transformers.Dinov2Model(cfg), image_size=56)
+    env = SceneGraphObservation(FakeCameraEnv(), encoder=encoder)
+    obs, _ = env.reset(seed=0)
+    assert obs["sg_node_embedding"].shape == (8, 32) and obs["sg_root_embedding"].shape == (32,)
+    assert "sg_node_crop" not in obs and env.observation_space.contains(obs)
+    cube = node_of(env, "cube")
+    assert np.abs(obs["sg_node_embedding"][cube]).sum() > 0
+    # Masked pooling: different regions give different embeddings; the root is the CLS token.
+    rgb = (np.random.default_rng(0).random((64, 64, 3)) * 255).astype(np.uint8)
+    a, b = np.zeros((64, 64), bool), np.zeros((64, 64), bool)
+    a[:20, :20], b[40:, 40:] = True, True
+    ea, eb = encoder.encode(rgb, [None, None], [a, b])
+    assert not np.allclose(ea, eb)
+    # The root is the CLS token of the same forward pass (16 patches of 14 px at 56 px).
+    cls, patches = encoder._features(rgb)
+    np.testing.assert_array_equal(encoder.encode_image(rgb), cls)
+    assert patches.shape == (4, 4, 32)
+    np.testing.assert_allclose(ea, patches[0, 0], rtol=1e-5)  # the 20x20 corner mask holds patch (0, 0)
