@@ -1,0 +1,202 @@
+"""Boston Dynamics Spot with arm from the unmodified MuJoCo Menagerie model, adjusted through MjSpec.
+
+- **Base**: one `BaseController(vx, vy, wz)` interface (body-frame velocities). ``"holonomic"`` (default)
+  replaces the free joint by slide x, slide y and yaw hinge joints with velocity actuators and holds the legs in
+  their stance (legs do not collide; the body and arm do, so the body can nudge a door). ``"learned"`` keeps
+  the free joint for the PPO locomotion policy of a later issue and fails with a clear message until a trained
+  policy file exists.
+- **Cameras**: ``front`` on the front of the body (looking ahead, 20 degrees down) and ``hand`` in the gripper,
+  looking along it.
+- **Grasping**: `AssistedGrasp` welds an object to the gripper when both jaws touch it while the gripper closes,
+  and releases it when the gripper opens (the stock gripper spits objects out, see shared NOTES.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from sg_bench.envs.robots.panda import menagerie_dir
+
+ARM_JOINTS = ("arm_sh0", "arm_sh1", "arm_el0", "arm_el1", "arm_wr0", "arm_wr1")
+LEG_JOINTS = tuple(f"{leg}_{j}" for leg in ("fl", "fr", "hl", "hr") for j in ("hx", "hy", "kn"))
+LEG_STANCE = np.array([0.0, 1.04, -1.8] * 4)
+ARM_STOW = np.array([0.0, -3.14, 3.06, 0.0, 0.0, 0.0])
+GRIPPER_OPEN, GRIPPER_CLOSED = -1.57, 0.0  # arm_f1x
+STANCE_HEIGHT = 0.46
+BASES = ("holonomic", "learned")
+LEARNED_POLICY = Path(__file__).resolve().parent / "assets" / "spot_locomotion.npz"
+
+
+def add_spot(spec: mujoco.MjSpec, *, base: str = "holonomic", prefix: str = "spot/") -> None:
+    """Attach Spot-with-arm to `spec`'s world, standing at the origin facing +x."""
+    if base not in BASES:
+        raise ValueError(f"base_controller={base!r} is not supported; choose one of {BASES}")
+    spot = mujoco.MjSpec.from_file(str(menagerie_dir("boston_dynamics_spot") / "spot_arm.xml"))
+    for light in list(spot.lights):
+        spot.delete(light)
+    for key in list(spot.keys):
+        spot.delete(key)
+    body = spot.body("body")
+    body.pos = [0.0, 0.0, STANCE_HEIGHT]
+    if base == "holonomic":
+        spot.delete(spot.joint("freejoint"))
+        for name, jtype, axis in (("base_x", mujoco.mjtJoint.mjJNT_SLIDE, [1, 0, 0]),
+                                  ("base_y", mujoco.mjtJoint.mjJNT_SLIDE, [0, 1, 0]),
+                                  ("base_yaw", mujoco.mjtJoint.mjJNT_HINGE, [0, 0, 1])):
+            body.add_joint(name=name, type=jtype, axis=axis, damping=[0.0], armature=0.0)
+        for name, kv in (("base_x", 2000.0), ("base_y", 2000.0), ("base_yaw", 500.0)):
+            act = spot.add_actuator(name=f"{name}_vel", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            act.gainprm[0] = kv
+            act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+            act.biasprm[:3] = [0.0, 0.0, -kv]
+            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+            act.forcerange = [-5000.0, 5000.0]
+        for geom in spot.geoms:  # legs hang in their stance: no contacts
+            if geom.parent.name.split("_")[0] in ("fl", "fr", "hl", "hr"):
+                geom.contype = geom.conaffinity = 0
+    body.add_camera(name="front", pos=[0.45, 0.0, 0.04], xyaxes=[0, -1, 0, np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))],
+                    fovy=70)
+    spot.body("arm_link_wr1").add_camera(name="hand", pos=[0.06, 0.0, 0.04], xyaxes=[0, -1, 0, 0, 0, 1], fovy=70)
+    spot.body("arm_link_wr1").add_site(name="grip", pos=[0.16, 0.0, 0.0], size=[0.01, 0.01, 0.01], group=4)
+    frame = spec.worldbody.add_frame()
+    spec.attach(spot, frame=frame, prefix=prefix)
+
+
+class HolonomicBase:
+    """Planar base: body-frame (vx, vy, wz) -> world-frame joint velocity targets, tracked exactly."""
+
+    def __init__(self, model: mujoco.MjModel, prefix: str = "spot/"):
+        self.model = model
+        self.qpos = model.jnt_qposadr[[model.joint(prefix + j).id for j in ("base_x", "base_y", "base_yaw")]]
+        self.dof = model.jnt_dofadr[[model.joint(prefix + j).id for j in ("base_x", "base_y", "base_yaw")]]
+        self.actuators = np.array([model.actuator(f"{prefix}{j}_vel").id for j in ("base_x", "base_y", "base_yaw")])
+
+    def reset(self, data: mujoco.MjData, x: float, y: float, yaw: float) -> None:
+        data.qpos[self.qpos] = [x, y, yaw]
+        data.qvel[self.dof] = 0.0
+        data.ctrl[self.actuators] = 0.0
+
+    def pose(self, data: mujoco.MjData) -> np.ndarray:
+        return data.qpos[self.qpos].copy()
+
+    def apply(self, data: mujoco.MjData, vx: float, vy: float, wz: float) -> None:
+        yaw = data.qpos[self.qpos[2]]
+        c, s = np.cos(yaw), np.sin(yaw)
+        data.ctrl[self.actuators] = [c * vx - s * vy, s * vx + c * vy, wz]
+
+    def velocity(self, data: mujoco.MjData) -> np.ndarray:
+        """Body-frame (vx, vy, wz)."""
+        yaw = data.qpos[self.qpos[2]]
+        c, s = np.cos(yaw), np.sin(yaw)
+        vxw, vyw, wz = data.qvel[self.dof]
+        return np.array([c * vxw + s * vyw, -s * vxw + c * vyw, wz])
+
+
+class LearnedBase:
+    """The PPO locomotion policy on the legged robot (trained in a later issue)."""
+
+    def __init__(self, model: mujoco.MjModel, prefix: str = "spot/", policy: Path = LEARNED_POLICY):
+        if not Path(policy).exists():
+            raise FileNotFoundError(
+                f"no trained Spot locomotion policy at {policy}: the 'learned' base controller needs one (train it "
+                "with the locomotion trainer of issue 4), or use base_controller='holonomic'"
+            )
+        raise NotImplementedError("loading a trained locomotion policy is not implemented yet (issue 4)")
+
+
+def make_base_controller(name: str, model: mujoco.MjModel, prefix: str = "spot/"):
+    if name == "holonomic":
+        return HolonomicBase(model, prefix)
+    if name == "learned":
+        return LearnedBase(model, prefix)
+    raise ValueError(f"base_controller={name!r} is not supported; choose one of {BASES}")
+
+
+class AssistedGrasp:
+    """Weld an object to the gripper while the gripper closes on it with both jaws; release on opening.
+
+    One inactive weld per graspable body is added at build time (`add_welds`); at run time `update` switches it.
+    """
+
+    def __init__(self, model: mujoco.MjModel, objects: list[str], prefix: str = "spot/"):
+        self.model = model
+        self.palm = model.body(prefix + "arm_link_wr1").id
+        self.finger = model.body(prefix + "arm_link_fngr").id
+        self.objects = {name: model.body(name).id for name in objects}
+        self.welds = {name: model.equality(f"grasp_{name}").id for name in objects}
+        self.held: str | None = None
+
+    @staticmethod
+    def add_welds(spec: mujoco.MjSpec, objects: list[str], prefix: str = "spot/") -> None:
+        for name in objects:
+            spec.add_equality(name=f"grasp_{name}", type=mujoco.mjtEq.mjEQ_WELD, name1=prefix + "arm_link_wr1",
+                              name2=name, objtype=mujoco.mjtObj.mjOBJ_BODY, active=False,
+                              solref=[0.02, 1.0])
+
+    def touching(self, data: mujoco.MjData, name: str) -> bool:
+        bid = self.objects[name]
+        jaws = set()
+        for c in data.contact[: data.ncon]:
+            b1, b2 = self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]
+            if bid in (b1, b2):
+                other = b2 if b1 == bid else b1
+                if other in (self.palm, self.finger):
+                    jaws.add(other)
+        return len(jaws) == 2
+
+    def reset(self, data: mujoco.MjData) -> None:
+        for eq in self.welds.values():
+            data.eq_active[eq] = 0
+        self.held = None
+
+    def update(self, data: mujoco.MjData, closing: bool) -> None:
+        if self.held is not None and not closing:
+            data.eq_active[self.welds[self.held]] = 0
+            self.held = None
+        if self.held is None and closing:
+            for name in self.objects:
+                if self.touching(data, name):
+                    self._attach(data, name)
+                    break
+
+    def _attach(self, data: mujoco.MjData, name: str) -> None:
+        eq, obj = self.welds[name], self.objects[name]
+        # relpose: the object's pose in the palm frame now, so the weld holds it where it is.
+        p_palm, r_palm = data.xpos[self.palm], data.xmat[self.palm].reshape(3, 3)
+        rel_pos = r_palm.T @ (data.xpos[obj] - p_palm)
+        q_palm_inv, rel_quat = np.empty(4), np.empty(4)
+        mujoco.mju_negQuat(q_palm_inv, data.xquat[self.palm])
+        mujoco.mju_mulQuat(rel_quat, q_palm_inv, data.xquat[obj])
+        self.model.eq_data[eq, 0:3] = 0.0
+        self.model.eq_data[eq, 3:6] = rel_pos
+        self.model.eq_data[eq, 6:10] = rel_quat
+        self.model.eq_data[eq, 10] = 1.0
+        data.eq_active[eq] = 1
+        self.held = name
+
+
+def smoothed_mode(raw: np.ndarray) -> np.ndarray:
+    """The supplement's smoothed mode signal from a raw per-step mode indicator (1 manipulation, 0 locomotion).
+
+    For each switch at step t, add ``+sigmoid(k - t)`` (into manipulation) or ``-sigmoid(k - t)`` (into
+    locomotion) to every step k; the starting mode is the constant the sum starts from. Thresholding the result
+    at `MODE_THRESHOLD` gives back the raw mode, switching one step after each transition's midpoint.
+    """
+    raw = np.asarray(raw, dtype=np.float64).ravel()
+    if raw.size == 0:
+        return raw.astype(np.float32)
+    if not np.all((raw == 0) | (raw == 1)):
+        raise ValueError("raw mode must be 0 (locomotion) or 1 (manipulation) at every step")
+    k = np.arange(len(raw))
+    out = np.full(len(raw), raw[0])
+    for t in np.flatnonzero(np.diff(raw)) + 1:
+        sign = 1.0 if raw[t] > raw[t - 1] else -1.0
+        out += sign / (1.0 + np.exp(-(k - t)))
+    return out.astype(np.float32)
+
+
+MODE_THRESHOLD = 0.5
+"""mode > 0.5 is manipulation (base held still, arm active); otherwise locomotion (arm frozen, base active)."""

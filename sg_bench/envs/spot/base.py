@@ -1,0 +1,133 @@
+"""SpotEnv: the base of the Spot mobile-manipulation tasks (rooms, cameras, mode-masked control).
+
+World frame = the odometry frame at reset: the robot starts at the origin facing +x, and every camera's
+extrinsics are given in that frame.
+
+Action (11,):
+    0-2   base velocity command (vx, vy, wz) in the body frame, in [-1, 1] x (0.8 m/s, 0.8 m/s, 1.0 rad/s)
+    3-8   arm joint position targets (rad, within the joint ranges: sh0, sh1, el0, el1, wr0, wr1)
+    9     gripper: -1 open ... +1 closed
+    10    mode: > 0.5 manipulation (base held still, arm and gripper follow the action), otherwise
+          locomotion (arm and gripper frozen at their last targets, base follows the command)
+Proprio (26,): arm joints (6), gripper (1), base velocity (3, body frame), odometry pose (x, y, yaw) (3),
+leg joints (12), mode flag (1).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from sg_bench.envs.base import MujocoTaskEnv
+from sg_bench.envs.robots.spot import (
+    ARM_JOINTS, ARM_STOW, BASES, GRIPPER_CLOSED, GRIPPER_OPEN, LEG_JOINTS, LEG_STANCE, MODE_THRESHOLD,
+    AssistedGrasp, add_spot, make_base_controller,
+)
+
+BASE_LIMITS = np.array([0.8, 0.8, 1.0])
+GRASP_MODES = ("assisted", "physical")
+ROBOT_VISUALS = ("collision", "visual")
+
+
+class SpotEnv(MujocoTaskEnv):
+    """Base of the Spot tasks. Subclasses add the room in ``_build_room`` and list graspable bodies."""
+
+    camera_names = ("front", "hand")
+    camera_model_names = {"front": "spot/front", "hand": "spot/hand"}
+    overview_camera = "overview"
+    control_hz = 10.0
+    physics_timestep = 0.002
+    graspable: tuple[str, ...] = ()
+
+    def __init__(self, *, base_controller: str = "holonomic", grasp_mode: str = "assisted",
+                 robot_visual: str = "collision", **kwargs):
+        if base_controller not in BASES:
+            raise ValueError(f"base_controller={base_controller!r} is not supported; choose one of {BASES}")
+        if grasp_mode not in GRASP_MODES:
+            raise ValueError(f"grasp_mode={grasp_mode!r} is not supported; choose one of {GRASP_MODES}")
+        if robot_visual not in ROBOT_VISUALS:
+            raise ValueError(f"robot_visual={robot_visual!r} is not supported; choose one of {ROBOT_VISUALS}")
+        self.base_name, self.grasp_mode, self.robot_visual = base_controller, grasp_mode, robot_visual
+        super().__init__(**kwargs)
+
+    # ------------------------------------------------------------------ build
+    def _build(self, spec: mujoco.MjSpec) -> None:
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        spec.option.impratio = 10.0
+        spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
+        spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
+        spec.visual.headlight.specular = [0.0, 0.0, 0.0]
+        spec.visual.quality.shadowsize = 0
+        spec.visual.map.znear = 0.01
+        spec.stat.extent = 6.0
+        spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[10, 10, 0.1],
+                                rgba=[0.55, 0.52, 0.48, 1])
+        spec.worldbody.add_camera(name="overview", pos=[-2.5, 0.0, 3.5], xyaxes=[0, -1, 0, 0.8, 0, 0.6], fovy=70)
+        add_spot(spec, base=self.base_name)
+        self._build_room(spec)
+        if self.grasp_mode == "assisted":
+            AssistedGrasp.add_welds(spec, list(self.graspable))
+
+    def _build_room(self, spec: mujoco.MjSpec) -> None:
+        raise NotImplementedError
+
+    def _setup(self) -> None:
+        m = self.model
+        self.base = make_base_controller(self.base_name, m)
+        self.arm_qpos = m.jnt_qposadr[[m.joint("spot/" + j).id for j in ARM_JOINTS]]
+        self.leg_qpos = m.jnt_qposadr[[m.joint("spot/" + j).id for j in LEG_JOINTS]]
+        self.arm_act = np.array([m.actuator("spot/" + j).id for j in ARM_JOINTS])
+        self.leg_act = np.array([m.actuator("spot/" + j).id for j in LEG_JOINTS])
+        self.gripper_act = m.actuator("spot/arm_f1x").id
+        self.gripper_qpos = m.jnt_qposadr[m.joint("spot/arm_f1x").id]
+        self.arm_range = m.jnt_range[[m.joint("spot/" + j).id for j in ARM_JOINTS]]
+        self.grasp = AssistedGrasp(m, list(self.graspable)) if self.grasp_mode == "assisted" else None
+        self.manipulating = False
+
+    def _configure_renderer(self, renderer) -> None:
+        if self.robot_visual == "collision":
+            renderer.set_visible_groups({2: False, 3: True})
+
+    # ------------------------------------------------------------- episode
+    def _reset_robot(self) -> None:
+        d = self.data
+        self.base.reset(d, 0.0, 0.0, 0.0)
+        d.qpos[self.leg_qpos] = LEG_STANCE
+        d.ctrl[self.leg_act] = LEG_STANCE
+        d.qpos[self.arm_qpos] = ARM_STOW
+        d.ctrl[self.arm_act] = ARM_STOW
+        d.qpos[self.gripper_qpos] = GRIPPER_CLOSED
+        d.ctrl[self.gripper_act] = GRIPPER_CLOSED
+        self.manipulating = False
+        if self.grasp is not None:
+            self.grasp.reset(d)
+
+    # ------------------------------------------------------------- control
+    def _make_action_space(self) -> spaces.Box:
+        low = np.concatenate([-np.ones(3), self.arm_range[:, 0], [-1.0, -0.5]]).astype(np.float32)
+        high = np.concatenate([np.ones(3), self.arm_range[:, 1], [1.0, 1.5]]).astype(np.float32)
+        return spaces.Box(low, high, dtype=np.float32)
+
+    def _action_doc(self) -> str:
+        return "11 values: base vx, vy, wz in [-1, 1], 6 arm joint targets (rad), gripper in [-1, 1], mode"
+
+    def _apply_action(self, action: np.ndarray) -> None:
+        d = self.data
+        self.manipulating = bool(action[10] > MODE_THRESHOLD)
+        if self.manipulating:
+            self.base.apply(d, 0.0, 0.0, 0.0)
+            d.ctrl[self.arm_act] = action[3:9]
+            closing = action[9] > 0.0
+            d.ctrl[self.gripper_act] = GRIPPER_OPEN + (GRIPPER_CLOSED - GRIPPER_OPEN) * (action[9] + 1.0) / 2.0
+            if self.grasp is not None:
+                self.grasp.update(d, closing)
+        else:  # arm and gripper keep their last targets
+            vx, vy, wz = action[:3] * BASE_LIMITS
+            self.base.apply(d, vx, vy, wz)
+
+    def _proprio(self) -> np.ndarray:
+        d = self.data
+        return np.concatenate([d.qpos[self.arm_qpos], [d.qpos[self.gripper_qpos]], self.base.velocity(d),
+                               self.base.pose(d), d.qpos[self.leg_qpos], [float(self.manipulating)]])

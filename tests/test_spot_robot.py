@@ -1,0 +1,146 @@
+"""The Spot robot layer: holonomic base, mode masking, cameras, assisted grasp, the smoothed mode signal."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from sg_bench.envs.assets.objects import _free_body, _geom
+from sg_bench.envs.robots.spot import MODE_THRESHOLD, smoothed_mode
+from sg_bench.envs.spot.base import SpotEnv
+
+
+class SpotPlayground(SpotEnv):
+    """A floor and one box on a stand in front of the robot (a test scene, not a task)."""
+
+    subtask_names = ("box_lifted",)
+    graspable = ("box",)
+    vocabulary = {"box": ("box",)}
+    instruction = "pick up the box"
+
+    def _build_room(self, spec):
+        stand = spec.worldbody.add_body(name="stand", pos=[1.0, 0.0, 0.0])
+        _geom(stand, "stand/top", mujoco.mjtGeom.mjGEOM_BOX, [0.2, 0.2, 0.2], pos=[0, 0, 0.2], rgba=[0.5, 0.4, 0.3, 1])
+        box = _free_body(spec.worldbody, "box", [1.0, 0.0, 0.4])
+        _geom(box, "box/geom", mujoco.mjtGeom.mjGEOM_BOX, [0.04, 0.04, 0.04], pos=[0, 0, 0.04], rgba=[0.9, 0.2, 0.2, 1],
+              mass=0.3)
+        self._add_object("box")
+        self._add_object("stand")
+
+    def _initialize_episode(self):
+        self._reset_robot()
+        self._set_free_pose("box", [1.0 + self.np_random.uniform(-0.05, 0.05), 0.0, 0.4])
+
+    def _evaluate(self):
+        return np.array([self.data.body("box").xpos[2] > 0.5])
+
+
+def action(env, vx=0.0, vy=0.0, wz=0.0, arm=None, gripper=1.0, mode=0.0):
+    arm = env.data.ctrl[env.arm_act] if arm is None else arm
+    return np.concatenate([[vx, vy, wz], arm, [gripper, mode]]).astype(np.float32)
+
+
+def test_check_env_and_cameras():
+    env = SpotPlayground(image_size=48)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    for cam in ("front", "hand"):
+        assert obs[f"{cam}_rgb"].shape == (48, 48, 3) and obs[f"{cam}_extrinsics"].shape == (4, 4)
+    assert (obs["front_segmentation"] == env.object_id("stand")).any(), "the front camera sees the stand ahead"
+    # The front camera looks along +x, 20 degrees down (OpenCV z axis of the extrinsics).
+    z = obs["front_extrinsics"][:3, 2]
+    np.testing.assert_allclose(z, [np.cos(np.deg2rad(20)), 0, -np.sin(np.deg2rad(20))], atol=1e-5)
+    assert obs["proprio"].shape == (26,)
+
+
+def test_locomotion_mode_moves_the_base_and_freezes_the_arm():
+    env = SpotPlayground(obs_mode="state")
+    env.reset(seed=0)
+    arm_before = env.data.qpos[env.arm_qpos].copy()
+    target = arm_before + 0.5  # ignored: the arm is frozen in locomotion mode
+    for _ in range(10):
+        env.step(action(env, vx=0.5, arm=np.clip(target, *env.arm_range.T), mode=0.0))
+    pose = env.base.pose(env.data)
+    assert 0.3 < pose[0] < 0.45 and abs(pose[1]) < 1e-3, "0.4 m/s for 1 s, straight ahead"
+    np.testing.assert_allclose(env.data.ctrl[env.arm_act], arm_before, atol=1e-9)  # targets frozen
+    np.testing.assert_allclose(env.data.qpos[env.arm_qpos], arm_before, atol=0.05)
+
+
+def test_manipulation_mode_holds_the_base_and_moves_the_arm():
+    env = SpotPlayground(obs_mode="state")
+    env.reset(seed=0)
+    target = env.data.ctrl[env.arm_act].copy()
+    target[1] = -2.0  # raise the shoulder
+    for _ in range(20):
+        env.step(action(env, vx=1.0, wz=1.0, arm=target, mode=1.0))
+    np.testing.assert_allclose(env.base.pose(env.data), 0.0, atol=1e-3)
+    assert abs(env.data.qpos[env.arm_qpos][1] + 2.0) < 0.05
+    # At the threshold exactly, the mode is locomotion.
+    env.step(action(env, vx=1.0, mode=MODE_THRESHOLD))
+    assert env.base.velocity(env.data)[0] > 0.1
+
+
+def test_holonomic_base_turns_and_strafes_in_the_body_frame():
+    env = SpotPlayground(obs_mode="state")
+    env.reset(seed=0)
+    for _ in range(16):
+        env.step(action(env, wz=1.0))  # 1 rad/s for 1.6 s
+    yaw = env.base.pose(env.data)[2]
+    assert 1.3 < yaw < 1.6
+    start = env.base.pose(env.data)
+    for _ in range(10):
+        env.step(action(env, vx=0.5))  # forward is now +y in the world
+    moved = env.base.pose(env.data)[:2] - start[:2]
+    assert moved[1] > 0.3 and abs(moved[0]) < 0.15
+
+
+def test_assisted_grasp_welds_and_releases():
+    env = SpotPlayground(obs_mode="state")
+    env.reset(seed=0)
+    grasp = env.grasp
+    box = env.data.body("box")
+    # Closing on nothing engages nothing: the weld needs both jaws on the object.
+    assert not grasp.touching(env.data, "box")
+    env.grasp.update(env.data, closing=True)
+    assert grasp.held is None
+    # Put the box between the jaws (test set-up), close the gripper: now the weld engages.
+    grip = env.data.site("spot/grip")
+    env._set_free_pose("box", grip.xpos - [0, 0, 0.04])
+    mujoco.mj_forward(env.model, env.data)
+    env.data.ctrl[env.gripper_act] = 0.0
+    for _ in range(5):
+        mujoco.mj_step(env.model, env.data)
+    assert grasp.touching(env.data, "box"), "both jaws close on the box"
+    grasp.update(env.data, closing=True)
+    assert grasp.held == "box"
+    rel = env.data.body("spot/arm_link_wr1").xmat.reshape(3, 3).T @ (box.xpos - env.data.body("spot/arm_link_wr1").xpos)
+    for _ in range(10):
+        env.step(action(env, wz=0.5))
+    rel2 = env.data.body("spot/arm_link_wr1").xmat.reshape(3, 3).T @ (box.xpos - env.data.body("spot/arm_link_wr1").xpos)
+    np.testing.assert_allclose(rel, rel2, atol=0.01)
+    grasp.update(env.data, closing=False)
+    assert grasp.held is None and env.data.eq_active[grasp.welds["box"]] == 0
+
+
+def test_learned_base_fails_clearly_until_trained():
+    with pytest.raises(FileNotFoundError, match="holonomic"):
+        SpotPlayground(base_controller="learned", obs_mode="state")
+    with pytest.raises(ValueError, match="base_controller='wheels'"):
+        SpotPlayground(base_controller="wheels")
+    with pytest.raises(ValueError, match="grasp_mode"):
+        SpotPlayground(grasp_mode="magic")
+
+
+def test_smoothed_mode_signal():
+    raw = np.array([0] * 5 + [1] * 6 + [0] * 5)
+    m = smoothed_mode(raw)
+    assert m.shape == raw.shape and m.dtype == np.float32
+    np.testing.assert_allclose(m[5], 0.5, atol=0.01)  # sigmoid(0) at the switch into manipulation
+    np.testing.assert_allclose(m[11], 0.5, atol=0.01)  # and back
+    assert np.all(np.diff(m[:8]) > 0) and np.all(np.diff(m[9:]) < 0.01)
+    assert ((m > MODE_THRESHOLD) == (raw == 1))[np.r_[0:5, 6:11, 12:16]].all()
+    np.testing.assert_allclose(smoothed_mode(np.ones(4)), 1.0)
+    with pytest.raises(ValueError, match="0 .* or 1"):
+        smoothed_mode([0, 0.5, 1])
