@@ -111,7 +111,7 @@ def test_expert_solves_a_few_seeds(env_id):
 
 
 def _make(env_id, **kwargs):
-    import sg_bench  # noqa: F401  (a spawned worker starts with an empty registry)
+    import sg_bench  # noqa: F401,F811  (a spawned worker starts with an empty registry)
 
     return gym.make(env_id, **kwargs)
 

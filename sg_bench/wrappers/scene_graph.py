@@ -127,8 +127,6 @@ class SceneGraphObservation(gym.Wrapper):
             self.entity_objects = resolve_entities(words, self.adapter.vocabulary)
             self.entities = [w for w in words if self.entity_objects[w]] or list(words)
             self._entities_for = self.instruction
-        if self.tracker is None:
-            self._tracker_auto = True
         self.nodes, self._t = [], 0
         graph, stats = self._update(obs)
         return self._observation(obs, graph), {**info, **stats}
