@@ -60,7 +60,9 @@ def add_spot(spec: mujoco.MjSpec, *, base: str = "holonomic", prefix: str = "spo
     body.add_camera(name="front", pos=[0.45, 0.0, 0.04], xyaxes=[0, -1, 0, np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))],
                     fovy=70)
     spot.body("arm_link_wr1").add_camera(name="hand", pos=[0.06, 0.0, 0.04], xyaxes=[0, -1, 0, 0, 0, 1], fovy=70)
-    spot.body("arm_link_wr1").add_site(name="grip", pos=[0.16, 0.0, 0.0], size=[0.01, 0.01, 0.01], group=4)
+    # The inner face of the fixed jaw, near its tip: the jaw runs along the wrist's x axis on its -z side and the
+    # finger closes onto it (rotating about y), so an object of half width w is held with its centre w beyond.
+    spot.body("arm_link_wr1").add_site(name="grip", pos=[0.2, 0.0, -0.005], size=[0.01, 0.01, 0.01], group=4)
     frame = spec.worldbody.add_frame()
     spec.attach(spot, frame=frame, prefix=prefix)
 
@@ -118,8 +120,13 @@ def make_base_controller(name: str, model: mujoco.MjModel, prefix: str = "spot/"
 class AssistedGrasp:
     """Weld an object to the gripper while the gripper closes on it with both jaws; release on opening.
 
-    One inactive weld per graspable body is added at build time (`add_welds`); at run time `update` switches it.
+    One inactive weld per graspable body is added at build time (`add_welds`); at run time `update` (called
+    every control step) switches it. While welded, the object's contacts are off (otherwise the jaws squeezing
+    a welded object build up penetration that launches it on release); after release they come back once the
+    object is `clearance` away from the jaws.
     """
+
+    clearance = 0.12
 
     def __init__(self, model: mujoco.MjModel, objects: list[str], prefix: str = "spot/"):
         self.model = model
@@ -127,7 +134,12 @@ class AssistedGrasp:
         self.finger = model.body(prefix + "arm_link_fngr").id
         self.objects = {name: model.body(name).id for name in objects}
         self.welds = {name: model.equality(f"grasp_{name}").id for name in objects}
+        self.grip_site = model.site(prefix + "grip").id
+        self._geoms = {name: np.flatnonzero(np.isin(model.geom_bodyid, [bid])) for name, bid in self.objects.items()}
+        self._contacts = {name: (model.geom_contype[g].copy(), model.geom_conaffinity[g].copy())
+                          for name, g in self._geoms.items()}
         self.held: str | None = None
+        self.releasing: str | None = None
 
     @staticmethod
     def add_welds(spec: mujoco.MjSpec, objects: list[str], prefix: str = "spot/") -> None:
@@ -147,16 +159,28 @@ class AssistedGrasp:
                     jaws.add(other)
         return len(jaws) == 2
 
+    def _set_contacts(self, name: str, on: bool) -> None:
+        geoms = self._geoms[name]
+        contype, conaffinity = self._contacts[name]
+        self.model.geom_contype[geoms] = contype if on else 0
+        self.model.geom_conaffinity[geoms] = conaffinity if on else 0
+
     def reset(self, data: mujoco.MjData) -> None:
-        for eq in self.welds.values():
+        for name, eq in self.welds.items():
             data.eq_active[eq] = 0
-        self.held = None
+            self._set_contacts(name, True)
+        self.held = self.releasing = None
 
     def update(self, data: mujoco.MjData, closing: bool) -> None:
+        if self.releasing is not None:
+            far = np.linalg.norm(data.xipos[self.objects[self.releasing]] - data.site_xpos[self.grip_site])
+            if far > self.clearance:
+                self._set_contacts(self.releasing, True)
+                self.releasing = None
         if self.held is not None and not closing:
             data.eq_active[self.welds[self.held]] = 0
-            self.held = None
-        if self.held is None and closing:
+            self.releasing, self.held = self.held, None
+        if self.held is None and self.releasing is None and closing:
             for name in self.objects:
                 if self.touching(data, name):
                     self._attach(data, name)
@@ -175,6 +199,7 @@ class AssistedGrasp:
         self.model.eq_data[eq, 6:10] = rel_quat
         self.model.eq_data[eq, 10] = 1.0
         data.eq_active[eq] = 1
+        self._set_contacts(name, False)
         self.held = name
 
 

@@ -85,6 +85,7 @@ class SpotEnv(MujocoTaskEnv):
         self.arm_range = m.jnt_range[[m.joint("spot/" + j).id for j in ARM_JOINTS]]
         self.grasp = AssistedGrasp(m, list(self.graspable)) if self.grasp_mode == "assisted" else None
         self.manipulating = False
+        self.gripper_closing = True
 
     def _configure_renderer(self, renderer) -> None:
         if self.robot_visual == "collision":
@@ -101,6 +102,7 @@ class SpotEnv(MujocoTaskEnv):
         d.qpos[self.gripper_qpos] = GRIPPER_CLOSED
         d.ctrl[self.gripper_act] = GRIPPER_CLOSED
         self.manipulating = False
+        self.gripper_closing = True
         if self.grasp is not None:
             self.grasp.reset(d)
 
@@ -119,13 +121,13 @@ class SpotEnv(MujocoTaskEnv):
         if self.manipulating:
             self.base.apply(d, 0.0, 0.0, 0.0)
             d.ctrl[self.arm_act] = action[3:9]
-            closing = action[9] > 0.0
+            self.gripper_closing = bool(action[9] > 0.0)
             d.ctrl[self.gripper_act] = GRIPPER_OPEN + (GRIPPER_CLOSED - GRIPPER_OPEN) * (action[9] + 1.0) / 2.0
-            if self.grasp is not None:
-                self.grasp.update(d, closing)
         else:  # arm and gripper keep their last targets
             vx, vy, wz = action[:3] * BASE_LIMITS
             self.base.apply(d, vx, vy, wz)
+        if self.grasp is not None:
+            self.grasp.update(d, self.gripper_closing)
 
     def _proprio(self) -> np.ndarray:
         d = self.data
