@@ -53,9 +53,11 @@ class SpotEnv(MujocoTaskEnv):
 
     # ------------------------------------------------------------------ build
     def _build(self, spec: mujoco.MjSpec) -> None:
+        # The Menagerie Spot's own options: MjSpec.attach keeps the parent's, and with explicit Euler the stiff
+        # gripper servo diverges in one step.
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-        spec.option.impratio = 10.0
+        spec.option.impratio = 100.0
         spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
         spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
         spec.visual.headlight.specular = [0.0, 0.0, 0.0]
