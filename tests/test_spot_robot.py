@@ -75,7 +75,7 @@ def test_manipulation_mode_holds_the_base_and_moves_the_arm():
     target[1] = -2.0  # raise the shoulder
     for _ in range(20):
         env.step(action(env, vx=1.0, wz=1.0, arm=target, mode=1.0))
-    np.testing.assert_allclose(env.base.pose(env.data), 0.0, atol=1e-3)
+    np.testing.assert_allclose(env.base.pose(env.data), 0.0, atol=1e-3)  # held in place despite the arm moving
     assert abs(env.data.qpos[env.arm_qpos][1] + 2.0) < 0.05
     # At the threshold exactly, the mode is locomotion.
     env.step(action(env, vx=1.0, mode=MODE_THRESHOLD))
@@ -144,3 +144,19 @@ def test_smoothed_mode_signal():
     np.testing.assert_allclose(smoothed_mode(np.ones(4)), 1.0)
     with pytest.raises(ValueError, match="0 .* or 1"):
         smoothed_mode([0, 0.5, 1])
+
+
+def test_manipulation_mode_holds_the_base_against_a_push():
+    """A 200 N shove for 1 s moves a velocity-only base 10 cm; the held base stays within 3 cm and comes back."""
+    env = SpotPlayground(obs_mode="state")
+    env.reset(seed=0)
+    body = env.model.body("spot/body").id
+    env.data.xfrc_applied[body, 1] = 200.0
+    for _ in range(10):
+        env.step(action(env, mode=1.0))
+    pushed = env.base.pose(env.data)[1]
+    assert 0.0 < pushed < 0.03
+    env.data.xfrc_applied[body] = 0.0
+    for _ in range(10):
+        env.step(action(env, mode=1.0))
+    assert abs(env.base.pose(env.data)[1]) < 0.25 * pushed

@@ -75,16 +75,30 @@ class HolonomicBase:
         self.qpos = model.jnt_qposadr[[model.joint(prefix + j).id for j in ("base_x", "base_y", "base_yaw")]]
         self.dof = model.jnt_dofadr[[model.joint(prefix + j).id for j in ("base_x", "base_y", "base_yaw")]]
         self.actuators = np.array([model.actuator(f"{prefix}{j}_vel").id for j in ("base_x", "base_y", "base_yaw")])
+        self._held: np.ndarray | None = None
+
+    hold_gain = 5.0  # 1/s: how hard `hold` pulls the base back to where it was told to stay
 
     def reset(self, data: mujoco.MjData, x: float, y: float, yaw: float) -> None:
         data.qpos[self.qpos] = [x, y, yaw]
         data.qvel[self.dof] = 0.0
         data.ctrl[self.actuators] = 0.0
+        self._held = None
+
+    def hold(self, data: mujoco.MjData) -> None:
+        """Keep the base where it is (manipulation mode): velocity servo plus a pull back to the held pose, so
+        arm reaction forces do not make it drift."""
+        if self._held is None:
+            self._held = data.qpos[self.qpos].copy()
+        err = self._held - data.qpos[self.qpos]
+        err[2] = (err[2] + np.pi) % (2 * np.pi) - np.pi
+        data.ctrl[self.actuators] = self.hold_gain * err
 
     def pose(self, data: mujoco.MjData) -> np.ndarray:
         return data.qpos[self.qpos].copy()
 
     def apply(self, data: mujoco.MjData, vx: float, vy: float, wz: float) -> None:
+        self._held = None
         yaw = data.qpos[self.qpos[2]]
         c, s = np.cos(yaw), np.sin(yaw)
         data.ctrl[self.actuators] = [c * vx - s * vy, s * vx + c * vy, wz]

@@ -121,7 +121,7 @@ class SpotEnv(MujocoTaskEnv):
         d = self.data
         self.manipulating = bool(action[10] > MODE_THRESHOLD)
         if self.manipulating:
-            self.base.apply(d, 0.0, 0.0, 0.0)
+            self.base.hold(d)
             d.ctrl[self.arm_act] = action[3:9]
             self.gripper_closing = bool(action[9] > 0.0)
             d.ctrl[self.gripper_act] = GRIPPER_OPEN + (GRIPPER_CLOSED - GRIPPER_OPEN) * (action[9] + 1.0) / 2.0
