@@ -9,13 +9,13 @@ TABLETOP_IDS = (
     "sg_bench/CleanTable-v0",
 )
 
-# Episode limits: about 1.4x the longest of 100 expert demos (see README), at 15 Hz.
+# Episode limits: about 1.3-1.6x the longest of 100 expert demos (see README), at 15 Hz.
 register(id="sg_bench/PineappleBowl-v0", entry_point="sg_bench.envs.tabletop.pineapple_bowl:PineappleBowlEnv",
          max_episode_steps=200)
 register(id="sg_bench/FeedAnimals-v0", entry_point="sg_bench.envs.tabletop.feed_animals:FeedAnimalsEnv",
          max_episode_steps=250)
 register(id="sg_bench/FeedGiraffe-v0", entry_point="sg_bench.envs.tabletop.feed_giraffe:FeedGiraffeEnv",
-         max_episode_steps=350)
+         max_episode_steps=450)
 register(id="sg_bench/CleanTable-v0", entry_point="sg_bench.envs.tabletop.clean_table:CleanTableEnv",
          max_episode_steps=800)
 

@@ -71,19 +71,22 @@ class TabletopExpert:
 
     def move_to(self, pos, rot=DOWN, tol: float = 0.008, ang_tol: float = 0.05, max_steps: int = 90,
                 speed: float = 1.0) -> Iterator[np.ndarray]:
-        """Servo the tcp to `pos`/`rot`; `speed` scales the velocity limit (1 = the action limit)."""
+        """Servo the tcp to `pos`/`rot`; `speed` scales the velocity limit (1 = the action limit).
+
+        Returns (as the generator's value) whether the pose was reached within `max_steps`."""
         pos = np.asarray(pos, dtype=float)
         for _ in range(max_steps):
             p, r = self.env.tcp_pose()
             dp, dr = pos - p, rotation_error(rot, r)
             if np.linalg.norm(dp) < tol and np.linalg.norm(dr) < ang_tol:
-                return
+                return True
             v = self.kp_lin * dp
             vmax = speed * self.env.limits.linear
             n = np.linalg.norm(v)
             if n > vmax:
                 v *= vmax / n
             yield self._action(v, self.kp_ang * dr)
+        return False
 
     def move_joints_to(self, pos, rot, max_steps: int = 120, tol: float = 0.05) -> Iterator[np.ndarray]:
         """Reach a pose far from the current one (e.g. a wrist flip) along a joint-space path.
@@ -124,7 +127,9 @@ class TabletopExpert:
     def place(self, xyz, rot=DOWN, carry_z: float = 0.22) -> Iterator[np.ndarray]:
         """Carry to above `xyz` at `carry_z`, go down to `xyz`, open, and back up."""
         xyz = np.asarray(xyz, dtype=float)
-        yield from self.move_to([xyz[0], xyz[1], max(carry_z, xyz[2])], rot, tol=0.015)
+        above = [xyz[0], xyz[1], max(carry_z, xyz[2])]
+        if not (yield from self.move_to(above, rot, tol=0.015, max_steps=60)):
+            yield from self.move_joints_to(above, rot)  # the straight path ran into a joint limit
         yield from self.move_to(xyz, rot, tol=0.01, speed=0.6)
         yield from self.set_gripper(OPEN)
         yield from self.move_to([xyz[0], xyz[1], xyz[2] + 0.1], rot, tol=0.02)
@@ -160,8 +165,12 @@ class FeedAnimalsExpert(TabletopExpert):
         yield from self.set_gripper(OPEN, steps=3)  # a look at the animal from the start pose
         fruit = env.target_fruit
         yield from self.pick(fruit, grasp_z=GRASP_Z[fruit])
-        a = env.body_pos(env.animal)
-        drop = a[:2] - 0.1 * a[:2] / np.linalg.norm(a[:2])  # in front of the animal, on the robot's side
+        a = env.body_pos(env.animal)[:2]
+        q = env.model.body(env.animal).quat
+        yaw = 2 * np.arctan2(q[3], q[0])
+        side = np.array([-np.sin(yaw), np.cos(yaw)])  # beside the animal (not onto its head or tail)...
+        side *= np.sign(side @ -a) or 1.0  # ...on the robot's side
+        drop = a + 0.1 * side
         yield from self.place([drop[0], drop[1], GRASP_Z[fruit] + 0.015])
 
 
