@@ -178,3 +178,19 @@ def test_lerobot_export_reads_back(dataset, tmp_path):
     assert tasks == [{"task_index": 0, "task": "put the pineapple in the bowl"}]
     with pytest.raises(StoreError, match="overwrite"):
         export_lerobot(dataset, out)
+
+
+def test_spot_demos_store_raw_and_smoothed_modes(tmp_path):
+    from sg_bench.envs.robots.spot import MODE_THRESHOLD
+
+    out = tmp_path / "spot"
+    collect("sg_bench/ThrowTrash-v0", 1, out, image_size=32, progress=False)
+    store = EpisodeStore(out)
+    name = store.episodes()[0]
+    raw = store.read_array(name, "mode_raw")
+    smooth = store.read_array(name, "mode_smoothed")
+    action_mode = store.read_array(name, "action")[:, 10]
+    np.testing.assert_array_equal(raw, (action_mode > MODE_THRESHOLD).astype(np.int8))
+    assert set(np.unique(raw)) == {0, 1}, "the expert walks and manipulates"
+    switches = np.flatnonzero(np.diff(raw)) + 1
+    np.testing.assert_allclose(smooth[switches[0]], 0.5, atol=0.02)

@@ -34,12 +34,14 @@ def test_observation_contract(env_id):
     env = gym.make(env_id, image_size=(64, 80))
     obs, info = env.reset(seed=3)
     assert env.observation_space.contains(obs)
+    seen = set()
     for cam in env.unwrapped.camera_names:
         assert obs[f"{cam}_rgb"].shape == (64, 80, 3) and obs[f"{cam}_rgb"].dtype == np.uint8
         assert obs[f"{cam}_depth"].shape == (64, 80) and obs[f"{cam}_depth"].dtype == np.float32
-        ids = np.unique(obs[f"{cam}_segmentation"])
-        assert set(ids.tolist()) <= {0, *env.unwrapped.object_names}
-        assert len(ids) > 1, "the start view shows at least one task object"
+        ids = set(np.unique(obs[f"{cam}_segmentation"]).tolist())
+        assert ids <= {0, *env.unwrapped.object_names}
+        seen |= ids - {0}
+    assert seen, "the start view shows at least one task object"
     assert set(info) >= {"is_success", "subtask_names", "subtask_success", "subtasks_completed"}
     assert info["subtask_names"] == env.unwrapped.subtask_names
     assert info["subtask_success"].dtype == bool and not info["subtask_success"].any()
@@ -120,7 +122,7 @@ def test_async_vector_env_steps_two_copies(env_id):
     # "spawn": a forked child would inherit this process's EGL state, which is not fork-safe.
     envs = gym.vector.AsyncVectorEnv([partial(_make, env_id, image_size=32)] * 2, context="spawn")
     obs, _ = envs.reset(seed=[0, 1])
-    cam = "wrist"
+    cam = gym.spec(env_id).make(obs_mode="state").unwrapped.camera_names[0]
     assert obs[f"{cam}_rgb"].shape == (2, 32, 32, 3)
     obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
     assert obs[f"{cam}_depth"].shape == (2, 32, 32)
@@ -133,8 +135,9 @@ def test_depth_back_projects_onto_the_objects(env_id):
     env = gym.make(env_id, image_size=128)
     obs, _ = env.reset(seed=1)
     base = env.unwrapped
-    K, T = obs["wrist_intrinsics"], obs["wrist_extrinsics"]
-    seg, depth = obs["wrist_segmentation"], obs["wrist_depth"]
+    cam = base.camera_names[0]
+    K, T = obs[f"{cam}_intrinsics"], obs[f"{cam}_extrinsics"]
+    seg, depth = obs[f"{cam}_segmentation"], obs[f"{cam}_depth"]
     rows, cols = np.nonzero(seg > 0)
     z = depth[rows, cols]
     pix = np.stack([cols + 0.5, rows + 0.5, np.ones_like(z)], axis=0)

@@ -151,3 +151,34 @@ def test_out_of_range_task_kwargs_name_the_allowed_values():
         FeedGiraffeEnv(level=3)
     with pytest.raises(ValueError, match="robot_visual"):
         PineappleBowlEnv(robot_visual="mesh")
+
+
+def test_throw_trash_predicates():
+    from sg_bench.envs.spot.throw_trash import BOX_HALF, ThrowTrashEnv
+
+    env = ThrowTrashEnv(obs_mode="state")
+    env.reset(seed=4)
+    assert env._evaluate().tolist() == [False, False]
+    can = env.body_pos("trash_can")
+    # In the gripper, welded, high above the floor: picked (an assisted grasp needs no contact once welded).
+    grip = env.data.site("spot/grip").xpos.copy()
+    env._set_free_pose("box", grip - [0, 0, BOX_HALF])
+    mujoco.mj_forward(env.model, env.data)
+    env.grasp._attach(env.data, "box")
+    assert env._evaluate().tolist() == [True, False]
+    env.grasp.update(env.data, closing=False)
+    assert not env._evaluate()[0], "released: not held any more"
+    # Released into the can: in_can; on the floor beside it: not.
+    env._set_free_pose("box", [can[0], can[1], 0.05])
+    mujoco.mj_forward(env.model, env.data)
+    env.grasp.reset(env.data)
+    for _ in range(5):
+        mujoco.mj_step(env.model, env.data)
+    assert env._evaluate().tolist() == [False, True]
+    env._set_free_pose("box", [can[0] + 0.4, can[1], 0.0])
+    mujoco.mj_forward(env.model, env.data)
+    assert env._evaluate().tolist() == [False, False]
+    # The can is behind the robot: out of the front camera's view at the start.
+    env.reset(seed=4)
+    assert not env.in_view("front")[env.object_id("trash_can") - 1]
+    assert env.in_view("front")[env.object_id("box") - 1]

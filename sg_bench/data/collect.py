@@ -77,6 +77,11 @@ def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarra
         push("subtask_success", info["subtask_success"])
         done = terminated or truncated
     arrays = {k: np.stack(v) for k, v in steps.items()}
+    if hasattr(expert, "modes"):  # Spot: the raw mode the expert commanded and the supplement's smoothed target
+        from sg_bench.envs.robots.spot import smoothed_mode
+
+        arrays["mode_raw"] = np.asarray(expert.modes, dtype=np.int8)
+        arrays["mode_smoothed"] = smoothed_mode(arrays["mode_raw"])
     extra = {k: v for k, v in info.items()
              if k not in ("is_success", "subtask_names", "subtask_success", "subtasks_completed")}
     attrs = {

@@ -10,7 +10,8 @@ Layout (``zarr.json`` files omitted)::
 Each episode group holds, per step t = 0..T-1 (the observation *before* action t): ``action`` (T, A);
 ``proprio``; for every camera ``{cam}_rgb``, ``_depth``, ``_segmentation``, ``_intrinsics``, ``_extrinsics``;
 ``subtask_success`` (T, S) bool (after the step); ``object_pos``/``object_quat`` (T, K, ...), ``in_view`` (T, C, K);
-``sim_state`` (T, n) = MuJoCo's full physics state, so observations can be re-rendered at another size; and
+``sim_state`` (T, n) = MuJoCo's full physics state, so observations can be re-rendered at another size; for
+Spot ``mode_raw`` (T,) and ``mode_smoothed`` (T,) (the supplement's sigmoid-smoothed mode target); and
 attrs: seed, success, steps, subtask names and final success, episode info, expert, wall time.
 """
 

@@ -19,4 +19,10 @@ register(id="sg_bench/FeedGiraffe-v0", entry_point="sg_bench.envs.tabletop.feed_
 register(id="sg_bench/CleanTable-v0", entry_point="sg_bench.envs.tabletop.clean_table:CleanTableEnv",
          max_episode_steps=800)
 
-ALL_IDS = TABLETOP_IDS
+SPOT_IDS = ("sg_bench/ThrowTrash-v0",)
+
+# Spot runs at 10 Hz; about 1.35x the longest of 100 expert demos.
+register(id="sg_bench/ThrowTrash-v0", entry_point="sg_bench.envs.spot.throw_trash:ThrowTrashEnv",
+         max_episode_steps=300)
+
+ALL_IDS = TABLETOP_IDS + SPOT_IDS

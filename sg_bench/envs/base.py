@@ -337,11 +337,13 @@ class MujocoTaskEnv(gym.Env):
         """(K,) bool: which task objects camera `cam` sees, by projection plus an occlusion ray test.
 
         Sample points are each object geom's centre; a point counts when it projects inside the image in
-        front of the camera and the first geom a ray from the camera hits belongs to the same object.
+        front of the camera and the first geom a ray from the camera hits (ignoring the body carrying the
+        camera) belongs to the same object.
         """
         cid = self._cam_ids[cam]
         ext = camera_extrinsics(self.data, cid)
         cam_pos = self.data.cam_xpos[cid]
+        own_body = int(self.model.cam_bodyid[cid])  # a camera mounted in a body's shell must not see that shell
         geomid = np.zeros(1, dtype=np.int32)
         out = np.zeros(len(self._object_bodies), dtype=bool)
         for k, geoms in enumerate(self._object_geoms):
@@ -352,7 +354,7 @@ class MujocoTaskEnv(gym.Env):
             for g, pt in zip(geoms[inside], pts[inside]):
                 vec = pt - cam_pos
                 dist = np.linalg.norm(vec)
-                hit = mujoco.mj_ray(self.model, self.data, cam_pos, vec / dist, None, 1, -1, geomid)
+                hit = mujoco.mj_ray(self.model, self.data, cam_pos, vec / dist, None, 1, own_body, geomid)
                 if hit >= 0 and (geomid[0] == g or self._geom_object_id[geomid[0]] == k + 1 or hit >= dist - 1e-3):
                     seen += 1
                     if seen >= min_points:

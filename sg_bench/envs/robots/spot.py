@@ -57,6 +57,9 @@ def add_spot(spec: mujoco.MjSpec, *, base: str = "holonomic", prefix: str = "spo
         for geom in spot.geoms:  # legs hang in their stance: no contacts
             if geom.parent.name.split("_")[0] in ("fl", "fr", "hl", "hr"):
                 geom.contype = geom.conaffinity = 0
+    finger = spot.actuator("arm_f1x")  # the stock finger servo can push 1000 N m and launches what it hits
+    finger.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    finger.forcerange = [-15.0, 15.0]
     body.add_camera(name="front", pos=[0.45, 0.0, 0.04], xyaxes=[0, -1, 0, np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))],
                     fovy=70)
     spot.body("arm_link_wr1").add_camera(name="hand", pos=[0.06, 0.0, 0.04], xyaxes=[0, -1, 0, 0, 0, 1], fovy=70)
@@ -131,6 +134,18 @@ def make_base_controller(name: str, model: mujoco.MjModel, prefix: str = "spot/"
     raise ValueError(f"base_controller={name!r} is not supported; choose one of {BASES}")
 
 
+def jaws_touching(model: mujoco.MjModel, data: mujoco.MjData, body: int, palm: int, finger: int) -> bool:
+    """Both the fixed jaw (on the wrist body `palm`) and the finger touch `body`."""
+    jaws = set()
+    for c in data.contact[: data.ncon]:
+        b1, b2 = model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]
+        if body in (b1, b2):
+            other = b2 if b1 == body else b1
+            if other in (palm, finger):
+                jaws.add(other)
+    return len(jaws) == 2
+
+
 class AssistedGrasp:
     """Weld an object to the gripper while the gripper closes on it with both jaws; release on opening.
 
@@ -163,15 +178,7 @@ class AssistedGrasp:
                               solref=[0.02, 1.0])
 
     def touching(self, data: mujoco.MjData, name: str) -> bool:
-        bid = self.objects[name]
-        jaws = set()
-        for c in data.contact[: data.ncon]:
-            b1, b2 = self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]
-            if bid in (b1, b2):
-                other = b2 if b1 == bid else b1
-                if other in (self.palm, self.finger):
-                    jaws.add(other)
-        return len(jaws) == 2
+        return jaws_touching(self.model, data, self.objects[name], self.palm, self.finger)
 
     def _set_contacts(self, name: str, on: bool) -> None:
         geoms = self._geoms[name]

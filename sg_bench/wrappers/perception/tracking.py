@@ -59,7 +59,7 @@ class ReprojectionTracker:
         max_distance: 3-D distance (m) between centroids that claims a detection when nothing else does.
     """
 
-    def __init__(self, min_overlap: float = 0.3, max_distance: float = 0.1):
+    def __init__(self, min_overlap: float = 0.3, max_distance: float = 0.15):
         self.min_overlap, self.max_distance = min_overlap, max_distance
 
     def assign(self, nodes, detections, frame):

@@ -1,0 +1,91 @@
+"""Throw-Trash: walk to a box, pick it up, and throw it into the trash can."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from sg_bench.envs.assets.objects import _free_body, _geom
+from sg_bench.envs.robots.spot import jaws_touching
+from sg_bench.envs.spot.base import SpotEnv
+
+ROOM = 3.0  # half width of the square room (m)
+BOX_HALF = 0.05
+CAN_RADIUS, CAN_HEIGHT = 0.22, 0.35
+
+
+def add_room(spec: mujoco.MjSpec, half: float = ROOM, height: float = 0.8) -> None:
+    """Four light walls around the origin (low, so the overview camera sees in)."""
+    for k, (x, y, sx, sy) in enumerate([(half, 0, 0.05, half), (-half, 0, 0.05, half), (0, half, half, 0.05),
+                                        (0, -half, half, 0.05)]):
+        spec.worldbody.add_geom(name=f"wall{k}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[sx, sy, height / 2],
+                                pos=[x, y, height / 2], rgba=[0.85, 0.83, 0.78, 1])
+
+
+def add_trash_can(parent, name: str = "trash_can", radius: float = CAN_RADIUS, height: float = CAN_HEIGHT):
+    body = parent.add_body(name=name)
+    grey = [0.3, 0.35, 0.4, 1]
+    _geom(body, f"{name}/bottom", mujoco.mjtGeom.mjGEOM_CYLINDER, [radius, 0.01], pos=[0, 0, 0.01], rgba=grey)
+    n = 16
+    seg = np.pi * radius / n * 1.15
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        _geom(body, f"{name}/wall{k}", mujoco.mjtGeom.mjGEOM_BOX, [0.01, seg, height / 2],
+              pos=[radius * np.cos(a), radius * np.sin(a), height / 2], quat=[np.cos(a / 2), 0, 0, np.sin(a / 2)],
+              rgba=grey)
+    return body
+
+
+class ThrowTrashEnv(SpotEnv):
+    """Walk to the box, pick it up, and throw it into the trash can.
+
+    **Description.** A small box lies on the floor in front of Spot; the trash can stands behind or beside the
+    robot, out of the front camera's view while the robot faces the box, so a policy must remember where the
+    can was (or search for it) after the pick.
+
+    **Randomizations.** Box xy at 1.0-1.6 m ahead, y within +-0.6 m, random yaw; trash can at 1.3-2.0 m from
+    the start, at a bearing of 110-250 degrees (behind the robot), inside the 6 m x 6 m room.
+
+    **Subtasks.** ``pick``: the box is held (grasp weld on, or both jaws touching it) with its centre 20 cm
+    above the floor.
+    ``in_can``: the box rests inside the can (centre within its radius, below the rim), released.
+
+    **Success.** ``in_can`` after ``pick``. The episode terminates on success.
+    """
+
+    subtask_names = ("pick", "in_can")
+    instruction = "throw the box into the trash can"
+    vocabulary = {"box": ("box", "trash", "cardboard box"), "trash_can": ("trash can", "bin", "can", "trash bin")}
+    graspable = ("box",)
+
+    def _build_room(self, spec) -> None:
+        add_room(spec)
+        box = _free_body(spec.worldbody, "box", [1.2, 0.0, 0.0])
+        _geom(box, "box/geom", mujoco.mjtGeom.mjGEOM_BOX, [BOX_HALF] * 3, pos=[0, 0, BOX_HALF],
+              rgba=[0.75, 0.55, 0.3, 1], mass=0.2, friction=[1.0, 0.02, 0.002])
+        add_trash_can(spec.worldbody)
+        self._add_object("box")
+        self._add_object("trash_can")
+
+    def _initialize_episode(self) -> None:
+        self._reset_robot()
+        rng = self.np_random
+        box = np.array([rng.uniform(1.0, 1.6), rng.uniform(-0.6, 0.6)])
+        bearing = np.deg2rad(rng.uniform(110, 250))
+        dist = rng.uniform(1.3, 2.0)
+        can = np.clip(dist * np.array([np.cos(bearing), np.sin(bearing)]), -ROOM + 0.4, ROOM - 0.4)
+        self._set_free_pose("box", [*box, 0.0], yaw=rng.uniform(-np.pi, np.pi))
+        self.model.body("trash_can").pos = [*can, 0.0]
+
+    def held(self) -> bool:
+        """The box is in the gripper: welded (assisted grasp) or pinched by both jaws (physical grasp)."""
+        if self.grasp is not None:
+            return self.grasp.held == "box"
+        m = self.model
+        return jaws_touching(m, self.data, m.body("box").id, m.body("spot/arm_link_wr1").id, m.body("spot/arm_link_fngr").id)
+
+    def _evaluate(self) -> np.ndarray:
+        box, can = self.data.body("box").xipos, self.data.body("trash_can").xpos
+        picked = self.held() and box[2] > 0.15 + BOX_HALF
+        inside = (np.linalg.norm(box[:2] - can[:2]) < CAN_RADIUS - 0.02 and box[2] < CAN_HEIGHT and not self.held())
+        return np.array([picked, inside])
