@@ -1,4 +1,4 @@
-"""Env steps per second for every task, with the wrist RGB-D + segmentation camera and in obs_mode="state",
+"""Env steps per second for every task, with every camera (RGB-D + segmentation) and in obs_mode="state",
 against raw ``mj_step`` of the same model in the same run (one process, one core).
 
     python benchmarks/env_throughput.py [--steps 300] [--size 128] [--env ID ...]
@@ -62,7 +62,7 @@ def main() -> None:
     args = parser.parse_args()
     print(f"machine: {platform.node()} ({platform.processor() or platform.machine()}), mujoco {mujoco.__version__}, "
           f"MUJOCO_GL={os.environ['MUJOCO_GL']}, image {args.size}x{args.size}, {args.steps} steps each\n")
-    print("| task | steps/s, wrist RGB-D + seg | steps/s, state | raw mj_step, control periods/s | mj_step/s "
+    print("| task | steps/s, all cameras RGB-D + seg | steps/s, state | raw mj_step, control periods/s | mj_step/s "
           "| camera step / physics |")
     print("|---|---:|---:|---:|---:|---:|")
     for env_id in args.env:
