@@ -3,8 +3,8 @@
 
     python benchmarks/collect.py [--episodes 3] [--size 128]
 
-The reader figures are for the Diffusion Policy image setting (2 observation steps of wrist RGB + proprio,
-16 action steps), read in random order from the store written here, without and with the decoded-episode
+The reader figures are for the Diffusion Policy image setting (2 observation steps of every camera's RGB +
+proprio, 16 action steps), read in random order from the store written here, without and with the decoded-episode
 cache (the first read of each episode, which fills the cache, is included).
 """
 
@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 
 from sg_bench.data.collect import collect  # noqa: E402
 from sg_bench.data.dataset import EpisodeWindows  # noqa: E402
+from sg_bench.data.store import EpisodeStore  # noqa: E402
 from sg_bench.envs import ALL_IDS  # noqa: E402
 
 
@@ -30,18 +31,21 @@ def main():
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--windows", type=int, default=500)
+    parser.add_argument("--env", nargs="*", default=list(ALL_IDS))
     args = parser.parse_args()
     print("| task | demos/min (1 worker) | steps/demo | KiB/step on disk | windows/s, no cache | windows/s, cached |")
     print("|---|---:|---:|---:|---:|---:|")
     with tempfile.TemporaryDirectory() as tmp:
-        for env_id in ALL_IDS:
+        for env_id in args.env:
             out = Path(tmp) / env_id.split("/")[1]
             t0 = time.perf_counter()
             s = collect(env_id, args.episodes, out, image_size=args.size, progress=False)
             minutes = (time.perf_counter() - t0) / 60
             rates = []
+            store = EpisodeStore(out)
+            rgb = sorted(k for k in store.open_episode(store.episodes()[0]).array_keys() if k.endswith("_rgb"))
             for cache in (0, 4 << 30):
-                ds = EpisodeWindows(out, obs_keys=("proprio", "wrist_rgb"), horizon=16, n_obs_steps=2, cache_bytes=cache)
+                ds = EpisodeWindows(out, obs_keys=("proprio", *rgb), horizon=16, n_obs_steps=2, cache_bytes=cache)
                 rng = np.random.default_rng(0)
                 picks = rng.integers(0, len(ds), args.windows)
                 t0 = time.perf_counter()
