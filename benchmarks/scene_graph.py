@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 import sg_bench  # noqa: E402,F401
 from sg_bench.envs import ALL_IDS  # noqa: E402
 from sg_bench.envs.assets import add_apple  # noqa: E402
-from sg_bench.envs.experts import make_expert  # noqa: E402
+from sg_bench.envs.experts import expert_episode, make_expert  # noqa: E402
 from sg_bench.envs.tabletop.base import TabletopEnv  # noqa: E402
 from sg_bench.wrappers import SceneGraphObservation  # noqa: E402
 
@@ -92,12 +92,7 @@ def accuracy() -> dict[str, list[float]]:
         env = SceneGraphObservation(gym.make(env_id))
         expert, base = make_expert(env), env.unwrapped
         for seed in range(3):
-            obs, info = env.reset(seed=seed)
-            expert.reset()
-            done = False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-                done = terminated or truncated
+            for obs, *_ in expert_episode(env, expert, seed):
                 centers = base.object_centers()
                 for i in np.flatnonzero(obs["sg_node_visible"]):
                     node = env.nodes[i]

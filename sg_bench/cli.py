@@ -103,7 +103,7 @@ def cmd_expert_eval(args) -> int:
     from tqdm import tqdm
 
     from sg_bench.envs import ALL_IDS
-    from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.experts import expert_episode, make_expert
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -125,13 +125,9 @@ def cmd_expert_eval(args) -> int:
             todo = [s for s in range(args.seed, args.seed + args.episodes) if (env_id, key, s) not in done]
             for seed in tqdm(todo, desc=env_id, disable=args.quiet):
                 t0 = time.perf_counter()
-                obs, info = env.reset(seed=seed)
-                expert.reset()
-                steps, finished = 0, False
-                while not finished:
-                    obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+                steps = -1  # the first item is the reset
+                for _, info, _, _ in expert_episode(env, expert, seed):
                     steps += 1
-                    finished = terminated or truncated
                 row = {"env_id": env_id, "env_kwargs": kwargs, "seed": seed, "steps": steps,
                        "success": bool(info["is_success"]), "subtasks_completed": int(info["subtasks_completed"]),
                        "subtask_success": [bool(x) for x in info["subtask_success"]],

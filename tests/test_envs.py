@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import sg_bench  # noqa: F401  (registers the ids)
 from sg_bench.envs import ALL_IDS
-from sg_bench.envs.experts import make_expert
+from sg_bench.envs.experts import expert_episode, make_expert
 
 
 @pytest.fixture(scope="module", params=ALL_IDS)
@@ -101,12 +101,7 @@ def test_expert_solves_a_few_seeds(env_id):
     env = gym.make(env_id, obs_mode="state")
     expert = make_expert(env)
     for seed in range(2):
-        obs, info = env.reset(seed=seed)
-        expert.reset()
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-            done = terminated or truncated
+        *_, (obs, info, terminated, truncated) = expert_episode(env, expert, seed)
         assert info["is_success"], f"seed {seed}: subtasks {info['subtask_success']}"
         assert terminated and info["subtasks_completed"] == len(info["subtask_names"])
     env.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import http.server
+import itertools
 import json
 import threading
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 import sg_bench  # noqa: F401
-from sg_bench.envs.experts import make_expert
+from sg_bench.envs.experts import expert_episode, make_expert
 from sg_bench.wrappers import SceneGraphObservation, to_graph_instance
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.perception.entities import LLMExtractor, VocabularyExtractor, parse_entity_list
@@ -129,15 +130,8 @@ def test_graph_instance_is_a_two_level_tree():
 
 # ------------------------------------------------------------------------ real tasks
 def rollout(env, seed=0, steps=400):
-    expert = make_expert(env)
-    obs, info = env.reset(seed=seed)
-    expert.reset()
-    yield obs
-    for _ in range(steps):
-        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+    for obs, *_ in itertools.islice(expert_episode(env, make_expert(env), seed), steps + 1):
         yield obs
-        if terminated or truncated:
-            break
 
 
 def test_real_task_identities_never_swap_and_centroids_are_accurate():

@@ -23,4 +23,19 @@ def make_expert(env: gym.Env):
                      f"{sorted(c.__name__ for c in experts)}")
 
 
-__all__ = ["make_expert"]
+def expert_episode(env: gym.Env, expert, seed: int):
+    """Reset `env` with `seed` and let `expert` act until the episode ends.
+
+    Yields ``(obs, info, terminated, truncated)``: first for the reset (both flags False), then after every step.
+    """
+    obs, info = env.reset(seed=seed)
+    expert.reset()
+    yield obs, info, False, False
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+        done = terminated or truncated
+        yield obs, info, terminated, truncated
+
+
+__all__ = ["expert_episode", "make_expert"]

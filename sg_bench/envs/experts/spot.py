@@ -14,6 +14,7 @@ import numpy as np
 
 from sg_bench.envs.robots.spot import ARM_JOINTS as ARM_JOINT_NAMES
 from sg_bench.envs.robots.spot import ARM_STOW
+from sg_bench.envs.tabletop.base import rotation_error
 
 ARM_READY = np.array([0.0, -1.0, 1.8, 0.0, 0.8, 0.0])  # unfolded in front of the body: a good IK seed
 
@@ -88,8 +89,6 @@ class SpotExpert:
         return best
 
     def _ik_from(self, pos, rot, q, iters):
-        from sg_bench.envs.tabletop.base import rotation_error
-
         env, m = self.env, self.env.model
         d = mujoco.MjData(m)
         d.qpos[:] = env.data.qpos

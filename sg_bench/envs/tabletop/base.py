@@ -39,8 +39,8 @@ class TabletopEnv(MujocoTaskEnv):
     ROBOT_VISUALS = ("collision", "visual")
 
     def __init__(self, *, robot_visual: str = "collision", **kwargs):
-        """`robot_visual`: draw the Panda's ``"collision"`` meshes (default; about 2.5x faster to render on
-        CPU, and the wrist camera sees little of the robot) or its detailed ``"visual"`` meshes."""
+        """`robot_visual`: draw the Panda's ``"collision"`` meshes (default; faster to render on CPU, and
+        the wrist camera sees little of the robot) or its detailed ``"visual"`` meshes."""
         if robot_visual not in self.ROBOT_VISUALS:
             raise ValueError(f"robot_visual={robot_visual!r} is not supported; choose one of {self.ROBOT_VISUALS}")
         self.robot_visual = robot_visual
