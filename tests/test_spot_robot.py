@@ -120,11 +120,22 @@ def test_assisted_grasp_welds_and_releases():
         env.step(action(env, wz=0.5))
     rel2 = env.data.body("spot/arm_link_wr1").xmat.reshape(3, 3).T @ (box.xpos - env.data.body("spot/arm_link_wr1").xpos)
     np.testing.assert_allclose(rel, rel2, atol=0.01)
+    # Opening: still held while the finger swings open, released once it is clear of the box.
     grasp.update(env.data, closing=False)
+    assert grasp.held == "box", "the weld holds until the finger has opened"
+    for _ in range(10):
+        env.step(action(env, gripper=-1.0, mode=1.0))
     assert grasp.held is None and env.data.eq_active[grasp.welds["box"]] == 0
+    # The box collides again at once (it must not fall through what it was put on); it did not shoot away.
+    assert (env.model.geom_contype[grasp._geoms["box"]] > 0).all()
+    dof = env.model.jnt_dofadr[env.model.body("box").jntadr[0]]
+    assert np.linalg.norm(env.data.qvel[dof : dof + 3]) < 1.0
 
 
-def test_learned_base_fails_clearly_until_trained():
+def test_learned_base_fails_clearly_until_trained(monkeypatch, tmp_path):
+    import sg_bench.envs.robots.spot as spot_robot
+
+    monkeypatch.setattr(spot_robot, "LEARNED_POLICY", tmp_path / "missing.npz")  # no trained policy file
     with pytest.raises(FileNotFoundError, match="holonomic"):
         SpotPlayground(base_controller="learned", obs_mode="state")
     with pytest.raises(ValueError, match="base_controller='wheels'"):

@@ -166,6 +166,7 @@ def test_throw_trash_predicates():
     mujoco.mj_forward(env.model, env.data)
     env.grasp._attach(env.data, "box")
     assert env._evaluate().tolist() == [True, False]
+    env.data.qpos[env.gripper_qpos] = -1.5  # the finger swung open: the weld lets go
     env.grasp.update(env.data, closing=False)
     assert not env._evaluate()[0], "released: not held any more"
     # Released into the can: in_can; on the floor beside it: not.
@@ -182,3 +183,56 @@ def test_throw_trash_predicates():
     env.reset(seed=4)
     assert not env.in_view("front")[env.object_id("trash_can") - 1]
     assert env.in_view("front")[env.object_id("box") - 1]
+
+
+def test_heat_up_tea_predicates():
+    from sg_bench.envs.spot.heat_up_tea import MW_WALL, OPENED, HeatUpTeaEnv
+
+    env = HeatUpTeaEnv(obs_mode="state")
+    env.reset(seed=3)
+    assert env._evaluate().tolist() == [False, False, False]
+    # The microwave is ahead, the cup behind the robot: only one of them is in the front view at a time.
+    seen = env.in_view("front")
+    assert seen[env.object_id("microwave_door") - 1] and not seen[env.object_id("cup") - 1]
+    # The door: opened beyond 20 degrees counts, a crack does not; it keeps the angle it is left at.
+    env.data.qpos[env.door_qpos] = OPENED / 2
+    assert not env._evaluate()[0]
+    env.data.qpos[env.door_qpos] = 0.8
+    for _ in range(200):
+        mujoco.mj_step(env.model, env.data)
+    assert env._evaluate()[0] and abs(env.door_angle() - 0.8) < 1e-3, "hinge friction holds the door"
+    # The cup, welded in the gripper and lifted: picked; released: not any more.
+    env.grasp._attach(env.data, "cup")
+    env._set_free_pose("cup", env.data.body("cup").xpos + [0, 0, 0.1])
+    mujoco.mj_forward(env.model, env.data)
+    assert env._evaluate()[1]
+    env.data.qpos[env.gripper_qpos] = -1.5
+    env.grasp.update(env.data, closing=False)
+    assert not env._evaluate()[1]
+    # Upright on the oven's floor: inside; the same spot but lying on its side, or on the counter in front: not.
+    floor = env.from_microwave([0.0, 0.0, MW_WALL])
+    env._set_free_pose("cup", floor)
+    for _ in range(50):
+        mujoco.mj_step(env.model, env.data)
+    assert env.cup_inside() and env._evaluate()[2]
+    assert env.data.body("cup").xpos[2] > floor[2] - 0.005, "the cup stands on the oven floor"
+    env.data.qpos[env.model.jnt_qposadr[env.model.body("cup").jntadr[0]] + 3:][:4] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0]
+    mujoco.mj_forward(env.model, env.data)
+    assert not env.cup_inside()
+    env._set_free_pose("cup", env.from_microwave([-0.45, 0.0, 0.0]))
+    mujoco.mj_forward(env.model, env.data)
+    assert not env.cup_inside()
+
+
+def test_heat_up_tea_long_is_the_same_builder_further_apart():
+    import gymnasium as gym
+
+    short, long = (gym.make(i, obs_mode="state").unwrapped for i in ("sg_bench/HeatUpTea-v0", "sg_bench/HeatUpTeaLong-v0"))
+    assert type(short) is type(long)
+    gaps = []
+    for env in (short, long):
+        env.reset(seed=0)
+        gaps.append(np.linalg.norm(env.data.body("cup_table").xpos[:2] - env.microwave_frame()[0]))
+    assert gaps[0] < 3.5 and gaps[1] > 20
+    with pytest.raises(ValueError, match="cup_distance"):
+        type(short)(cup_distance=(1.0, 0.5))

@@ -19,10 +19,15 @@ register(id="sg_bench/FeedGiraffe-v0", entry_point="sg_bench.envs.tabletop.feed_
 register(id="sg_bench/CleanTable-v0", entry_point="sg_bench.envs.tabletop.clean_table:CleanTableEnv",
          max_episode_steps=800)
 
-SPOT_IDS = ("sg_bench/ThrowTrash-v0",)
+SPOT_IDS = ("sg_bench/ThrowTrash-v0", "sg_bench/HeatUpTea-v0", "sg_bench/HeatUpTeaLong-v0")
 
 # Spot runs at 10 Hz; about 1.35x the longest of 100 expert demos.
 register(id="sg_bench/ThrowTrash-v0", entry_point="sg_bench.envs.spot.throw_trash:ThrowTrashEnv",
          max_episode_steps=300)
+register(id="sg_bench/HeatUpTea-v0", entry_point="sg_bench.envs.spot.heat_up_tea:HeatUpTeaEnv",
+         max_episode_steps=650)
+# The same task builder with the cup table much further from the microwave.
+register(id="sg_bench/HeatUpTeaLong-v0", entry_point="sg_bench.envs.spot.heat_up_tea:HeatUpTeaEnv",
+         kwargs={"cup_distance": (24.0, 28.0)}, max_episode_steps=1400)
 
 ALL_IDS = TABLETOP_IDS + SPOT_IDS

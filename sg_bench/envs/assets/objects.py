@@ -194,3 +194,78 @@ def add_cabinet(parent, name: str = "cabinet", pos=(0, 0, 0), width: float = 0.3
     _geom(drawer, f"{name}_drawer/handle", _G.mjGEOM_CAPSULE, [0.008, 0.05], pos=[-dd / 2 - 0.025, 0, dh / 2 + 0.01],
           quat=[np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0], rgba=[0.3, 0.3, 0.3, 1], mass=0.05)
     return body, drawer
+
+
+def add_microwave(parent, name: str = "microwave", pos=(0, 0, 0), width: float = 0.5, depth: float = 0.38,
+                  height: float = 0.32, standoff: float = 0.05) -> tuple[mujoco.MjsBody, mujoco.MjsBody]:
+    """Microwave oven (fixed), open towards -x, with a side-hinged door ``{name}_door`` (its own object).
+
+    The door hangs on joint ``{name}/door_hinge`` at the +y edge of the front; the angle is 0 when closed and
+    positive when open (the free edge swings towards -x), up to 110 degrees. Friction in the hinge keeps the door
+    at whatever angle it was left. A vertical bar handle stands `standoff` in front of the door near its free
+    edge. Returns the oven body and the door body.
+    """
+    body = parent.add_body(name=name, pos=list(pos))
+    grey, dark, t = [0.82, 0.82, 0.85, 1], [0.15, 0.15, 0.17, 1], 0.015
+    _geom(body, f"{name}/bottom", _G.mjGEOM_BOX, [depth / 2, width / 2, t / 2], pos=[0, 0, t / 2], rgba=grey)
+    _geom(body, f"{name}/top", _G.mjGEOM_BOX, [depth / 2, width / 2, t / 2], pos=[0, 0, height - t / 2], rgba=grey)
+    _geom(body, f"{name}/back", _G.mjGEOM_BOX, [t / 2, width / 2, height / 2], pos=[depth / 2 - t / 2, 0, height / 2],
+          rgba=grey)
+    for s, side in ((1, "left"), (-1, "right")):
+        _geom(body, f"{name}/{side}", _G.mjGEOM_BOX, [depth / 2, t / 2, height / 2],
+              pos=[0, s * (width / 2 - t / 2), height / 2], rgba=grey)
+    _geom(body, f"{name}/plate", _G.mjGEOM_CYLINDER, [0.12, 0.003], pos=[0, 0, t + 0.003], rgba=[0.9, 0.9, 0.9, 1],
+          **VISUAL_ONLY)
+    dt = 0.02
+    door = body.add_body(name=f"{name}_door", pos=[-depth / 2 - dt / 2, width / 2, 0])
+    # (MjSpec compiles hinge ranges in degrees by default)
+    door.add_joint(name=f"{name}/door_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
+                   range=[0, 110], damping=[2.0], frictionloss=1.0, armature=0.01)
+    _geom(door, f"{name}_door/panel", _G.mjGEOM_BOX, [dt / 2, width / 2, height / 2],
+          pos=[0, -width / 2, height / 2], rgba=grey, mass=1.0)
+    _geom(door, f"{name}_door/window", _G.mjGEOM_BOX, [0.001, width / 2 - 0.08, height / 2 - 0.05],
+          pos=[-dt / 2 - 0.001, -width / 2 + 0.04, height / 2], rgba=dark, **VISUAL_ONLY)
+    hy = -width + 0.04
+    _geom(door, f"{name}_door/handle", _G.mjGEOM_CAPSULE, [0.011, 0.07], pos=[-dt / 2 - standoff, hy, height / 2],
+          rgba=[0.3, 0.3, 0.32, 1], mass=0.05)
+    for s in (-1, 1):
+        _geom(door, f"{name}_door/standoff{(s + 1) // 2}", _G.mjGEOM_BOX, [standoff / 2, 0.008, 0.008],
+              pos=[-dt / 2 - standoff / 2, hy, height / 2 + s * 0.07], rgba=[0.3, 0.3, 0.32, 1], mass=0.01)
+    return body, door
+
+
+def microwave_handle(width: float = 0.5, standoff: float = 0.05, height: float = 0.32) -> np.ndarray:
+    """The handle bar's centre in the door frame of `add_microwave` (the hinge)."""
+    return np.array([-0.01 - standoff, -width + 0.04, height / 2])
+
+
+def add_cup(parent, name: str = "cup", pos=(0, 0, 0), radius: float = 0.035, height: float = 0.09) -> mujoco.MjsBody:
+    """Tea cup: a white cylinder (r 3.5 cm, 9 cm tall) with a handle; 0.15 kg.
+
+    Its contact shape is an invisible square prism inside the round visual (like the toys' colliders): Spot's
+    finger swings onto what it grasps, and on a round side it squeezes the object out of the jaws.
+    """
+    body = _free_body(parent, name, pos)
+    _geom(body, f"{name}/body", _G.mjGEOM_CYLINDER, [radius, height / 2], pos=[0, 0, height / 2],
+          rgba=[0.95, 0.95, 0.92, 1], **VISUAL_ONLY)
+    half = CUP_COLLIDER * radius
+    _geom(body, f"{name}/collision", _G.mjGEOM_BOX, [half, half, height / 2], pos=[0, 0, height / 2], group=4,
+          rgba=[0, 0, 0, 0], mass=0.15, friction=[CUP_FRICTION, 0.02, 0.002])
+    _geom(body, f"{name}/tea", _G.mjGEOM_CYLINDER, [radius - 0.004, 0.001], pos=[0, 0, height + 0.0005],
+          rgba=[0.55, 0.3, 0.1, 1], **VISUAL_ONLY)
+    _geom(body, f"{name}/handle", _G.mjGEOM_CAPSULE, [0.005, 0.022], pos=[radius + 0.012, 0, height / 2],
+          rgba=[0.95, 0.95, 0.92, 1], **VISUAL_ONLY)
+    return body
+
+
+CUP_COLLIDER = 0.86  # the cup collider's half width, as a fraction of its radius
+CUP_FRICTION = 1.0
+
+
+def add_table(parent, name: str, pos=(0, 0, 0), half=(0.2, 0.2), height: float = 0.5, rgba=(0.6, 0.45, 0.3, 1)):
+    """A plain table (fixed): a top of `half` x-y half sizes at `height` on one central leg."""
+    body = parent.add_body(name=name, pos=list(pos))
+    _geom(body, f"{name}/top", _G.mjGEOM_BOX, [half[0], half[1], 0.015], pos=[0, 0, height - 0.015], rgba=list(rgba))
+    _geom(body, f"{name}/leg", _G.mjGEOM_BOX, [0.04, 0.04, (height - 0.03) / 2], pos=[0, 0, (height - 0.03) / 2],
+          rgba=list(rgba))
+    return body

@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from sg_bench.envs.robots.spot import ARM_JOINTS as ARM_JOINT_NAMES
-from sg_bench.envs.robots.spot import ARM_STOW
+from sg_bench.envs.robots.spot import ARM_STOW, JAW_FACE
 from sg_bench.envs.tabletop.base import rotation_error
 
 ARM_READY = np.array([0.0, -1.0, 1.8, 0.0, 0.8, 0.0])  # unfolded in front of the body: a good IK seed
@@ -75,6 +75,21 @@ class SpotExpert:
             w = np.clip(self.kp_yaw * wrap(heading - th), -1, 1)
             yield self._action(base=(v[0], v[1], w), mode=0)
 
+    def shift_to(self, xy, yaw: float, tol: float = 0.02, yaw_tol: float = 0.03, max_steps: int = 100,
+                 speed: float = 1.0):
+        """Step to `xy` keeping the heading at `yaw` (sideways or backwards, no turning towards the goal)."""
+        env = self.env
+        for _ in range(max_steps):
+            x, y, th = env.base.pose(env.data)
+            d = np.asarray(xy) - [x, y]
+            if np.linalg.norm(d) < tol and abs(wrap(yaw - th)) < yaw_tol:
+                return
+            c, s = np.cos(th), np.sin(th)
+            local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+            v = np.clip(self.kp_base * local / [0.8, 0.8], -speed, speed)
+            w = np.clip(self.kp_yaw * wrap(yaw - th), -1, 1)
+            yield self._action(base=(v[0], v[1], w), mode=0)
+
     # ------------------------------------------------------------- arm
     def arm_ik(self, pos, rot=DOWN, iters: int = 200) -> np.ndarray:
         """Arm joints putting the grip site at `pos` with orientation `rot` (world frame, current base pose).
@@ -122,11 +137,26 @@ class SpotExpert:
         for _ in range(settle):
             yield self._action(mode=1)
 
+    def move_line(self, start, end, rot, pieces: int = 6, tol: float = 0.03):
+        """Move the grip site along a straight line (IK at `pieces` points), e.g. into an opening."""
+        for t in np.linspace(0.0, 1.0, pieces + 1)[1:]:
+            yield from self.move_arm(self.arm_ik((1 - t) * np.asarray(start) + t * np.asarray(end), rot), tol=tol,
+                                     max_steps=15, settle=0)
+        yield from self.move_arm(self.arm_ik(end, rot), tol=tol, max_steps=15, settle=2)
+
     def set_gripper(self, value: float, steps: int = 5):
         """Ramp the gripper command to `value` over `steps` (a slammed finger launches what it hits)."""
         start = self.gripper
         for k in range(1, steps + 1):
             self.gripper = start + (value - start) * k / steps
+            yield self._action(mode=1)
+
+    def close_on(self, name: str, steps: int = 10, wait: int = 10):
+        """Ramp the gripper closed, then hold still until `name` is grasped (the capped finger lags the ramp)."""
+        yield from self.set_gripper(1.0, steps=steps)
+        for _ in range(wait):
+            if self.env.grasp is None or self.env.grasp.held == name:
+                return
             yield self._action(mode=1)
 
     def world_point(self, local_xy, z) -> np.ndarray:
@@ -180,10 +210,163 @@ class ThrowTrashExpert(SpotExpert):
         yield from self.move_arm(ARM_STOW, max_steps=30)
 
 
+SIDE_GAP = 0.01  # side grasps: the fixed jaw's face this far from the object before the finger closes
+SIDE_DEPTH = 0.015  # and the object's centre this far beyond the grip site along the jaw: the open finger's root
+                    # reaches 18 cm along the wrist and pushes out what it touches while closing
+
+
+def side_grasp_site(centre, radius: float, rot: np.ndarray) -> np.ndarray:
+    """Where the grip site goes for the jaws to close on a round object of `radius` at `centre` (wrist `rot`)."""
+    return np.asarray(centre) - (radius + SIDE_GAP - JAW_FACE) * rot[:, 2] - SIDE_DEPTH * rot[:, 0]
+
+
+# Gripper pointing along +x with the jaws closing sideways (the wrist's z axis along +y): a side grasp.
+FORWARD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+class HeatUpTeaExpert(SpotExpert):
+    """Open the door to a random angle, fetch the cup, push the door wider with the body, place the cup.
+
+    Positions are planned in the microwave's frame (its opening faces local -x; the robot works facing +x).
+    """
+
+    reach = 0.8  # cup centre ahead of the base when picking
+    close_steps = 10
+    jaw_gap = 0.005  # the fixed jaw's face this close to the cup: the finger's first touch completes the grasp
+    grasp_height = 0.042  # grip site above the cup's bottom: the whole cup between the jaws, their tips 6 mm above the table
+    push_to = np.deg2rad(100)  # the body pushes the door at least this far open
+
+    def reset(self) -> None:
+        super().reset()
+        rng = np.random.default_rng(int(self.env.np_random.integers(2**31)))
+        self.open_to = np.deg2rad(rng.uniform(35, 55))  # how far the arm opens the door: varies per demo
+
+    def mw_pose(self, local_xy):
+        """World xy of a point given in the microwave's frame."""
+        return self.env.from_microwave([*local_xy, 0.0])[:2]
+
+    def mw_yaw(self, local_yaw: float = 0.0) -> float:
+        return self.env.microwave_frame()[1] + local_yaw
+
+    def mw_rot(self, local_yaw: float = 0.0, base: np.ndarray = FORWARD) -> np.ndarray:
+        return rot_z(self.mw_yaw(local_yaw)) @ base
+
+    def open_door(self):
+        from sg_bench.envs.spot.heat_up_tea import MW_DEPTH
+
+        env = self.env
+        front = -MW_DEPTH / 2 - 0.02
+        yield from self.walk_to(self.mw_pose([front - 1.0, -0.1]), self.mw_yaw())
+        for _attempt in range(3):
+            rot = self.mw_rot()
+            jaw = side_grasp_site(env.from_microwave(env.handle(0.0)), 0.011, rot)
+            yield from self.set_gripper(-1.0, steps=4)
+            yield from self.move_arm(self.arm_ik(jaw - 0.1 * rot[:, 0], rot))
+            yield from self.move_arm(self.arm_ik(jaw, rot), tol=JAW_TOL, settle=5)
+            yield from self.close_on("microwave_door")
+            if env.grasp is None or env.grasp.held == "microwave_door":
+                break
+            yield from self.set_gripper(-1.0, steps=4)
+            yield from self.move_arm(self.arm_ik(jaw - 0.15 * rot[:, 0], rot))
+        # Pull the handle round the hinge in small steps, turning the gripper with the door.
+        for angle in np.linspace(0.0, self.open_to, 10)[1:]:
+            rot = self.mw_rot(-angle)
+            jaw = side_grasp_site(env.from_microwave(env.handle(angle)), 0.011, rot)
+            yield from self.move_arm(self.arm_ik(jaw, rot), tol=0.05, max_steps=10, settle=0)
+        yield from self.set_gripper(-1.0, steps=4)
+        rot = self.mw_rot(-env.door_angle())
+        yield from self.move_arm(self.arm_ik(env.data.site_xpos[env.model.site("spot/grip").id] - 0.12 * rot[:, 0],
+                                             rot))
+        yield from self.move_arm(ARM_STOW, max_steps=30)
+
+    def pick_cup(self):
+        """Walk up to the cup and grasp it from above across its (square) collider, like Throw-Trash's box."""
+        from sg_bench.envs.assets.objects import CUP_COLLIDER
+        from sg_bench.envs.spot.heat_up_tea import CUP_RADIUS
+
+        env = self.env
+        half = CUP_COLLIDER * CUP_RADIUS
+        for attempt in range(3):
+            cup = env.data.body("cup").xpos.copy()
+            here = env.base.pose(env.data)[:2]
+            yaw = np.arctan2(cup[1] - here[1], cup[0] - here[0])
+            yield from self.walk_to(cup[:2] - self.reach * np.array([np.cos(yaw), np.sin(yaw)]), yaw,
+                                    max_steps=600)
+            _, _, th = env.base.pose(env.data)
+            q = env.data.body("cup").xquat
+            cup_yaw = th + (wrap(2 * np.arctan2(q[3], q[0]) - th) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+            rot = rot_z(cup_yaw) @ DOWN  # the jaws close across the collider face nearest the heading
+            gap = self.jaw_gap - 0.004 * attempt  # a retry puts the fixed jaw closer (a stalled finger)
+            jaw = cup + [0, 0, self.grasp_height] - (half + gap - JAW_FACE) * rot[:, 2]
+            yield from self.set_gripper(-1.0, steps=4)
+            yield from self.move_arm(self.arm_ik(jaw + [0, 0, 0.12], rot))
+            yield from self.move_arm(self.arm_ik(jaw, rot), tol=JAW_TOL, settle=5)
+            yield from self.close_on("cup", steps=self.close_steps)
+            if env.grasp is None or env.grasp.held == "cup":
+                break
+            yield from self.set_gripper(-1.0, steps=4)
+            yield from self.move_arm(self.arm_ik(jaw + [0, 0, 0.2], rot))
+        yield from self.move_arm(self.arm_ik(jaw + [0, 0, 0.1], rot))
+        yield from self.move_arm(self.arm_ik(self.world_point([0.35, 0.0], 1.0), rot))
+
+    def nudge_door(self):
+        """Walk in beside the door's free edge and push the door's inner face sideways with the body."""
+        from sg_bench.envs.spot.heat_up_tea import DOOR_THICKNESS, MW_DEPTH, MW_WIDTH
+
+        env = self.env
+        front = -MW_DEPTH / 2 - DOOR_THICKNESS
+        a = env.door_angle()  # privileged: the angle the door was left at
+        edge = env.hinge()[:2] + MW_WIDTH * np.array([-np.sin(a), -np.cos(a)])
+        side = edge[1] - 0.2  # the body's left flank clears the free edge on the way in
+        yaw = self.mw_yaw()
+        mw = env.microwave_frame()[0]
+        yield from self.walk_to(self.mw_pose([front - 1.1, side]), yaw, max_steps=600)
+        yield from self.shift_to(self.mw_pose([front - 0.5, side]), yaw)
+        hinge_y = env.hinge()[1]
+        for _ in range(80):
+            if env.door_angle() >= self.push_to:
+                break
+            x, y, th = env.base.pose(env.data)
+            local = env.to_microwave([x, y, 0.0])
+            vy = 0.35 if local[1] < hinge_y + 0.05 else 0.0
+            yield self._action(base=(np.clip(1.5 * (front - 0.5 - local[0]), -0.3, 0.3) / 0.8, vy / 0.8,
+                                     np.clip(2.0 * wrap(yaw - th), -1, 1)), mode=0)
+        del mw
+        yield from self.shift_to(self.mw_pose([front - 0.8, self._place_side()]), yaw)
+
+    def _place_side(self) -> float:
+        return 0.0
+
+    def place_cup(self):
+        from sg_bench.envs.spot.heat_up_tea import MW_DEPTH, MW_WALL
+
+        env = self.env
+        rot = self.mw_rot(np.pi / 2, base=DOWN)  # the finger opens sideways, clear of the oven's ceiling and back
+        site = env.model.site("spot/grip").id
+        # Where the cup sits in the gripper (the weld keeps it): place the gripper so the cup lands on target.
+        r_now = env.data.site_xmat[site].reshape(3, 3)
+        offset = r_now.T @ (env.data.body("cup").xpos - env.data.site_xpos[site])
+        z = MW_WALL + 0.015  # the cup's bottom, 1.5 cm above the floor when released
+        outside = env.from_microwave([-MW_DEPTH / 2 - 0.12, 0.0, z]) - rot @ offset
+        inside = env.from_microwave([0.0, 0.0, z]) - rot @ offset
+        yield from self.move_arm(self.arm_ik(outside, rot))  # in front of the opening, then straight in
+        yield from self.move_line(outside, inside, rot)
+        yield from self.set_gripper(-1.0, steps=8)
+        yield from self.move_line(inside, outside, rot, pieces=4)
+        yield from self.move_arm(ARM_STOW, max_steps=30)
+
+    def script(self):
+        yield from self.open_door()
+        yield from self.pick_cup()
+        yield from self.nudge_door()
+        yield from self.place_cup()
+
+
 def _experts():
+    from sg_bench.envs.spot.heat_up_tea import HeatUpTeaEnv
     from sg_bench.envs.spot.throw_trash import ThrowTrashEnv
 
-    return {ThrowTrashEnv: ThrowTrashExpert}
+    return {ThrowTrashEnv: ThrowTrashExpert, HeatUpTeaEnv: HeatUpTeaExpert}
 
 
 SPOT_EXPERTS = _experts()

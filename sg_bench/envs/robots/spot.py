@@ -3,8 +3,8 @@
 - **Base**: one `BaseController(vx, vy, wz)` interface (body-frame velocities). ``"holonomic"`` (default)
   replaces the free joint by slide x, slide y and yaw hinge joints with velocity actuators and holds the legs in
   their stance (legs do not collide; the body and arm do, so the body can nudge a door). ``"learned"`` keeps
-  the free joint for the PPO locomotion policy of a later issue and fails with a clear message until a trained
-  policy file exists.
+  the free joint and walks the legs with the PPO locomotion policy of `sg_bench.locomotion` (feet-only leg
+  contacts, as in its training); it fails with a clear message until a trained policy file exists.
 - **Cameras**: ``front`` on the front of the body (looking ahead, 20 degrees down) and ``hand`` in the gripper,
   looking along it.
 - **Grasping**: `AssistedGrasp` welds an object to the gripper when both jaws touch it while the gripper closes,
@@ -26,6 +26,7 @@ LEG_STANCE = np.array([0.0, 1.04, -1.8] * 4)
 ARM_STOW = np.array([0.0, -3.14, 3.06, 0.0, 0.0, 0.0])
 GRIPPER_OPEN, GRIPPER_CLOSED = -1.57, 0.0  # arm_f1x
 STANCE_HEIGHT = 0.46
+JAW_FACE = 0.031  # the fixed jaw's inner face is this far from the grip site, along the wrist's -z
 BASES = ("holonomic", "learned")
 LEARNED_POLICY = Path(__file__).resolve().parent / "assets" / "spot_locomotion.npz"
 
@@ -57,14 +58,27 @@ def add_spot(spec: mujoco.MjSpec, *, base: str = "holonomic", prefix: str = "spo
         for geom in spot.geoms:  # legs hang in their stance: no contacts
             if geom.parent.name.split("_")[0] in ("fl", "fr", "hl", "hr"):
                 geom.contype = geom.conaffinity = 0
+    else:  # learned: the legs touch the world with their feet only (as in training), condim 3 like training
+        for geom in spot.geoms:
+            if geom.parent.name.split("_")[0] in ("fl", "fr", "hl", "hr"):
+                if geom.name in ("FL", "FR", "HL", "HR"):
+                    geom.condim = 3
+                else:
+                    geom.contype = geom.conaffinity = 0
+    for link in spot.bodies:  # the arm's own controller compensates gravity (the bare kp=500 servos sag ~2 cm)
+        if link.name.startswith("arm_"):
+            link.gravcomp = 1.0
     finger = spot.actuator("arm_f1x")  # the stock finger servo can push 1000 N m and launches what it hits
     finger.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
     finger.forcerange = [-15.0, 15.0]
+    # The finger joint has no armature: its tiny inertia bounces off what it closes on and flicks light objects
+    # out of the jaws. A little reflected motor inertia (as a real geared finger has) makes it close smoothly.
+    spot.joint("arm_f1x").armature = 0.05
     body.add_camera(name="front", pos=[0.45, 0.0, 0.04], xyaxes=[0, -1, 0, np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))],
                     fovy=70)
     spot.body("arm_link_wr1").add_camera(name="hand", pos=[0.06, 0.0, 0.04], xyaxes=[0, -1, 0, 0, 0, 1], fovy=70)
-    # The inner face of the fixed jaw, near its tip: the jaw runs along the wrist's x axis on its -z side and the
-    # finger closes onto it (rotating about y), so an object of half width w is held with its centre w beyond.
+    # Near the tip of the fixed jaw, which runs along the wrist's x axis on its -z side; the finger closes onto it
+    # (rotating about y). The jaw's inner face lies `JAW_FACE` (3.1 cm) below this site along the wrist's z.
     spot.body("arm_link_wr1").add_site(name="grip", pos=[0.2, 0.0, -0.005], size=[0.01, 0.01, 0.01], group=4)
     frame = spec.worldbody.add_frame()
     spec.attach(spot, frame=frame, prefix=prefix)
@@ -115,15 +129,81 @@ class HolonomicBase:
 
 
 class LearnedBase:
-    """The PPO locomotion policy on the legged robot (trained in a later issue)."""
+    """The PPO locomotion policy (`sg_bench.locomotion`, issue 4) walking the legged robot.
 
-    def __init__(self, model: mujoco.MjModel, prefix: str = "spot/", policy: Path = LEARNED_POLICY):
+    `apply` / `hold` only set the body-frame velocity command; the env calls `control` every policy period
+    (`decimation` physics steps, 50 Hz) inside its control step to compute the leg targets from proprioception
+    and that command. `hold` commands zero velocity plus a gentle pull back to the pose where holding began
+    (within a dead band it commands exactly zero, which the policy learned as standing still).
+    """
+
+    hold_gain = 1.0  # 1/s
+    hold_deadband = 0.02  # m (rad for yaw)
+    hold_limit = np.array([0.2, 0.2, 0.3])
+
+    def __init__(self, model: mujoco.MjModel, prefix: str = "spot/", policy: str | Path | None = None):
+        policy = LEARNED_POLICY if policy is None else policy
         if not Path(policy).exists():
             raise FileNotFoundError(
                 f"no trained Spot locomotion policy at {policy}: the 'learned' base controller needs one (train it "
-                "with the locomotion trainer of issue 4), or use base_controller='holonomic'"
+                "with `python -m sg_bench.locomotion.train --total-steps 15000000 --run-dir runs/locomotion` and "
+                "export it with `python -m sg_bench.locomotion.export --run-dir runs/locomotion`, see the README), "
+                "or use base_controller='holonomic'"
             )
-        raise NotImplementedError("loading a trained locomotion policy is not implemented yet (issue 4)")
+        from sg_bench.locomotion.env import SpotLegIO
+        from sg_bench.locomotion.policy import LocomotionPolicy
+
+        self.model = model
+        self.io = SpotLegIO(model, prefix)
+        self.policy = LocomotionPolicy(policy)
+        self.decimation = self.io.decimation
+        self.command = np.zeros(3)
+        self.last_action = np.zeros(12)
+        self._held: np.ndarray | None = None
+
+    def reset(self, data: mujoco.MjData, x: float, y: float, yaw: float) -> None:
+        io = self.io
+        data.qpos[io.root_qpos: io.root_qpos + 3] = [x, y, STANCE_HEIGHT]
+        data.qpos[io.root_qpos + 3: io.root_qpos + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+        data.qvel[io.root_dof: io.root_dof + 6] = 0.0
+        data.qpos[io.leg_qpos] = LEG_STANCE
+        data.ctrl[io.leg_act] = LEG_STANCE
+        self.command = np.zeros(3)
+        self.last_action = np.zeros(12)
+        self._held = None
+
+    def hold(self, data: mujoco.MjData) -> None:
+        if self._held is None:
+            self._held = self.pose(data)
+        x, y, yaw = self.pose(data)
+        err = self._held - np.array([x, y, yaw])
+        err[2] = (err[2] + np.pi) % (2 * np.pi) - np.pi
+        c, s = np.cos(yaw), np.sin(yaw)
+        body = np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2]])
+        body[np.abs(body) < self.hold_deadband] = 0.0
+        self.command = np.clip(self.hold_gain * body, -self.hold_limit, self.hold_limit)
+
+    def pose(self, data: mujoco.MjData) -> np.ndarray:
+        q = data.qpos[self.io.root_qpos: self.io.root_qpos + 7]
+        w, qx, qy, qz = q[3:7]
+        yaw = np.arctan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        return np.array([q[0], q[1], yaw])
+
+    def apply(self, data: mujoco.MjData, vx: float, vy: float, wz: float) -> None:
+        self._held = None
+        self.command = np.array([vx, vy, wz], dtype=np.float64)
+
+    def control(self, data: mujoco.MjData) -> None:
+        """One policy step: leg targets from the observation (call every `decimation` physics steps)."""
+        obs = self.io.observation(data, self.command, self.last_action)
+        action = self.policy(obs)
+        data.ctrl[self.io.leg_act] = self.io.targets(action)
+        self.last_action = action
+
+    def velocity(self, data: mujoco.MjData) -> np.ndarray:
+        """Body-frame (vx, vy, wz)."""
+        lin, ang = self.io.base_velocity(data)
+        return np.array([lin[0], lin[1], ang[2]])
 
 
 def make_base_controller(name: str, model: mujoco.MjModel, prefix: str = "spot/"):
@@ -151,11 +231,14 @@ class AssistedGrasp:
 
     One inactive weld per graspable body is added at build time (`add_welds`); at run time `update` (called
     every control step) switches it. While welded, the object's contacts are off (otherwise the jaws squeezing
-    a welded object build up penetration that launches it on release); after release they come back once the
-    object is `clearance` away from the jaws.
+    a welded object build up penetration that launches it on release). When the gripper opens, the object stays
+    welded until the finger has swung past `finger_clear`; then the weld goes off and the object's contacts come
+    back at once (so it cannot fall through what it was put on), while the gripper's own contacts stay off until
+    it is `clear` away from the object (so the jaws, still overlapping it, do not kick it away).
     """
 
-    clearance = 0.12
+    finger_clear = -0.9  # rad: the finger's angle beyond which it is out of anything the jaws held
+    clear = 0.005  # m: gripper-object distance at which the gripper collides again after a release
 
     def __init__(self, model: mujoco.MjModel, objects: list[str], prefix: str = "spot/"):
         self.model = model
@@ -163,10 +246,13 @@ class AssistedGrasp:
         self.finger = model.body(prefix + "arm_link_fngr").id
         self.objects = {name: model.body(name).id for name in objects}
         self.welds = {name: model.equality(f"grasp_{name}").id for name in objects}
-        self.grip_site = model.site(prefix + "grip").id
-        self._geoms = {name: np.flatnonzero(np.isin(model.geom_bodyid, [bid])) for name, bid in self.objects.items()}
+        self.finger_qpos = model.jnt_qposadr[model.joint(prefix + "arm_f1x").id]
+        self._geoms = {name: np.flatnonzero(model.geom_bodyid == bid) for name, bid in self.objects.items()}
         self._contacts = {name: (model.geom_contype[g].copy(), model.geom_conaffinity[g].copy())
                           for name, g in self._geoms.items()}
+        jaws = np.isin(model.geom_bodyid, [self.palm, self.finger]) & (model.geom_contype + model.geom_conaffinity > 0)
+        self._jaw_geoms = np.flatnonzero(jaws)
+        self._jaw_contacts = (model.geom_contype[self._jaw_geoms].copy(), model.geom_conaffinity[self._jaw_geoms].copy())
         self.held: str | None = None
         self.releasing: str | None = None
 
@@ -186,20 +272,34 @@ class AssistedGrasp:
         self.model.geom_contype[geoms] = contype if on else 0
         self.model.geom_conaffinity[geoms] = conaffinity if on else 0
 
+    def _set_jaw_contacts(self, on: bool) -> None:
+        contype, conaffinity = self._jaw_contacts
+        self.model.geom_contype[self._jaw_geoms] = contype if on else 0
+        self.model.geom_conaffinity[self._jaw_geoms] = conaffinity if on else 0
+
+    def _gap(self, data: mujoco.MjData, name: str) -> float:
+        """Smallest distance between the object's colliding geoms and the jaws (capped at 2 `clear`)."""
+        contype, conaffinity = self._contacts[name]
+        geoms = self._geoms[name][(contype + conaffinity) > 0]
+        fromto = np.zeros(6)
+        return min((mujoco.mj_geomDistance(self.model, data, int(g), int(j), 2 * self.clear, fromto)
+                    for g in geoms for j in self._jaw_geoms), default=np.inf)
+
     def reset(self, data: mujoco.MjData) -> None:
         for name, eq in self.welds.items():
             data.eq_active[eq] = 0
             self._set_contacts(name, True)
+        self._set_jaw_contacts(True)
         self.held = self.releasing = None
 
     def update(self, data: mujoco.MjData, closing: bool) -> None:
-        if self.releasing is not None:
-            far = np.linalg.norm(data.xipos[self.objects[self.releasing]] - data.site_xpos[self.grip_site])
-            if far > self.clearance:
-                self._set_contacts(self.releasing, True)
-                self.releasing = None
-        if self.held is not None and not closing:
+        if self.releasing is not None and self._gap(data, self.releasing) >= self.clear:
+            self._set_jaw_contacts(True)
+            self.releasing = None
+        if self.held is not None and not closing and data.qpos[self.finger_qpos] < self.finger_clear:
             data.eq_active[self.welds[self.held]] = 0
+            self._set_contacts(self.held, True)
+            self._set_jaw_contacts(False)
             self.releasing, self.held = self.held, None
         if self.held is None and self.releasing is None and closing:
             for name in self.objects:

@@ -22,12 +22,22 @@ from gymnasium import spaces
 from sg_bench.envs.base import MujocoTaskEnv
 from sg_bench.envs.robots.spot import (
     ARM_JOINTS, ARM_STOW, BASES, GRIPPER_CLOSED, GRIPPER_OPEN, LEG_JOINTS, LEG_STANCE, MODE_THRESHOLD,
-    AssistedGrasp, add_spot, make_base_controller,
+    AssistedGrasp, add_spot, jaws_touching, make_base_controller,
 )
 
 BASE_LIMITS = np.array([0.8, 0.8, 1.0])
 GRASP_MODES = ("assisted", "physical")
 ROBOT_VISUALS = ("collision", "visual")
+
+
+def add_room(spec: mujoco.MjSpec, x: tuple[float, float], y: tuple[float, float], height: float = 0.8) -> None:
+    """Four light walls around the rectangle `x` by `y` (low, so the overview camera sees in)."""
+    (x0, x1), (y0, y1) = x, y
+    cx, cy, hx, hy = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2
+    for k, (px, py, sx, sy) in enumerate([(x1, cy, 0.05, hy), (x0, cy, 0.05, hy), (cx, y1, hx, 0.05),
+                                          (cx, y0, hx, 0.05)]):
+        spec.worldbody.add_geom(name=f"wall{k}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[sx, sy, height / 2],
+                                pos=[px, py, height / 2], rgba=[0.85, 0.83, 0.78, 1])
 
 
 class SpotEnv(MujocoTaskEnv):
@@ -39,6 +49,7 @@ class SpotEnv(MujocoTaskEnv):
     control_hz = 10.0
     physics_timestep = 0.002
     graspable: tuple[str, ...] = ()
+    floor_half = 10.0  # m: half size of the floor plane (tasks with large rooms raise it)
 
     def __init__(self, *, base_controller: str = "holonomic", grasp_mode: str = "assisted",
                  robot_visual: str = "collision", **kwargs):
@@ -63,8 +74,8 @@ class SpotEnv(MujocoTaskEnv):
         spec.visual.headlight.specular = [0.0, 0.0, 0.0]
         spec.visual.quality.shadowsize = 0
         spec.visual.map.znear = 0.01
-        spec.stat.extent = 6.0
-        spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[10, 10, 0.1],
+        spec.stat.extent = 6.0  # znear and zfar scale with it
+        spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[self.floor_half, self.floor_half, 0.1],
                                 rgba=[0.55, 0.52, 0.48, 1])
         spec.worldbody.add_camera(name="overview", pos=[-2.5, 0.0, 3.5], xyaxes=[0, -1, 0, 0.8, 0, 0.6], fovy=70)
         add_spot(spec, base=self.base_name)
@@ -109,6 +120,17 @@ class SpotEnv(MujocoTaskEnv):
             self.grasp.reset(d)
 
     # ------------------------------------------------------------- control
+    def _simulate(self) -> None:
+        if self.base_name != "learned":
+            return super()._simulate()
+        # The learned base runs its policy at its own rate (50 Hz) inside the 10 Hz control step.
+        dec = self.base.decimation
+        for _ in range(self.n_substeps // dec):
+            self.base.control(self.data)
+            mujoco.mj_step(self.model, self.data, nstep=dec)
+        if self.n_substeps % dec:
+            mujoco.mj_step(self.model, self.data, nstep=self.n_substeps % dec)
+
     def _make_action_space(self) -> spaces.Box:
         low = np.concatenate([-np.ones(3), self.arm_range[:, 0], [-1.0, -0.5]]).astype(np.float32)
         high = np.concatenate([np.ones(3), self.arm_range[:, 1], [1.0, 1.5]]).astype(np.float32)
@@ -130,6 +152,14 @@ class SpotEnv(MujocoTaskEnv):
             self.base.apply(d, vx, vy, wz)
         if self.grasp is not None:
             self.grasp.update(d, self.gripper_closing)
+
+    def holding(self, name: str) -> bool:
+        """Body `name` is in the gripper: welded (assisted grasp) or pinched by both jaws (physical grasp)."""
+        if self.grasp is not None:
+            return self.grasp.held == name
+        m = self.model
+        return jaws_touching(m, self.data, m.body(name).id, m.body("spot/arm_link_wr1").id,
+                             m.body("spot/arm_link_fngr").id)
 
     def _proprio(self) -> np.ndarray:
         d = self.data

@@ -6,20 +6,11 @@ import mujoco
 import numpy as np
 
 from sg_bench.envs.assets.objects import _free_body, _geom
-from sg_bench.envs.robots.spot import jaws_touching
-from sg_bench.envs.spot.base import SpotEnv
+from sg_bench.envs.spot.base import SpotEnv, add_room
 
 ROOM = 3.0  # half width of the square room (m)
 BOX_HALF = 0.05
 CAN_RADIUS, CAN_HEIGHT = 0.22, 0.35
-
-
-def add_room(spec: mujoco.MjSpec, half: float = ROOM, height: float = 0.8) -> None:
-    """Four light walls around the origin (low, so the overview camera sees in)."""
-    for k, (x, y, sx, sy) in enumerate([(half, 0, 0.05, half), (-half, 0, 0.05, half), (0, half, half, 0.05),
-                                        (0, -half, half, 0.05)]):
-        spec.worldbody.add_geom(name=f"wall{k}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[sx, sy, height / 2],
-                                pos=[x, y, height / 2], rgba=[0.85, 0.83, 0.78, 1])
 
 
 def add_trash_can(parent, name: str = "trash_can", radius: float = CAN_RADIUS, height: float = CAN_HEIGHT):
@@ -59,7 +50,7 @@ class ThrowTrashEnv(SpotEnv):
     graspable = ("box",)
 
     def _build_room(self, spec) -> None:
-        add_room(spec)
+        add_room(spec, (-ROOM, ROOM), (-ROOM, ROOM))
         box = _free_body(spec.worldbody, "box", [1.2, 0.0, 0.0])
         _geom(box, "box/geom", mujoco.mjtGeom.mjGEOM_BOX, [BOX_HALF] * 3, pos=[0, 0, BOX_HALF],
               rgba=[0.75, 0.55, 0.3, 1], mass=0.2, friction=[1.0, 0.02, 0.002])
@@ -78,11 +69,7 @@ class ThrowTrashEnv(SpotEnv):
         self.model.body("trash_can").pos = [*can, 0.0]
 
     def held(self) -> bool:
-        """The box is in the gripper: welded (assisted grasp) or pinched by both jaws (physical grasp)."""
-        if self.grasp is not None:
-            return self.grasp.held == "box"
-        m = self.model
-        return jaws_touching(m, self.data, m.body("box").id, m.body("spot/arm_link_wr1").id, m.body("spot/arm_link_fngr").id)
+        return self.holding("box")
 
     def _evaluate(self) -> np.ndarray:
         box, can = self.data.body("box").xipos, self.data.body("trash_can").xpos

@@ -1,0 +1,156 @@
+"""Heat-up Tea (and Heat-up Tea Long): open the microwave, fetch the cup, nudge the door open, put the cup in."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from sg_bench.envs.assets.objects import add_cup, add_microwave, add_table, microwave_handle
+from sg_bench.envs.spot.base import SpotEnv, add_room
+
+COUNTER_HEIGHT = 0.3  # the oven's interior at the arm's shoulder height, its door across the body's height
+TABLE_HEIGHT = 0.5
+MW_WIDTH, MW_DEPTH, MW_HEIGHT, MW_WALL = 0.5, 0.4, 0.52, 0.015  # tall: the arm reaches in over a top-grasped cup
+DOOR_THICKNESS = 0.02
+CUP_RADIUS, CUP_HEIGHT = 0.04, 0.06  # a wide, low tea cup: sits wholly between the jaws, hard to tip over
+OPENED = np.deg2rad(20)  # the door counts as opened beyond this angle
+MW_X, MW_Y, MW_YAW = (1.5, 1.9), (-0.4, 0.4), (-0.25, 0.25)  # microwave counter (front centre ahead of the robot)
+CUP_BEARING = np.deg2rad((150, 210))  # direction from the microwave to the cup table (towards -x)
+
+
+def rot2(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+class HeatUpTeaEnv(SpotEnv):
+    """Open the microwave, pick up the cup, nudge the door further open with the body, put the cup inside.
+
+    **Description.** A microwave stands on a counter ahead of Spot, its door closed; a tea cup stands on a small
+    table `cup_distance` metres away from the microwave, behind the robot. The robot walks to the microwave,
+    opens the door part way with the arm (pulling the handle), walks to the cup and picks it up, walks back,
+    pushes the door wider open with its body and places the cup inside. The door stays at the angle it was
+    left (hinge friction), so where the body has to push depends on how far the door was opened hundreds of
+    steps earlier, when the microwave was last in view.
+
+    **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.4 m, yaw within +-0.25 rad, facing the
+    robot; cup table at `cup_distance` (uniform in the given range) from the microwave at a bearing of 150-210
+    degrees (behind the robot's start); the cup within +-6 cm of the table's centre, random yaw.
+
+    **Subtasks.** ``open_door``: the door is open beyond 20 degrees. ``pick_cup``: the cup is held 4 cm above
+    where it stood. ``cup_in_microwave``: the cup stands inside the microwave (centre within its interior,
+    upright), released.
+
+    **Success.** ``cup_in_microwave`` after ``pick_cup``. The episode terminates on success.
+
+    ``cup_distance=(2.4, 3.2)`` is Heat-up Tea (~300 expert steps); Heat-up Tea Long is the same builder with
+    the cup much further away (see the registration).
+    """
+
+    subtask_names = ("open_door", "pick_cup", "cup_in_microwave")
+    instruction = "heat up the tea: open the microwave, bring the cup and put it in the microwave"
+    vocabulary = {
+        "microwave": ("microwave", "microwave oven", "oven"),
+        "microwave_door": ("door", "microwave door"),
+        "cup": ("cup", "tea", "mug", "tea cup"),
+    }
+    graspable = ("cup", "microwave_door")
+
+    def __init__(self, *, cup_distance: tuple[float, float] = (2.4, 3.2), **kwargs):
+        lo, hi = (float(v) for v in cup_distance)
+        if not 2.0 <= lo <= hi <= 40.0:
+            raise ValueError(f"cup_distance={cup_distance!r} must be (low, high) metres with 2 <= low <= high <= 40")
+        self.cup_distance = (lo, hi)
+        # The room holds every layout: the microwave near the +x wall, the cup table up to `hi` towards -x.
+        spread = MW_Y[1] + hi * np.sin(CUP_BEARING[1] - np.pi) + 1.2
+        self.room_x = (MW_X[0] - hi - 1.2, MW_X[1] + 1.0)
+        self.room_y = (-max(2.5, spread), max(2.5, spread))
+        self.floor_half = max(10.0, -self.room_x[0] + 1.0, self.room_y[1] + 1.0)
+        super().__init__(**kwargs)
+
+    # ------------------------------------------------------------ build
+    def _build_room(self, spec) -> None:
+        add_room(spec, self.room_x, self.room_y)
+        counter = spec.worldbody.add_body(name="counter", pos=[1.7, 0.0, 0.0])
+        # The counter is set back from the microwave's front so the body can reach the door above it.
+        counter.add_geom(name="counter/top", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.25, 0.45, COUNTER_HEIGHT / 2],
+                         pos=[0.25 - MW_DEPTH / 2 + 0.06, 0, COUNTER_HEIGHT / 2], rgba=[0.45, 0.4, 0.35, 1])
+        add_microwave(counter, "microwave", pos=[0, 0, COUNTER_HEIGHT], width=MW_WIDTH, depth=MW_DEPTH,
+                      height=MW_HEIGHT)
+        add_table(spec.worldbody, "cup_table", pos=[-1.5, 0, 0], height=TABLE_HEIGHT)
+        add_cup(spec.worldbody, "cup", pos=[-1.5, 0, TABLE_HEIGHT], radius=CUP_RADIUS, height=CUP_HEIGHT)
+        self._add_object("microwave")
+        self._add_object("microwave_door")
+        self._add_object("cup")
+
+    def _setup(self) -> None:
+        super()._setup()
+        m = self.model
+        self.door_qpos = m.jnt_qposadr[m.joint("microwave/door_hinge").id]
+        self.door_dof = m.jnt_dofadr[m.joint("microwave/door_hinge").id]
+
+    def _initialize_episode(self) -> None:
+        self._reset_robot()
+        rng, m, d = self.np_random, self.model, self.data
+        mw = np.array([rng.uniform(*MW_X), rng.uniform(*MW_Y)])
+        yaw = rng.uniform(*MW_YAW)
+        # `mw` is where the microwave's front centre is; the counter body sits at the microwave's centre.
+        centre = mw + rot2(yaw) @ [MW_DEPTH / 2, 0.0]
+        m.body("counter").pos = [*centre, 0.0]
+        m.body("counter").quat = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        dist, bearing = rng.uniform(*self.cup_distance), rng.uniform(*CUP_BEARING)
+        table = mw + dist * np.array([np.cos(bearing), np.sin(bearing)])
+        m.body("cup_table").pos = [*table, 0.0]
+        d.qpos[self.door_qpos] = 0.0
+        d.qvel[self.door_dof] = 0.0
+        cup = table + rng.uniform(-0.06, 0.06, size=2)
+        self._set_free_pose("cup", [*cup, TABLE_HEIGHT], yaw=rng.uniform(-np.pi, np.pi))
+        self._cup_start_z = TABLE_HEIGHT
+
+    # ------------------------------------------------------------ queries
+    def door_angle(self) -> float:
+        return float(self.data.qpos[self.door_qpos])
+
+    def microwave_frame(self) -> tuple[np.ndarray, float]:
+        """(xy of the microwave's centre, yaw): its opening faces its local -x."""
+        body = self.data.body("microwave")
+        return body.xpos[:2].copy(), float(np.arctan2(body.xmat[3], body.xmat[0]))
+
+    def to_microwave(self, p) -> np.ndarray:
+        """A world point in the microwave's frame (origin at its bottom centre)."""
+        body = self.data.body("microwave")
+        return body.xmat.reshape(3, 3).T @ (np.asarray(p) - body.xpos)
+
+    def from_microwave(self, p) -> np.ndarray:
+        body = self.data.body("microwave")
+        return body.xpos + body.xmat.reshape(3, 3) @ np.asarray(p)
+
+    def hinge(self) -> np.ndarray:
+        """The door hinge in the microwave frame."""
+        return np.array([-MW_DEPTH / 2 - DOOR_THICKNESS / 2, MW_WIDTH / 2, 0.0])
+
+    def handle(self, angle: float | None = None) -> np.ndarray:
+        """The handle bar's centre in the microwave frame with the door at `angle` (default: now)."""
+        a = self.door_angle() if angle is None else angle
+        c, s = np.cos(-a), np.sin(-a)
+        h = microwave_handle(MW_WIDTH, 0.05, MW_HEIGHT)
+        return self.hinge() + np.array([c * h[0] - s * h[1], s * h[0] + c * h[1], h[2]])
+
+    def cup_inside(self) -> bool:
+        p = self.to_microwave(self.data.body("cup").xpos)
+        up = self.data.body("cup").xmat[8]
+        inner_x = MW_DEPTH / 2 - MW_WALL - CUP_RADIUS * 0.5
+        inner_y = MW_WIDTH / 2 - MW_WALL - CUP_RADIUS * 0.5
+        return bool(-MW_DEPTH / 2 < p[0] < inner_x and abs(p[1]) < inner_y and p[2] < 0.05 and up > 0.9)
+
+    def _evaluate(self) -> np.ndarray:
+        cup = self.data.body("cup").xpos
+        picked = self.holding("cup") and cup[2] > self._cup_start_z + 0.04
+        inside = self.cup_inside() and not self.holding("cup")
+        return np.array([self.door_angle() > OPENED, picked, inside])
+
+    def _state_extras(self) -> np.ndarray:
+        return np.array([self.door_angle()])
+
+    def _episode_info(self) -> dict:
+        return {"door_angle": self.door_angle()}
