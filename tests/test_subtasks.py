@@ -216,7 +216,8 @@ def test_heat_up_tea_predicates():
         mujoco.mj_step(env.model, env.data)
     assert env.cup_inside() and env._evaluate()[2]
     assert env.data.body("cup").xpos[2] > floor[2] - 0.005, "the cup stands on the oven floor"
-    env.data.qpos[env.model.jnt_qposadr[env.model.body("cup").jntadr[0]] + 3:][:4] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0]
+    quat = env.model.jnt_qposadr[env.model.body("cup").jntadr[0]] + 3
+    env.data.qpos[quat : quat + 4] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0]  # on its side
     mujoco.mj_forward(env.model, env.data)
     assert not env.cup_inside()
     env._set_free_pose("cup", env.from_microwave([-0.45, 0.0, 0.0]))
@@ -227,7 +228,8 @@ def test_heat_up_tea_predicates():
 def test_heat_up_tea_long_is_the_same_builder_further_apart():
     import gymnasium as gym
 
-    short, long = (gym.make(i, obs_mode="state").unwrapped for i in ("sg_bench/HeatUpTea-v0", "sg_bench/HeatUpTeaLong-v0"))
+    ids = ("sg_bench/HeatUpTea-v0", "sg_bench/HeatUpTeaLong-v0")
+    short, long = (gym.make(i, obs_mode="state").unwrapped for i in ids)
     assert type(short) is type(long)
     gaps = []
     for env in (short, long):

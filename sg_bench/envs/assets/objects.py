@@ -240,10 +240,10 @@ def microwave_handle(width: float = 0.5, standoff: float = 0.05, height: float =
 
 
 def add_cup(parent, name: str = "cup", pos=(0, 0, 0), radius: float = 0.035, height: float = 0.09) -> mujoco.MjsBody:
-    """Tea cup: a white cylinder (r 3.5 cm, 9 cm tall) with a handle; 0.15 kg.
+    """Tea cup: a white cylinder (default r 3.5 cm, 9 cm tall) with a handle; 0.15 kg.
 
-    Its contact shape is an invisible square prism inside the round visual (like the toys' colliders): Spot's
-    finger swings onto what it grasps, and on a round side it squeezes the object out of the jaws.
+    Its contact shape is an invisible square prism inside the round visual (like the toys' colliders): flat
+    faces for the jaws, and it does not roll away when bumped.
     """
     body = _free_body(parent, name, pos)
     _geom(body, f"{name}/body", _G.mjGEOM_CYLINDER, [radius, height / 2], pos=[0, 0, height / 2],

@@ -225,15 +225,17 @@ FORWARD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 class HeatUpTeaExpert(SpotExpert):
-    """Open the door to a random angle, fetch the cup, push the door wider with the body, place the cup.
+    """Open the door part way (35-55 degrees, random per demo), fetch the cup, push the door wide open with the
+    body, place the cup inside.
 
-    Positions are planned in the microwave's frame (its opening faces local -x; the robot works facing +x).
+    Positions are planned in the microwave's frame (its opening faces local -x; the robot works facing +x). The
+    nudge reads the door's angle from the state (privileged), as a teleoperator remembers how far they opened it.
     """
 
     reach = 0.8  # cup centre ahead of the base when picking
     close_steps = 10
     jaw_gap = 0.005  # the fixed jaw's face this close to the cup: the finger's first touch completes the grasp
-    grasp_height = 0.042  # grip site above the cup's bottom: the whole cup between the jaws, their tips 6 mm above the table
+    grasp_height = 0.042  # grip site above the cup's bottom: the cup wholly between the jaws, tips 6 mm off the table
     push_to = np.deg2rad(100)  # the body pushes the door at least this far open
 
     def reset(self) -> None:
@@ -319,7 +321,6 @@ class HeatUpTeaExpert(SpotExpert):
         edge = env.hinge()[:2] + MW_WIDTH * np.array([-np.sin(a), -np.cos(a)])
         side = edge[1] - 0.2  # the body's left flank clears the free edge on the way in
         yaw = self.mw_yaw()
-        mw = env.microwave_frame()[0]
         yield from self.walk_to(self.mw_pose([front - 1.1, side]), yaw, max_steps=600)
         yield from self.shift_to(self.mw_pose([front - 0.5, side]), yaw)
         hinge_y = env.hinge()[1]
@@ -328,14 +329,10 @@ class HeatUpTeaExpert(SpotExpert):
                 break
             x, y, th = env.base.pose(env.data)
             local = env.to_microwave([x, y, 0.0])
-            vy = 0.35 if local[1] < hinge_y + 0.05 else 0.0
+            vy = 0.35 if local[1] < hinge_y + 0.05 else 0.0  # strafe left, holding the distance and heading
             yield self._action(base=(np.clip(1.5 * (front - 0.5 - local[0]), -0.3, 0.3) / 0.8, vy / 0.8,
                                      np.clip(2.0 * wrap(yaw - th), -1, 1)), mode=0)
-        del mw
-        yield from self.shift_to(self.mw_pose([front - 0.8, self._place_side()]), yaw)
-
-    def _place_side(self) -> float:
-        return 0.0
+        yield from self.shift_to(self.mw_pose([front - 0.8, 0.0]), yaw)  # back off, centred on the opening
 
     def place_cup(self):
         from sg_bench.envs.spot.heat_up_tea import MW_DEPTH, MW_WALL

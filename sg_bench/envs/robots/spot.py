@@ -252,7 +252,8 @@ class AssistedGrasp:
                           for name, g in self._geoms.items()}
         jaws = np.isin(model.geom_bodyid, [self.palm, self.finger]) & (model.geom_contype + model.geom_conaffinity > 0)
         self._jaw_geoms = np.flatnonzero(jaws)
-        self._jaw_contacts = (model.geom_contype[self._jaw_geoms].copy(), model.geom_conaffinity[self._jaw_geoms].copy())
+        self._jaw_contacts = (model.geom_contype[self._jaw_geoms].copy(),
+                              model.geom_conaffinity[self._jaw_geoms].copy())
         self.held: str | None = None
         self.releasing: str | None = None
 
