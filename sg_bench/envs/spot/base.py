@@ -75,8 +75,10 @@ class SpotEnv(MujocoTaskEnv):
         spec.visual.quality.shadowsize = 0
         spec.visual.map.znear = 0.01
         spec.stat.extent = 6.0  # znear and zfar scale with it
+        # The third size is the plane's render grid spacing: at 0.1 m the floor's grid quads took half of the
+        # camera time (two thirds on HeatUpTeaLong's 29 m floor); at 1 m it costs nothing visible.
         spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE,
-                                size=[self.floor_half, self.floor_half, 0.1],
+                                size=[self.floor_half, self.floor_half, 1.0],
                                 rgba=[0.55, 0.52, 0.48, 1])
         spec.worldbody.add_camera(name="overview", pos=[-2.5, 0.0, 3.5], xyaxes=[0, -1, 0, 0.8, 0, 0.6], fovy=70)
         add_spot(spec, base=self.base_name)
