@@ -43,12 +43,12 @@ class HeatUpTeaEnv(SpotEnv):
 
     **Success.** ``cup_in_microwave`` after ``pick_cup``. The episode terminates on success.
 
-    ``cup_distance=(2.4, 3.2)`` is Heat-up Tea (~300 expert steps); Heat-up Tea Long is the same builder with
-    the cup much further away (see the registration).
+    ``cup_distance=(2.4, 3.2)`` is Heat-up Tea (expert: 380 steps on average at 10 Hz); Heat-up Tea Long is the
+    same builder with the cup 24-28 m away (955 steps; see the registration).
     """
 
     subtask_names = ("open_door", "pick_cup", "cup_in_microwave")
-    instruction = "heat up the tea: open the microwave, bring the cup and put it in the microwave"
+    instruction = "heat up the tea: open the microwave door, bring the cup, push the door wide open, put the cup inside"
     vocabulary = {
         "microwave": ("microwave", "microwave oven", "oven"),
         "microwave_door": ("door", "microwave door"),
