@@ -341,7 +341,7 @@ def smoothed_mode(raw: np.ndarray) -> np.ndarray:
     out = np.full(len(raw), raw[0])
     for t in np.flatnonzero(np.diff(raw)) + 1:
         sign = 1.0 if raw[t] > raw[t - 1] else -1.0
-        out += sign / (1.0 + np.exp(-(k - t)))
+        out += sign * 0.5 * (1.0 + np.tanh((k - t) / 2.0))  # = sign * sigmoid(k - t), without exp overflow
     return out.astype(np.float32)
 
 
