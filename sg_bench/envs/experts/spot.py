@@ -94,14 +94,14 @@ class SpotExpert:
     def arm_ik(self, pos, rot=DOWN, iters: int = 200) -> np.ndarray:
         """Arm joints putting the grip site at `pos` with orientation `rot` (world frame, current base pose).
 
-        Damped least squares from two seeds (the current arm and an unfolded ready pose); the better wins.
+        Damped least squares from two seeds (the current arm and an unfolded ready pose); the ready pose's
+        solution wins only when it is clearly better (1 mm), since it may lie on another branch and swing the arm
+        round (which, holding a hinged door, flings the door).
         """
-        best, best_err = None, np.inf
-        for seed in (self.env.data.qpos[self.env.arm_qpos].copy(), ARM_READY):
-            q, err = self._ik_from(np.asarray(pos, float), rot, seed, iters)
-            if err < best_err:
-                best, best_err = q, err
-        return best
+        best, best_err = self._ik_from(np.asarray(pos, float), rot, self.env.data.qpos[self.env.arm_qpos].copy(),
+                                       iters)
+        q, err = self._ik_from(np.asarray(pos, float), rot, ARM_READY, iters)
+        return q if err < best_err - 1e-3 else best
 
     def _ik_from(self, pos, rot, q, iters):
         env, m = self.env, self.env.model
@@ -270,11 +270,19 @@ class HeatUpTeaExpert(SpotExpert):
                 break
             yield from self.set_gripper(-1.0, steps=4)
             yield from self.move_arm(self.arm_ik(jaw - 0.15 * rot[:, 0], rot))
-        # Pull the handle round the hinge in small steps, turning the gripper with the door.
-        for angle in np.linspace(0.0, self.open_to, 10)[1:]:
-            rot = self.mw_rot(-angle)
-            jaw = side_grasp_site(env.from_microwave(env.handle(angle)), 0.011, rot)
-            yield from self.move_arm(self.arm_ik(jaw, rot), tol=0.05, max_steps=10, settle=0)
+        # Pull the handle round the hinge in small steps, turning the gripper with the door: the targets carry the
+        # gripper's actual pose in the door's frame round the hinge, so the arm follows the door's own arc and
+        # the weld (and the base) feel no more than the hinge's friction.
+        site = env.model.site("spot/grip").id
+        door = env.data.body("microwave_door")
+        hinge, r_door = door.xpos.copy(), door.xmat.reshape(3, 3).copy()  # (views would follow the door)
+        p_local = r_door.T @ (env.data.site_xpos[site] - hinge)
+        r_local = r_door.T @ env.data.site_xmat[site].reshape(3, 3)
+        start = env.door_angle()
+        for angle in np.linspace(start, self.open_to, 10)[1:]:
+            r_at = rot_z(-(angle - start)) @ r_door  # the door turns about the hinge's -z axis
+            yield from self.move_arm(self.arm_ik(hinge + r_at @ p_local, r_at @ r_local), tol=0.05,
+                                     max_steps=10, settle=0)
         yield from self.set_gripper(-1.0, steps=4)
         rot = self.mw_rot(-env.door_angle())
         yield from self.move_arm(self.arm_ik(env.data.site_xpos[env.model.site("spot/grip").id] - 0.12 * rot[:, 0],
