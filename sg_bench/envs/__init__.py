@@ -25,9 +25,9 @@ SPOT_IDS = ("sg_bench/ThrowTrash-v0", "sg_bench/HeatUpTea-v0", "sg_bench/HeatUpT
 register(id="sg_bench/ThrowTrash-v0", entry_point="sg_bench.envs.spot.throw_trash:ThrowTrashEnv",
          max_episode_steps=300)
 register(id="sg_bench/HeatUpTea-v0", entry_point="sg_bench.envs.spot.heat_up_tea:HeatUpTeaEnv",
-         max_episode_steps=650)
+         max_episode_steps=520)
 # The same task builder with the cup table much further from the microwave.
 register(id="sg_bench/HeatUpTeaLong-v0", entry_point="sg_bench.envs.spot.heat_up_tea:HeatUpTeaEnv",
-         kwargs={"cup_distance": (24.0, 28.0)}, max_episode_steps=1400)
+         kwargs={"cup_distance": (24.0, 28.0)}, max_episode_steps=1350)
 
 ALL_IDS = TABLETOP_IDS + SPOT_IDS

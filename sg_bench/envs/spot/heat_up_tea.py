@@ -43,8 +43,8 @@ class HeatUpTeaEnv(SpotEnv):
 
     **Success.** ``cup_in_microwave`` after ``pick_cup``. The episode terminates on success.
 
-    ``cup_distance=(2.4, 3.2)`` is Heat-up Tea (expert: 380 steps on average at 10 Hz); Heat-up Tea Long is the
-    same builder with the cup 24-28 m away (955 steps; see the registration).
+    ``cup_distance=(2.4, 3.2)`` is Heat-up Tea (expert: 356 steps on average at 10 Hz); Heat-up Tea Long is the
+    same builder with the cup 24-28 m away (932 steps; see the registration).
     """
 
     subtask_names = ("open_door", "pick_cup", "cup_in_microwave")
