@@ -38,6 +38,19 @@ class SpotExpert:
         self.env = env
         self._script: Iterator[np.ndarray] | None = None
         self.modes: list[int] = []
+        # A legged base stands still below ~0.15 m/s, so the learned backend gets a floor on the commanded speed
+        # while a goal is still out of tolerance (normalised units: 0.25 m/s, 0.3 rad/s); holonomic needs none.
+        learned = getattr(env, "base_name", "holonomic") == "learned"
+        self.min_lin, self.min_ang = (0.25 / 0.8, 0.3) if learned else (0.0, 0.0)
+
+    def _floored(self, v, w, far: bool, turned: bool):
+        v, w = np.asarray(v, float), float(w)
+        norm = np.linalg.norm(v)
+        if far and 0 < norm < self.min_lin:
+            v = v * self.min_lin / norm
+        if turned and 0 < abs(w) < self.min_ang:
+            w = np.sign(w) * self.min_ang
+        return (v[0], v[1], w)
 
     def reset(self) -> None:
         self.modes = []
@@ -73,7 +86,7 @@ class SpotExpert:
             local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
             v = np.clip(self.kp_base * local / [0.8, 0.8], -1, 1) if abs(wrap(heading - th)) < 0.6 else np.zeros(2)
             w = np.clip(self.kp_yaw * wrap(heading - th), -1, 1)
-            yield self._action(base=(v[0], v[1], w), mode=0)
+            yield self._action(base=self._floored(v, w, dist >= tol, abs(wrap(yaw - th)) >= yaw_tol), mode=0)
 
     def shift_to(self, xy, yaw: float, tol: float = 0.02, yaw_tol: float = 0.03, max_steps: int = 100,
                  speed: float = 1.0):
@@ -88,7 +101,8 @@ class SpotExpert:
             local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
             v = np.clip(self.kp_base * local / [0.8, 0.8], -speed, speed)
             w = np.clip(self.kp_yaw * wrap(yaw - th), -1, 1)
-            yield self._action(base=(v[0], v[1], w), mode=0)
+            yield self._action(base=self._floored(v, w, np.linalg.norm(d) >= tol, abs(wrap(yaw - th)) >= yaw_tol),
+                               mode=0)
 
     # ------------------------------------------------------------- arm
     def arm_ik(self, pos, rot=DOWN, iters: int = 200) -> np.ndarray:
