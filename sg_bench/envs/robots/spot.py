@@ -146,7 +146,7 @@ class LearnedBase:
         if not Path(policy).exists():
             raise FileNotFoundError(
                 f"no trained Spot locomotion policy at {policy}: the 'learned' base controller needs one (train it "
-                "with `python -m sg_bench.locomotion.train --total-steps 15000000 --run-dir runs/locomotion` and "
+                "with `python -m sg_bench.locomotion.train --total-steps 30000000 --run-dir runs/locomotion` and "
                 "export it with `python -m sg_bench.locomotion.export --run-dir runs/locomotion`, see the README), "
                 "or use base_controller='holonomic'"
             )

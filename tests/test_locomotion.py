@@ -1,0 +1,150 @@
+"""Issue 4: the Spot locomotion MDP, resumable PPO training, the numpy policy export and the learned base."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from sg_bench.envs.robots.spot import LEARNED_POLICY, LearnedBase
+from sg_bench.locomotion.env import (
+    OBS_DIM,
+    REWARD_SCALES,
+    TERMINATION_PENALTY,
+    SpotLocomotionEnv,
+    build_training_model,
+)
+from sg_bench.locomotion.policy import LocomotionPolicy
+
+sb3 = pytest.importorskip("stable_baselines3")
+
+
+def level_env(command) -> SpotLocomotionEnv:
+    env = SpotLocomotionEnv(push=False)
+    env.reset(seed=0, options={"command": command})
+    d, io = env.data, env.io
+    d.qpos[io.root_qpos + 3: io.root_qpos + 7] = [1, 0, 0, 0]  # facing +x
+    mujoco.mj_forward(env.model, d)
+    return env
+
+
+def test_check_env_and_spaces():
+    env = SpotLocomotionEnv()
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=1)
+    assert obs.shape == (OBS_DIM,) and env.action_space.shape == (12,)
+    assert env.decimation == 5, "50 Hz policy on the 0.004 s training physics"
+
+
+def test_standing_still_does_not_fall_and_a_fall_terminates():
+    env = level_env([0.0, 0.0, 0.0])
+    for _ in range(100):  # 2 s at the stance
+        _, _, terminated, truncated, _ = env.step(np.zeros(12))
+        assert not terminated
+    d, io = env.data, env.io
+    d.qpos[io.root_qpos + 3: io.root_qpos + 7] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0]  # on its side
+    _, reward, terminated, truncated, info = env.step(np.zeros(12))
+    assert terminated and not truncated and info["fallen"]
+    assert reward <= TERMINATION_PENALTY + 1e-3 + max(REWARD_SCALES.values()) * 0.02 * 3
+
+
+def test_truncation_after_the_episode_length():
+    env = SpotLocomotionEnv(episode_seconds=0.2)
+    env.reset(seed=0)
+    out = [env.step(np.zeros(12)) for _ in range(10)]
+    assert [o[3] for o in out] == [False] * 9 + [True]
+
+
+def test_reward_terms_have_the_documented_signs():
+    assert REWARD_SCALES["tracking_lin_vel"] > 0 and REWARD_SCALES["tracking_ang_vel"] > 0
+    assert REWARD_SCALES["feet_air_time"] > 0
+    assert all(v < 0 for k, v in REWARD_SCALES.items() if not k.startswith(("tracking", "feet_air")))
+    env = level_env([0.5, 0.0, 0.0])
+    rot, h = env.io.rotation(env.data), 0.43
+
+    def total(lin, ang, action=None):
+        action = np.zeros(12) if action is None else action
+        terms = env._reward_terms(action, rot, np.asarray(lin, float), np.asarray(ang, float), h)
+        return sum(REWARD_SCALES[k] * v for k, v in terms.items()), terms
+
+    matching, t_match = total([0.5, 0, 0], [0, 0, 0])
+    still, _t_still = total([0.0, 0, 0], [0, 0, 0])
+    assert matching > still and t_match["tracking_lin_vel"] == pytest.approx(1.0)
+    env.set_command([0.0, 0.0, 0.8])
+    assert total([0, 0, 0], [0, 0, 0.8])[0] > total([0, 0, 0], [0, 0, 0])[0]  # yaw tracking
+    assert total([0, 0, 0.3], [0, 0, 0.8])[0] < total([0, 0, 0], [0, 0, 0.8])[0]  # bouncing costs
+    assert total([0, 0, 0], [0.5, 0, 0.8])[0] < total([0, 0, 0], [0, 0, 0.8])[0]  # rolling costs
+    env.last_action = np.zeros(12)
+    assert total([0, 0, 0], [0, 0, 0.8], np.ones(12))[1]["action_rate"] > 0
+
+
+def test_training_checkpoints_resume_and_export(tmp_path):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sg_bench.locomotion.export import export
+    from sg_bench.locomotion.train import latest_checkpoint, train, vecnormalize_path
+
+    run = tmp_path / "run"
+    kw = {"checkpoint_every": 128, "n_envs": 2, "n_steps": 64, "batch_size": 64, "episode_seconds": 1.0}
+    model = train(256, run, **kw)
+    assert model.num_timesteps == 256
+    ckpt = latest_checkpoint(run)
+    assert ckpt.name == "ppo_000000000256.zip" and vecnormalize_path(ckpt).exists()
+    with open(vecnormalize_path(ckpt), "rb") as f:
+        count_before = pickle.load(f).obs_rms.count
+    rows = [json.loads(line) for line in (run / "progress.jsonl").read_text().splitlines()]
+    assert [r["timesteps"] for r in rows] == [128, 256] and all("lin_vel_error" in r for r in rows)
+
+    model = train(384, run, **kw)  # a rerun picks up the latest checkpoint
+    assert model.num_timesteps == 384 and latest_checkpoint(run).name == "ppo_000000000384.zip"
+    with open(vecnormalize_path(latest_checkpoint(run)), "rb") as f:
+        count_after = pickle.load(f).obs_rms.count
+    assert count_after >= count_before + 128 - 1, "VecNormalize stats were restored, not restarted"
+    rows = [json.loads(line) for line in (run / "progress.jsonl").read_text().splitlines()]
+    assert [r["timesteps"] for r in rows] == [128, 256, 384]
+
+    # The numpy policy reproduces SB3's deterministic action on the same normalised observation.
+    out = export(latest_checkpoint(run), vecnormalize_path(latest_checkpoint(run)), tmp_path / "policy.npz")
+    policy = LocomotionPolicy(out)
+    with open(vecnormalize_path(latest_checkpoint(run)), "rb") as f:
+        vn: VecNormalize = pickle.load(f)
+    env = SpotLocomotionEnv()
+    obs = np.stack([env.reset(seed=s)[0] for s in range(5)])
+    obs_norm = vn.normalize_obs(obs)
+    np.testing.assert_allclose(policy.normalize(obs), obs_norm, atol=1e-4)
+    sb3_action, _ = model.predict(obs_norm, deterministic=True)
+    np.testing.assert_allclose(np.stack([policy.act_normalized(o) for o in obs_norm]), sb3_action, atol=1e-4)
+    assert out.stat().st_size < 1_000_000
+
+
+def test_learned_base_fails_clearly_without_a_policy(tmp_path):
+    model = build_training_model()
+    with pytest.raises(FileNotFoundError, match="sg_bench.locomotion.train"):
+        LearnedBase(model, policy=tmp_path / "missing.npz")
+
+
+@pytest.mark.skipif(not LEARNED_POLICY.exists(), reason="no trained policy shipped yet")
+def test_shipped_policy_stands_and_walks_in_a_task_env():
+    import gymnasium as gym
+
+    import sg_bench  # noqa: F401
+
+    env = gym.make("sg_bench/ThrowTrash-v0", base_controller="learned", obs_mode="state").unwrapped
+    env.reset(seed=0)
+    arm = env.data.ctrl[env.arm_act].copy()
+
+    def act(vx=0.0, vy=0.0, wz=0.0, mode=0.0):
+        return np.concatenate([[vx, vy, wz], arm, [1.0, mode]]).astype(np.float32)
+
+    for _ in range(15):  # 1.5 s manipulation hold: stands still
+        env.step(act(mode=1.0))
+    pose = env.base.pose(env.data)
+    assert np.linalg.norm(pose[:2]) < 0.1 and env.data.body("spot/body").xpos[2] > 0.35
+    for _ in range(20):  # 2 s at 0.5 x 0.8 = 0.4 m/s forward
+        env.step(act(vx=0.5))
+    x, _y, _ = env.base.pose(env.data)
+    assert 0.4 < x - pose[0] < 1.2 and env.data.body("spot/body").xpos[2] > 0.35
