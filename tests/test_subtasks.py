@@ -198,9 +198,12 @@ def test_heat_up_tea_predicates():
     env.data.qpos[env.door_qpos] = OPENED / 2
     assert not env._evaluate()[0]
     env.data.qpos[env.door_qpos] = 0.8
+    env.data.qfrc_applied[env.door_dof] = 0.5  # a push below the hinge's friction (a draught, a brush)
     for _ in range(200):
         mujoco.mj_step(env.model, env.data)
-    assert env._evaluate()[0] and abs(env.door_angle() - 0.8) < 1e-3, "hinge friction holds the door"
+    env.data.qfrc_applied[env.door_dof] = 0.0
+    # (frictionless, the same push turns it 0.085 rad; the soft friction constraint lets it creep ~2 mrad)
+    assert env._evaluate()[0] and abs(env.door_angle() - 0.8) < 0.01, "hinge friction holds the door"
     # The cup, welded in the gripper and lifted: picked; released: not any more.
     env.grasp._attach(env.data, "cup")
     env._set_free_pose("cup", env.data.body("cup").xpos + [0, 0, 0.1])

@@ -16,6 +16,7 @@ TOY_FRICTION = [2.0, 0.05, 0.02]  # sliding, torsional, rolling (condim 6: toys 
 
 
 VISUAL_ONLY = {"contype": 0, "conaffinity": 0}
+DOOR_THICKNESS = 0.02  # the microwave's door
 
 
 def _collider(body, name: str, half_xy: float, half_height: float) -> None:
@@ -216,7 +217,7 @@ def add_microwave(parent, name: str = "microwave", pos=(0, 0, 0), width: float =
               pos=[0, s * (width / 2 - t / 2), height / 2], rgba=grey)
     _geom(body, f"{name}/plate", _G.mjGEOM_CYLINDER, [0.12, 0.003], pos=[0, 0, t + 0.003], rgba=[0.9, 0.9, 0.9, 1],
           **VISUAL_ONLY)
-    dt = 0.02
+    dt = DOOR_THICKNESS
     door = body.add_body(name=f"{name}_door", pos=[-depth / 2 - dt / 2, width / 2, 0])
     # (MjSpec compiles hinge ranges in degrees by default)
     door.add_joint(name=f"{name}/door_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
@@ -225,18 +226,18 @@ def add_microwave(parent, name: str = "microwave", pos=(0, 0, 0), width: float =
           pos=[0, -width / 2, height / 2], rgba=grey, mass=1.0)
     _geom(door, f"{name}_door/window", _G.mjGEOM_BOX, [0.001, width / 2 - 0.08, height / 2 - 0.05],
           pos=[-dt / 2 - 0.001, -width / 2 + 0.04, height / 2], rgba=dark, **VISUAL_ONLY)
-    hy = -width + 0.04
-    _geom(door, f"{name}_door/handle", _G.mjGEOM_CAPSULE, [0.011, 0.07], pos=[-dt / 2 - standoff, hy, height / 2],
+    hx, hy, hz = microwave_handle(width, standoff, height)
+    _geom(door, f"{name}_door/handle", _G.mjGEOM_CAPSULE, [0.011, 0.07], pos=[hx, hy, hz],
           rgba=[0.3, 0.3, 0.32, 1], mass=0.05)
     for s in (-1, 1):
         _geom(door, f"{name}_door/standoff{(s + 1) // 2}", _G.mjGEOM_BOX, [standoff / 2, 0.008, 0.008],
-              pos=[-dt / 2 - standoff / 2, hy, height / 2 + s * 0.07], rgba=[0.3, 0.3, 0.32, 1], mass=0.01)
+              pos=[-dt / 2 - standoff / 2, hy, hz + s * 0.07], rgba=[0.3, 0.3, 0.32, 1], mass=0.01)
     return body, door
 
 
 def microwave_handle(width: float = 0.5, standoff: float = 0.05, height: float = 0.32) -> np.ndarray:
     """The handle bar's centre in the door frame of `add_microwave` (the hinge)."""
-    return np.array([-0.01 - standoff, -width + 0.04, height / 2])
+    return np.array([-DOOR_THICKNESS / 2 - standoff, -width + 0.04, height / 2])
 
 
 def add_cup(parent, name: str = "cup", pos=(0, 0, 0), radius: float = 0.035, height: float = 0.09) -> mujoco.MjsBody:
@@ -250,7 +251,7 @@ def add_cup(parent, name: str = "cup", pos=(0, 0, 0), radius: float = 0.035, hei
           rgba=[0.95, 0.95, 0.92, 1], **VISUAL_ONLY)
     half = CUP_COLLIDER * radius
     _geom(body, f"{name}/collision", _G.mjGEOM_BOX, [half, half, height / 2], pos=[0, 0, height / 2], group=4,
-          rgba=[0, 0, 0, 0], mass=0.15, friction=[CUP_FRICTION, 0.02, 0.002])
+          rgba=[0, 0, 0, 0], mass=0.15, friction=[1.0, 0.02, 0.002])
     _geom(body, f"{name}/tea", _G.mjGEOM_CYLINDER, [radius - 0.004, 0.001], pos=[0, 0, height + 0.0005],
           rgba=[0.55, 0.3, 0.1, 1], **VISUAL_ONLY)
     _geom(body, f"{name}/handle", _G.mjGEOM_CAPSULE, [0.005, 0.022], pos=[radius + 0.012, 0, height / 2],
@@ -259,7 +260,6 @@ def add_cup(parent, name: str = "cup", pos=(0, 0, 0), radius: float = 0.035, hei
 
 
 CUP_COLLIDER = 0.86  # the cup collider's half width, as a fraction of its radius
-CUP_FRICTION = 1.0
 
 
 def add_table(parent, name: str, pos=(0, 0, 0), half=(0.2, 0.2), height: float = 0.5, rgba=(0.6, 0.45, 0.3, 1)):

@@ -247,7 +247,6 @@ class HeatUpTeaExpert(SpotExpert):
     """
 
     reach = 0.8  # cup centre ahead of the base when picking
-    close_steps = 10
     jaw_gap = 0.005  # the fixed jaw's face this close to the cup: the finger's first touch completes the grasp
     grasp_height = 0.042  # grip site above the cup's bottom: the cup wholly between the jaws, tips 6 mm off the table
     push_to = np.deg2rad(100)  # the body pushes the door at least this far open
@@ -299,8 +298,7 @@ class HeatUpTeaExpert(SpotExpert):
                                      max_steps=10, settle=0)
         yield from self.set_gripper(-1.0, steps=4)
         rot = self.mw_rot(-env.door_angle())
-        yield from self.move_arm(self.arm_ik(env.data.site_xpos[env.model.site("spot/grip").id] - 0.12 * rot[:, 0],
-                                             rot))
+        yield from self.move_arm(self.arm_ik(env.data.site_xpos[site] - 0.12 * rot[:, 0], rot))
         yield from self.move_arm(ARM_STOW, max_steps=30)
 
     def pick_cup(self):
@@ -325,7 +323,7 @@ class HeatUpTeaExpert(SpotExpert):
             yield from self.set_gripper(-1.0, steps=4)
             yield from self.move_arm(self.arm_ik(jaw + [0, 0, 0.12], rot))
             yield from self.move_arm(self.arm_ik(jaw, rot), tol=JAW_TOL, settle=5)
-            yield from self.close_on("cup", steps=self.close_steps)
+            yield from self.close_on("cup")
             if env.grasp is None or env.grasp.held == "cup":
                 break
             yield from self.set_gripper(-1.0, steps=4)

@@ -5,13 +5,14 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from sg_bench.envs.assets.objects import add_cup, add_microwave, add_table, microwave_handle
+from sg_bench.envs.assets.objects import (
+    DOOR_THICKNESS, add_cup, add_microwave, add_table, microwave_handle,
+)
 from sg_bench.envs.spot.base import SpotEnv, add_room
 
 COUNTER_HEIGHT = 0.3  # the oven's interior at the arm's shoulder height, its door across the body's height
 TABLE_HEIGHT = 0.5
 MW_WIDTH, MW_DEPTH, MW_HEIGHT, MW_WALL = 0.5, 0.4, 0.52, 0.015  # tall: the arm reaches in over a top-grasped cup
-DOOR_THICKNESS = 0.02
 CUP_RADIUS, CUP_HEIGHT = 0.04, 0.06  # a wide, low tea cup: sits wholly between the jaws, hard to tip over
 OPENED = np.deg2rad(20)  # the door counts as opened beyond this angle
 MW_X, MW_Y, MW_YAW = (1.5, 1.9), (-0.4, 0.4), (-0.25, 0.25)  # microwave counter (front centre ahead of the robot)
