@@ -13,14 +13,15 @@ command (vx, vy, wz, 3), leg joint positions minus the stance (12), leg joint ve
 
 **Action** (12): leg joint targets ``LEG_STANCE + ACTION_SCALE * clip(a, -ACTION_CLIP, ACTION_CLIP)``.
 
-**Commands.** Body-frame (vx, vy, wz) within (0.8 m/s, 0.8 m/s, 1.0 rad/s) as in the Spot tasks, resampled every
-`command_period` seconds: zero with probability 0.15, one axis only (forward/lateral translation or yaw, as
-the tasks mostly command; yaw 45 %, vx 30 %, vy 25 % of these in training) with probability 0.45, otherwise
-uniform in the box.
+**Commands.** Body-frame (vx, vy, wz) within the Spot tasks' limits (planar speed at most 0.8 m/s, `MAX_SPEED`;
+|wz| at most 1.0 rad/s), resampled every `command_period` seconds: zero with probability 0.15, one axis only
+(forward/lateral translation or yaw, as the tasks mostly command; yaw 45 %, vx 30 %, vy 25 % of these in
+training) with probability 0.45, otherwise (vx, vy) uniform in the 0.8 m/s disc and wz uniform.
 
-**Arm.** The arm stays on its PD servos: a random pose at reset (stowed 30 % of the time), and at each command
-resample it moves to a new random pose over 1 s with probability 0.5, so the robot walks and stands with the
-arm anywhere.
+**Arm.** The arm stays on its PD servos: a random pose at reset (stowed 30 % of the time; in training 20 % are
+a jittered carrying pose, `ARM_CARRY`, the gripper held ahead at 1 m as the Spot experts carry an object), and
+at each command resample it moves to a new random pose over 1 s with probability 0.5, so the robot walks and
+stands with the arm anywhere.
 
 **Randomisation.** Foot friction 0.4-1.2, small initial joint / velocity noise, random yaw, occasional pushes;
 with ``task_physics_prob`` > 0 (training uses 0.25) an episode runs on the task envs' physics instead (dt
@@ -53,18 +54,22 @@ ACTION_SCALE = 0.3
 ACTION_CLIP = 2.0
 OBS_DIM = 54
 COMMAND_LIMITS = np.array([0.8, 0.8, 1.0])
+MAX_SPEED = 0.8  # m/s, planar: the Spot tasks scale (vx, vy) down to this norm (SpotEnv.max_speed)
 FALL_HEIGHT = 0.25
 FALL_UPRIGHT = 0.6  # cos of the tilt below which the robot has fallen
 FOOT_RADIUS = 0.036
 FEET = ("FL", "FR", "HL", "HR")
 ARM_POSE_LOW = np.array([-1.6, -3.1, 0.3, -1.6, -1.6, -1.6])
 ARM_POSE_HIGH = np.array([1.6, 0.0, 3.1, 1.6, 1.6, 1.6])
+ARM_CARRY = np.array([0.1, -2.22, 1.59, 0.0, 1.65, 0.0])  # the Spot experts' carrying pose (grip 0.35 m ahead, 1 m up)
+ARM_CARRY_JITTER = np.array([0.3, 0.25, 0.25, 0.2, 0.15, 1.0])
+TRAIN_CARRY_PROB = 0.2
 
 CONTACT_HEIGHT = 0.03  # foot centre height below which a foot is in contact (the soft feet sink ~2 cm standing)
 BASE_HEIGHT_TARGET = 0.43  # standing base height on the soft feet
 TRACKING_SIGMA = 0.15
 AIR_TIME_TARGET = 0.2  # s: feet_air_time pays (air time - this) on touchdown
-TERMINATION_PENALTY = -1.0
+TERMINATION_PENALTY = -2.0
 
 REWARD_SCALES: dict[str, float] = {
     # term: scale      (sign: + rewarded, - penalised; formula in `SpotLocomotionEnv._reward_terms`)
@@ -161,11 +166,18 @@ def sample_command(rng: np.random.Generator, axis_probs=AXIS_PROBS) -> np.ndarra
         axis = rng.choice(3, p=axis_probs)
         cmd[axis] = rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 1.0) * COMMAND_LIMITS[axis]
         return cmd
-    return rng.uniform(-COMMAND_LIMITS, COMMAND_LIMITS)
+    r, phi = MAX_SPEED * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
+    return np.array([r * np.cos(phi), r * np.sin(phi), rng.uniform(-COMMAND_LIMITS[2], COMMAND_LIMITS[2])])
 
 
-def sample_arm_pose(rng: np.random.Generator) -> np.ndarray:
-    return ARM_STOW.copy() if rng.uniform() < 0.3 else rng.uniform(ARM_POSE_LOW, ARM_POSE_HIGH)
+def sample_arm_pose(rng: np.random.Generator, carry_prob: float = 0.0) -> np.ndarray:
+    """Stowed (30 %), the jittered carrying pose (`carry_prob`), otherwise uniform in the joint box."""
+    u = rng.uniform()
+    if u < 0.3:
+        return ARM_STOW.copy()
+    if u < 0.3 + carry_prob:
+        return ARM_CARRY + rng.uniform(-ARM_CARRY_JITTER, ARM_CARRY_JITTER)
+    return rng.uniform(ARM_POSE_LOW, ARM_POSE_HIGH)
 
 
 class SpotLocomotionEnv(gym.Env):
@@ -207,7 +219,7 @@ class SpotLocomotionEnv(gym.Env):
         d.qvel[io.root_dof: io.root_dof + 6] = rng.uniform(-0.1, 0.1, 6)
         d.qpos[io.leg_qpos] = LEG_STANCE + rng.uniform(-0.05, 0.05, 12)
         d.ctrl[io.leg_act] = LEG_STANCE
-        arm = sample_arm_pose(rng)
+        arm = sample_arm_pose(rng, TRAIN_CARRY_PROB)
         d.qpos[io.arm_qpos] = arm
         d.ctrl[io.arm_act] = arm
         self.arm_from = self.arm_to = arm
@@ -266,7 +278,8 @@ class SpotLocomotionEnv(gym.Env):
         if self.t % self.command_steps == 0:
             self.command = sample_command(rng, TRAIN_AXIS_PROBS)
             if rng.uniform() < 0.5:
-                self.arm_from, self.arm_to, self.arm_t = d.ctrl[io.arm_act].copy(), sample_arm_pose(rng), 0.0
+                self.arm_to = sample_arm_pose(rng, TRAIN_CARRY_PROB)
+                self.arm_from, self.arm_t = d.ctrl[io.arm_act].copy(), 0.0
         if self.push and rng.uniform() < POLICY_DT / 4.0:  # about one push every 4 s
             d.qvel[io.root_dof: io.root_dof + 2] += rng.uniform(-0.3, 0.3, 2)
         truncated = self.t >= self.max_steps and not fallen

@@ -4,7 +4,8 @@
 
 Resumable: a rerun with the same ``--run-dir`` loads the latest ``checkpoints/ppo_<steps>.zip`` with its
 ``vecnormalize_<steps>.pkl`` (observation / reward running stats) and goes on counting steps from there up to
-``--total-steps`` (a total, not an increment). A checkpoint is written every ``--checkpoint-every`` steps and at
+``--total-steps`` (a total, not an increment); each start appends its settings (config, reward scales, command
+and arm draws, git commit) to ``stages.jsonl``, since a resumed run trains the env as the code defines it then. A checkpoint is written every ``--checkpoint-every`` steps and at
 the end; ``progress.jsonl`` gets one line per rollout (steps, steps/s, episode reward and length, velocity
 tracking errors, falls, learning rate, KL). ``--export`` writes the numpy ``.npz`` policy when done.
 
@@ -174,6 +175,7 @@ def train(total_steps: int, run_dir: str | Path, *, checkpoint_every: int = 500_
     model.lr_schedule.desired_kl = cfg["desired_kl"]
     if ckpt is not None and overrides.get("learning_rate") is not None:  # restart the adaptive lr from here
         model.lr_schedule.lr = float(overrides["learning_rate"])
+    log_stage(run_dir, model, cfg, seed, episode_seconds, resumed_from=ckpt)
     callback = make_callback(total_steps, run_dir / "progress.jsonl")
     while model.num_timesteps < total_steps:
         chunk = min(checkpoint_every, total_steps - model.num_timesteps)
@@ -185,6 +187,30 @@ def train(total_steps: int, run_dir: str | Path, *, checkpoint_every: int = 500_
         ckpt = latest_checkpoint(run_dir)
         print(f"exported {export(ckpt, vecnormalize_path(ckpt), export_to)}", flush=True)
     return model
+
+
+def log_stage(run_dir: Path, model, cfg: dict, seed: int, episode_seconds: float, resumed_from) -> None:
+    """Append this start's settings to ``stages.jsonl``: a resumed run trains on the env as the code defines it
+    now, so each stage records the MDP it trained (reward scales, command and arm draws, physics mix)."""
+    import platform
+    import subprocess
+
+    from sg_bench.locomotion import env as loco
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).parent, check=False).stdout.strip() or None
+    except OSError:
+        commit = None
+    row = {"timesteps": int(model.num_timesteps), "time": time.time(), "git_commit": commit,
+           "machine": platform.node(), "resumed_from": None if resumed_from is None else str(resumed_from),
+           "config": {**cfg, "seed": seed, "episode_seconds": episode_seconds},
+           "env": {"reward_scales": loco.REWARD_SCALES, "termination_penalty": loco.TERMINATION_PENALTY,
+                   "tracking_sigma": loco.TRACKING_SIGMA, "train_axis_probs": list(loco.TRAIN_AXIS_PROBS),
+                   "train_carry_prob": loco.TRAIN_CARRY_PROB, "max_speed": loco.MAX_SPEED,
+                   "command_limits": loco.COMMAND_LIMITS.tolist()}}
+    with open(run_dir / "stages.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
 
 
 def save_checkpoint(model, venv, run_dir: Path) -> Path:
