@@ -10,13 +10,18 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from sg_bench.envs.robots.spot import LEARNED_POLICY, LearnedBase
+from sg_bench.envs.robots.spot import ARM_JOINTS, LEARNED_POLICY, MAX_SPEED, LearnedBase
 from sg_bench.locomotion.env import (
+    ARM_CARRY,
+    ARM_CARRY_JITTER,
     OBS_DIM,
     REWARD_SCALES,
     TERMINATION_PENALTY,
+    TRAIN_AXIS_PROBS,
     SpotLocomotionEnv,
     build_training_model,
+    sample_arm_pose,
+    sample_command,
 )
 from sg_bench.locomotion.policy import LocomotionPolicy
 
@@ -106,6 +111,10 @@ def test_training_checkpoints_resume_and_export(tmp_path):
     assert count_after >= count_before + 128 - 1, "VecNormalize stats were restored, not restarted"
     rows = [json.loads(line) for line in (run / "progress.jsonl").read_text().splitlines()]
     assert [r["timesteps"] for r in rows] == [128, 256, 384]
+    stages = [json.loads(line) for line in (run / "stages.jsonl").read_text().splitlines()]
+    assert [s["timesteps"] for s in stages] == [0, 256], "each start records the MDP it trains"
+    assert stages[1]["resumed_from"].endswith("ppo_000000000256.zip")
+    assert stages[1]["env"]["reward_scales"] == REWARD_SCALES
 
     # The numpy policy reproduces SB3's deterministic action on the same normalised observation.
     out = export(latest_checkpoint(run), vecnormalize_path(latest_checkpoint(run)), tmp_path / "policy.npz")
@@ -119,6 +128,21 @@ def test_training_checkpoints_resume_and_export(tmp_path):
     sb3_action, _ = model.predict(obs_norm, deterministic=True)
     np.testing.assert_allclose(np.stack([policy.act_normalized(o) for o in obs_norm]), sb3_action, atol=1e-4)
     assert out.stat().st_size < 1_000_000
+
+
+def test_commands_and_arm_poses_stay_in_the_tasks_limits():
+    rng = np.random.default_rng(0)
+    cmds = np.array([sample_command(rng, TRAIN_AXIS_PROBS) for _ in range(3000)])
+    speed = np.hypot(cmds[:, 0], cmds[:, 1])
+    assert speed.max() <= MAX_SPEED + 1e-9 and speed.max() > 0.95 * MAX_SPEED
+    assert np.all(np.abs(cmds[:, 2]) <= 1.0) and np.mean(np.all(cmds == 0, axis=1)) > 0.1
+    model = build_training_model()
+    low = np.array([model.joint("spot/" + j).range[0] for j in ARM_JOINTS])
+    high = np.array([model.joint("spot/" + j).range[1] for j in ARM_JOINTS])
+    poses = np.array([sample_arm_pose(rng, carry_prob=0.5) for _ in range(500)])
+    assert np.all(poses >= low) and np.all(poses <= high)
+    carried = np.all(np.abs(poses - ARM_CARRY) <= ARM_CARRY_JITTER, axis=1)
+    assert 0.35 < carried.mean() < 0.65
 
 
 def test_learned_base_fails_clearly_without_a_policy(tmp_path):

@@ -8,7 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from sg_bench.envs.assets.objects import _free_body, _geom
-from sg_bench.envs.robots.spot import MODE_THRESHOLD, smoothed_mode
+from sg_bench.envs.robots.spot import MAX_SPEED, MODE_THRESHOLD, smoothed_mode
 from sg_bench.envs.spot.base import SpotEnv
 
 
@@ -94,6 +94,18 @@ def test_holonomic_base_turns_and_strafes_in_the_body_frame():
         env.step(action(env, vx=0.5))  # forward is now +y in the world
     moved = env.base.pose(env.data)[:2] - start[:2]
     assert moved[1] > 0.3 and abs(moved[0]) < 0.15
+
+
+def test_planar_speed_is_capped_keeping_the_direction():
+    env = SpotPlayground(obs_mode="state")
+    env.reset(seed=0)
+    start = env.base.pose(env.data)[:2].copy()
+    for _ in range(15):
+        env.step(action(env, vx=1.0, vy=1.0))  # (0.8, 0.8) m/s asked: 0.8 m/s along the diagonal, not 1.13
+    moved = env.base.pose(env.data)[:2] - start
+    assert abs(np.arctan2(moved[1], moved[0]) - np.pi / 4) < 0.05
+    v = env.base.velocity(env.data)
+    assert abs(np.hypot(v[0], v[1]) - MAX_SPEED) < 0.03
 
 
 def test_assisted_grasp_welds_and_releases():

@@ -45,7 +45,15 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from sg_bench.envs.robots.spot import ARM_JOINTS, ARM_STOW, LEG_JOINTS, LEG_STANCE, STANCE_HEIGHT, add_spot
+from sg_bench.envs.robots.spot import (
+    ARM_JOINTS,
+    ARM_STOW,
+    LEG_JOINTS,
+    LEG_STANCE,
+    MAX_SPEED,
+    STANCE_HEIGHT,
+    add_spot,
+)
 
 POLICY_DT = 0.02
 SIM_DT = 0.004
@@ -54,7 +62,6 @@ ACTION_SCALE = 0.3
 ACTION_CLIP = 2.0
 OBS_DIM = 54
 COMMAND_LIMITS = np.array([0.8, 0.8, 1.0])
-MAX_SPEED = 0.8  # m/s, planar: the Spot tasks scale (vx, vy) down to this norm (SpotEnv.max_speed)
 FALL_HEIGHT = 0.25
 FALL_UPRIGHT = 0.6  # cos of the tilt below which the robot has fallen
 FOOT_RADIUS = 0.036

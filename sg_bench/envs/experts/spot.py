@@ -26,6 +26,12 @@ def rot_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """`v` scaled down to norm `limit` (keeps the direction, unlike a per-axis clip)."""
+    norm = np.linalg.norm(v)
+    return v * (limit / norm) if norm > limit else v
+
+
 def wrap(a: float) -> float:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
@@ -84,7 +90,7 @@ class SpotExpert:
             heading = np.arctan2(d[1], d[0]) if dist > 0.15 else yaw
             c, s = np.cos(th), np.sin(th)
             local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-            v = np.clip(self.kp_base * local / [0.8, 0.8], -1, 1) if abs(wrap(heading - th)) < 0.6 else np.zeros(2)
+            v = clip_norm(self.kp_base * local / 0.8, 1.0) if abs(wrap(heading - th)) < 0.6 else np.zeros(2)
             w = np.clip(self.kp_yaw * wrap(heading - th), -1, 1)
             yield self._action(base=self._floored(v, w, dist >= tol, abs(wrap(yaw - th)) >= yaw_tol), mode=0)
 
@@ -99,7 +105,7 @@ class SpotExpert:
                 return
             c, s = np.cos(th), np.sin(th)
             local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-            v = np.clip(self.kp_base * local / [0.8, 0.8], -speed, speed)
+            v = clip_norm(self.kp_base * local / 0.8, speed)
             w = np.clip(self.kp_yaw * wrap(yaw - th), -1, 1)
             yield self._action(base=self._floored(v, w, np.linalg.norm(d) >= tol, abs(wrap(yaw - th)) >= yaw_tol),
                                mode=0)

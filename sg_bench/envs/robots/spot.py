@@ -23,6 +23,7 @@ from sg_bench.envs.robots.panda import menagerie_dir
 ARM_JOINTS = ("arm_sh0", "arm_sh1", "arm_el0", "arm_el1", "arm_wr0", "arm_wr1")
 LEG_JOINTS = tuple(f"{leg}_{j}" for leg in ("fl", "fr", "hl", "hr") for j in ("hx", "hy", "kn"))
 LEG_STANCE = np.array([0.0, 1.04, -1.8] * 4)
+MAX_SPEED = 0.8  # m/s: the base's planar speed limit in the tasks and the locomotion policy's command range
 ARM_STOW = np.array([0.0, -3.14, 3.06, 0.0, 0.0, 0.0])
 GRIPPER_OPEN, GRIPPER_CLOSED = -1.57, 0.0  # arm_f1x
 STANCE_HEIGHT = 0.46

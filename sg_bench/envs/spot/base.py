@@ -4,7 +4,8 @@ World frame = the odometry frame at reset: the robot starts at the origin facing
 extrinsics are given in that frame.
 
 Action (11,):
-    0-2   base velocity command (vx, vy, wz) in the body frame, in [-1, 1] x (0.8 m/s, 0.8 m/s, 1.0 rad/s)
+    0-2   base velocity command (vx, vy, wz) in the body frame, in [-1, 1] x (0.8 m/s, 0.8 m/s, 1.0 rad/s); the
+          planar part is scaled down to at most `MAX_SPEED` (0.8 m/s) in norm, keeping its direction
     3-8   arm joint position targets (rad, within the joint ranges: sh0, sh1, el0, el1, wr0, wr1)
     9     gripper: -1 open ... +1 closed
     10    mode: > 0.5 manipulation (base held still, arm and gripper follow the action), otherwise
@@ -21,7 +22,8 @@ from gymnasium import spaces
 
 from sg_bench.envs.base import MujocoTaskEnv
 from sg_bench.envs.robots.spot import (
-    ARM_JOINTS, ARM_STOW, BASES, GRIPPER_CLOSED, GRIPPER_OPEN, LEG_JOINTS, LEG_STANCE, MODE_THRESHOLD,
+    ARM_JOINTS, ARM_STOW, BASES, GRIPPER_CLOSED, GRIPPER_OPEN, LEG_JOINTS, LEG_STANCE, MAX_SPEED,
+    MODE_THRESHOLD,
     AssistedGrasp, add_spot, jaws_touching, make_base_controller,
 )
 
@@ -152,6 +154,9 @@ class SpotEnv(MujocoTaskEnv):
             d.ctrl[self.gripper_act] = GRIPPER_OPEN + (GRIPPER_CLOSED - GRIPPER_OPEN) * (action[9] + 1.0) / 2.0
         else:  # arm and gripper keep their last targets
             vx, vy, wz = action[:3] * BASE_LIMITS
+            speed = np.hypot(vx, vy)
+            if speed > MAX_SPEED:
+                vx, vy = vx * MAX_SPEED / speed, vy * MAX_SPEED / speed
             self.base.apply(d, vx, vy, wz)
         if self.grasp is not None:
             self.grasp.update(d, self.gripper_closing)
