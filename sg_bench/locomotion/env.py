@@ -14,7 +14,8 @@ command (vx, vy, wz, 3), leg joint positions minus the stance (12), leg joint ve
 **Action** (12): leg joint targets ``LEG_STANCE + ACTION_SCALE * clip(a, -ACTION_CLIP, ACTION_CLIP)``.
 
 **Commands.** Body-frame (vx, vy, wz) within the Spot tasks' limits (planar speed at most 0.8 m/s, `MAX_SPEED`;
-|wz| at most 1.0 rad/s), resampled every `command_period` seconds: zero with probability 0.15, one axis only
+|wz| at most 1.0 rad/s), resampled every `command_period` seconds (training: 2.5 s, so each 10 s episode has
+three abrupt changes, turning reversals among them): zero with probability 0.15, one axis only
 (forward/lateral translation or yaw, as the tasks mostly command; yaw 45 %, vx 30 %, vy 25 % of these in
 training) with probability 0.45, otherwise (vx, vy) uniform in the 0.8 m/s disc and wz uniform.
 

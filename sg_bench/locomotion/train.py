@@ -27,7 +27,7 @@ CKPT_RE = re.compile(r"ppo_(\d+)\.zip$")
 DEFAULTS = {"n_envs": 32, "n_steps": 128, "batch_size": 2048, "n_epochs": 5, "learning_rate": 5e-4, "gamma": 0.99,
                 "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.005, "vf_coef": 0.5, "max_grad_norm": 1.0,
                 "log_std_init": -0.5, "net": (256, 128), "desired_kl": 0.015,
-                "task_physics_prob": 0.25}
+                "task_physics_prob": 0.25, "command_period": 2.5}
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
@@ -119,14 +119,16 @@ def make_callback(total: int, log_path: Path):
     return ProgressLog()
 
 
-def make_venv(n_envs: int, seed: int, episode_seconds: float, task_physics_prob: float = 0.0):
+def make_venv(n_envs: int, seed: int, episode_seconds: float, task_physics_prob: float = 0.0,
+              command_period: float = 5.0):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
     from sg_bench.locomotion.env import SpotLocomotionEnv
 
     def factory(i):
         def make():
-            env = SpotLocomotionEnv(episode_seconds=episode_seconds, task_physics_prob=task_physics_prob)
+            env = SpotLocomotionEnv(episode_seconds=episode_seconds, task_physics_prob=task_physics_prob,
+                                    command_period=command_period)
             env.reset(seed=seed + i)
             return env
         return make
@@ -150,7 +152,7 @@ def train(total_steps: int, run_dir: str | Path, *, checkpoint_every: int = 500_
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     ckpt = latest_checkpoint(run_dir)
     venv = make_venv(cfg["n_envs"], seed + (0 if ckpt is None else 1000 + int(CKPT_RE.search(ckpt.name).group(1))),
-                     episode_seconds, cfg["task_physics_prob"])
+                     episode_seconds, cfg["task_physics_prob"], cfg["command_period"])
     if ckpt is not None:
         venv = VecNormalize.load(str(vecnormalize_path(ckpt)), venv)
         venv.training = True
@@ -235,12 +237,14 @@ def main(argv=None) -> None:
     p.add_argument("--learning-rate", type=float, default=None)
     p.add_argument("--task-physics-prob", type=float, default=None,
                    help="share of episodes on the task envs' physics (dt 0.002, elliptic, impratio 100)")
+    p.add_argument("--command-period", type=float, default=None,
+                   help="s between command resamples (each may also move the arm to a new pose)")
     p.add_argument("--export", default=None, help="write the numpy .npz policy here when done")
     args = p.parse_args(argv)
     train(args.total_steps, args.run_dir, checkpoint_every=args.checkpoint_every, seed=args.seed,
           threads=args.threads, episode_seconds=args.episode_seconds, export_to=args.export, n_envs=args.n_envs,
           n_steps=args.n_steps, batch_size=args.batch_size, learning_rate=args.learning_rate,
-          task_physics_prob=args.task_physics_prob)
+          task_physics_prob=args.task_physics_prob, command_period=args.command_period)
 
 
 if __name__ == "__main__":
