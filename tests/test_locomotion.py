@@ -119,6 +119,8 @@ def test_training_checkpoints_resume_and_export(tmp_path):
     # The numpy policy reproduces SB3's deterministic action on the same normalised observation.
     out = export(latest_checkpoint(run), vecnormalize_path(latest_checkpoint(run)), tmp_path / "policy.npz")
     policy = LocomotionPolicy(out)
+    assert [st["timesteps"] for st in policy.training_stages] == [0, 256]
+    assert policy.meta["checkpoint"] == "ppo_000000000384.zip" and policy.meta["num_timesteps"] == 384
     with open(vecnormalize_path(latest_checkpoint(run)), "rb") as f:
         vn: VecNormalize = pickle.load(f)
     env = SpotLocomotionEnv()

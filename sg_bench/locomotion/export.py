@@ -4,7 +4,8 @@
     python -m sg_bench.locomotion.export --checkpoint runs/locomotion/checkpoints/ppo_000001000000.zip
 
 writes `sg_bench.envs.robots.spot.LEARNED_POLICY` (the file the learned base controller loads) unless
-``--out`` says otherwise. Needs the ``locomotion`` extra (stable-baselines3).
+``--out`` says otherwise. The file also carries the checkpoint's name and the run's ``stages.jsonl`` (each
+training start's settings), so a shipped policy says how it was trained (`LocomotionPolicy.training_stages`). Needs the ``locomotion`` extra (stable-baselines3).
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ def export(checkpoint: str | Path, vecnormalize: str | Path, out: str | Path = L
     with open(vecnormalize, "rb") as f:
         vn = pickle.load(f)
     arrays = policy_arrays(model, vn.obs_rms.mean, vn.obs_rms.var, vn.clip_obs, vn.epsilon)
+    stages = Path(checkpoint).parent.parent / "stages.jsonl"  # the run's training history (train.log_stage)
+    if stages.exists():
+        arrays["training_stages"] = np.array(stages.read_text())
+    arrays["checkpoint"] = np.array(Path(checkpoint).name)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out, **arrays)

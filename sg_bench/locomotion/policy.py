@@ -3,11 +3,13 @@
 The ``.npz`` file holds: ``obs_mean``, ``obs_var`` (VecNormalize running stats), ``clip_obs``, ``epsilon``,
 ``n_layers`` and ``w{i}`` / ``b{i}`` (PyTorch layout: out x in) of the actor MLP, ``activation`` (``"elu"``,
 ``"tanh"`` or ``"relu"``) after every hidden layer and none after the last (the Gaussian mean), ``action_clip``,
-and facts for checks: ``obs_dim``, ``policy_dt``, ``action_scale``, ``num_timesteps``.
+and facts for checks: ``obs_dim``, ``policy_dt``, ``action_scale``, ``num_timesteps``; where known, the
+``checkpoint`` name and ``training_stages`` (the run's ``stages.jsonl``: the settings of each training start).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +34,11 @@ class LocomotionPolicy:
             n = int(f["n_layers"])
             self.weights = [f[f"w{i}"].astype(np.float64) for i in range(n)]
             self.biases = [f[f"b{i}"].astype(np.float64) for i in range(n)]
-            self.meta = {k: f[k].item() for k in ("obs_dim", "policy_dt", "action_scale", "num_timesteps") if k in f}
+            self.meta = {k: f[k].item() for k in ("obs_dim", "policy_dt", "action_scale", "num_timesteps",
+                                                   "checkpoint") if k in f}
+            stages = str(f["training_stages"]) if "training_stages" in f else ""
         self._act = ACTIVATIONS[self.activation]
+        self.training_stages = [json.loads(line) for line in stages.splitlines() if line.strip()]
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         return np.clip((np.asarray(obs, dtype=np.float64) - self.obs_mean) / self.obs_std, -self.clip_obs,
