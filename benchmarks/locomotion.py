@@ -6,8 +6,8 @@
 dt 0.002, elliptic cones, the policy at 50 Hz inside each step) on a bare floor with ``base_controller=
 "learned"``, commanded through the env's action. ``--physics train`` runs it in the training env instead.
 Each episode starts with a random arm pose (stowed 30 % of the time, as in training) and gets a new random
-command every 5 s: zero, one axis only (vx, vy or wz), or all three, within the tasks' limits
-(0.8 m/s, 0.8 m/s, 1.0 rad/s).
+command every 5 s: zero, one axis only (vx, vy or wz), or all three, within the tasks' limits (planar speed
+at most 0.8 m/s, |wz| at most 1.0 rad/s).
 
 Prints: velocity-tracking error, measured 1 s after each command change, as the mean over control steps of
 |cmd_xy - v_xy| (m/s) and |cmd_wz - wz| (rad/s) (instantaneous, gait oscillation included) and as the error of
