@@ -1,7 +1,9 @@
 """Env steps per second for every task, with every camera (RGB-D + segmentation) and in obs_mode="state",
 against raw ``mj_step`` of the same model in the same run (one process, one core).
 
-    python benchmarks/env_throughput.py [--steps 300] [--size 128] [--env ID ...]
+    python benchmarks/env_throughput.py [--steps 300] [--size 128] [--env ID ...] [--kwarg KEY=VALUE ...]
+
+``--kwarg`` passes env kwargs to every env (e.g. ``--kwarg base_controller=learned`` for the legged Spot base).
 
 Prints a markdown table: steps/s with cameras, steps/s in state mode, the physics-only rate (mj_step at the
 env's 15 Hz control period, i.e. `n_substeps` mj_steps), and the camera mode's cost as a ratio to physics.
@@ -22,6 +24,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 import sg_bench  # noqa: E402,F401
+from sg_bench.cli import _parse_kwargs  # noqa: E402
 from sg_bench.envs import ALL_IDS  # noqa: E402
 
 
@@ -41,9 +44,9 @@ def env_rate(env_id: str, steps: int, **kwargs) -> float:
     return rate
 
 
-def physics_rate(env_id: str, steps: int) -> tuple[float, float]:
+def physics_rate(env_id: str, steps: int, **kwargs) -> tuple[float, float]:
     """Control periods per second of raw mj_step on the env's model, and raw mj_step calls per second."""
-    env = gym.make(env_id, obs_mode="state").unwrapped
+    env = gym.make(env_id, obs_mode="state", **kwargs).unwrapped
     env.reset(seed=0)
     model, data, n = env.model, env.data, env.n_substeps
     t0 = time.perf_counter()
@@ -59,16 +62,19 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--env", nargs="*", default=list(ALL_IDS))
+    parser.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
+    kwargs = _parse_kwargs(args.kwarg)
     print(f"machine: {platform.node()} ({platform.processor() or platform.machine()}), mujoco {mujoco.__version__}, "
-          f"MUJOCO_GL={os.environ['MUJOCO_GL']}, image {args.size}x{args.size}, {args.steps} steps each\n")
+          f"MUJOCO_GL={os.environ['MUJOCO_GL']}, image {args.size}x{args.size}, {args.steps} steps each"
+          f"{', env kwargs ' + str(kwargs) if kwargs else ''}\n")
     print("| task | steps/s, all cameras RGB-D + seg | steps/s, state | raw mj_step, control periods/s | mj_step/s "
           "| camera step / physics |")
     print("|---|---:|---:|---:|---:|---:|")
     for env_id in args.env:
-        cam = env_rate(env_id, args.steps, image_size=args.size)
-        state = env_rate(env_id, args.steps, obs_mode="state")
-        phys, raw = physics_rate(env_id, args.steps)
+        cam = env_rate(env_id, args.steps, image_size=args.size, **kwargs)
+        state = env_rate(env_id, args.steps, obs_mode="state", **kwargs)
+        phys, raw = physics_rate(env_id, args.steps, **kwargs)
         print(f"| {env_id} | {cam:.0f} | {state:.0f} | {phys:.0f} | {raw:.0f} | {phys / cam:.1f}x |")
 
 
