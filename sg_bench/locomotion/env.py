@@ -25,8 +25,9 @@ at each command resample it moves to a new random pose over 1 s with probability
 stands with the arm anywhere.
 
 **Randomisation.** Foot friction 0.4-1.2, small initial joint / velocity noise, random yaw, occasional pushes;
-with ``task_physics_prob`` > 0 (training uses 0.25) an episode runs on the task envs' physics instead (dt
-0.002, elliptic cones, impratio 100), which the policy must also walk on.
+with ``task_physics_prob`` > 0 (the training default 0.25; the shipped policy's last stage trained on 1.0) an
+episode runs on the task envs' physics instead (dt 0.002, elliptic cones, impratio 100), which the policy must
+also walk on.
 
 **Termination.** A fall: the base below `FALL_HEIGHT` or tilted by more than ~53 degrees (`FALL_UPRIGHT`).
 Episodes are truncated after `episode_seconds` (10 s for training, 20 s for the benchmark).

@@ -5,7 +5,8 @@
 
 writes `sg_bench.envs.robots.spot.LEARNED_POLICY` (the file the learned base controller loads) unless
 ``--out`` says otherwise. The file also carries the checkpoint's name and the run's ``stages.jsonl`` (each
-training start's settings), so a shipped policy says how it was trained (`LocomotionPolicy.training_stages`). Needs the ``locomotion`` extra (stable-baselines3).
+training start's settings), so a shipped policy says how it was trained (`LocomotionPolicy.training_stages`).
+Needs the ``locomotion`` extra (stable-baselines3).
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@
 Resumable: a rerun with the same ``--run-dir`` loads the latest ``checkpoints/ppo_<steps>.zip`` with its
 ``vecnormalize_<steps>.pkl`` (observation / reward running stats) and goes on counting steps from there up to
 ``--total-steps`` (a total, not an increment); each start appends its settings (config, reward scales, command
-and arm draws, git commit) to ``stages.jsonl``, since a resumed run trains the env as the code defines it then. A checkpoint is written every ``--checkpoint-every`` steps and at
-the end; ``progress.jsonl`` gets one line per rollout (steps, steps/s, episode reward and length, velocity
-tracking errors, falls, learning rate, KL). ``--export`` writes the numpy ``.npz`` policy when done.
+and arm draws, git commit) to ``stages.jsonl``, since a resumed run trains the env as the code defines it then.
+A checkpoint is written every ``--checkpoint-every`` steps and at the end; ``progress.jsonl`` gets one line per
+rollout (steps, steps/s, episode reward and length, velocity tracking errors, falls, learning rate, KL). ``--export`` writes the numpy ``.npz`` policy when done.
 
 One process: the envs run in a DummyVecEnv and torch uses one thread (``--threads``).
 """
