@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from sg_bench.envs.robots.spot import ARM_JOINTS, LEARNED_POLICY, MAX_SPEED, LearnedBase
+from sg_bench.envs.robots.spot import ARM_JOINTS, LEARNED_POLICY, MAX_SPEED
 from sg_bench.locomotion.env import (
     ARM_CARRY,
     ARM_CARRY_JITTER,
@@ -145,12 +145,6 @@ def test_commands_and_arm_poses_stay_in_the_tasks_limits():
     assert np.all(poses >= low) and np.all(poses <= high)
     carried = np.all(np.abs(poses - ARM_CARRY) <= ARM_CARRY_JITTER, axis=1)
     assert 0.35 < carried.mean() < 0.65
-
-
-def test_learned_base_fails_clearly_without_a_policy(tmp_path):
-    model = build_training_model()
-    with pytest.raises(FileNotFoundError, match="sg_bench.locomotion.train"):
-        LearnedBase(model, policy=tmp_path / "missing.npz")
 
 
 @pytest.mark.skipif(not LEARNED_POLICY.exists(), reason="no trained policy shipped yet")

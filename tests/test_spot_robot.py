@@ -148,8 +148,9 @@ def test_learned_base_fails_clearly_until_trained(monkeypatch, tmp_path):
     import sg_bench.envs.robots.spot as spot_robot
 
     monkeypatch.setattr(spot_robot, "LEARNED_POLICY", tmp_path / "missing.npz")  # no trained policy file
-    with pytest.raises(FileNotFoundError, match="holonomic"):
+    with pytest.raises(FileNotFoundError, match="holonomic") as err:
         SpotPlayground(base_controller="learned", obs_mode="state")
+    assert "python -m sg_bench.locomotion.train" in str(err.value), "the error says how to train a policy"
     with pytest.raises(ValueError, match="base_controller='wheels'"):
         SpotPlayground(base_controller="wheels")
     with pytest.raises(ValueError, match="grasp_mode"):

@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from sg_bench.envs.robots.spot import ARM_JOINTS as ARM_JOINT_NAMES
-from sg_bench.envs.robots.spot import ARM_STOW, JAW_FACE
+from sg_bench.envs.robots.spot import ARM_STOW, JAW_FACE, clip_norm
 from sg_bench.envs.tabletop.base import rotation_error
 
 ARM_READY = np.array([0.0, -1.0, 1.8, 0.0, 0.8, 0.0])  # unfolded in front of the body: a good IK seed
@@ -24,12 +24,6 @@ DOWN = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # gripper
 def rot_z(yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    """`v` scaled down to norm `limit` (keeps the direction, unlike a per-axis clip)."""
-    norm = np.linalg.norm(v)
-    return v * (limit / norm) if norm > limit else v
 
 
 def wrap(a: float) -> float:

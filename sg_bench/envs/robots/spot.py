@@ -85,6 +85,13 @@ def add_spot(spec: mujoco.MjSpec, *, base: str = "holonomic", prefix: str = "spo
     spec.attach(spot, frame=frame, prefix=prefix)
 
 
+def clip_norm(v, limit: float) -> np.ndarray:
+    """`v` scaled down to norm `limit` (keeps the direction, unlike a per-axis clip)."""
+    v = np.asarray(v, dtype=np.float64)
+    norm = np.linalg.norm(v)
+    return v * (limit / norm) if norm > limit else v
+
+
 class HolonomicBase:
     """Planar base: body-frame (vx, vy, wz) -> world-frame joint velocity targets, tracked exactly."""
 

@@ -24,7 +24,7 @@ from sg_bench.envs.base import MujocoTaskEnv
 from sg_bench.envs.robots.spot import (
     ARM_JOINTS, ARM_STOW, BASES, GRIPPER_CLOSED, GRIPPER_OPEN, LEG_JOINTS, LEG_STANCE, MAX_SPEED,
     MODE_THRESHOLD,
-    AssistedGrasp, add_spot, jaws_touching, make_base_controller,
+    AssistedGrasp, add_spot, clip_norm, jaws_touching, make_base_controller,
 )
 
 BASE_LIMITS = np.array([0.8, 0.8, 1.0])
@@ -154,9 +154,7 @@ class SpotEnv(MujocoTaskEnv):
             d.ctrl[self.gripper_act] = GRIPPER_OPEN + (GRIPPER_CLOSED - GRIPPER_OPEN) * (action[9] + 1.0) / 2.0
         else:  # arm and gripper keep their last targets
             vx, vy, wz = action[:3] * BASE_LIMITS
-            speed = np.hypot(vx, vy)
-            if speed > MAX_SPEED:
-                vx, vy = vx * MAX_SPEED / speed, vy * MAX_SPEED / speed
+            vx, vy = clip_norm((vx, vy), MAX_SPEED)
             self.base.apply(d, vx, vy, wz)
         if self.grasp is not None:
             self.grasp.update(d, self.gripper_closing)

@@ -44,8 +44,8 @@ class HeatUpTeaEnv(SpotEnv):
 
     **Success.** ``cup_in_microwave`` after ``pick_cup``. The episode terminates on success.
 
-    ``cup_distance=(2.4, 3.2)`` is Heat-up Tea (expert: 356 steps on average at 10 Hz); Heat-up Tea Long is the
-    same builder with the cup 24-28 m away (932 steps; see the registration).
+    ``cup_distance=(2.4, 3.2)`` is Heat-up Tea (expert: 358 steps on average at 10 Hz); Heat-up Tea Long is the
+    same builder with the cup 24-28 m away (936 steps; see the registration).
     """
 
     subtask_names = ("open_door", "pick_cup", "cup_in_microwave")
@@ -134,7 +134,7 @@ class HeatUpTeaEnv(SpotEnv):
         """The handle bar's centre in the microwave frame with the door at `angle` (default: now)."""
         a = self.door_angle() if angle is None else angle
         c, s = np.cos(-a), np.sin(-a)
-        h = microwave_handle(MW_WIDTH, 0.05, MW_HEIGHT)
+        h = microwave_handle(MW_WIDTH, height=MW_HEIGHT)
         return self.hinge() + np.array([c * h[0] - s * h[1], s * h[0] + c * h[1], h[2]])
 
     def cup_inside(self) -> bool:
