@@ -1,6 +1,11 @@
-"""Gymnasium registration of the sg_bench tasks (string entry points: nothing heavy is imported here)."""
+"""Gymnasium registration of the sg_bench tasks (string entry points: nothing heavy is imported here).
+
+`resolve_env_id` / `make` (in `ids.py`) accept the ids with or without the ``sg_bench/`` prefix.
+"""
 
 from gymnasium.envs.registration import register
+
+from sg_bench.envs.ids import make, resolve_env_id
 
 TABLETOP_IDS = (
     "sg_bench/PineappleBowl-v0",
@@ -31,3 +36,5 @@ register(id="sg_bench/HeatUpTeaLong-v0", entry_point="sg_bench.envs.spot.heat_up
          kwargs={"cup_distance": (24.0, 28.0)}, max_episode_steps=1350)
 
 ALL_IDS = TABLETOP_IDS + SPOT_IDS
+
+__all__ = ["ALL_IDS", "SPOT_IDS", "TABLETOP_IDS", "make", "resolve_env_id"]

@@ -31,8 +31,16 @@ import numpy as np
 from gymnasium import spaces
 
 from sg_bench.envs.rendering import CameraRenderer, camera_extrinsics, camera_intrinsics, project_points
+from sg_bench.errors import ConfigError, UnknownKwargError
 
 OBS_MODES = ("rgbd", "state")
+
+
+def check_bool(name: str, value) -> bool:
+    """`value` if it is a bool; a `ConfigError` otherwise (``"no"``, ``0`` or ``None`` are not booleans)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise ConfigError(f"{name}={value!r} must be True or False (in JSON, --kwarg {name}=true or false)")
 
 
 class MujocoTaskEnv(gym.Env):
@@ -42,12 +50,15 @@ class MujocoTaskEnv(gym.Env):
         obs_mode: ``"rgbd"`` (per-camera rgb, depth, segmentation, intrinsics, extrinsics + proprio) or
             ``"state"`` (no rendering; proprio + privileged state).
         image_size: camera image size, an int (square) or ``(height, width)``; 16 to 1024 pixels.
-        render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the ``render_camera`` view).
+        render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the ``render_camera`` view); nothing else
+            (offscreen rendering only), anything else is a `ConfigError` that lists the modes.
         render_camera: camera that ``render()`` shows; defaults to the suite's overview camera.
-        terminate_on_success: end the episode (``terminated=True``) as soon as the task is solved.
+        terminate_on_success: end the episode (``terminated=True``) as soon as the task is solved (a bool; any
+            other value is refused).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 15}
+    render_modes: tuple[str, ...] = ("rgb_array",)
+    """What ``render_mode`` may be besides None: offscreen only (no window; there is no "human" mode)."""
     subtask_names: tuple[str, ...] = ()
     camera_names: tuple[str, ...] = ()
     camera_model_names: dict[str, str] = {}
@@ -71,19 +82,24 @@ class MujocoTaskEnv(gym.Env):
         **unknown,
     ):
         if unknown:
-            raise TypeError(
+            raise UnknownKwargError(
                 f"unknown kwarg(s) {sorted(unknown)} for {type(self).__name__}; allowed: {self.allowed_kwargs()}"
             )
         if obs_mode not in OBS_MODES:
-            raise ValueError(f"obs_mode={obs_mode!r} is not supported; choose one of {OBS_MODES}")
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode={render_mode!r} is not supported; choose None or 'rgb_array'")
+            raise ConfigError(f"obs_mode={obs_mode!r} is not supported; choose one of {OBS_MODES}")
+        if render_mode is not None and render_mode not in self.render_modes:
+            raise ConfigError(
+                f"render_mode={render_mode!r} is not supported; choose None or one of {list(self.render_modes)} "
+                "(sg_bench renders offscreen only: there is no window; write videos with `sg-bench rollout` or "
+                "`sg-bench view`)"
+            )
         height, width = (image_size, image_size) if np.isscalar(image_size) else tuple(image_size)
-        if not all(isinstance(v, (int, np.integer)) and 16 <= v <= 1024 for v in (height, width)):
-            raise ValueError(f"image_size={image_size!r} must be an int or (height, width) with values in [16, 1024]")
+        if not all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) and 16 <= v <= 1024
+                   for v in (height, width)):
+            raise ConfigError(f"image_size={image_size!r} must be an int or (height, width) with values in [16, 1024]")
         self.obs_mode, self.render_mode = obs_mode, render_mode
         self.height, self.width = int(height), int(width)
-        self.terminate_on_success = bool(terminate_on_success)
+        self.terminate_on_success = check_bool("terminate_on_success", terminate_on_success)
 
         self._object_bodies: list[str] = []
         spec = mujoco.MjSpec()
@@ -103,11 +119,11 @@ class MujocoTaskEnv(gym.Env):
         for cam in self.camera_names:
             cid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, self.camera_model_names.get(cam, cam))
             if cid < 0:
-                raise ValueError(f"camera {cam!r} is not in the model; cameras: {self._model_cameras()}")
+                raise ConfigError(f"camera {cam!r} is not in the model; cameras: {self._model_cameras()}")
             self._cam_ids[cam] = cid
         render_camera = render_camera or self.overview_camera or self.camera_names[0]
         if mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, render_camera) < 0:
-            raise ValueError(f"render_camera={render_camera!r} is not in the model; cameras: {self._model_cameras()}")
+            raise ConfigError(f"render_camera={render_camera!r} is not in the model; cameras: {self._model_cameras()}")
         self.render_camera = render_camera
         self._intrinsics = {
             cam: camera_intrinsics(self.model.cam_fovy[cid], self.width, self.height) for cam, cid in self._cam_ids.items()
@@ -118,6 +134,16 @@ class MujocoTaskEnv(gym.Env):
 
         self.action_space = self._make_action_space()
         self.observation_space = self._make_observation_space()
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """Gymnasium's render metadata (``render_fps`` is the control rate).
+
+        A property on purpose: `gymnasium.make` then passes every ``render_mode`` to the constructor, whose check
+        names the modes that exist, instead of wrapping a "human" request in pygame's HumanRendering (which fails
+        with a missing-pygame error on a headless machine).
+        """
+        return {"render_modes": list(self.render_modes), "render_fps": self.control_hz}
 
     @classmethod
     def allowed_kwargs(cls) -> list[str]:
@@ -259,12 +285,12 @@ class MujocoTaskEnv(gym.Env):
     def _check_action(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
-            raise ValueError(
+            raise ConfigError(
                 f"action has shape {a.shape}, expected {self.action_space.shape} ({self._action_doc()})"
             )
         if not np.all(np.isfinite(a)):
             bad = np.flatnonzero(~np.isfinite(a)).tolist()
-            raise ValueError(f"action has non-finite values (NaN or inf) at indices {bad}: {a.tolist()}")
+            raise ConfigError(f"action has non-finite values (NaN or inf) at indices {bad}: {a.tolist()}")
         return np.clip(a, self.action_space.low, self.action_space.high)
 
     def _action_doc(self) -> str:

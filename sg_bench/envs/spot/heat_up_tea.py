@@ -9,6 +9,7 @@ from sg_bench.envs.assets.objects import (
     DOOR_THICKNESS, add_cup, add_microwave, add_table, microwave_handle,
 )
 from sg_bench.envs.spot.base import SpotEnv, add_room
+from sg_bench.errors import ConfigError
 
 COUNTER_HEIGHT = 0.3  # the oven's interior at the arm's shoulder height, its door across the body's height
 TABLE_HEIGHT = 0.5
@@ -60,7 +61,7 @@ class HeatUpTeaEnv(SpotEnv):
     def __init__(self, *, cup_distance: tuple[float, float] = (2.4, 3.2), **kwargs):
         lo, hi = (float(v) for v in cup_distance)
         if not 2.0 <= lo <= hi <= 40.0:
-            raise ValueError(f"cup_distance={cup_distance!r} must be (low, high) metres with 2 <= low <= high <= 40")
+            raise ConfigError(f"cup_distance={cup_distance!r} must be (low, high) metres with 2 <= low <= high <= 40")
         self.cup_distance = (lo, hi)
         # The room holds every layout: the microwave near the +x wall, the cup table up to `hi` towards -x.
         spread = MW_Y[1] + hi * np.sin(CUP_BEARING[1] - np.pi) + 1.2

@@ -20,6 +20,7 @@ from gymnasium import spaces
 
 from sg_bench.envs.base import MujocoTaskEnv
 from sg_bench.envs.robots.panda import HOME_QPOS, PandaVelocityController, VelocityLimits, add_panda
+from sg_bench.errors import ConfigError
 
 TABLE_HALF = np.array([0.6, 0.75])  # table half extents around (0.45, 0)
 TABLE_CENTER_X = 0.45
@@ -42,7 +43,7 @@ class TabletopEnv(MujocoTaskEnv):
         """`robot_visual`: draw the Panda's ``"collision"`` meshes (default; faster to render on CPU, and
         the wrist camera sees little of the robot) or its detailed ``"visual"`` meshes."""
         if robot_visual not in self.ROBOT_VISUALS:
-            raise ValueError(f"robot_visual={robot_visual!r} is not supported; choose one of {self.ROBOT_VISUALS}")
+            raise ConfigError(f"robot_visual={robot_visual!r} is not supported; choose one of {self.ROBOT_VISUALS}")
         self.robot_visual = robot_visual
         super().__init__(**kwargs)
 

@@ -8,6 +8,7 @@ import numpy as np
 from sg_bench.envs.assets import add_apple, add_cabinet, add_pineapple
 from sg_bench.envs.assets.objects import add_banana
 from sg_bench.envs.tabletop.base import TabletopEnv
+from sg_bench.errors import ConfigError
 
 TOYS = ("pineapple", "apple", "banana")
 CABINET_X, CABINET_DEPTH, CABINET_WIDTH, CABINET_HEIGHT = 0.66, 0.3, 0.34, 0.2
@@ -45,7 +46,7 @@ class CleanTableEnv(TabletopEnv):
 
     def __init__(self, *, num_toys: int | None = None, **kwargs):
         if num_toys is not None and num_toys not in self.NUM_TOYS:
-            raise ValueError(f"num_toys={num_toys!r} is not supported; choose one of {self.NUM_TOYS} or None (random)")
+            raise ConfigError(f"num_toys={num_toys!r} is not supported; choose one of {self.NUM_TOYS} or None (random)")
         self.fixed_num_toys = num_toys
         n = num_toys or 3
         self.subtask_names = tuple(f"store_toy_{k}" for k in range(1, n + 1)) + ("close_drawer",)

@@ -6,6 +6,7 @@ import numpy as np
 
 from sg_bench.envs.assets import add_apple, add_chicken, add_giraffe, add_pineapple
 from sg_bench.envs.tabletop.base import TabletopEnv
+from sg_bench.errors import ConfigError
 
 DIET = {"giraffe": "pineapple", "chicken": "apple"}
 HIDDEN = np.array([0.0, 0.0, -0.5])  # under the table: never in view
@@ -42,7 +43,7 @@ class FeedAnimalsEnv(TabletopEnv):
 
     def __init__(self, *, animal: str | None = None, **kwargs):
         if animal is not None and animal not in self.ANIMALS:
-            raise ValueError(f"animal={animal!r} is not supported; choose one of {self.ANIMALS} or None (random)")
+            raise ConfigError(f"animal={animal!r} is not supported; choose one of {self.ANIMALS} or None (random)")
         self.fixed_animal = animal
         self.animal = animal or "giraffe"
         super().__init__(**kwargs)

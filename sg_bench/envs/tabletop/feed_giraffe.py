@@ -7,6 +7,7 @@ import numpy as np
 from sg_bench.envs.assets import add_bookshelf, add_giraffe, add_pineapple
 from sg_bench.envs.assets.objects import bookshelf_level_heights
 from sg_bench.envs.tabletop.base import TabletopEnv
+from sg_bench.errors import ConfigError
 
 SHELF_FRONT, SHELF_DEPTH, SHELF_WIDTH = 0.47, 0.4, 0.5
 STEP, LIP = 0.16, 0.085  # level spacing (height) and the depth of each level's open front lip
@@ -44,7 +45,7 @@ class FeedGiraffeEnv(TabletopEnv):
 
     def __init__(self, *, level: int | None = None, **kwargs):
         if level is not None and level not in self.LEVELS:
-            raise ValueError(f"level={level!r} is not supported; choose one of {self.LEVELS} or None (random)")
+            raise ConfigError(f"level={level!r} is not supported; choose one of {self.LEVELS} or None (random)")
         self.fixed_level = level
         self.level = 0 if level is None else level
         self.shelf_y = 0.0
