@@ -1,0 +1,244 @@
+"""Evaluate a policy (a learned agent or a scripted expert at a knowledge level) on a task: one row per episode.
+
+Evaluation seeds are ``EVAL_SEED_BASE + k`` (k = 0, 1, ...), the same for every method and disjoint from the
+training demos (collection uses seeds 0, 1, ... far below the base); seeds below the base are refused. Each
+episode goes through `sg_bench.envs.rollout.run_episode` with the task's memory probe attached, and its row
+(see `sg_bench.bench.results`) is appended to the results log as soon as it ends, so a killed evaluation loses
+at most the episode in flight and a rerun skips the seeds already logged.
+
+The first `videos` episodes are also written as mp4: the overview camera, the policy's first camera beside it
+(with the scene-graph overlay of `sg_bench.wrappers.visualize` when the env is graph-wrapped) and the subtask
+progress written on the frame.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import gymnasium as gym
+import imageio.v2 as imageio
+import numpy as np
+from tqdm import tqdm
+
+import sg_bench  # noqa: F401  (registers the env ids)
+from sg_bench.bench.memory import OutOfViewProbe
+from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
+from sg_bench.envs.experts import make_expert
+from sg_bench.envs.rollout import EpisodeRecord, run_episode
+from sg_bench.wrappers import SceneGraphObservation
+from sg_bench.wrappers.visualize import graph_frame
+
+EVAL_SEED_BASE = 1_000_000
+KNOWLEDGE = ("privileged", "observed", "memoryless")
+VIDEO_MIN_HEIGHT = 256
+
+
+def eval_seeds(episodes: int, start: int = 0) -> tuple[int, ...]:
+    """The evaluation seeds of every method: ``EVAL_SEED_BASE + start + k`` for k < episodes."""
+    if episodes < 1 or start < 0:
+        raise ValueError(f"episodes={episodes} must be >= 1 and start={start} >= 0")
+    return tuple(range(EVAL_SEED_BASE + start, EVAL_SEED_BASE + start + episodes))
+
+
+def expert_method(knowledge: str) -> str:
+    """The method name of an expert reference row: ``expert_privileged`` and so on."""
+    if knowledge not in KNOWLEDGE:
+        raise ValueError(f"knowledge={knowledge!r}: use one of {KNOWLEDGE}")
+    return f"expert_{knowledge}"
+
+
+def expert_factory(knowledge: str) -> Callable[[gym.Env], Any]:
+    """``env -> expert`` at a knowledge level (`make_expert`'s default is the privileged expert)."""
+    expert_method(knowledge)
+    if knowledge == "privileged":
+        return make_expert
+    return lambda env: make_expert(env, knowledge=knowledge)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Everything that defines an evaluation cell except the episode seeds (its hash goes into every row)."""
+
+    env_id: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    method: str = "policy"
+    tier: str = "quick"
+    obs_mode: str = "state"
+    """``"state"`` (no rendering; experts, the oracle) or ``"rgbd"`` (cameras)."""
+    image_size: int = 128
+    graph_kwargs: dict[str, Any] | None = None
+    """`SceneGraphObservation` kwargs, or None for no graph wrapper."""
+    train_seed: int | None = None
+    """The training seed of a learned policy (None for experts)."""
+    policy: dict[str, Any] = field(default_factory=dict)
+    """What identifies the policy: knowledge level, checkpoint path and fingerprint, agent config."""
+
+    def __post_init__(self):
+        gym.spec(self.env_id)  # an unknown id fails here, naming it
+        if self.obs_mode not in ("state", "rgbd"):
+            raise ValueError(f"obs_mode={self.obs_mode!r}: use 'state' or 'rgbd'")
+        if self.graph_kwargs is not None and self.obs_mode != "rgbd":
+            raise ValueError("the scene-graph wrapper reads cameras: use obs_mode='rgbd' with graph_kwargs")
+
+    @property
+    def task(self) -> str:
+        return task_name(self.env_id)
+
+    @property
+    def scenario(self) -> str:
+        return scenario_of(self.env_id, self.env_kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(asdict(self), sort_keys=True, default=str))
+
+    @property
+    def hash(self) -> str:
+        return config_hash(self.to_dict())
+
+    def make_env(self, render: bool = False) -> gym.Env:
+        kwargs = dict(self.env_kwargs)
+        if self.obs_mode == "rgbd":
+            kwargs["image_size"] = self.image_size
+        env = gym.make(self.env_id, obs_mode=self.obs_mode, render_mode="rgb_array" if render else None, **kwargs)
+        if self.graph_kwargs is not None:
+            env = SceneGraphObservation(env, **self.graph_kwargs)
+        return env
+
+
+def episode_row(cfg: EvalConfig, rec: EpisodeRecord, command: str | None, prov: dict[str, Any]) -> dict[str, Any]:
+    """The results row of one episode (columns: `sg_bench.bench.results.COLUMNS`)."""
+    ms = rec.ms_per_step()
+    return {
+        "task": cfg.task, "scenario": cfg.scenario, "method": cfg.method, "tier": cfg.tier,
+        "train_seed": cfg.train_seed, "seed": rec.seed, "subtasks_completed": rec.subtasks_completed,
+        "num_subtasks": len(rec.subtask_names), "success": rec.success, "steps": rec.steps,
+        "truncated": rec.truncated, **{k: round(v, 4) for k, v in ms.items()},
+        "reset_ms": round(1e3 * rec.reset_s, 3), "wall_s": round(rec.wall_s, 3),
+        "subtask_names": list(rec.subtask_names), "subtask_success": list(rec.subtask_success),
+        **rec.extras, "env_id": cfg.env_id, "env_kwargs": cfg.env_kwargs, "config_hash": cfg.hash,
+        "config": cfg.to_dict(), "command": command, **prov,
+    }
+
+
+def _put_text(img: np.ndarray, lines: list[tuple[str, tuple[int, int, int]]]) -> np.ndarray:
+    img = np.ascontiguousarray(img)
+    scale = max(img.shape[0] / 400, 0.35)
+    y = int(14 * scale / 0.5)
+    for text, color in lines:
+        cv2.putText(img, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(img, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
+        y += int(16 * scale / 0.5)
+    return img
+
+
+class VideoRecorder:
+    """`run_episode` hooks that build annotated frames: overview | policy camera (graph overlay), subtasks."""
+
+    def __init__(self, env: gym.Env, title: str):
+        self.env, self.title, self.frames = env, title, []
+        base = env.unwrapped
+        self.cam = base.camera_names[0] if base.camera_names else None
+
+    def _frame(self, t: int, obs: dict, info: dict) -> None:
+        overview = self.env.render()
+        parts = [overview]
+        key = f"{self.cam}_rgb"
+        if isinstance(obs, dict) and key in obs:
+            view = obs[key]
+            if "sg_node_mask" in obs:
+                view = graph_frame(view, obs, obs[f"{self.cam}_extrinsics"][:3, 3])
+            h = overview.shape[0]
+            view = cv2.resize(view, (int(round(view.shape[1] * h / view.shape[0])), h),
+                              interpolation=cv2.INTER_NEAREST)
+            parts.append(view)
+        img = np.concatenate(parts, axis=1)
+        up = -(-VIDEO_MIN_HEIGHT // img.shape[0])  # whole-number upscale so the text stays legible
+        if up > 1:
+            img = np.repeat(np.repeat(img, up, axis=0), up, axis=1)
+        lines = [(f"{self.title}  t={t}", (255, 255, 255))]
+        for name, ok in zip(info["subtask_names"], info["subtask_success"]):
+            lines.append((f"[{'x' if ok else ' '}] {name}", (80, 230, 80) if ok else (230, 230, 230)))
+        self.frames.append(_put_text(img, lines))
+
+    def on_reset(self, obs, info) -> None:
+        self.frames = []
+        self._frame(0, obs, info)
+
+    def on_step(self, step) -> None:
+        self._frame(step.t + 1, step.next_obs, step.info)
+
+    def write(self, path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimwrite(path, self.frames, fps=int(self.env.unwrapped.control_hz), macro_block_size=1)
+        return path
+
+
+def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: int, seeds: tuple[int, ...] | None = None,
+             *, config: EvalConfig | None = None, log: ResultsLog | str | Path | None = None, videos: int = 0,
+             video_dir: str | Path | None = None, command: str | None = None, progress: bool = False,
+             **config_kwargs) -> list[dict[str, Any]]:
+    """Evaluate ``policy_factory(env)`` on `episodes` seeds of `env_id`; returns the rows of every episode asked
+    for (logged before, or run now and appended to `log`).
+
+    `config` (or `config_kwargs` for `EvalConfig`: env_kwargs, method, tier, obs_mode, graph_kwargs, ...) says
+    how to build the env and what the rows are labelled. `seeds` defaults to ``eval_seeds(episodes)``.
+    """
+    cfg = config or EvalConfig(env_id, **config_kwargs)
+    if config is not None and (config_kwargs or config.env_id != env_id):
+        raise ValueError("give either config= or EvalConfig fields, and config.env_id must equal env_id")
+    seeds = tuple(int(s) for s in (seeds if seeds is not None else eval_seeds(episodes)))
+    if len(seeds) != episodes:
+        raise ValueError(f"{len(seeds)} seeds given for episodes={episodes}")
+    low = [s for s in seeds if s < EVAL_SEED_BASE]
+    if low:
+        raise ValueError(f"evaluation seeds {low[:5]} are below EVAL_SEED_BASE={EVAL_SEED_BASE}, where training "
+                         f"demos are collected; use eval_seeds(n) (seeds {EVAL_SEED_BASE} + k)")
+    if videos and video_dir is None:
+        raise ValueError("videos > 0 needs video_dir")
+    log = ResultsLog(log) if log is not None and not isinstance(log, ResultsLog) else log
+    prov = provenance()
+    logged = {episode_key(r): r for r in log.rows()} if log is not None else {}
+    rows: list[dict[str, Any]] = []
+    todo = []
+    for k, seed in enumerate(seeds):
+        probe_row = {"env_id": cfg.env_id, "env_kwargs": cfg.env_kwargs, "method": cfg.method, "tier": cfg.tier,
+                     "train_seed": cfg.train_seed, "config_hash": cfg.hash, "seed": seed}
+        key = episode_key(probe_row)
+        if key in logged:
+            rows.append(logged[key])
+        else:
+            todo.append((k, seed))
+    if not todo:
+        return rows
+    env = cfg.make_env(render=videos > 0)
+    try:
+        policy = policy_factory(env)
+        probe = OutOfViewProbe(env, cfg.task)
+        for k, seed in tqdm(todo, desc=f"{cfg.task} {cfg.scenario} {cfg.method}", disable=not progress):
+            on_reset, on_step = [probe.on_reset], [probe.on_step]
+            video = None
+            if k < videos:
+                video = VideoRecorder(env, f"{cfg.task} {cfg.method} seed {seed}")
+                on_reset.append(video.on_reset)
+                on_step.append(video.on_step)
+            rec = run_episode(env, policy, seed, on_step=on_step, on_reset=on_reset)
+            rec.extras.update(probe.result())
+            row = episode_row(cfg, rec, command, prov)
+            if video is not None:
+                name = f"{cfg.task}_{cfg.scenario}_{cfg.method}_{cfg.tier}_seed{seed}.mp4".replace("=", "")
+                row["video"] = str(video.write(Path(video_dir) / name))
+            if log is not None:
+                log.append(row)
+            rows.append(row)
+    finally:
+        env.close()
+    return sorted(rows, key=lambda r: r["seed"])
+
+
+__all__ = ["EVAL_SEED_BASE", "KNOWLEDGE", "EvalConfig", "VideoRecorder", "episode_row", "eval_seeds", "evaluate",
+           "expert_factory", "expert_method"]

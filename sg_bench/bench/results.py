@@ -1,0 +1,194 @@
+"""Benchmark results: one JSON line per evaluated episode (the source of truth), the tidy table built from it,
+and per-cell summaries with Wilson 95 % intervals.
+
+A row holds what the episode did (subtasks, success, steps, ms per step of env / perception / policy, the
+memory probe's out-of-view stretch) and where it came from (task, scenario, method, tier, seeds, config and its
+hash, the command, git commit, machine). `ResultsLog` appends rows with one locked write per line, so a killed
+run leaves at most a cut last line (skipped on reading, redone on resume) and parallel workers never interleave.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import platform
+import subprocess
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+from scipy.stats import binomtest
+
+import sg_bench
+
+# One cell of the benchmark grid; a row's cell plus its evaluation seed identifies an episode.
+CELL_KEYS = ("task", "scenario", "method", "tier")
+EPISODE_KEYS = ("env_id", "env_kwargs", "method", "tier", "train_seed", "config_hash", "seed")
+
+COLUMNS = (
+    "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
+    "steps", "truncated", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s", "subtask_names",
+    "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "env_id", "env_kwargs",
+    "config_hash", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
+)
+# Scenario: the env kwarg a task's results are reported per value of (the paper's Clean-Table toy counts).
+SCENARIO_KWARGS = {"CleanTable": "num_toys"}
+
+
+def task_name(env_id: str) -> str:
+    """``sg_bench/CleanTable-v0`` -> ``CleanTable``."""
+    return env_id.split("/")[-1].rsplit("-v", 1)[0]
+
+
+def scenario_of(env_id: str, env_kwargs: dict) -> str:
+    """The scenario label of an env config: ``num_toys=2`` for CleanTable, ``default`` otherwise."""
+    key = SCENARIO_KWARGS.get(task_name(env_id))
+    if key is None:
+        return "default"
+    value = env_kwargs.get(key)
+    return f"{key}={value}" if value is not None else f"{key}=random"
+
+
+def config_hash(config: dict[str, Any]) -> str:
+    """12 hex digits of the SHA-256 of the config as canonical JSON (sorted keys)."""
+    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def _git(*args: str) -> str | None:
+    try:
+        return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
+                              cwd=Path(sg_bench.__file__).resolve().parent).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def provenance() -> dict[str, Any]:
+    """Where results come from: git commit (and whether tracked files differ from it), machine, versions."""
+    commit = _git("rev-parse", "HEAD")
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {"git_commit": commit.strip() if commit else "unknown",
+            "git_dirty": bool(status.strip()) if status is not None else None,
+            "machine": platform.node(), "python": platform.python_version(),
+            "sg_bench_version": sg_bench.__version__}
+
+
+def episode_key(row: dict[str, Any]) -> tuple:
+    """What identifies an evaluated episode (a resumed run skips rows with a key already in the log)."""
+    return tuple(json.dumps(row.get(k), sort_keys=True) for k in EPISODE_KEYS)
+
+
+class ResultsLog:
+    """Append-only JSON lines of episode rows at `path` (created with its folder on the first append)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def rows(self) -> list[dict[str, Any]]:
+        """The complete rows (a line cut short by a killed run is skipped: its episode is redone on resume)."""
+        if not self.path.exists():
+            return []
+        rows = []
+        for line in self.path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(row, dict):
+                rows.append(row)
+        return rows
+
+    def done(self) -> set[tuple]:
+        return {episode_key(r) for r in self.rows()}
+
+    def append(self, row: dict[str, Any]) -> None:
+        """Write one row as one line under an exclusive lock; a cut line left by a killed run is closed first."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        line = json.dumps(row, sort_keys=True) + "\n"
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            size = os.fstat(fd).st_size
+            if size and os.pread(fd, 1, size - 1) != b"\n":
+                line = "\n" + line
+            os.write(fd, line.encode())
+            os.fsync(fd)
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+
+def read_rows(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
+    """Rows of several logs, each episode once (the first occurrence wins)."""
+    seen, out = set(), []
+    for path in paths:
+        for row in ResultsLog(path).rows():
+            key = episode_key(row)
+            if key not in seen:
+                seen.add(key)
+                out.append(row)
+    return out
+
+
+def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    """The tidy table: one row per episode, `COLUMNS` in order, sorted by cell and seed."""
+    if not rows:
+        return pd.DataFrame(columns=list(COLUMNS))
+    missing = sorted({c for r in rows for c in ("task", "method", "tier", "seed", "success") if c not in r})
+    if missing:
+        raise ValueError(f"result rows lack the columns {missing}: they were not written by sg_bench.bench.evaluate")
+    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} for r in rows], columns=list(COLUMNS))
+    df["env_kwargs"] = [json.dumps(v, sort_keys=True) for v in df["env_kwargs"]]
+    df["train_seed"] = df["train_seed"].astype("Int64")
+    df["out_of_view_steps"] = df["out_of_view_steps"].astype("Float64")
+    return df.sort_values([*CELL_KEYS, "train_seed", "seed"], kind="stable").reset_index(drop=True)
+
+
+def write_tables(df: pd.DataFrame, out_dir: str | Path, stem: str = "results") -> list[Path]:
+    """`df` as ``<stem>.parquet`` and ``<stem>.csv`` (lists as JSON in the CSV); returns the paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    parquet, csv = out_dir / f"{stem}.parquet", out_dir / f"{stem}.csv"
+    df.to_parquet(parquet, index=False)
+    flat = df.copy()
+    for col in ("subtask_names", "subtask_success"):
+        flat[col] = [json.dumps(list(v)) if v is not None else "" for v in flat[col]]
+    flat.to_csv(csv, index=False, lineterminator="\n")
+    return [parquet, csv]
+
+
+def wilson(successes: int, n: int) -> tuple[float, float]:
+    """Wilson score 95 % interval of a binomial proportion (scipy's binomtest)."""
+    if n <= 0:
+        raise ValueError("a Wilson interval needs at least one episode (n >= 1)")
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def summarize(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per cell (task, scenario, method, tier): episodes, success with its Wilson interval, the
+    fraction reaching each subtask in order (``reached`` = P(subtasks_completed >= k), k = 1..K), the fraction with
+    no subtask done, mean steps and mean ms per step per component."""
+    out = []
+    for cell, g in df.groupby(list(CELL_KEYS), sort=True):
+        n, k = len(g), int(g["success"].sum())
+        lo, hi = wilson(k, n)
+        num = int(g["num_subtasks"].max())
+        done = g["subtasks_completed"].to_numpy()
+        reached = [float((done >= j).mean()) for j in range(1, num + 1)]
+        reached_ci = [wilson(int((done >= j).sum()), n) for j in range(1, num + 1)]
+        out.append({**dict(zip(CELL_KEYS, cell)), "episodes": n, "successes": k, "success_rate": k / n,
+                    "ci_low": lo, "ci_high": hi, "subtask_names": list(g["subtask_names"].iloc[0]),
+                    "reached": reached, "reached_ci": reached_ci, "none_done": float((done == 0).mean()),
+                    "mean_steps": float(g["steps"].mean()), "env_ms": float(g["env_ms"].mean()),
+                    "perception_ms": float(g["perception_ms"].mean()), "policy_ms": float(g["policy_ms"].mean()),
+                    "train_seeds": sorted({int(s) for s in g["train_seed"].dropna()}),
+                    "seed_range": (int(g["seed"].min()), int(g["seed"].max())),
+                    "commits": sorted(set(g["git_commit"])), "commands": sorted(set(g["command"].dropna()))})
+    return pd.DataFrame(out)
+
+
+__all__ = ["CELL_KEYS", "COLUMNS", "ResultsLog", "config_hash", "episode_key", "provenance", "read_rows",
+           "scenario_of", "summarize", "task_name", "to_frame", "wilson", "write_tables"]

@@ -1,0 +1,174 @@
+"""The one episode loop: collection, rollout, view, expert evaluation and policy evaluation all step envs here.
+
+`run_episode(env, policy, seed)` resets `env` with `seed`, resets the policy, and steps until the episode ends
+(or `max_steps`). It returns an `EpisodeRecord`: the final subtask record, step count and wall time split by
+component: the task env's own step (physics and rendering, timed at ``env.unwrapped.step``), perception (the
+time spent in the wrappers around it: the scene-graph wrapper's detection, tracking and features when the
+stack holds `SceneGraphObservation`, a few microseconds of gymnasium's own wrappers otherwise) and the policy.
+
+A policy is anything with ``reset()`` and either ``act(obs, info)`` (the scripted experts) or
+``select_action(obs)`` (the learned agents; LeRobot / SB3 style). Callers that need per-step data pass hooks:
+
+    before_step(t, obs, info)   the world is in the state `obs` shows (record sim state, ground truth, frames)
+    on_step(step)               after each env step, with a `Step` (obs, action, reward, next_obs, info, flags)
+    on_reset(obs, info)         once, after the reset
+
+Each hook argument takes one callable or a sequence of them. No torch here.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+
+
+@dataclass
+class Step:
+    """One transition: `action` was chosen from `obs` (after `info_before`) and led to `next_obs`, `info`."""
+
+    t: int
+    obs: dict
+    info_before: dict
+    action: np.ndarray
+    reward: float
+    next_obs: dict
+    info: dict
+    terminated: bool
+    truncated: bool
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+
+@dataclass
+class EpisodeRecord:
+    """What one episode did. Times are totals in seconds; `ms_per_step` gives per-step means."""
+
+    seed: int
+    steps: int
+    success: bool
+    subtasks_completed: int
+    subtask_names: tuple[str, ...]
+    subtask_success: tuple[bool, ...]
+    terminated: bool
+    truncated: bool
+    env_s: float
+    perception_s: float
+    policy_s: float
+    reset_s: float
+    wall_s: float
+    final_info: dict = field(repr=False, default_factory=dict)
+    extras: dict[str, Any] = field(default_factory=dict)
+    """Filled by the caller's hooks (e.g. the out-of-view stretch of a task's decisive object)."""
+
+    def ms_per_step(self) -> dict[str, float]:
+        """Mean milliseconds per step: env (physics + rendering), perception (graph wrapper), policy."""
+        n = max(self.steps, 1)
+        return {"env_ms": 1e3 * self.env_s / n, "perception_ms": 1e3 * self.perception_s / n,
+                "policy_ms": 1e3 * self.policy_s / n}
+
+
+def policy_caller(policy) -> Callable[[dict, dict], np.ndarray]:
+    """``f(obs, info) -> action`` for a policy with ``act(obs, info)`` or ``select_action(obs)``."""
+    if callable(getattr(policy, "act", None)):
+        return policy.act
+    if callable(getattr(policy, "select_action", None)):
+        select = policy.select_action
+        return lambda obs, info: select(obs)
+    raise TypeError(f"{type(policy).__name__} is not a policy: it needs reset() and act(obs, info) or "
+                    f"select_action(obs)")
+
+
+class _InnerStepTimer:
+    """Times the task env's own ``step`` (``env.unwrapped.step``) for one episode.
+
+    The timed method is set on the instance and removed afterwards; wrappers reach it through ``self.env.step``.
+    The envs layer cannot import the wrappers, so wrapper time is what a step costs beyond this.
+    """
+
+    def __init__(self, env: gym.Env):
+        self.base = env.unwrapped
+        self.total = 0.0
+
+    def __enter__(self):
+        step = type(self.base).step.__get__(self.base)
+
+        def timed(action):
+            t0 = time.perf_counter()
+            try:
+                return step(action)
+            finally:
+                self.total += time.perf_counter() - t0
+
+        self.base.step = timed
+        return self
+
+    def __exit__(self, *exc):
+        self.base.__dict__.pop("step", None)
+        return False
+
+
+def _hooks(h) -> list[Callable]:
+    if h is None:
+        return []
+    if callable(h):
+        return [h]
+    if isinstance(h, Sequence):
+        return list(h)
+    raise TypeError(f"a hook must be a callable or a sequence of callables, got {type(h).__name__}")
+
+
+def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=None, on_reset=None,
+                max_steps: int | None = None, options: dict | None = None) -> EpisodeRecord:
+    """Run one episode of `policy` in `env` from ``env.reset(seed=seed)``; see the module docstring.
+
+    `max_steps` stops early (the record then has ``truncated=True``) for callers that need a shorter episode
+    than the env's own limit.
+    """
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"max_steps={max_steps} must be >= 1 (or None for the env's own limit)")
+    act = policy_caller(policy)
+    before_hooks, step_hooks, reset_hooks = _hooks(before_step), _hooks(on_step), _hooks(on_reset)
+    step_s = policy_s = 0.0
+    wall0 = time.perf_counter()
+    with _InnerStepTimer(env) as inner:
+        obs, info = env.reset(seed=int(seed), options=options)
+        policy.reset()
+        reset_s = time.perf_counter() - wall0
+        for hook in reset_hooks:
+            hook(obs, info)
+        t, terminated, truncated = 0, False, False
+        while not (terminated or truncated):
+            for hook in before_hooks:
+                hook(t, obs, info)
+            t0 = time.perf_counter()
+            action = act(obs, info)
+            t1 = time.perf_counter()
+            next_obs, reward, terminated, truncated, next_info = env.step(action)
+            t2 = time.perf_counter()
+            policy_s += t1 - t0
+            step_s += t2 - t1
+            t += 1
+            if max_steps is not None and t >= max_steps and not terminated:
+                truncated = True
+            step = Step(t - 1, obs, info, np.asarray(action), float(reward), next_obs, next_info, bool(terminated),
+                        bool(truncated))
+            for hook in step_hooks:
+                hook(step)
+            obs, info = next_obs, next_info
+        env_s = inner.total
+    return EpisodeRecord(
+        seed=int(seed), steps=t, success=bool(info["is_success"]), subtasks_completed=int(info["subtasks_completed"]),
+        subtask_names=tuple(info["subtask_names"]), subtask_success=tuple(bool(x) for x in info["subtask_success"]),
+        terminated=bool(terminated), truncated=bool(truncated), env_s=env_s, perception_s=max(step_s - env_s, 0.0),
+        policy_s=policy_s, reset_s=reset_s, wall_s=time.perf_counter() - wall0, final_info=info)
+
+
+__all__ = ["EpisodeRecord", "Step", "policy_caller", "run_episode"]
