@@ -8,7 +8,12 @@ with its own env, writing its episodes straight into the store.
 
 from __future__ import annotations
 
+import ctypes
+import os
 import platform
+import signal
+import sys
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from datetime import datetime, timezone
@@ -19,16 +24,20 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
+from tqdm import tqdm
 
+import sg_bench  # registers the ids (also in spawned workers)
+from sg_bench.data.lock import hold_worker_lock, wait_for_workers
 from sg_bench.data.store import EpisodeStore
+from sg_bench.envs import TABLETOP_IDS
+from sg_bench.envs.experts import make_expert
+from sg_bench.envs.robots.spot import smoothed_mode
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
 def default_episodes(env_id: str) -> int:
     """The paper's demo counts: 400 per Spot task, 300 per tabletop task."""
-    from sg_bench.envs import TABLETOP_IDS
-
     return 300 if env_id in TABLETOP_IDS else 400
 
 
@@ -39,8 +48,6 @@ def dataset_meta(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str =
 
 
 def make_env(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd") -> gym.Env:
-    import sg_bench  # noqa: F401  (registers the ids in spawned workers)
-
     kwargs = dict(env_kwargs)
     if obs_mode == "rgbd":
         kwargs["image_size"] = image_size
@@ -78,8 +85,6 @@ def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarra
         done = terminated or truncated
     arrays = {k: np.stack(v) for k, v in steps.items()}
     if hasattr(expert, "modes"):  # Spot: the raw mode the expert commanded and the supplement's smoothed target
-        from sg_bench.envs.robots.spot import smoothed_mode
-
         arrays["mode_raw"] = np.asarray(expert.modes, dtype=np.int8)
         arrays["mode_smoothed"] = smoothed_mode(arrays["mode_raw"])
     extra = {k: v for k, v in info.items()
@@ -96,19 +101,60 @@ def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarra
 
 
 _WORKER: dict[str, Any] = {}
+WATCHDOG_PERIOD_S = 0.2
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def _init_worker(env_id, env_kwargs, image_size, obs_mode, path):
-    from sg_bench.envs.experts import make_expert
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this worker die when the collector that spawned it dies, however it dies (``kill -9`` included).
 
-    env = make_env(env_id, env_kwargs, image_size, obs_mode)
-    _WORKER.update(env=env, expert=make_expert(env), store=EpisodeStore(path, mode="a"))
+    Two mechanisms: on Linux, ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` has the kernel kill us the moment the parent
+    exits; everywhere, a daemon thread polls ``os.getppid()`` (which changes when the parent is gone) and
+    exits within `WATCHDOG_PERIOD_S`. The check right after ``prctl`` closes the race of a parent that died
+    before it was set. A worker killed mid-episode leaves only a temporary folder, which the next run removes.
+    """
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(WATCHDOG_PERIOD_S)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="sg-bench-parent-watchdog", daemon=True).start()
 
 
-def _collect_one(seed: int) -> tuple[int, bool, int]:
+def _init_process(parent_pid: int, path: str) -> None:
+    """Pool initializer: only what cannot fail for a bad config (the env is built by the first task, so its
+    errors reach the parent with their message instead of breaking the pool)."""
+    _die_with_parent(parent_pid)
+    _WORKER["worker_lock"] = hold_worker_lock(path)
+
+
+def _collect_one(seed: int, config: tuple) -> tuple[int, bool, int]:
+    if "env" not in _WORKER:
+        env_id, env_kwargs, image_size, obs_mode, path = config
+        env = make_env(env_id, env_kwargs, image_size, obs_mode)
+        _WORKER.update(env=env, expert=make_expert(env), store=EpisodeStore(path, mode="a", lock=False))
     arrays, attrs, success = record_episode(_WORKER["env"], _WORKER["expert"], seed)
     _WORKER["store"].write_episode(seed, arrays, attrs, success)
     return seed, success, attrs["steps"]
+
+
+def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd") -> None:
+    """Build the env (and its expert) once with the given settings, so a bad id, kwarg or size fails here with
+    its own message, before any store is touched or worker started."""
+    gym.spec(env_id)
+    env = make_env(env_id, env_kwargs, image_size, obs_mode)
+    try:
+        make_expert(env)
+    finally:
+        env.close()
 
 
 def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, workers: int = 1,
@@ -116,27 +162,41 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
             max_seeds: int | None = None, progress: bool = True, git_commit: str = "unknown") -> dict[str, Any]:
     """Collect until the store at `out` holds `episodes` successful demos (or `max_seeds` seeds were tried).
 
-    Returns the store's summary plus this run's counts.
+    Order: the env config is validated (nothing written if it is bad); the store's writer lock is taken (a
+    second collector is refused with this one's pid); workers of a killed earlier run are waited for; then
+    half-written episodes are removed and the missing seeds collected. Returns the store's summary plus this
+    run's counts (``took_over_lock``: the record of a killed holder whose stale lock was taken over).
     """
-    from tqdm import tqdm
-
-    import sg_bench
-
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes}: ask for at least 1 successful demo")
+    if workers < 1:
+        raise ValueError(f"workers={workers}: use at least 1 process")
     env_kwargs = dict(env_kwargs or {})
-    gym.spec(env_id)  # an unknown id fails here, before anything is written
+    validate_config(env_id, env_kwargs, image_size, obs_mode)
     meta = dataset_meta(env_id, env_kwargs, image_size, obs_mode)
-    store = EpisodeStore(out, meta=meta, mode="w" if overwrite else "a", overwrite=overwrite)
-    if "package_version" not in store.meta:
-        extra = {"package_version": sg_bench.__version__, "git_commit": git_commit, "machine": platform.node(),
-                 "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-        store.root.attrs.update(extra)
-        store.meta.update(extra)
-    stale = store.remove_in_flight()
+    with EpisodeStore(out, meta=meta, mode="w" if overwrite else "a", overwrite=overwrite) as store:
+        wait_for_workers(out)
+        if "package_version" not in store.meta:
+            extra = {"package_version": sg_bench.__version__, "git_commit": git_commit, "machine": platform.node(),
+                     "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+            store.root.attrs.update(extra)
+            store.meta.update(extra)
+        stale = store.remove_in_flight()
+        counts = _run(store, env_id, episodes, seed, workers, (env_id, env_kwargs, image_size, obs_mode, str(out)),
+                      max_seeds if max_seeds is not None else 3 * episodes + 20, progress)
+        took_over = store.lock.took_over
+    summary = EpisodeStore(out).summary()
+    summary.update({**counts, "removed_in_flight": stale, "took_over_lock": took_over})
+    return summary
+
+
+def _run(store: EpisodeStore, desc: str, episodes: int, seed: int, workers: int, config: tuple, max_seeds: int,
+         progress: bool) -> dict[str, int]:
+    """Roll out seeds not in the store until it holds `episodes` demos; in-process or on `workers` processes."""
     done = store.seeds_done()
     have = len(store.episodes())
-    max_seeds = max_seeds if max_seeds is not None else 3 * episodes + 20
     todo = (s for s in range(seed, seed + max_seeds) if s not in done)
-    bar = tqdm(total=episodes, initial=min(have, episodes), desc=env_id, unit="demo", disable=not progress)
+    bar = tqdm(total=episodes, initial=min(have, episodes), desc=desc, unit="demo", disable=not progress)
     new_ok = new_fail = 0
 
     def account(success: bool):
@@ -149,41 +209,41 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
             new_fail += 1
         bar.set_postfix(success=f"{new_ok / max(new_ok + new_fail, 1):.0%}", failed=new_fail)
 
-    if workers <= 1:
-        _init_worker(env_id, env_kwargs, image_size, obs_mode, str(out))
-        for s in todo:
-            if have >= episodes:
-                break
-            account(_collect_one(s)[1])
-    else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker,
-                                 initargs=(env_id, env_kwargs, image_size, obs_mode, str(out))) as pool:
-            pending = set()
-            exhausted = False
-            while True:
-                while not exhausted and have + len(pending) < episodes and len(pending) < 2 * workers:
-                    nxt = next(todo, None)
-                    if nxt is None:
-                        exhausted = True
-                        break
-                    pending.add(pool.submit(_collect_one, nxt))
-                if not pending:
-                    break
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    account(fut.result()[1])
+    try:
+        if workers <= 1:
+            for s in todo:
                 if have >= episodes:
-                    for fut in pending:
-                        fut.cancel()
-                    finished, _ = wait(pending)
-                    for fut in finished:
-                        if not fut.cancelled():
-                            account(fut.result()[1])
                     break
-    bar.close()
-    summary = EpisodeStore(out).summary()
-    summary.update({"new_episodes": new_ok, "new_failures": new_fail, "removed_in_flight": stale})
-    return summary
+                account(_collect_one(s, config)[1])
+        else:
+            pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_process,
+                                       initargs=(os.getpid(), config[-1]))
+            pending: set = set()
+            try:
+                exhausted = False
+                while True:
+                    while not exhausted and have + len(pending) < episodes and len(pending) < 2 * workers:
+                        nxt = next(todo, None)
+                        if nxt is None:
+                            exhausted = True
+                            break
+                        pending.add(pool.submit(_collect_one, nxt, config))
+                    if not pending or have >= episodes:
+                        break
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        account(fut.result()[1])
+            finally:
+                # episodes already running finish and are kept (stored, counted); queued ones are dropped
+                for fut in pending:
+                    fut.cancel()
+                for fut in wait(pending)[0]:
+                    if not fut.cancelled() and fut.exception() is None:
+                        account(fut.result()[1])
+                pool.shutdown(wait=True, cancel_futures=True)
+    finally:
+        bar.close()
+    return {"new_episodes": new_ok, "new_failures": new_fail}
 
 
 def rerender(path: str | Path, name: str, image_size: int, split: str = "episodes") -> dict[str, np.ndarray]:

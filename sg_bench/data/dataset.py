@@ -4,7 +4,9 @@ A window starting at step ``s`` holds the observations of steps ``s .. s + n_obs
 steps ``s .. s + horizon - 1``; windows start from ``-(n_obs_steps - 1)`` to ``T - horizon + n_action_steps - 1``
 and steps outside the episode repeat its first or last step (edge padding), as Diffusion Policy does.
 Low-dimensional arrays are cached in memory; images are decoded once per episode and cached while they fit in
-`cache_bytes` (a store larger than that is read slice by slice).
+`cache_bytes` (a store larger than that is read slice by slice). Every read goes through
+`EpisodeStore.read_array`, which checks the chunks it decodes against the checksums written with the episode
+(a damaged episode raises `DamagedEpisodeError` naming it and the array instead of serving wrong data).
 """
 
 from __future__ import annotations
@@ -41,8 +43,14 @@ class EpisodeWindows:
         self._groups = [self.store.open_episode(n, split) for n in self.names]
         self.lengths = np.array([int(g.attrs["steps"]) for g in self._groups])
         for key in (*self.obs_keys, action_key):
-            if key not in self._groups[0]:
-                raise StoreError(f"{path}: episodes have no array {key!r}; arrays: {sorted(self._groups[0].array_keys())}")
+            lacking = [n for n, g in zip(self.names, self._groups) if key not in g]
+            if len(lacking) == len(self.names):
+                raise StoreError(f"{path}: no episode has an array {key!r}; arrays: "
+                                 f"{sorted(self._groups[0].array_keys())}")
+            if lacking:
+                raise StoreError(f"{path}: episode(s) {lacking} in {split!r} have no array {key!r} (the others do): "
+                                 f"they are damaged; move them aside with `sg-bench inspect {path} --verify "
+                                 "--quarantine`, then rerun `sg-bench collect` to collect their seeds again")
         self._cache: dict[tuple[int, str], np.ndarray] = {}
         self.cache_bytes, self._cached_bytes = cache_bytes, 0
         self._lowdim = {k for k in (*self.obs_keys, action_key)

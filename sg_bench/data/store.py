@@ -6,13 +6,23 @@ Layout (``zarr.json`` files omitted)::
       episodes/ep_000017/       successful demos (what training reads by default)
       failures/ep_000003/       failed demos, kept apart and counted
       episodes/.tmp-ep_...      an episode in flight (a killed collection leaves one; it is removed on resume)
+      quarantine/episodes/ep_000005/   an episode found damaged and moved aside (its seed is collected again)
+      quarantine/log.jsonl      what was moved, when, and why
+      .lock, .workers.lock      the writer lock (pid, host, command of the holder) and the workers' lock
 
 Each episode group holds, per step t = 0..T-1 (the observation *before* action t): ``action`` (T, A);
 ``proprio``; for every camera ``{cam}_rgb``, ``_depth``, ``_segmentation``, ``_intrinsics``, ``_extrinsics``;
 ``subtask_success`` (T, S) bool (after the step); ``object_pos``/``object_quat`` (T, K, ...), ``in_view`` (T, C, K);
 ``sim_state`` (T, n) = MuJoCo's full physics state, so observations can be re-rendered at another size; for
 Spot ``mode_raw`` (T,) and ``mode_smoothed`` (T,) (the supplement's sigmoid-smoothed mode target); and
-attrs: seed, success, steps, subtask names and final success, episode info, expert, wall time.
+attrs: seed, success, steps, subtask names and final success, episode info, expert, wall time, and
+``checksums`` (per array, the CRC32C of each time chunk's decoded bytes, see `sg_bench.data.integrity`).
+
+Integrity: chunks are zstd frames with zstd's checksum on, every chunk is written (also all-fill-value ones),
+and `read_array` (the one way data leaves the store) checks that the chunks it needs exist and match their
+CRC32C before it returns anything; a mismatch raises `DamagedEpisodeError` naming the episode and array.
+`verify` checks a whole store; `quarantine` moves a damaged episode aside so `collect` redoes its seed.
+Writers (mode ``"a"``/``"w"``) hold the store's writer lock (`sg_bench.data.lock`); readers take no lock.
 """
 
 from __future__ import annotations
@@ -20,26 +30,26 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import weakref
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zarr
+from zarr.codecs import ZstdCodec
 
-FORMAT = "sg_bench.episodes/1"
-EPISODES, FAILURES = "episodes", "failures"
+from sg_bench.data import integrity
+from sg_bench.data.errors import DamagedEpisodeError, StoreError
+from sg_bench.data.integrity import Damage
+from sg_bench.data.lock import LOCK_FILES, WriterLock
+
+__all__ = ["EpisodeStore", "StoreError", "DamagedEpisodeError", "Damage", "episode_name", "FORMAT"]
+
+FORMAT = "sg_bench.episodes/2"  # 2: per-chunk CRC32C in every episode's attrs, zstd checksums, all chunks written
+EPISODES, FAILURES, QUARANTINE = "episodes", "failures", "quarantine"
 TMP_PREFIX = ".tmp-"
-
-
-class StoreError(RuntimeError):
-    """A store that cannot be used as asked: corrupt, half-written, from another env version, or mismatched."""
-
-
-def _zarr():
-    try:
-        import zarr
-    except ImportError as exc:  # pragma: no cover - zarr is a dependency of the data extra
-        raise ImportError("the episode store needs zarr>=3: pip install 'sg-bench[data]'") from exc
-    return zarr
+COMPRESSOR = ZstdCodec(level=0, checksum=True)  # level 0 = zstd's default (3), what zarr picks when not told
 
 
 def episode_name(seed: int) -> str:
@@ -53,58 +63,104 @@ def _chunks(shape: tuple[int, ...], dtype) -> tuple[int, ...]:
     return (steps, *shape[1:])
 
 
+def _fix(path: Path) -> str:
+    return (f"move the damaged episodes aside with `sg-bench inspect {path} --verify --quarantine`, then rerun "
+            "`sg-bench collect` with the same arguments to collect their seeds again")
+
+
 class EpisodeStore:
     """A dataset of episodes on disk.
 
     Args:
         path: the dataset folder.
         meta: dataset metadata (env id, version, kwargs, image size...) when creating or appending; on an
-            existing store every key given must match what the store holds.
+            existing store every key given must match what the store holds (a store that holds no episode at
+            all takes the new metadata instead).
         mode: ``"r"`` read only, ``"a"`` create or append, ``"w"`` create, refusing an existing non-empty
             store unless `overwrite`.
+        lock: in mode ``"a"``/``"w"``, take the store's writer lock (a second writer is refused with the
+            holder's pid). Only collection workers, whose parent holds the lock, pass False.
+
+    A writer releases its lock with `close()` (or as a context manager, or when the object is collected).
     """
 
     def __init__(self, path: str | os.PathLike, meta: dict[str, Any] | None = None, mode: str = "r",
-                 overwrite: bool = False):
+                 overwrite: bool = False, lock: bool = True):
         if mode not in ("r", "a", "w"):
             raise ValueError(f"mode={mode!r}: use 'r', 'a' or 'w'")
         self.path = Path(path)
-        zarr = _zarr()
+        self.mode = mode
+        self.lock = WriterLock(self.path)
         exists = (self.path / "zarr.json").exists()
         if mode == "r" and not exists:
             raise StoreError(f"{self.path} is not an sg_bench episode store (no zarr.json); collect one with "
                              "`sg-bench collect --out PATH`")
-        if mode == "w" and self.path.exists() and any(self.path.iterdir()):
-            if not overwrite:
-                raise StoreError(f"{self.path} exists and is not empty; pass --overwrite to replace it, or choose "
-                                 "another --out")
-            shutil.rmtree(self.path)
+        contents = [p for p in self.path.iterdir() if p.name not in LOCK_FILES] if self.path.is_dir() else []
+        if mode == "w" and contents and not overwrite:
+            raise StoreError(f"{self.path} exists and is not empty; pass --overwrite to replace it, or choose "
+                             "another --out")
+        if mode == "a" and contents and not exists:
+            raise StoreError(f"{self.path} exists, is not empty and is not an sg_bench episode store; choose "
+                             "another --out (or pass --overwrite to delete what is there)")
+        if mode != "r":
+            self.path.mkdir(parents=True, exist_ok=True)
+            if lock:
+                self.lock.acquire()
+                weakref.finalize(self, self.lock.release)
+        if mode == "w" and contents:
+            for p in contents:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
             exists = False
         if exists:
-            try:
-                self.root = zarr.open_group(str(self.path), mode="r" if mode == "r" else "a")
-                attrs = dict(self.root.attrs)
-            except Exception as exc:  # noqa: BLE001 - zarr raises many kinds
-                raise StoreError(f"{self.path}: the store's root metadata is unreadable ({exc}); it is corrupt") from exc
-            if attrs.get("format") != FORMAT:
-                raise StoreError(f"{self.path} has format {attrs.get('format')!r}, this sg_bench reads {FORMAT!r}")
-            for key, value in (meta or {}).items():
-                if json.dumps(attrs.get(key), sort_keys=True) != json.dumps(value, sort_keys=True):
-                    raise StoreError(
-                        f"{self.path} was collected with {key}={attrs.get(key)!r}, not {value!r}; collect into "
-                        "another --out, or pass --overwrite to replace it"
-                    )
-            self.meta = attrs
+            self._open_existing(meta)
         else:
-            if mode == "r":
-                raise StoreError(f"{self.path} does not exist")
-            self.path.mkdir(parents=True, exist_ok=True)
-            self.root = zarr.open_group(str(self.path), mode="w")
-            self.meta = {"format": FORMAT, **(meta or {})}
-            self.root.attrs.update(self.meta)
-            for sub in (EPISODES, FAILURES):
-                self.root.create_group(sub)
-        self.mode = mode
+            self._create(meta)
+
+    def _open_existing(self, meta: dict[str, Any] | None) -> None:
+        try:
+            self.root = zarr.open_group(str(self.path), mode="r" if self.mode == "r" else "a")
+            attrs = dict(self.root.attrs)
+        except Exception as exc:  # noqa: BLE001 - zarr raises many kinds
+            raise StoreError(f"{self.path}: the store's root metadata is unreadable ({exc}); it is corrupt") from exc
+        mismatch = None
+        if attrs.get("format") != FORMAT:
+            mismatch = (f"{self.path} has format {attrs.get('format')!r}, this sg_bench reads {FORMAT!r}"
+                        + (" (format 1 stores carry no checksums)" if attrs.get("format") == "sg_bench.episodes/1" else "")
+                        + "; collect it again with --overwrite")
+        for key, value in (meta or {}).items():
+            if mismatch is None and json.dumps(attrs.get(key), sort_keys=True) != json.dumps(value, sort_keys=True):
+                mismatch = (f"{self.path} was collected with {key}={attrs.get(key)!r}, not {value!r}; collect into "
+                            "another --out, or pass --overwrite to replace it")
+        if mismatch and self.mode == "a" and meta is not None and self._holds_nothing():
+            self._create(meta)  # an empty store (a first run that failed) takes the new settings
+            return
+        if mismatch:
+            raise StoreError(mismatch)
+        self.meta = attrs
+
+    def _create(self, meta: dict[str, Any] | None) -> None:
+        # never zarr's mode "w" on the folder: it clears the folder, lock files included
+        if (self.path / "zarr.json").exists():
+            self.root = zarr.open_group(str(self.path), mode="a")
+        else:
+            self.root = zarr.create_group(str(self.path), overwrite=False)
+        self.meta = {"format": FORMAT, **(meta or {})}
+        self.root.attrs.put(self.meta)
+        for sub in (EPISODES, FAILURES):
+            self.root.require_group(sub)
+
+    def _holds_nothing(self) -> bool:
+        return not any(self.episodes(split) for split in (EPISODES, FAILURES)) and not self.quarantined()
+
+    def close(self) -> None:
+        """Release the writer lock (a no-op for readers)."""
+        self.lock.release()
+
+    def __enter__(self) -> "EpisodeStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # -------------------------------------------------------------- listing
     def episodes(self, split: str = EPISODES) -> list[str]:
@@ -114,24 +170,34 @@ class EpisodeStore:
         return sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith(TMP_PREFIX))
 
     def seeds_done(self) -> set[int]:
+        """Seeds with a complete episode (success or failure); quarantined episodes' seeds are not done."""
         return {int(n.split("_")[1]) for split in (EPISODES, FAILURES) for n in self.episodes(split)}
+
+    def quarantined(self) -> list[str]:
+        """``split/name`` of every episode moved aside by `quarantine`."""
+        folder = self.path / QUARANTINE
+        return sorted(f"{s.name}/{p.name}" for s in folder.iterdir() if s.is_dir()
+                      for p in s.iterdir() if p.is_dir()) if folder.is_dir() else []
 
     def in_flight(self) -> list[Path]:
         return [p for split in (EPISODES, FAILURES) for p in (self.path / split).glob(f"{TMP_PREFIX}*")]
 
     def remove_in_flight(self) -> int:
         """Delete episodes a killed collection left half-written; returns how many."""
+        self._require_writer()
         stale = self.in_flight()
         for p in stale:
             shutil.rmtree(p, ignore_errors=True)
         return len(stale)
 
-    # ------------------------------------------------------------- writing
-    def write_episode(self, seed: int, arrays: dict[str, np.ndarray], attrs: dict[str, Any], success: bool) -> Path:
-        """Write one episode atomically: a temporary group, then one rename."""
+    def _require_writer(self) -> None:
         if self.mode == "r":
             raise StoreError(f"{self.path} is open read-only")
-        zarr = _zarr()
+
+    # ------------------------------------------------------------- writing
+    def write_episode(self, seed: int, arrays: dict[str, np.ndarray], attrs: dict[str, Any], success: bool) -> Path:
+        """Write one episode atomically: a temporary group, then one rename. Records each array's checksums."""
+        self._require_writer()
         split = EPISODES if success else FAILURES
         name = episode_name(seed)
         final = self.path / split / name
@@ -139,40 +205,170 @@ class EpisodeStore:
             raise StoreError(f"{final} already exists: seed {seed} was collected before")
         tmp = self.path / split / f"{TMP_PREFIX}{name}-{os.getpid()}"
         group = zarr.open_group(str(tmp), mode="w")
+        checksums = {}
         for key, value in arrays.items():
-            value = np.asarray(value)
-            arr = group.create_array(key, shape=value.shape, dtype=value.dtype, chunks=_chunks(value.shape, value.dtype))
+            value = np.ascontiguousarray(value)
+            chunks = _chunks(value.shape, value.dtype)
+            arr = group.create_array(key, shape=value.shape, dtype=value.dtype, chunks=chunks,
+                                     compressors=COMPRESSOR, config={"write_empty_chunks": True})
             arr[...] = value
-        group.attrs.update({"seed": int(seed), "success": bool(success), **attrs})
+            checksums[key] = integrity.block_checksums(value, chunks[0])
+        group.attrs.update({"seed": int(seed), "success": bool(success), **attrs,
+                            "checksum_algorithm": integrity.ALGORITHM, "checksums": checksums})
         os.rename(tmp, final)
         return final
 
+    def quarantine(self, name: str, split: str = EPISODES, reasons: list[str] | tuple[str, ...] = ()) -> Path:
+        """Move episode `split/name` to ``quarantine/split/`` (its seed is then collected again); returns where."""
+        self._require_writer()
+        src = self.path / split / name
+        if not src.is_dir():
+            raise StoreError(f"{src} does not exist; episodes: {self.episodes(split)[:10]}")
+        dest_dir = self.path / QUARANTINE / split
+        dest_dir.mkdir(parents=True, exist_ok=True)
+        dest, k = dest_dir / name, 1
+        while dest.exists():  # the same seed damaged again after a re-collection
+            k += 1
+            dest = dest_dir / f"{name}.{k}"
+        os.rename(src, dest)
+        record = {"split": split, "episode": name, "moved_to": str(dest.relative_to(self.path)),
+                  "reasons": list(reasons), "time": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        with (self.path / QUARANTINE / "log.jsonl").open("a") as f:
+            f.write(json.dumps(record) + "\n")
+        return dest
+
     # ------------------------------------------------------------- reading
     def open_episode(self, name: str, split: str = EPISODES):
-        zarr = _zarr()
+        """The episode's zarr group, for its attrs and array shapes. Read data through `read_array`, which
+        verifies it; indexing the group's arrays directly bypasses the checks."""
         path = self.path / split / name
         try:
             group = zarr.open_group(str(path), mode="r")
             _ = dict(group.attrs)["steps"]
         except Exception as exc:  # noqa: BLE001
             raise StoreError(f"{path}: episode metadata is unreadable or incomplete ({exc}); the store is corrupt: "
-                             "delete that episode folder and rerun the collection to redo it") from exc
+                             + _fix(self.path)) from exc
         return group
 
     def read_array(self, name: str, key: str, split: str = EPISODES, sel=slice(None)) -> np.ndarray:
-        group = self.open_episode(name, split)
+        """Array `key` of episode `split/name`, verified; `sel` indexes it (its first element selects steps).
+
+        Decodes the whole time chunks the selection touches, checks that their files exist and that their
+        CRC32C matches the one recorded at write time, then applies `sel`. Raises `DamagedEpisodeError`
+        (a `StoreError`) naming the episode and array otherwise.
+        """
+        return self._read(self.open_episode(name, split), name, key, split, sel)
+
+    def _damaged(self, split: str, name: str, key: str, reason: str) -> DamagedEpisodeError:
+        return DamagedEpisodeError(Damage(split, name, key, reason), _fix(self.path))
+
+    def _array(self, group, name: str, key: str, split: str):
         try:
-            return np.asarray(group[key][sel])
+            return group[key]
         except KeyError:
-            raise StoreError(f"{self.path / split / name} has no array {key!r}; arrays: {sorted(group.array_keys())}") from None
-        except Exception as exc:  # noqa: BLE001
-            raise StoreError(f"{self.path / split / name}/{key}: unreadable chunk ({exc}); the store is corrupt: "
-                             "delete that episode folder and rerun the collection to redo it") from exc
+            keys = sorted(group.attrs.get("checksums", {})) or sorted(group.array_keys())
+            raise self._damaged(split, name, key, f"no array {key!r} (the episode holds {keys})") from None
+        except Exception as exc:  # noqa: BLE001 - an unreadable array zarr.json
+            raise self._damaged(split, name, key, f"array metadata unreadable ({exc})") from exc
+
+    def _read(self, group, name: str, key: str, split: str, sel=slice(None)) -> np.ndarray:
+        arr = self._array(group, name, key, split)
+        expected = group.attrs.get("checksums", {}).get(key)
+        if expected is None:
+            raise self._damaged(split, name, key, "no checksum recorded for this array (not written by the "
+                                "collector, or its attrs were rewritten)")
+        rows, rest = (sel[0], sel[1:]) if isinstance(sel, tuple) else (sel, ())
+        length, per_chunk = arr.shape[0], arr.chunks[0]
+        if len(expected) != arr.cdata_shape[0]:
+            raise self._damaged(split, name, key, f"{arr.cdata_shape[0]} time chunks where {len(expected)} were "
+                                "written (its shape was changed)")
+        scalar = isinstance(rows, (int, np.integer))
+        first, last = integrity.chunk_range(length, per_chunk, np.array([rows]) if scalar else rows)
+        missing = integrity.missing_chunk_files(self.path / split / name / key, arr, first, last)
+        if missing:
+            raise self._damaged(split, name, key, f"chunk file(s) {missing} missing (they would read as zeros)")
+        offset = first * per_chunk
+        try:
+            block = np.asarray(arr[offset:min(length, last * per_chunk)])
+        except Exception as exc:  # noqa: BLE001 - a chunk that does not decode
+            raise self._damaged(split, name, key, f"a chunk does not decode ({exc})") from exc
+        bad = integrity.check_blocks(block, expected, first, per_chunk)
+        if bad:
+            keys = [arr.metadata.encode_chunk_key((i, *(0,) * (arr.ndim - 1))) for i in bad]
+            raise self._damaged(split, name, key, f"checksum mismatch in chunk(s) {keys}: the bytes on disk changed")
+        if scalar:
+            local = int(rows) % length - offset
+        elif isinstance(rows, slice) and (rows.step or 1) > 0:
+            start, stop, step = rows.indices(length)
+            local = slice(start - offset, max(stop - offset, 0), step)
+        else:
+            idx = np.arange(length)[rows] if isinstance(rows, slice) else np.asarray(rows)
+            local = np.where(idx < 0, idx + length, idx) - offset
+        out = block[local]
+        if rest:
+            out = out[rest] if scalar else out[(slice(None), *rest)]
+        return out
+
+    # ----------------------------------------------------------- verifying
+    def verify_episode(self, name: str, split: str = EPISODES, read_data: bool = True) -> list[Damage]:
+        """Everything wrong with one episode ([] when sound).
+
+        With `read_data`, every array is decoded and checked against its checksums; without it, only the
+        structure (metadata readable, every recorded array present with its checksums, every chunk file on
+        disk, lengths equal to the episode's steps), which reads no chunk.
+        """
+        try:
+            group = self.open_episode(name, split)
+        except StoreError as exc:
+            return [Damage(split, name, "", f"episode metadata unreadable ({exc.__cause__})")]
+        expected = group.attrs.get("checksums")
+        if not isinstance(expected, dict) or not expected:
+            return [Damage(split, name, "", "no checksums recorded (the episode's attrs were rewritten)")]
+        found = []
+        steps = int(group.attrs["steps"])
+        try:
+            extra = sorted(set(group.array_keys()) - set(expected))
+        except Exception:  # noqa: BLE001 - an unreadable member; the loop below names it
+            extra = []
+        found += [Damage(split, name, k, "array has no recorded checksum (added after the episode was written)")
+                  for k in extra]
+        for key in expected:
+            try:
+                arr = self._array(group, name, key, split)
+                if arr.shape[0] != steps:
+                    found.append(Damage(split, name, key, f"{arr.shape[0]} steps, the episode has {steps}"))
+                elif read_data:
+                    self._read(group, name, key, split)
+                else:
+                    missing = integrity.missing_chunk_files(self.path / split / name / key, arr)
+                    if missing:
+                        found.append(Damage(split, name, key, f"chunk file(s) {missing} missing"))
+            except DamagedEpisodeError as exc:
+                found.append(exc.damage)
+        return found
+
+    def verify(self, read_data: bool = True, splits=(EPISODES, FAILURES), progress=None) -> list[Damage]:
+        """`verify_episode` over every episode of `splits`; `progress(done, total)` is called per episode."""
+        names = [(split, n) for split in splits for n in self.episodes(split)]
+        found = []
+        for i, (split, name) in enumerate(names):
+            found += self.verify_episode(name, split, read_data)
+            if progress:
+                progress(i + 1, len(names))
+        return found
 
     def summary(self) -> dict[str, Any]:
+        """Counts from the episodes' metadata (no chunk is read); ``unreadable`` lists episodes whose
+        metadata does not open."""
         ok, failed = self.episodes(EPISODES), self.episodes(FAILURES)
-        steps = sum(int(self.open_episode(n).attrs["steps"]) for n in ok)
+        steps, unreadable = 0, []
+        for n in ok:
+            try:
+                steps += int(self.open_episode(n).attrs["steps"])
+            except StoreError:
+                unreadable.append(n)
         size = sum(f.stat().st_size for f in self.path.rglob("*") if f.is_file())
         return {"episodes": len(ok), "failures": len(failed), "steps": steps,
                 "success_rate": len(ok) / max(len(ok) + len(failed), 1), "bytes": size,
-                "in_flight": len(self.in_flight()), "env_id": self.meta.get("env_id")}
+                "in_flight": len(self.in_flight()), "quarantined": len(self.quarantined()), "unreadable": unreadable,
+                "env_id": self.meta.get("env_id")}
