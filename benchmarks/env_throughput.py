@@ -19,17 +19,17 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-import sg_bench  # noqa: E402,F401
+import sg_bench  # noqa: E402
+from sg_bench.argtypes import positive_int  # noqa: E402
 from sg_bench.cli import _parse_kwargs  # noqa: E402
 from sg_bench.envs import ALL_IDS  # noqa: E402
 
 
 def env_rate(env_id: str, steps: int, **kwargs) -> float:
-    env = gym.make(env_id, **kwargs)
+    env = sg_bench.make(env_id, **kwargs)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     for _ in range(10):  # warm-up (GL context, caches)
@@ -46,7 +46,7 @@ def env_rate(env_id: str, steps: int, **kwargs) -> float:
 
 def physics_rate(env_id: str, steps: int, **kwargs) -> tuple[float, float]:
     """Control periods per second of raw mj_step on the env's model, and raw mj_step calls per second."""
-    env = gym.make(env_id, obs_mode="state", **kwargs).unwrapped
+    env = sg_bench.make(env_id, obs_mode="state", **kwargs).unwrapped
     env.reset(seed=0)
     model, data, n = env.model, env.data, env.n_substeps
     t0 = time.perf_counter()
@@ -59,9 +59,9 @@ def physics_rate(env_id: str, steps: int, **kwargs) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=300)
-    parser.add_argument("--size", type=int, default=128)
-    parser.add_argument("--env", nargs="*", default=list(ALL_IDS))
+    parser.add_argument("--steps", type=positive_int, default=300)
+    parser.add_argument("--size", type=positive_int, default=128)
+    parser.add_argument("--env", nargs="*", default=list(ALL_IDS), help="ids (the sg_bench/ prefix may be left out)")
     parser.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
     kwargs = _parse_kwargs(args.kwarg)

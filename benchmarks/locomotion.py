@@ -25,16 +25,11 @@ import time
 import mujoco
 import numpy as np
 
-from sg_bench.envs.spot.base import BASE_LIMITS, SpotEnv
-from sg_bench.locomotion.env import (
-    FALL_HEIGHT,
-    FALL_UPRIGHT,
-    POLICY_DT,
-    SpotLocomotionEnv,
-    sample_arm_pose,
-    sample_command,
-)
-from sg_bench.locomotion.policy import LocomotionPolicy
+from sg_bench.argtypes import non_negative_int, positive_float, positive_int
+from sg_bench.envs.robots.spot import BASE_LIMITS
+from sg_bench.envs.robots.spot_legs import POLICY_DT, SHIPPED_POLICY, LocomotionPolicy
+from sg_bench.envs.spot.base import SpotEnv
+from sg_bench.locomotion.env import FALL_HEIGHT, FALL_UPRIGHT, SpotLocomotionEnv, sample_arm_pose, sample_command
 
 
 class SpotFloor(SpotEnv):
@@ -57,11 +52,8 @@ def fallen(height: float, up_z: float) -> bool:
 
 
 def run_task(episodes: int, seconds: float, command_period: float, settle: float, seed: int, policy_path):
-    import sg_bench.envs.robots.spot as spot_robot
-
-    if policy_path is not None:
-        spot_robot.LEARNED_POLICY = policy_path
-    env = SpotFloor(base_controller="learned", obs_mode="state", terminate_on_success=False)
+    env = SpotFloor(base_controller="learned", obs_mode="state", terminate_on_success=False,
+                    locomotion_policy=policy_path)
     rng = np.random.default_rng(seed)
     per_segment = round(command_period * env.control_hz)
     skip = round(settle * env.control_hz)
@@ -108,9 +100,7 @@ def run_task(episodes: int, seconds: float, command_period: float, settle: float
 
 
 def run_train(episodes: int, seconds: float, command_period: float, settle: float, seed: int, policy_path):
-    import sg_bench.envs.robots.spot as spot_robot
-
-    policy = LocomotionPolicy(policy_path or spot_robot.LEARNED_POLICY)
+    policy = LocomotionPolicy(policy_path or SHIPPED_POLICY)
     env = SpotLocomotionEnv(episode_seconds=seconds, command_period=1e9, push=False)
     rng = np.random.default_rng(seed)
     per_segment = round(command_period / POLICY_DT)
@@ -155,13 +145,13 @@ def run_train(episodes: int, seconds: float, command_period: float, settle: floa
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seconds", type=float, default=20.0)
-    p.add_argument("--command-period", type=float, default=5.0)
+    p.add_argument("--episodes", type=positive_int, default=100)
+    p.add_argument("--seconds", type=positive_float, default=20.0)
+    p.add_argument("--command-period", type=positive_float, default=5.0)
     p.add_argument("--settle", type=float, default=1.0, help="s after each command change before measuring")
     p.add_argument("--physics", choices=("task", "train"), default="task")
     p.add_argument("--policy", default=None, help="an exported .npz (default: the shipped one)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     args = p.parse_args(argv)
     run = run_task if args.physics == "task" else run_train
     r = run(args.episodes, args.seconds, args.command_period, args.settle, args.seed, args.policy)

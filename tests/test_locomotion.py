@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from sg_bench.envs.robots.spot import ARM_JOINTS, LEARNED_POLICY, MAX_SPEED
+from sg_bench.envs.robots.spot import ARM_JOINTS, MAX_SPEED
+from sg_bench.envs.robots.spot_legs import OBS_DIM, SHIPPED_POLICY, LocomotionPolicy
 from sg_bench.locomotion.env import (
     ARM_CARRY,
     ARM_CARRY_JITTER,
-    OBS_DIM,
     REWARD_SCALES,
     TERMINATION_PENALTY,
     TRAIN_AXIS_PROBS,
@@ -23,7 +23,6 @@ from sg_bench.locomotion.env import (
     sample_arm_pose,
     sample_command,
 )
-from sg_bench.locomotion.policy import LocomotionPolicy
 
 sb3 = pytest.importorskip("stable_baselines3")
 
@@ -88,10 +87,13 @@ def test_reward_terms_have_the_documented_signs():
 
 
 def test_training_checkpoints_resume_and_export(tmp_path):
+    import gymnasium as gym
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from sg_bench.locomotion.export import export
-    from sg_bench.locomotion.train import latest_checkpoint, train, vecnormalize_path
+    import sg_bench  # noqa: F401
+    from sg_bench.locomotion.checkpoints import latest_checkpoint, vecnormalize_path
+    from sg_bench.locomotion.export import OutputExistsError, export
+    from sg_bench.locomotion.train import train
 
     run = tmp_path / "run"
     kw = {"checkpoint_every": 128, "n_envs": 2, "n_steps": 64, "batch_size": 64, "episode_seconds": 1.0}
@@ -131,6 +133,13 @@ def test_training_checkpoints_resume_and_export(tmp_path):
     np.testing.assert_allclose(np.stack([policy.act_normalized(o) for o in obs_norm]), sb3_action, atol=1e-4)
     assert out.stat().st_size < 1_000_000
 
+    # A second export to the same file is refused unless asked; a task env runs the file through its kwarg.
+    with pytest.raises(OutputExistsError, match="--overwrite"):
+        export(latest_checkpoint(run), vecnormalize_path(latest_checkpoint(run)), out)
+    task = gym.make("sg_bench/ThrowTrash-v0", base_controller="learned", locomotion_policy=str(out),
+                    obs_mode="state").unwrapped
+    assert task.base.policy.meta["checkpoint"] == "ppo_000000000384.zip"
+
 
 def test_commands_and_arm_poses_stay_in_the_tasks_limits():
     rng = np.random.default_rng(0)
@@ -147,7 +156,7 @@ def test_commands_and_arm_poses_stay_in_the_tasks_limits():
     assert 0.35 < carried.mean() < 0.65
 
 
-@pytest.mark.skipif(not LEARNED_POLICY.exists(), reason="no trained policy shipped yet")
+@pytest.mark.skipif(not SHIPPED_POLICY.exists(), reason="no trained policy shipped yet")
 def test_shipped_policy_stands_and_walks_in_a_task_env():
     import gymnasium as gym
 
@@ -168,3 +177,18 @@ def test_shipped_policy_stands_and_walks_in_a_task_env():
         env.step(act(vx=0.5))
     x, _y, _ = env.base.pose(env.data)
     assert 0.4 < x - pose[0] < 1.2 and env.data.body("spot/body").xpos[2] > 0.35
+
+
+def test_export_never_overwrites_the_shipped_policy_unasked(tmp_path, capsys):
+    """`python -m sg_bench.locomotion.export` needs --out, and refuses the shipped file without --overwrite."""
+    from sg_bench.locomotion.export import main
+
+    before = SHIPPED_POLICY.read_bytes()
+    with pytest.raises(SystemExit) as exit_:
+        main(["--run-dir", str(tmp_path)])  # the README's old command: no --out
+    assert exit_.value.code == 2 and "--out" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="ships with sg_bench.*--overwrite"):
+        main(["--run-dir", str(tmp_path), "--out", str(SHIPPED_POLICY)])
+    with pytest.raises(SystemExit, match="no checkpoint in"):
+        main(["--run-dir", str(tmp_path), "--out", str(tmp_path / "p.npz")])
+    assert SHIPPED_POLICY.read_bytes() == before and not (tmp_path / "p.npz").exists()

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import inspect
+
 import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
 from sg_bench.envs.assets.objects import _free_body, _geom
-from sg_bench.envs.robots.spot import MAX_SPEED, MODE_THRESHOLD, smoothed_mode
+from sg_bench.envs.robots.spot import BASE_LIMITS, LEG_STANCE, MAX_SPEED, MAX_YAW_RATE, MODE_THRESHOLD, smoothed_mode
+from sg_bench.envs.robots.spot_legs import ACTION_DIM, OBS_DIM, SHIPPED_POLICY
 from sg_bench.envs.spot.base import SpotEnv
+from sg_bench.errors import ConfigError, CorruptFileError, MissingFileError
 
 
 class SpotPlayground(SpotEnv):
@@ -144,17 +148,100 @@ def test_assisted_grasp_welds_and_releases():
     assert np.linalg.norm(env.data.qvel[dof : dof + 3]) < 1.0
 
 
-def test_learned_base_fails_clearly_until_trained(monkeypatch, tmp_path):
-    import sg_bench.envs.robots.spot as spot_robot
-
-    monkeypatch.setattr(spot_robot, "LEARNED_POLICY", tmp_path / "missing.npz")  # no trained policy file
-    with pytest.raises(FileNotFoundError, match="holonomic") as err:
-        SpotPlayground(base_controller="learned", obs_mode="state")
+def test_learned_base_fails_clearly_until_trained(tmp_path):
+    with pytest.raises(MissingFileError, match="holonomic") as err:  # no trained policy file there
+        SpotPlayground(base_controller="learned", obs_mode="state", locomotion_policy=str(tmp_path / "missing.npz"))
+    assert "missing.npz" in str(err.value) and isinstance(err.value, FileNotFoundError)
     assert "python -m sg_bench.locomotion.train" in str(err.value), "the error says how to train a policy"
-    with pytest.raises(ValueError, match="base_controller='wheels'"):
+    with pytest.raises(ConfigError, match="base_controller='wheels'"):
         SpotPlayground(base_controller="wheels")
-    with pytest.raises(ValueError, match="grasp_mode"):
+    with pytest.raises(ConfigError, match="grasp_mode"):
         SpotPlayground(grasp_mode="magic")
+
+
+def _policy_file(path, layers=((64, OBS_DIM), (ACTION_DIM, 64)), **extra):
+    """A policy file with zero weights (so every action is 0: the legs' targets are the stance)."""
+    arrays = {"obs_mean": np.zeros(OBS_DIM, np.float32), "obs_var": np.ones(OBS_DIM, np.float32),
+              "epsilon": np.float32(1e-8), "clip_obs": np.float32(10.0), "action_clip": np.float32(2.0),
+              "activation": np.array("elu"), "n_layers": np.int64(len(layers)), "obs_dim": np.int64(OBS_DIM)}
+    for i, shape in enumerate(layers):
+        arrays[f"w{i}"] = np.zeros(shape, np.float32)
+        arrays[f"b{i}"] = np.zeros(shape[0], np.float32)
+    np.savez(path, **{**arrays, **extra})
+    return path
+
+
+def test_locomotion_policy_is_an_env_kwarg(tmp_path):
+    """The learned base runs the file `locomotion_policy` names (here one that always outputs 0: the stance)."""
+    still = _policy_file(tmp_path / "still.npz")
+    env = SpotPlayground(base_controller="learned", obs_mode="state", locomotion_policy=str(still))
+    env.reset(seed=0)
+    assert env.base.policy.path == still
+    env.step(action(env, vx=1.0))
+    np.testing.assert_allclose(env.data.ctrl[env.base.io.leg_act], LEG_STANCE, atol=1e-12)
+    shipped = SpotPlayground(base_controller="learned", obs_mode="state")
+    assert shipped.base.policy.path == SHIPPED_POLICY
+    shipped.reset(seed=0)
+    shipped.step(action(shipped, vx=1.0))
+    assert np.abs(shipped.data.ctrl[shipped.base.io.leg_act] - LEG_STANCE).max() > 0.01, "the shipped one walks"
+    with pytest.raises(ConfigError, match="only base_controller='learned'"):
+        SpotPlayground(obs_mode="state", locomotion_policy=str(still))
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("text", "not a readable .npz"),
+    ("truncated", "not a readable .npz"),
+    ("no_bias", "no 'b1'"),
+    ("obs_dim", r"layer 0 has weights \(64, 50\)"),
+    ("actions", "gives 8 actions, expected 12"),
+    ("policy_dt", "policy_dt 0.01, this code uses 0.02"),
+])
+def test_a_corrupt_locomotion_policy_is_refused_with_the_reason(tmp_path, damage, message):
+    path = tmp_path / "policy.npz"
+    if damage == "text":
+        path.write_text("not a policy")
+    elif damage == "truncated":
+        _policy_file(path)
+        path.write_bytes(path.read_bytes()[:300])
+    elif damage == "no_bias":
+        _policy_file(path)
+        with np.load(path) as f:
+            arrays = {k: f[k] for k in f.files if k != "b1"}
+        np.savez(path, **arrays)
+    elif damage == "obs_dim":
+        _policy_file(path, layers=((64, 50), (ACTION_DIM, 64)))
+    elif damage == "actions":
+        _policy_file(path, layers=((64, OBS_DIM), (8, 64)))
+    else:
+        _policy_file(path, policy_dt=np.float32(0.01))
+    with pytest.raises(CorruptFileError, match=message) as err:
+        SpotPlayground(base_controller="learned", obs_mode="state", locomotion_policy=str(path))
+    assert str(path) in str(err.value) and "sg_bench.locomotion.export" in str(err.value)
+
+
+def test_the_base_controller_steps_the_physics():
+    """SpotEnv advances time only through its controller's `step_physics` (the learned legs' 50 Hz loop)."""
+    env = SpotPlayground(obs_mode="state")
+    env.reset(seed=0)
+    calls = []
+    step_physics = env.base.step_physics
+    env.base.step_physics = lambda m, d, n: (calls.append(n), step_physics(m, d, n))
+    t0 = env.data.time
+    env.step(action(env))
+    assert calls == [env.n_substeps] and env.data.time == pytest.approx(t0 + 1 / env.control_hz)
+
+
+def test_one_source_of_spot_speed_limits():
+    """The env's action scale, the locomotion commands and the expert's normalisation use one set of limits."""
+    import sg_bench.envs.experts.spot as spot_expert
+    import sg_bench.envs.spot.base as spot_env
+    import sg_bench.locomotion.env as loco
+
+    assert spot_env.BASE_LIMITS is BASE_LIMITS and loco.BASE_LIMITS is BASE_LIMITS
+    assert not hasattr(loco, "COMMAND_LIMITS")
+    np.testing.assert_array_equal(BASE_LIMITS, [MAX_SPEED, MAX_SPEED, MAX_YAW_RATE])
+    assert spot_expert.MAX_SPEED is MAX_SPEED
+    assert "/ 0.8" not in inspect.getsource(spot_expert), "the expert normalises by MAX_SPEED, not a literal"
 
 
 def test_smoothed_mode_signal():

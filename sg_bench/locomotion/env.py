@@ -6,15 +6,12 @@ touching the floor means a fall anyway. Sim dt 0.004 s, implicitfast, pyramidal 
 runs at 50 Hz (`POLICY_DT`), so the decimation is ``POLICY_DT / dt`` (5 here, 10 in the task envs' 0.002 s).
 Legs and arm are the model's own position servos (kp 500, kv 40).
 
-**Observation** (`OBS_DIM` = 54, built by `SpotLegIO.observation`, shared with the task envs' learned base):
-base linear velocity (body frame, 3), base angular velocity (body frame, 3), gravity in the body frame (3),
-command (vx, vy, wz, 3), leg joint positions minus the stance (12), leg joint velocities (12), the last action
-(12), arm joint positions (6).
+**Observation and action**: those of `sg_bench.envs.robots.spot_legs` (`SpotLegIO`: 54 observations, 12 leg
+targets around the stance at 50 Hz), which the task envs' learned base uses too; training imports the robot
+layer, never the reverse.
 
-**Action** (12): leg joint targets ``LEG_STANCE + ACTION_SCALE * clip(a, -ACTION_CLIP, ACTION_CLIP)``.
-
-**Commands.** Body-frame (vx, vy, wz) within the Spot tasks' limits (planar speed at most 0.8 m/s, `MAX_SPEED`;
-|wz| at most 1.0 rad/s), resampled every `command_period` seconds (training: 2.5 s, so each 10 s episode has
+**Commands.** Body-frame (vx, vy, wz) within the Spot tasks' limits (`BASE_LIMITS`: planar speed at most
+0.8 m/s, `MAX_SPEED`; |wz| at most 1.0 rad/s), resampled every `command_period` seconds (training: 2.5 s, so each 10 s episode has
 three abrupt changes, turning reversals among them): zero with probability 0.15, one axis only
 (forward/lateral translation or yaw, as the tasks mostly command; yaw 45 %, vx 30 %, vy 25 % of these in
 training) with probability 0.45, otherwise (vx, vy) uniform in the 0.8 m/s disc and wz uniform.
@@ -47,23 +44,12 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from sg_bench.envs.robots.spot import (
-    ARM_JOINTS,
-    ARM_STOW,
-    LEG_JOINTS,
-    LEG_STANCE,
-    MAX_SPEED,
-    STANCE_HEIGHT,
-    add_spot,
-)
+from sg_bench.envs.robots.spot import ARM_STOW, BASE_LIMITS, LEG_STANCE, MAX_SPEED, STANCE_HEIGHT, add_spot
+from sg_bench.envs.robots.spot_legs import ACTION_CLIP, OBS_DIM, POLICY_DT, SpotLegIO
+from sg_bench.envs.spot.base import SpotEnv
 
-POLICY_DT = 0.02
 SIM_DT = 0.004
-TASK_DT = 0.002  # SpotEnv.physics_timestep
-ACTION_SCALE = 0.3
-ACTION_CLIP = 2.0
-OBS_DIM = 54
-COMMAND_LIMITS = np.array([0.8, 0.8, 1.0])
+TASK_DT = SpotEnv.physics_timestep
 FALL_HEIGHT = 0.25
 FALL_UPRIGHT = 0.6  # cos of the tilt below which the robot has fallen
 FOOT_RADIUS = 0.036
@@ -98,50 +84,6 @@ REWARD_SCALES: dict[str, float] = {
 }
 
 
-class SpotLegIO:
-    """Observation and leg targets of the locomotion policy on a model holding Spot (any prefix).
-
-    Shared by the training env and the task envs' learned base controller, so both see the same inputs.
-    """
-
-    def __init__(self, model: mujoco.MjModel, prefix: str = "spot/"):
-        free = model.joint(prefix + "freejoint").id
-        self.root_qpos = model.jnt_qposadr[free]
-        self.root_dof = model.jnt_dofadr[free]
-        leg_ids = [model.joint(prefix + j).id for j in LEG_JOINTS]
-        self.leg_qpos = model.jnt_qposadr[leg_ids]
-        self.leg_dof = model.jnt_dofadr[leg_ids]
-        self.leg_act = np.array([model.actuator(prefix + j).id for j in LEG_JOINTS])
-        arm_ids = [model.joint(prefix + j).id for j in ARM_JOINTS]
-        self.arm_qpos = model.jnt_qposadr[arm_ids]
-        self.arm_act = np.array([model.actuator(prefix + j).id for j in ARM_JOINTS])
-        self.decimation = max(1, round(POLICY_DT / model.opt.timestep))
-
-    def rotation(self, data: mujoco.MjData) -> np.ndarray:
-        """World-from-body rotation of the base."""
-        mat = np.empty(9)
-        mujoco.mju_quat2Mat(mat, data.qpos[self.root_qpos + 3: self.root_qpos + 7])
-        return mat.reshape(3, 3)
-
-    def base_velocity(self, data: mujoco.MjData, rot: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Body-frame linear and angular velocity (the free joint's angular velocity is already local)."""
-        rot = self.rotation(data) if rot is None else rot
-        lin = rot.T @ data.qvel[self.root_dof: self.root_dof + 3]
-        return lin, data.qvel[self.root_dof + 3: self.root_dof + 6].copy()
-
-    def observation(self, data: mujoco.MjData, command: np.ndarray, last_action: np.ndarray,
-                    rot: np.ndarray | None = None) -> np.ndarray:
-        rot = self.rotation(data) if rot is None else rot
-        lin, ang = self.base_velocity(data, rot)
-        gravity = -rot[2]  # rot.T @ (0, 0, -1)
-        return np.concatenate([lin, ang, gravity, command, data.qpos[self.leg_qpos] - LEG_STANCE,
-                               data.qvel[self.leg_dof], last_action, data.qpos[self.arm_qpos]]).astype(np.float32)
-
-    @staticmethod
-    def targets(action: np.ndarray) -> np.ndarray:
-        return LEG_STANCE + ACTION_SCALE * np.clip(action, -ACTION_CLIP, ACTION_CLIP)
-
-
 def build_training_model(sim_dt: float = SIM_DT) -> mujoco.MjModel:
     spec = mujoco.MjSpec()
     spec.option.timestep = sim_dt
@@ -173,10 +115,10 @@ def sample_command(rng: np.random.Generator, axis_probs=AXIS_PROBS) -> np.ndarra
     if u < 0.6:
         cmd = np.zeros(3)
         axis = rng.choice(3, p=axis_probs)
-        cmd[axis] = rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 1.0) * COMMAND_LIMITS[axis]
+        cmd[axis] = rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 1.0) * BASE_LIMITS[axis]
         return cmd
     r, phi = MAX_SPEED * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
-    return np.array([r * np.cos(phi), r * np.sin(phi), rng.uniform(-COMMAND_LIMITS[2], COMMAND_LIMITS[2])])
+    return np.array([r * np.cos(phi), r * np.sin(phi), rng.uniform(-BASE_LIMITS[2], BASE_LIMITS[2])])
 
 
 def sample_arm_pose(rng: np.random.Generator, carry_prob: float = 0.0) -> np.ndarray:

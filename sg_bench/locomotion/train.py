@@ -7,7 +7,8 @@ Resumable: a rerun with the same ``--run-dir`` loads the latest ``checkpoints/pp
 ``--total-steps`` (a total, not an increment); each start appends its settings (config, reward scales, command
 and arm draws, git commit) to ``stages.jsonl``, since a resumed run trains the env as the code defines it then.
 A checkpoint is written every ``--checkpoint-every`` steps and at the end; ``progress.jsonl`` gets one line per
-rollout (steps, steps/s, episode reward and length, velocity tracking errors, falls, learning rate, KL). ``--export`` writes the numpy ``.npz`` policy when done.
+rollout (steps, steps/s, episode reward and length, velocity tracking errors, falls, learning rate, KL).
+``--export PATH`` writes the numpy ``.npz`` policy when done (an existing file only with ``--overwrite``).
 
 One process: the envs run in a DummyVecEnv and torch uses one thread (``--threads``).
 """
@@ -16,27 +17,23 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
+import platform
+import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
-CKPT_RE = re.compile(r"ppo_(\d+)\.zip$")
+from sg_bench.argtypes import non_negative_int, positive_float, positive_int
+from sg_bench.locomotion import env as loco
+from sg_bench.locomotion.checkpoints import checkpoint_path, checkpoint_steps, latest_checkpoint, vecnormalize_path
+from sg_bench.locomotion.env import SpotLocomotionEnv
+from sg_bench.locomotion.export import check_output, export
 
 DEFAULTS = {"n_envs": 32, "n_steps": 128, "batch_size": 2048, "n_epochs": 5, "learning_rate": 5e-4, "gamma": 0.99,
                 "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.005, "vf_coef": 0.5, "max_grad_norm": 1.0,
                 "log_std_init": -0.5, "net": (256, 128), "desired_kl": 0.015,
                 "task_physics_prob": 0.25, "command_period": 2.5}
-
-
-def latest_checkpoint(run_dir: Path) -> Path | None:
-    ckpts = sorted((run_dir / "checkpoints").glob("ppo_*.zip"), key=lambda p: int(CKPT_RE.search(p.name).group(1)))
-    return ckpts[-1] if ckpts else None
-
-
-def vecnormalize_path(ckpt: Path) -> Path:
-    return ckpt.with_name(ckpt.name.replace("ppo_", "vecnormalize_").replace(".zip", ".pkl"))
 
 
 class AdaptiveLR:
@@ -123,8 +120,6 @@ def make_venv(n_envs: int, seed: int, episode_seconds: float, task_physics_prob:
               command_period: float = 5.0):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
-    from sg_bench.locomotion.env import SpotLocomotionEnv
-
     def factory(i):
         def make():
             env = SpotLocomotionEnv(episode_seconds=episode_seconds, task_physics_prob=task_physics_prob,
@@ -140,7 +135,11 @@ def make_venv(n_envs: int, seed: int, episode_seconds: float, task_physics_prob:
 
 def train(total_steps: int, run_dir: str | Path, *, checkpoint_every: int = 500_000, seed: int = 0,
           threads: int = 1, episode_seconds: float = 10.0, export_to: str | Path | None = None,
-          **overrides) -> object:
+          overwrite_export: bool = False, **overrides) -> object:
+    """Train (or resume) up to `total_steps`; `export_to` writes the numpy policy at the end (an existing file
+    only with `overwrite_export`, checked before training starts)."""
+    if export_to is not None:
+        check_output(export_to, overwrite_export)
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -151,7 +150,7 @@ def train(total_steps: int, run_dir: str | Path, *, checkpoint_every: int = 500_
     run_dir = Path(run_dir)
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     ckpt = latest_checkpoint(run_dir)
-    venv = make_venv(cfg["n_envs"], seed + (0 if ckpt is None else 1000 + int(CKPT_RE.search(ckpt.name).group(1))),
+    venv = make_venv(cfg["n_envs"], seed + (0 if ckpt is None else 1000 + checkpoint_steps(ckpt)),
                      episode_seconds, cfg["task_physics_prob"], cfg["command_period"])
     if ckpt is not None:
         venv = VecNormalize.load(str(vecnormalize_path(ckpt)), venv)
@@ -184,21 +183,14 @@ def train(total_steps: int, run_dir: str | Path, *, checkpoint_every: int = 500_
         model.learn(total_timesteps=chunk, reset_num_timesteps=False, callback=callback)
         save_checkpoint(model, venv, run_dir)
     if export_to is not None:
-        from sg_bench.locomotion.export import export
-
         ckpt = latest_checkpoint(run_dir)
-        print(f"exported {export(ckpt, vecnormalize_path(ckpt), export_to)}", flush=True)
+        print(f"exported {export(ckpt, vecnormalize_path(ckpt), export_to, overwrite=overwrite_export)}", flush=True)
     return model
 
 
 def log_stage(run_dir: Path, model, cfg: dict, seed: int, episode_seconds: float, resumed_from) -> None:
     """Append this start's settings to ``stages.jsonl``: a resumed run trains on the env as the code defines it
     now, so each stage records the MDP it trained (reward scales, command and arm draws, physics mix)."""
-    import platform
-    import subprocess
-
-    from sg_bench.locomotion import env as loco
-
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).parent, check=False).stdout.strip() or None
@@ -210,13 +202,13 @@ def log_stage(run_dir: Path, model, cfg: dict, seed: int, episode_seconds: float
            "env": {"reward_scales": loco.REWARD_SCALES, "termination_penalty": loco.TERMINATION_PENALTY,
                    "tracking_sigma": loco.TRACKING_SIGMA, "train_axis_probs": list(loco.TRAIN_AXIS_PROBS),
                    "train_carry_prob": loco.TRAIN_CARRY_PROB, "max_speed": loco.MAX_SPEED,
-                   "command_limits": loco.COMMAND_LIMITS.tolist()}}
+                   "command_limits": loco.BASE_LIMITS.tolist()}}
     with open(run_dir / "stages.jsonl", "a") as f:
         f.write(json.dumps(row) + "\n")
 
 
 def save_checkpoint(model, venv, run_dir: Path) -> Path:
-    path = run_dir / "checkpoints" / f"ppo_{model.num_timesteps:012d}.zip"
+    path = checkpoint_path(run_dir, model.num_timesteps)
     model.save(str(path))
     venv.save(str(vecnormalize_path(path)))
     print(f"checkpoint {path}", flush=True)
@@ -225,24 +217,26 @@ def save_checkpoint(model, venv, run_dir: Path) -> Path:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--total-steps", type=int, required=True, help="total env steps (resumed runs count on)")
+    p.add_argument("--total-steps", type=positive_int, required=True, help="total env steps (resumed runs count on)")
     p.add_argument("--run-dir", default="runs/locomotion")
-    p.add_argument("--checkpoint-every", type=int, default=500_000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--episode-seconds", type=float, default=10.0)
-    p.add_argument("--n-envs", type=int, default=None)
-    p.add_argument("--n-steps", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--learning-rate", type=float, default=None)
+    p.add_argument("--checkpoint-every", type=positive_int, default=500_000)
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument("--episode-seconds", type=positive_float, default=10.0)
+    p.add_argument("--n-envs", type=positive_int, default=None)
+    p.add_argument("--n-steps", type=positive_int, default=None)
+    p.add_argument("--batch-size", type=positive_int, default=None)
+    p.add_argument("--learning-rate", type=positive_float, default=None)
     p.add_argument("--task-physics-prob", type=float, default=None,
                    help="share of episodes on the task envs' physics (dt 0.002, elliptic, impratio 100)")
-    p.add_argument("--command-period", type=float, default=None,
+    p.add_argument("--command-period", type=positive_float, default=None,
                    help="s between command resamples (each may also move the arm to a new pose)")
     p.add_argument("--export", default=None, help="write the numpy .npz policy here when done")
+    p.add_argument("--overwrite", action="store_true", help="let --export replace an existing file")
     args = p.parse_args(argv)
     train(args.total_steps, args.run_dir, checkpoint_every=args.checkpoint_every, seed=args.seed,
-          threads=args.threads, episode_seconds=args.episode_seconds, export_to=args.export, n_envs=args.n_envs,
+          threads=args.threads, episode_seconds=args.episode_seconds, export_to=args.export,
+          overwrite_export=args.overwrite, n_envs=args.n_envs,
           n_steps=args.n_steps, batch_size=args.batch_size, learning_rate=args.learning_rate,
           task_physics_prob=args.task_physics_prob, command_period=args.command_period)
 

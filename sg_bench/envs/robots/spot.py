@@ -1,10 +1,10 @@
 """Boston Dynamics Spot with arm from the unmodified MuJoCo Menagerie model, adjusted through MjSpec.
 
-- **Base**: one `BaseController(vx, vy, wz)` interface (body-frame velocities). ``"holonomic"`` (default)
-  replaces the free joint by slide x, slide y and yaw hinge joints with velocity actuators and holds the legs in
-  their stance (legs do not collide; the body and arm do, so the body can nudge a door). ``"learned"`` keeps
-  the free joint and walks the legs with the PPO locomotion policy of `sg_bench.locomotion` (feet-only leg
-  contacts, as in its training); it fails with a clear message until a trained policy file exists.
+- **Base**: `add_spot(base=...)` builds the joints one of `base_controllers.py`'s controllers drives.
+  ``"holonomic"`` (default) replaces the free joint by slide x, slide y and yaw hinge joints with velocity
+  actuators and holds the legs in their stance (legs do not collide; the body and arm do, so the body can nudge
+  a door). ``"learned"`` keeps the free joint for the PPO-walked legs (`spot_legs.py`; feet-only leg contacts,
+  as in its training). `MAX_SPEED` / `BASE_LIMITS` are the one source of Spot's speed limits.
 - **Cameras**: ``front`` on the front of the body (looking ahead, 20 degrees down) and ``hand`` in the gripper,
   looking along it.
 - **Grasping**: `AssistedGrasp` welds an object to the gripper when both jaws touch it while the gripper closes,
@@ -13,29 +13,30 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import mujoco
 import numpy as np
 
 from sg_bench.envs.robots.panda import menagerie_dir
+from sg_bench.errors import ConfigError
 
 ARM_JOINTS = ("arm_sh0", "arm_sh1", "arm_el0", "arm_el1", "arm_wr0", "arm_wr1")
 LEG_JOINTS = tuple(f"{leg}_{j}" for leg in ("fl", "fr", "hl", "hr") for j in ("hx", "hy", "kn"))
 LEG_STANCE = np.array([0.0, 1.04, -1.8] * 4)
 MAX_SPEED = 0.8  # m/s: the base's planar speed limit in the tasks and the locomotion policy's command range
+MAX_YAW_RATE = 1.0  # rad/s: the same for turning
+BASE_LIMITS = np.array([MAX_SPEED, MAX_SPEED, MAX_YAW_RATE])
+"""(vx, vy, wz) at a base action of +-1 (SpotEnv), and the locomotion policy's per-axis command range."""
 ARM_STOW = np.array([0.0, -3.14, 3.06, 0.0, 0.0, 0.0])
 GRIPPER_OPEN, GRIPPER_CLOSED = -1.57, 0.0  # arm_f1x
 STANCE_HEIGHT = 0.46
 JAW_FACE = 0.031  # the fixed jaw's inner face is this far from the grip site, along the wrist's -z
 BASES = ("holonomic", "learned")
-LEARNED_POLICY = Path(__file__).resolve().parent / "assets" / "spot_locomotion.npz"
 
 
 def add_spot(spec: mujoco.MjSpec, *, base: str = "holonomic", prefix: str = "spot/") -> None:
     """Attach Spot-with-arm to `spec`'s world, standing at the origin facing +x."""
     if base not in BASES:
-        raise ValueError(f"base_controller={base!r} is not supported; choose one of {BASES}")
+        raise ConfigError(f"base_controller={base!r} is not supported; choose one of {BASES}")
     spot = mujoco.MjSpec.from_file(str(menagerie_dir("boston_dynamics_spot") / "spot_arm.xml"))
     for light in list(spot.lights):
         spot.delete(light)
@@ -90,136 +91,6 @@ def clip_norm(v, limit: float) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     norm = np.linalg.norm(v)
     return v * (limit / norm) if norm > limit else v
-
-
-class HolonomicBase:
-    """Planar base: body-frame (vx, vy, wz) -> world-frame joint velocity targets, tracked exactly."""
-
-    def __init__(self, model: mujoco.MjModel, prefix: str = "spot/"):
-        self.model = model
-        self.qpos = model.jnt_qposadr[[model.joint(prefix + j).id for j in ("base_x", "base_y", "base_yaw")]]
-        self.dof = model.jnt_dofadr[[model.joint(prefix + j).id for j in ("base_x", "base_y", "base_yaw")]]
-        self.actuators = np.array([model.actuator(f"{prefix}{j}_vel").id for j in ("base_x", "base_y", "base_yaw")])
-        self._held: np.ndarray | None = None
-
-    hold_gain = 5.0  # 1/s: how hard `hold` pulls the base back to where it was told to stay
-
-    def reset(self, data: mujoco.MjData, x: float, y: float, yaw: float) -> None:
-        data.qpos[self.qpos] = [x, y, yaw]
-        data.qvel[self.dof] = 0.0
-        data.ctrl[self.actuators] = 0.0
-        self._held = None
-
-    def hold(self, data: mujoco.MjData) -> None:
-        """Keep the base where it is (manipulation mode): velocity servo plus a pull back to the held pose, so
-        arm reaction forces do not make it drift."""
-        if self._held is None:
-            self._held = data.qpos[self.qpos].copy()
-        err = self._held - data.qpos[self.qpos]
-        err[2] = (err[2] + np.pi) % (2 * np.pi) - np.pi
-        data.ctrl[self.actuators] = self.hold_gain * err
-
-    def pose(self, data: mujoco.MjData) -> np.ndarray:
-        return data.qpos[self.qpos].copy()
-
-    def apply(self, data: mujoco.MjData, vx: float, vy: float, wz: float) -> None:
-        self._held = None
-        yaw = data.qpos[self.qpos[2]]
-        c, s = np.cos(yaw), np.sin(yaw)
-        data.ctrl[self.actuators] = [c * vx - s * vy, s * vx + c * vy, wz]
-
-    def velocity(self, data: mujoco.MjData) -> np.ndarray:
-        """Body-frame (vx, vy, wz)."""
-        yaw = data.qpos[self.qpos[2]]
-        c, s = np.cos(yaw), np.sin(yaw)
-        vxw, vyw, wz = data.qvel[self.dof]
-        return np.array([c * vxw + s * vyw, -s * vxw + c * vyw, wz])
-
-
-class LearnedBase:
-    """The PPO locomotion policy (`sg_bench.locomotion`, issue 4) walking the legged robot.
-
-    `apply` / `hold` only set the body-frame velocity command; the env calls `control` every policy period
-    (`decimation` physics steps, 50 Hz) inside its control step to compute the leg targets from proprioception
-    and that command. `hold` commands zero velocity plus a gentle pull back to the pose where holding began
-    (within a dead band it commands exactly zero, which the policy learned as standing still).
-    """
-
-    hold_gain = 1.0  # 1/s
-    hold_deadband = 0.02  # m (rad for yaw)
-    hold_limit = np.array([0.2, 0.2, 0.3])
-
-    def __init__(self, model: mujoco.MjModel, prefix: str = "spot/", policy: str | Path | None = None):
-        policy = LEARNED_POLICY if policy is None else policy
-        if not Path(policy).exists():
-            raise FileNotFoundError(
-                f"no trained Spot locomotion policy at {policy}: the 'learned' base controller needs one (train it "
-                "with `python -m sg_bench.locomotion.train --total-steps 30000000 --run-dir runs/locomotion` and "
-                "export it with `python -m sg_bench.locomotion.export --run-dir runs/locomotion`, see the README), "
-                "or use base_controller='holonomic'"
-            )
-        from sg_bench.locomotion.env import SpotLegIO
-        from sg_bench.locomotion.policy import LocomotionPolicy
-
-        self.model = model
-        self.io = SpotLegIO(model, prefix)
-        self.policy = LocomotionPolicy(policy)
-        self.decimation = self.io.decimation
-        self.command = np.zeros(3)
-        self.last_action = np.zeros(12)
-        self._held: np.ndarray | None = None
-
-    def reset(self, data: mujoco.MjData, x: float, y: float, yaw: float) -> None:
-        io = self.io
-        data.qpos[io.root_qpos: io.root_qpos + 3] = [x, y, STANCE_HEIGHT]
-        data.qpos[io.root_qpos + 3: io.root_qpos + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
-        data.qvel[io.root_dof: io.root_dof + 6] = 0.0
-        data.qpos[io.leg_qpos] = LEG_STANCE
-        data.ctrl[io.leg_act] = LEG_STANCE
-        self.command = np.zeros(3)
-        self.last_action = np.zeros(12)
-        self._held = None
-
-    def hold(self, data: mujoco.MjData) -> None:
-        if self._held is None:
-            self._held = self.pose(data)
-        x, y, yaw = self.pose(data)
-        err = self._held - np.array([x, y, yaw])
-        err[2] = (err[2] + np.pi) % (2 * np.pi) - np.pi
-        c, s = np.cos(yaw), np.sin(yaw)
-        body = np.array([c * err[0] + s * err[1], -s * err[0] + c * err[1], err[2]])
-        body[np.abs(body) < self.hold_deadband] = 0.0
-        self.command = np.clip(self.hold_gain * body, -self.hold_limit, self.hold_limit)
-
-    def pose(self, data: mujoco.MjData) -> np.ndarray:
-        q = data.qpos[self.io.root_qpos: self.io.root_qpos + 7]
-        w, qx, qy, qz = q[3:7]
-        yaw = np.arctan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        return np.array([q[0], q[1], yaw])
-
-    def apply(self, data: mujoco.MjData, vx: float, vy: float, wz: float) -> None:
-        self._held = None
-        self.command = np.array([vx, vy, wz], dtype=np.float64)
-
-    def control(self, data: mujoco.MjData) -> None:
-        """One policy step: leg targets from the observation (call every `decimation` physics steps)."""
-        obs = self.io.observation(data, self.command, self.last_action)
-        action = self.policy(obs)
-        data.ctrl[self.io.leg_act] = self.io.targets(action)
-        self.last_action = action
-
-    def velocity(self, data: mujoco.MjData) -> np.ndarray:
-        """Body-frame (vx, vy, wz)."""
-        lin, ang = self.io.base_velocity(data)
-        return np.array([lin[0], lin[1], ang[2]])
-
-
-def make_base_controller(name: str, model: mujoco.MjModel, prefix: str = "spot/"):
-    if name == "holonomic":
-        return HolonomicBase(model, prefix)
-    if name == "learned":
-        return LearnedBase(model, prefix)
-    raise ValueError(f"base_controller={name!r} is not supported; choose one of {BASES}")
 
 
 def jaws_touching(model: mujoco.MjModel, data: mujoco.MjData, body: int, palm: int, finger: int) -> bool:

@@ -4,8 +4,8 @@ World frame = the odometry frame at reset: the robot starts at the origin facing
 extrinsics are given in that frame.
 
 Action (11,):
-    0-2   base velocity command (vx, vy, wz) in the body frame, in [-1, 1] x (0.8 m/s, 0.8 m/s, 1.0 rad/s); the
-          planar part is scaled down to at most `MAX_SPEED` (0.8 m/s) in norm, keeping its direction
+    0-2   base velocity command (vx, vy, wz) in the body frame, in [-1, 1] x `BASE_LIMITS` (0.8 m/s, 0.8 m/s,
+          1.0 rad/s); the planar part is scaled down to at most `MAX_SPEED` (0.8 m/s) in norm, keeping its direction
     3-8   arm joint position targets (rad, within the joint ranges: sh0, sh1, el0, el1, wr0, wr1)
     9     gripper: -1 open ... +1 closed
     10    mode: > 0.5 manipulation (base held still, arm and gripper follow the action), otherwise
@@ -16,18 +16,22 @@ leg joints (12), mode flag (1).
 
 from __future__ import annotations
 
+import os
+
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
 from sg_bench.envs.base import MujocoTaskEnv
+from sg_bench.envs.robots.base_controllers import make_base_controller
 from sg_bench.envs.robots.spot import (
-    ARM_JOINTS, ARM_STOW, BASES, GRIPPER_CLOSED, GRIPPER_OPEN, LEG_JOINTS, LEG_STANCE, MAX_SPEED,
+    ARM_JOINTS, ARM_STOW, BASE_LIMITS, BASES, GRIPPER_CLOSED, GRIPPER_OPEN, LEG_JOINTS, LEG_STANCE, MAX_SPEED,
     MODE_THRESHOLD,
-    AssistedGrasp, add_spot, clip_norm, jaws_touching, make_base_controller,
+    AssistedGrasp, add_spot, clip_norm, jaws_touching,
 )
+from sg_bench.envs.robots.spot_legs import SHIPPED_POLICY, LocomotionPolicy
+from sg_bench.errors import ConfigError
 
-BASE_LIMITS = np.array([0.8, 0.8, 1.0])
 GRASP_MODES = ("assisted", "physical")
 ROBOT_VISUALS = ("collision", "visual")
 
@@ -43,7 +47,15 @@ def add_room(spec: mujoco.MjSpec, x: tuple[float, float], y: tuple[float, float]
 
 
 class SpotEnv(MujocoTaskEnv):
-    """Base of the Spot tasks. Subclasses add the room in ``_build_room`` and list graspable bodies."""
+    """Base of the Spot tasks. Subclasses add the room in ``_build_room`` and list graspable bodies.
+
+    Args (besides `MujocoTaskEnv`'s):
+        base_controller: ``"holonomic"`` (default) or ``"learned"`` (the legs walked by the PPO policy).
+        grasp_mode: ``"assisted"`` (weld on a two-jaw touch) or ``"physical"``.
+        robot_visual: draw Spot's ``"collision"`` meshes (fast) or its ``"visual"`` ones.
+        locomotion_policy: path of an exported ``.npz`` policy for the learned base (default: the shipped
+            `SHIPPED_POLICY`); checked at construction (a missing or unusable file is refused with the reason).
+    """
 
     camera_names = ("front", "hand")
     camera_model_names = {"front": "spot/front", "hand": "spot/hand"}
@@ -54,14 +66,22 @@ class SpotEnv(MujocoTaskEnv):
     floor_half = 10.0  # m: half size of the floor plane (tasks with large rooms raise it)
 
     def __init__(self, *, base_controller: str = "holonomic", grasp_mode: str = "assisted",
-                 robot_visual: str = "collision", **kwargs):
+                 robot_visual: str = "collision", locomotion_policy: str | None = None, **kwargs):
         if base_controller not in BASES:
-            raise ValueError(f"base_controller={base_controller!r} is not supported; choose one of {BASES}")
+            raise ConfigError(f"base_controller={base_controller!r} is not supported; choose one of {BASES}")
         if grasp_mode not in GRASP_MODES:
-            raise ValueError(f"grasp_mode={grasp_mode!r} is not supported; choose one of {GRASP_MODES}")
+            raise ConfigError(f"grasp_mode={grasp_mode!r} is not supported; choose one of {GRASP_MODES}")
         if robot_visual not in ROBOT_VISUALS:
-            raise ValueError(f"robot_visual={robot_visual!r} is not supported; choose one of {ROBOT_VISUALS}")
+            raise ConfigError(f"robot_visual={robot_visual!r} is not supported; choose one of {ROBOT_VISUALS}")
         self.base_name, self.grasp_mode, self.robot_visual = base_controller, grasp_mode, robot_visual
+        self._policy: LocomotionPolicy | None = None
+        if locomotion_policy is not None and not isinstance(locomotion_policy, (str, os.PathLike)):
+            raise ConfigError(f"locomotion_policy={locomotion_policy!r} must be the path of an exported .npz policy")
+        if base_controller == "learned":  # load (and check) the policy before building anything
+            self._policy = LocomotionPolicy(SHIPPED_POLICY if locomotion_policy is None else locomotion_policy)
+        elif locomotion_policy is not None:
+            raise ConfigError(f"locomotion_policy={locomotion_policy!r} drives only base_controller='learned'; "
+                              "pass base_controller='learned' too, or drop locomotion_policy")
         super().__init__(**kwargs)
 
     # ------------------------------------------------------------------ build
@@ -93,7 +113,7 @@ class SpotEnv(MujocoTaskEnv):
 
     def _setup(self) -> None:
         m = self.model
-        self.base = make_base_controller(self.base_name, m)
+        self.base = make_base_controller(self.base_name, m, policy=self._policy)
         self.arm_qpos = m.jnt_qposadr[[m.joint("spot/" + j).id for j in ARM_JOINTS]]
         self.leg_qpos = m.jnt_qposadr[[m.joint("spot/" + j).id for j in LEG_JOINTS]]
         self.arm_act = np.array([m.actuator("spot/" + j).id for j in ARM_JOINTS])
@@ -126,15 +146,8 @@ class SpotEnv(MujocoTaskEnv):
 
     # ------------------------------------------------------------- control
     def _simulate(self) -> None:
-        if self.base_name != "learned":
-            return super()._simulate()
-        # The learned base runs its policy at its own rate (50 Hz) inside the 10 Hz control step.
-        dec = self.base.decimation
-        for _ in range(self.n_substeps // dec):
-            self.base.control(self.data)
-            mujoco.mj_step(self.model, self.data, nstep=dec)
-        if self.n_substeps % dec:
-            mujoco.mj_step(self.model, self.data, nstep=self.n_substeps % dec)
+        # The base controller steps the physics: the learned legs run their policy at 50 Hz inside the step.
+        self.base.step_physics(self.model, self.data, self.n_substeps)
 
     def _make_action_space(self) -> spaces.Box:
         low = np.concatenate([-np.ones(3), self.arm_range[:, 0], [-1.0, -0.5]]).astype(np.float32)
