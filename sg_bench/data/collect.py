@@ -136,14 +136,31 @@ def _init_process(parent_pid: int, path: str) -> None:
     _WORKER["worker_lock"] = hold_worker_lock(path)
 
 
-def _collect_one(seed: int, config: tuple) -> tuple[int, bool, int]:
-    if "env" not in _WORKER:
+class _Worker:
+    """One env, its expert and a handle on the store (the parent holds the lock), built from `config`."""
+
+    def __init__(self, config: tuple):
         env_id, env_kwargs, image_size, obs_mode, path = config
-        env = make_env(env_id, env_kwargs, image_size, obs_mode)
-        _WORKER.update(env=env, expert=make_expert(env), store=EpisodeStore(path, mode="a", lock=False))
-    arrays, attrs, success = record_episode(_WORKER["env"], _WORKER["expert"], seed)
-    _WORKER["store"].write_episode(seed, arrays, attrs, success)
-    return seed, success, attrs["steps"]
+        self.config = config
+        self.env = make_env(env_id, env_kwargs, image_size, obs_mode)
+        self.expert = make_expert(self.env)
+        self.store = EpisodeStore(path, mode="a", lock=False)
+
+    def collect(self, seed: int) -> tuple[int, bool, int]:
+        arrays, attrs, success = record_episode(self.env, self.expert, seed)
+        self.store.write_episode(seed, arrays, attrs, success)
+        return seed, success, attrs["steps"]
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _collect_one(seed: int, config: tuple) -> tuple[int, bool, int]:
+    """A pool task: the process's worker is built by its first task (its errors reach the parent)."""
+    worker = _WORKER.get("worker")
+    if worker is None or worker.config != config:
+        _WORKER["worker"] = worker = _Worker(config)
+    return worker.collect(seed)
 
 
 def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd") -> None:
@@ -211,10 +228,14 @@ def _run(store: EpisodeStore, desc: str, episodes: int, seed: int, workers: int,
 
     try:
         if workers <= 1:
-            for s in todo:
-                if have >= episodes:
-                    break
-                account(_collect_one(s, config)[1])
+            worker = _Worker(config)
+            try:
+                for s in todo:
+                    if have >= episodes:
+                        break
+                    account(worker.collect(s)[1])
+            finally:
+                worker.close()
         else:
             pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_process,
                                        initargs=(os.getpid(), config[-1]))
