@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from sg_bench.envs.robots.spot import ARM_JOINTS as ARM_JOINT_NAMES
-from sg_bench.envs.robots.spot import ARM_STOW, JAW_FACE, clip_norm
+from sg_bench.envs.robots.spot import ARM_STOW, JAW_FACE, MAX_SPEED, clip_norm
 from sg_bench.envs.tabletop.base import rotation_error
 
 ARM_READY = np.array([0.0, -1.0, 1.8, 0.0, 0.8, 0.0])  # unfolded in front of the body: a good IK seed
@@ -41,7 +41,7 @@ class SpotExpert:
         # A legged base stands still below ~0.15 m/s, so the learned backend gets a floor on the commanded speed
         # while a goal is still out of tolerance (normalised units: 0.25 m/s, 0.3 rad/s); holonomic needs none.
         learned = getattr(env, "base_name", "holonomic") == "learned"
-        self.min_lin, self.min_ang = (0.25 / 0.8, 0.3) if learned else (0.0, 0.0)
+        self.min_lin, self.min_ang = (0.25 / MAX_SPEED, 0.3) if learned else (0.0, 0.0)
 
     def _floored(self, v, w, far: bool, turned: bool):
         v, w = np.asarray(v, float), float(w)
@@ -84,7 +84,7 @@ class SpotExpert:
             heading = np.arctan2(d[1], d[0]) if dist > 0.15 else yaw
             c, s = np.cos(th), np.sin(th)
             local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-            v = clip_norm(self.kp_base * local / 0.8, 1.0) if abs(wrap(heading - th)) < 0.6 else np.zeros(2)
+            v = clip_norm(self.kp_base * local / MAX_SPEED, 1.0) if abs(wrap(heading - th)) < 0.6 else np.zeros(2)
             w = np.clip(self.kp_yaw * wrap(heading - th), -1, 1)
             yield self._action(base=self._floored(v, w, dist >= tol, abs(wrap(yaw - th)) >= yaw_tol), mode=0)
 
@@ -99,7 +99,7 @@ class SpotExpert:
                 return
             c, s = np.cos(th), np.sin(th)
             local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-            v = clip_norm(self.kp_base * local / 0.8, speed)
+            v = clip_norm(self.kp_base * local / MAX_SPEED, speed)
             w = np.clip(self.kp_yaw * wrap(yaw - th), -1, 1)
             yield self._action(base=self._floored(v, w, np.linalg.norm(d) >= tol, abs(wrap(yaw - th)) >= yaw_tol),
                                mode=0)
@@ -350,7 +350,7 @@ class HeatUpTeaExpert(SpotExpert):
             x, y, th = env.base.pose(env.data)
             local = env.to_microwave([x, y, 0.0])
             vy = 0.35 if local[1] < hinge_y + 0.05 else 0.0  # strafe left, holding the distance and heading
-            yield self._action(base=(np.clip(1.5 * (front - 0.5 - local[0]), -0.3, 0.3) / 0.8, vy / 0.8,
+            yield self._action(base=(np.clip(1.5 * (front - 0.5 - local[0]), -0.3, 0.3) / MAX_SPEED, vy / MAX_SPEED,
                                      np.clip(2.0 * wrap(yaw - th), -1, 1)), mode=0)
         yield from self.shift_to(self.mw_pose([front - 0.8, 0.0]), yaw)  # back off, centred on the opening
 
