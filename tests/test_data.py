@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 
 import sg_bench  # noqa: F401
 from sg_bench.cli import main
-from sg_bench.data.collect import collect, rerender
+from sg_bench.data.collect import collect, dataset_meta, rerender
 from sg_bench.data.dataset import EpisodeWindows
 from sg_bench.data.store import EpisodeStore, StoreError
 
@@ -80,34 +81,121 @@ def test_rerender_from_sim_state(dataset):
     assert bigger["wrist_rgb"].shape[1:] == (48, 48, 3)
 
 
-def test_collection_resumes_after_a_kill(tmp_path):
-    out = tmp_path / "killed"
-    code = ("from sg_bench.data.collect import collect; "
-            f"collect({ENV!r}, 8, {str(out)!r}, image_size=32, progress=False)")
-    proc = subprocess.Popen([sys.executable, "-c", code])
-    deadline = time.time() + 120
+def _children(pid: int) -> list[int]:
+    """Pids whose parent is `pid` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
     try:
-        while time.time() < deadline:
-            if (out / "episodes").is_dir() and len(EpisodeStore(out).episodes()) >= 2:
-                break
-            time.sleep(0.05)
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _start_collector(out, episodes, workers):
+    code = ("from sg_bench.data.collect import collect; "
+            f"collect({ENV!r}, {episodes}, {str(out)!r}, obs_mode='state', workers={workers}, progress=False)")
+    return subprocess.Popen([sys.executable, "-c", code])
+
+
+def _wait_for(predicate, timeout_s=180.0):
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_kill_9_with_two_workers_then_an_immediate_rerun(tmp_path):
+    """kill -9 of the collector: its spawned workers die with it, and a rerun started at once loses, redoes and
+    leaves behind nothing."""
+    out = tmp_path / "killed"
+    proc = _start_collector(out, 12, workers=2)
+    try:
+        assert _wait_for(lambda: (out / "episodes").is_dir() and len(EpisodeStore(out).episodes()) >= 2)
+        workers = [p for p in _children(proc.pid) if "spawn_main" in Path(f"/proc/{p}/cmdline").read_text()]
+        assert len(workers) == 2, "two spawned workers were running"
         proc.kill()
         proc.wait()
     finally:
         if proc.poll() is None:
             proc.kill()
     before = EpisodeStore(out).episodes()
-    assert 2 <= len(before) < 8, "killed mid-way"
-    summary = collect(ENV, 5, out, image_size=32, progress=False)
+    summary = collect(ENV, 8, out, obs_mode="state", workers=2, progress=False)  # at once, no waiting
+    assert not any(_alive(p) for p in workers), "the killed run's workers are gone"
+    assert summary["took_over_lock"]["pid"] == proc.pid, "the dead collector's lock was taken over"
     store = EpisodeStore(out)
     after = store.episodes()
-    assert set(before) <= set(after) and len(after) == max(5, len(before)), "nothing lost, nothing redone"
-    assert not store.in_flight()
-    assert summary["new_episodes"] == len(after) - len(before)
+    assert 2 <= len(before) < 12 and set(before) <= set(after) and len(after) == max(8, len(before)), "nothing lost"
+    assert not store.in_flight(), "no half-written episode left"
     seeds = sorted(store.seeds_done())
     assert seeds == list(range(len(seeds))), "each seed once"
+    assert summary["new_episodes"] == len(after) - len(before)
+    assert store.verify() == []
     for name in after:
         assert store.read_array(name, "action").shape[0] == store.open_episode(name).attrs["steps"]
+
+
+def test_a_second_collector_is_refused_at_once_with_the_holders_pid(tmp_path):
+    out = tmp_path / "busy"
+    proc = _start_collector(out, 50, workers=1)
+    try:
+        assert _wait_for(lambda: (out / ".lock").exists() and str(proc.pid) in (out / ".lock").read_text())
+        t0 = time.perf_counter()
+        with pytest.raises(StoreError, match=f"being written by pid {proc.pid} on .*one writer at a time"):
+            collect(ENV, 3, out, obs_mode="state", progress=False)
+        refused_after = time.perf_counter() - t0
+        assert proc.poll() is None, "the first collector keeps running"
+    finally:
+        proc.kill()
+        proc.wait()
+    assert refused_after < 15, f"refused after {refused_after:.1f} s, before any rollout"
+    summary = collect(ENV, 1, out, obs_mode="state", progress=False)
+    assert summary["took_over_lock"]["pid"] == proc.pid and not EpisodeStore(out).in_flight()
+
+
+def test_bad_config_with_two_workers_gives_the_real_reason(tmp_path):
+    out = tmp_path / "bad"
+    with pytest.raises(TypeError, match="unknown kwarg.*'bogus'"):
+        collect(ENV, 2, out, env_kwargs={"bogus": 1}, image_size=16, workers=2, progress=False)
+    with pytest.raises(ValueError, match="image_size=8"):
+        collect(ENV, 2, out, image_size=8, workers=2, progress=False)
+    assert not out.exists(), "a bad config writes nothing"
+    with pytest.raises(ValueError, match="episodes=0"):
+        collect(ENV, 0, out, progress=False)
+
+
+def test_an_empty_store_takes_new_settings(tmp_path):
+    out = tmp_path / "empty"
+    EpisodeStore(out, meta=dataset_meta(ENV, {}, 8, "state"), mode="a").close()  # a run that died before a demo
+    summary = collect(ENV, 1, out, image_size=32, obs_mode="state", progress=False)
+    store = EpisodeStore(out)
+    assert summary["episodes"] == 1 and store.meta["image_size"] == 32
+    with pytest.raises(StoreError, match="image_size=32, not 64"):  # once it holds a demo, settings are fixed
+        collect(ENV, 2, out, image_size=64, obs_mode="state", progress=False)
+
+
+@pytest.mark.parametrize("argv", [["collect", "--out", "X", "--episodes", "0"],
+                                  ["collect", "--out", "X", "--episodes", "-1"],
+                                  ["collect", "--out", "X", "--workers", "0"],
+                                  ["inspect", "X", "--episodes", "-1"]])
+def test_cli_refuses_non_positive_counts(argv, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and "must be at least 1" in capsys.readouterr().err
+    assert not (tmp_path / "X").exists()
 
 
 def test_mismatched_or_existing_store_is_refused(dataset, tmp_path):
@@ -137,7 +225,7 @@ def test_corrupt_store_is_rejected_with_the_fix(dataset, tmp_path):
         EpisodeWindows(broken)
     chunk = next(p for p in (broken / "episodes" / "ep_000002" / "action" / "c").rglob("*") if p.is_file())
     chunk.write_bytes(b"garbage")
-    with pytest.raises(StoreError, match="unreadable chunk"):
+    with pytest.raises(StoreError, match="ep_000002/action: a chunk does not decode"):
         EpisodeStore(broken).read_array("ep_000002", "action")
     (broken / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {"format": "x"}}))
     with pytest.raises(StoreError, match="format 'x'"):
