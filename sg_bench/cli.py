@@ -9,7 +9,13 @@ Commands:
     export-lerobot DATASET OUT  the successful demos as a LeRobotDataset (v2.1 layout)
     inspect DATASET           episodes, steps, success, size and a strip of frames of a stored dataset
     view [ENV]                an expert rollout through SceneGraphObservation: boxes, node colours and a top-down
-                              map of remembered centroids, as a video or a PNG strip
+                              map of remembered centroids, as a video or a PNG strip (any MuJoCo env with
+                              --instruction: seeded random actions)
+
+Env ids may leave out the ``sg_bench/`` prefix (``PineappleBowl-v0``). Errors sg_bench raises on purpose
+(`sg_bench.errors.SgBenchError`: a bad argument or kwarg, a missing or damaged file or store) end the command
+with a one-line message and exit 2 (3 for an episode store that cannot be used as asked); anything else is a bug
+and keeps its traceback.
 """
 
 from __future__ import annotations
@@ -22,7 +28,9 @@ import sys
 import time
 from pathlib import Path
 
-from sg_bench.argtypes import positive_int
+from sg_bench.argtypes import non_negative_int, positive_int
+from sg_bench.envs import resolve_env_id
+from sg_bench.errors import ConfigError, SgBenchError, UnknownEnvError
 
 DEFAULT_ENV = "sg_bench/PineappleBowl-v0"
 
@@ -32,13 +40,25 @@ def _parse_kwargs(items: list[str]) -> dict:
     out = {}
     for item in items:
         if "=" not in item:
-            raise SystemExit(f"--kwarg expects key=value, got {item!r}")
+            raise ConfigError(f"--kwarg expects key=value (e.g. --kwarg num_toys=2), got {item!r}")
         key, value = item.split("=", 1)
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:
             out[key] = value
     return out
+
+
+def env_id(text: str) -> str:
+    """argparse type: a registered env id, the ``sg_bench/`` prefix optional (`resolve_env_id`)."""
+    try:
+        return resolve_env_id(text)
+    except UnknownEnvError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def env_id_or_all(text: str) -> str:
+    return text if text == "all" else env_id(text)
 
 
 def git_commit() -> str:
@@ -64,38 +84,46 @@ def cmd_list(args) -> int:
 
 
 def cmd_rollout(args) -> int:
+    """The main job: expert episodes written as one video of the first camera, with a progress bar."""
     import gymnasium as gym
     import imageio.v2 as imageio
     import numpy as np
+    from tqdm import tqdm
 
     from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.rollout import run_episode
 
     kwargs = _parse_kwargs(args.kwarg)
-    env = gym.make(args.env, image_size=args.size, render_mode="rgb_array", **kwargs)
-    expert = make_expert(env)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cam = env.unwrapped.camera_names[0]
-    summary = []
-    with imageio.get_writer(out, fps=int(env.unwrapped.control_hz), macro_block_size=1) as video:
-        for ep in range(args.episodes):
-            obs, info = env.reset(seed=args.seed + ep)
-            expert.reset()
-            steps, done = 0, False
-            while not done:
-                frame = obs[f"{cam}_rgb"]
-                if args.overview:
-                    frame = np.concatenate([frame, env.render()], axis=1)
-                video.append_data(frame)
-                obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-                steps += 1
-                done = terminated or truncated
-            summary.append({"seed": args.seed + ep, "steps": steps, "success": info["is_success"],
-                            "subtasks_completed": info["subtasks_completed"]})
-            print(f"episode {ep}: seed={args.seed + ep} steps={steps} success={info['is_success']} "
-                  f"subtasks={info['subtasks_completed']}/{len(info['subtask_names'])}")
-    env.close()
-    print(f"wrote {out} ({sum(s['steps'] for s in summary)} frames of the {cam} camera)")
+    bar = tqdm(total=args.episodes, unit="episode", desc=args.env, disable=args.quiet, dynamic_ncols=True)
+    try:
+        bar.set_postfix_str("building the env")
+        env = gym.make(args.env, image_size=args.size, render_mode="rgb_array", **kwargs)
+        expert = make_expert(env)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        cam = env.unwrapped.camera_names[0]
+        frames = 0
+        with imageio.get_writer(out, fps=int(env.unwrapped.control_hz), macro_block_size=1) as video:
+            for ep in range(args.episodes):
+                seed = args.seed + ep
+
+                def record(t, obs, info, seed=seed):
+                    frame = obs[f"{cam}_rgb"]
+                    if args.overview:
+                        frame = np.concatenate([frame, env.render()], axis=1)
+                    video.append_data(frame)
+                    bar.set_postfix_str(f"seed {seed}, step {t + 1}", refresh=False)
+                    bar.update(0)  # redraws at most every 0.1 s
+
+                rec = run_episode(env, expert, seed, before_step=record)
+                frames += rec.steps
+                bar.update(1)
+                tqdm.write(f"episode {ep}: seed={seed} steps={rec.steps} success={rec.success} "
+                           f"subtasks={rec.subtasks_completed}/{len(rec.subtask_names)}")
+        env.close()
+    finally:
+        bar.close()
+    print(f"wrote {out} ({frames} frames of the {cam} camera)")
     return 0
 
 
@@ -141,7 +169,23 @@ def cmd_expert_eval(args) -> int:
     return 0
 
 
+class RandomActions:
+    """Uniform actions from the env's action space, seeded by `seed` at each reset: what `view` drives a
+    third-party env with (it has no scripted expert)."""
+
+    def __init__(self, space, seed: int):
+        self.space, self.seed = space, seed
+
+    def reset(self) -> None:
+        self.space.seed(self.seed)
+
+    def act(self, obs=None, info=None):
+        return self.space.sample()
+
+
 def cmd_view(args) -> int:
+    """An episode through SceneGraphObservation: an sg_bench task with its expert, or any MuJoCo env (wrapped as
+    the wrapper wraps it: `--instruction`, `--camera`, default the free camera) with seeded random actions."""
     import gymnasium as gym
     import imageio.v2 as imageio
     import numpy as np
@@ -150,18 +194,42 @@ def cmd_view(args) -> int:
     from sg_bench.wrappers import SceneGraphObservation
     from sg_bench.wrappers.visualize import graph_frame
 
-    env = SceneGraphObservation(gym.make(args.env, image_size=args.size, **_parse_kwargs(args.kwarg)),
-                                memory=not args.no_memory)
-    expert = make_expert(env)
-    cam = env.adapter.camera
+    kwargs = _parse_kwargs(args.kwarg)
+    ours = args.env.startswith("sg_bench/")
+    if not ours and not args.instruction:
+        raise ConfigError(f"{args.env} is not an sg_bench task, so it brings no instruction and no expert: pass "
+                          "--instruction 'what the task is about' (its words pick the bodies to track) and "
+                          "optionally --camera NAME (default: the free camera); random actions drive it")
+    base = gym.make(args.env, image_size=args.size, **kwargs) if ours else gym.make(args.env, **kwargs)
+    try:  # the wrapper checks its arguments (camera, instruction) at construction with ValueErrors that say why
+        env = SceneGraphObservation(base, args.instruction, camera=args.camera, memory=not args.no_memory) if ours \
+            else SceneGraphObservation(base, args.instruction, camera=args.camera or "free",
+                                       memory=not args.no_memory, image_size=args.size)
+    except ValueError as exc:
+        raise ConfigError(f"SceneGraphObservation on {args.env}: {exc}") from exc
+    if ours:
+        policy, bounds = make_expert(env), {}
+    else:
+        policy = RandomActions(env.action_space, args.seed)
+        model = getattr(env.unwrapped, "model", None)
+        bounds = {}
+        if model is not None:  # the top-down map spans the model's extent around its centre
+            c, r = model.stat.center, float(model.stat.extent)
+            bounds = {"bounds": ((c[0] - r, c[0] + r), (c[1] - r, c[1] + r))}
+    limit = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 300
+    max_steps = min(args.max_steps or limit, limit)
+
+    def picture(obs):
+        frame = env.adapter.read(env.env, obs)  # the camera frame the graph was built from
+        return graph_frame(frame.rgb, obs, frame.extrinsics[:3, 3], **bounds)
+
     obs, info = env.reset(seed=args.seed)
-    expert.reset()
-    frames, done = [], False
-    while True:
-        frames.append(graph_frame(obs[f"{cam}_rgb"], obs, obs[f"{cam}_extrinsics"][:3, 3]))
-        if done:
-            break
-        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+    policy.reset()
+    frames, steps, done = [picture(obs)], 0, False
+    while not done and steps < max_steps:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        frames.append(picture(obs))
+        steps += 1
         done = terminated or truncated
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -169,10 +237,12 @@ def cmd_view(args) -> int:
         picks = np.linspace(0, len(frames) - 1, min(args.strip, len(frames))).astype(int)
         imageio.imwrite(out, np.concatenate([frames[i] for i in picks], axis=0))
     else:
-        imageio.mimwrite(out, frames, fps=int(env.unwrapped.control_hz), macro_block_size=1)
+        fps = env.metadata.get("render_fps") or 15
+        imageio.mimwrite(out, frames, fps=int(fps), macro_block_size=1)
     legend = ", ".join(f"node {i}: {env.adapter.instance_names.get(n.instance_id, env.entities[n.entity])}"
                        for i, n in enumerate(env.nodes))
-    print(f"wrote {out}: {len(frames)} steps, entities {env.entities}; {legend}; success={info['is_success']}")
+    outcome = f"success={info['is_success']}" if "is_success" in info else "random actions"
+    print(f"wrote {out}: {steps} steps, entities {env.entities}; {legend or 'no nodes'}; {outcome}")
     env.close()
     return 0
 
@@ -289,31 +359,32 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="list the registered tasks").set_defaults(func=cmd_list)
 
     p = sub.add_parser("rollout", help="roll out the scripted expert and write a wrist-camera video")
-    p.add_argument("--env", default=DEFAULT_ENV, help=f"task id (default {DEFAULT_ENV})")
-    p.add_argument("--episodes", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", type=int, default=128, help="camera image size in pixels")
+    p.add_argument("--env", type=env_id, default=DEFAULT_ENV, help=f"task id (default {DEFAULT_ENV})")
+    p.add_argument("--episodes", type=positive_int, default=2)
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--size", type=positive_int, default=128, help="camera image size in pixels")
     p.add_argument("--out", default="outputs/rollout.mp4", help="video file (.mp4 or .gif)")
     p.add_argument("--overview", action="store_true", help="put the overview camera beside the wrist view")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE", help="env kwarg, e.g. num_toys=2")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_rollout)
 
     p = sub.add_parser("expert-eval", help="expert success over many seeds (resumable JSON lines)")
-    p.add_argument("--env", default="all", help="task id or 'all'")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env", type=env_id_or_all, default="all", help="task id or 'all'")
+    p.add_argument("--episodes", type=positive_int, default=100)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default="outputs/expert_eval.jsonl")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_expert_eval)
     p = sub.add_parser("collect", help="collect expert demos into an episode store (resumable)")
-    p.add_argument("--env", default=DEFAULT_ENV)
+    p.add_argument("--env", type=env_id, default=DEFAULT_ENV)
     p.add_argument("--episodes", type=positive_int, default=None,
                    help="successful demos wanted (default: 300 tabletop, 400 Spot)")
     p.add_argument("--out", required=True)
-    p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="first seed; episode k uses seed + k")
     p.add_argument("--workers", type=positive_int, default=None, help="processes (default: one per core)")
-    p.add_argument("--size", type=int, default=128, help="camera image size")
+    p.add_argument("--size", type=positive_int, default=128, help="camera image size")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store at --out")
     p.add_argument("--quiet", action="store_true")
@@ -337,11 +408,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export_lerobot)
 
     p = sub.add_parser("view", help="see what the scene graph holds during an expert rollout")
-    p.add_argument("env", nargs="?", default=DEFAULT_ENV)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", type=int, default=128)
+    p.add_argument("env", nargs="?", type=env_id, default=DEFAULT_ENV,
+                   help="an sg_bench task, or any MuJoCo env id with --instruction (e.g. Reacher-v5)")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--size", type=positive_int, default=128)
     p.add_argument("--out", default="outputs/scene_graph.mp4", help=".mp4/.gif video, or .png for a strip")
-    p.add_argument("--strip", type=int, default=6, help="frames in a PNG strip")
+    p.add_argument("--strip", type=positive_int, default=6, help="frames in a PNG strip")
+    p.add_argument("--instruction", default=None, help="task description (required for a third-party env)")
+    p.add_argument("--camera", default=None, help="camera to read (third-party: a model camera or 'free', "
+                   "'free:azimuth,elevation,distance'; default free)")
+    p.add_argument("--max-steps", type=positive_int, default=None, help="stop earlier than the env's own limit")
     p.add_argument("--no-memory", action="store_true", help="the Visible-Objects baseline")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(func=cmd_view)
@@ -355,12 +431,9 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(["rollout", *([] if argv is None else argv)])
     try:
         return args.func(args)
-    except (ValueError, KeyError, TypeError) as exc:
+    except SgBenchError as exc:  # raised on purpose: the message says what to fix; anything else is a bug
         print(f"sg-bench: error: {exc}", file=sys.stderr)
-        return 2
-    except RuntimeError as exc:  # StoreError and friends: say what is wrong, change nothing
-        print(f"sg-bench: error: {exc}", file=sys.stderr)
-        return 3
+        return 3 if isinstance(exc, RuntimeError) else 2  # 3: StoreError (a store that cannot be used as asked)
 
 
 if __name__ == "__main__":
