@@ -8,6 +8,11 @@ Commands:
                               expert demos into a crash-safe, resumable zarr episode store
     export-lerobot DATASET OUT  the successful demos as a LeRobotDataset (v2.1 layout)
     inspect DATASET           episodes, steps, success, size and a strip of frames of a stored dataset
+    evaluate --checkpoint C | --expert K --env ID --episodes N
+                              one result row per episode (seeds 100000 + k), for the leaderboard
+    sweep --tier T --tasks all --methods all --seeds S
+                              the benchmark grid, resumable (in-process, or on Ray with --ray-address / --ray local)
+    leaderboard               rebuild leaderboard/ (tables, stacked bars, README) from the results alone
     view [ENV]                an expert rollout through SceneGraphObservation: boxes, node colours and a top-down
                               map of remembered centroids, as a video or a PNG strip (any MuJoCo env with
                               --instruction: seeded random actions)
@@ -29,6 +34,8 @@ import time
 from pathlib import Path
 
 from sg_bench.argtypes import non_negative_int, positive_int
+from sg_bench.bench.commands import (add_evaluate, add_leaderboard, add_sweep, run_evaluate, run_leaderboard,
+                                     run_sweep)
 from sg_bench.envs import resolve_env_id
 from sg_bench.errors import ConfigError, SgBenchError, UnknownEnvError
 
@@ -421,6 +428,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-memory", action="store_true", help="the Visible-Objects baseline")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(func=cmd_view)
+
+    add_evaluate(sub, run_evaluate)
+    add_sweep(sub, run_sweep)
+    add_leaderboard(sub, run_leaderboard)
     return parser
 
 

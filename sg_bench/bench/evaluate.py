@@ -1,7 +1,9 @@
 """Evaluate a policy (a learned agent or a scripted expert at a knowledge level) on a task: one row per episode.
 
-Evaluation seeds are ``EVAL_SEED_BASE + k`` (k = 0, 1, ...), the same for every method and disjoint from the
-training demos (collection uses seeds 0, 1, ... far below the base); seeds below the base are refused. Each
+Evaluation seeds are ``EVAL_SEED_BASE + k`` (k = 0, 1, ...; `sg_bench.envs.rollout.EVAL_SEED`), the same for
+every method and disjoint from the training demos (collection uses seeds 0, 1, ... far below the base); seeds
+below the base are refused. A policy whose ``reset`` takes a ``seed`` is reset with the episode's seed (a
+diffusion agent's sampling noise), so an evaluation is reproducible. Each
 episode goes through `sg_bench.envs.rollout.run_episode` with the task's memory probe attached, and its row
 (see `sg_bench.bench.results`) is appended to the results log as soon as it ends, so a killed evaluation loses
 at most the episode in flight and a rerun skips the seeds already logged.
@@ -13,6 +15,7 @@ progress written on the frame.
 
 from __future__ import annotations
 
+import inspect
 import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -29,11 +32,12 @@ import sg_bench  # noqa: F401  (registers the env ids)
 from sg_bench.bench.memory import OutOfViewProbe
 from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
 from sg_bench.envs.experts import make_expert
-from sg_bench.envs.rollout import EpisodeRecord, run_episode
+from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.visualize import graph_frame
+from sg_bench.errors import ConfigError
 
-EVAL_SEED_BASE = 1_000_000
+EVAL_SEED_BASE = EVAL_SEED
 KNOWLEDGE = ("privileged", "observed", "memoryless")
 VIDEO_MIN_HEIGHT = 256
 
@@ -41,14 +45,14 @@ VIDEO_MIN_HEIGHT = 256
 def eval_seeds(episodes: int, start: int = 0) -> tuple[int, ...]:
     """The evaluation seeds of every method: ``EVAL_SEED_BASE + start + k`` for k < episodes."""
     if episodes < 1 or start < 0:
-        raise ValueError(f"episodes={episodes} must be >= 1 and start={start} >= 0")
+        raise ConfigError(f"episodes={episodes} must be >= 1 and start={start} >= 0")
     return tuple(range(EVAL_SEED_BASE + start, EVAL_SEED_BASE + start + episodes))
 
 
 def expert_method(knowledge: str) -> str:
     """The method name of an expert reference row: ``expert_privileged`` and so on."""
     if knowledge not in KNOWLEDGE:
-        raise ValueError(f"knowledge={knowledge!r}: use one of {KNOWLEDGE}")
+        raise ConfigError(f"knowledge={knowledge!r}: use one of {KNOWLEDGE}")
     return f"expert_{knowledge}"
 
 
@@ -81,9 +85,9 @@ class EvalConfig:
     def __post_init__(self):
         gym.spec(self.env_id)  # an unknown id fails here, naming it
         if self.obs_mode not in ("state", "rgbd"):
-            raise ValueError(f"obs_mode={self.obs_mode!r}: use 'state' or 'rgbd'")
+            raise ConfigError(f"obs_mode={self.obs_mode!r}: use 'state' or 'rgbd'")
         if self.graph_kwargs is not None and self.obs_mode != "rgbd":
-            raise ValueError("the scene-graph wrapper reads cameras: use obs_mode='rgbd' with graph_kwargs")
+            raise ConfigError("the scene-graph wrapper reads cameras: use obs_mode='rgbd' with graph_kwargs")
 
     @property
     def task(self) -> str:
@@ -190,16 +194,16 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
     """
     cfg = config or EvalConfig(env_id, **config_kwargs)
     if config is not None and (config_kwargs or config.env_id != env_id):
-        raise ValueError("give either config= or EvalConfig fields, and config.env_id must equal env_id")
+        raise ConfigError("give either config= or EvalConfig fields, and config.env_id must equal env_id")
     seeds = tuple(int(s) for s in (seeds if seeds is not None else eval_seeds(episodes)))
     if len(seeds) != episodes:
-        raise ValueError(f"{len(seeds)} seeds given for episodes={episodes}")
+        raise ConfigError(f"{len(seeds)} seeds given for episodes={episodes}")
     low = [s for s in seeds if s < EVAL_SEED_BASE]
     if low:
-        raise ValueError(f"evaluation seeds {low[:5]} are below EVAL_SEED_BASE={EVAL_SEED_BASE}, where training "
+        raise ConfigError(f"evaluation seeds {low[:5]} are below EVAL_SEED_BASE={EVAL_SEED_BASE}, where training "
                          f"demos are collected; use eval_seeds(n) (seeds {EVAL_SEED_BASE} + k)")
     if videos and video_dir is None:
-        raise ValueError("videos > 0 needs video_dir")
+        raise ConfigError("videos > 0 needs video_dir")
     log = ResultsLog(log) if log is not None and not isinstance(log, ResultsLog) else log
     prov = provenance()
     logged = {episode_key(r): r for r in log.rows()} if log is not None else {}
@@ -218,9 +222,12 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
     env = cfg.make_env(render=videos > 0)
     try:
         policy = policy_factory(env)
+        seeded = "seed" in inspect.signature(policy.reset).parameters
         probe = OutOfViewProbe(env, cfg.task)
         for k, seed in tqdm(todo, desc=f"{cfg.task} {cfg.scenario} {cfg.method}", disable=not progress):
             on_reset, on_step = [probe.on_reset], [probe.on_step]
+            if seeded:
+                on_reset.insert(0, lambda obs, info, s=seed: policy.reset(seed=s))
             video = None
             if k < videos:
                 video = VideoRecorder(env, f"{cfg.task} {cfg.method} seed {seed}")

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from sg_bench.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ class OutOfViewProbe:
 
     def __init__(self, env, task: str):
         if task not in MEMORY_PROBES:
-            raise ValueError(f"no memory probe for task {task!r}; probes exist for {sorted(MEMORY_PROBES)}")
+            raise ConfigError(f"no memory probe for task {task!r}; probes exist for {sorted(MEMORY_PROBES)}")
         self.task = task
         self.probe = MEMORY_PROBES[task]
         self.base = env.unwrapped
@@ -62,7 +63,7 @@ class OutOfViewProbe:
         index = {name: k for k, name in base.object_names.items()}
         missing = [n for n in names if n not in index]
         if missing:
-            raise ValueError(f"{self.task}: memory-probe objects {missing} are not task objects "
+            raise ConfigError(f"{self.task}: memory-probe objects {missing} are not task objects "
                              f"{sorted(index)}; fix MEMORY_PROBES")
         self.ids = np.array([index[n] - 1 for n in names])
         self.sub = list(info["subtask_names"]).index(self.probe.subtask)

@@ -23,6 +23,7 @@ import pandas as pd
 from scipy.stats import binomtest
 
 import sg_bench
+from sg_bench.errors import ConfigError
 
 # One cell of the benchmark grid; a row's cell plus its evaluation seed identifies an episode.
 CELL_KEYS = ("task", "scenario", "method", "tier")
@@ -138,7 +139,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
         return pd.DataFrame(columns=list(COLUMNS))
     missing = sorted({c for r in rows for c in ("task", "method", "tier", "seed", "success") if c not in r})
     if missing:
-        raise ValueError(f"result rows lack the columns {missing}: they were not written by sg_bench.bench.evaluate")
+        raise ConfigError(f"result rows lack the columns {missing}: they were not written by sg_bench.bench.evaluate")
     df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} for r in rows], columns=list(COLUMNS))
     df["env_kwargs"] = [json.dumps(v, sort_keys=True) for v in df["env_kwargs"]]
     df["train_seed"] = df["train_seed"].astype("Int64")
@@ -162,7 +163,7 @@ def write_tables(df: pd.DataFrame, out_dir: str | Path, stem: str = "results") -
 def wilson(successes: int, n: int) -> tuple[float, float]:
     """Wilson score 95 % interval of a binomial proportion (scipy's binomtest)."""
     if n <= 0:
-        raise ValueError("a Wilson interval needs at least one episode (n >= 1)")
+        raise ConfigError("a Wilson interval needs at least one episode (n >= 1)")
     ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
     return float(ci.low), float(ci.high)
 

@@ -25,7 +25,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from sg_bench.errors import ConfigError
 
+EVAL_SEED = 100_000
+"""First evaluation seed: every method is evaluated on seeds ``EVAL_SEED + k``; demos are collected from seeds
+0, 1, ... (at most a few thousand), so no evaluation episode repeats a training scene."""
 
 
 @dataclass
@@ -133,7 +137,7 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
     than the env's own limit.
     """
     if max_steps is not None and max_steps < 1:
-        raise ValueError(f"max_steps={max_steps} must be >= 1 (or None for the env's own limit)")
+        raise ConfigError(f"max_steps={max_steps} must be >= 1 (or None for the env's own limit)")
     act = policy_caller(policy)
     before_hooks, step_hooks, reset_hooks = _hooks(before_step), _hooks(on_step), _hooks(on_reset)
     step_s = policy_s = 0.0
@@ -171,4 +175,4 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
         policy_s=policy_s, reset_s=reset_s, wall_s=time.perf_counter() - wall0, final_info=info)
 
 
-__all__ = ["EpisodeRecord", "Step", "policy_caller", "run_episode"]
+__all__ = ["EVAL_SEED", "EpisodeRecord", "Step", "policy_caller", "run_episode"]

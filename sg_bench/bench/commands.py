@@ -1,0 +1,180 @@
+"""The benchmark's `sg-bench` verbs: ``evaluate``, ``sweep`` and ``leaderboard`` (parsers and what they run).
+
+`sg_bench.cli` adds these parsers; each verb calls into `sg_bench.bench`. Heavy modules (pandas, matplotlib,
+torch through the agents, Ray) are imported by the verb that needs them, so ``sg-bench list`` stays fast and a
+missing optional extra only matters to the verb that uses it. Every result row records the command line that
+produced it, rebuilt here from the parsed arguments in one canonical form.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+
+from sg_bench.argtypes import non_negative_int, positive_int
+from sg_bench.envs import resolve_env_id
+from sg_bench.errors import ConfigError
+
+KNOWLEDGE = ("privileged", "observed", "memoryless")
+RESULTS = "leaderboard/results.jsonl"
+
+
+def _kwargs(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--kwarg expects key=value (e.g. --kwarg num_toys=2), got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def _command(verb: str, args: argparse.Namespace, keys: list[str]) -> str:
+    parts = ["sg-bench", verb]
+    for key in keys:
+        value = getattr(args, key)
+        flag = "--" + key.replace("_", "-")
+        if value is None or value is False or value == []:
+            continue
+        if value is True:
+            parts.append(flag)
+        elif isinstance(value, list):
+            for v in value:
+                parts += [flag, str(v)]
+        else:
+            parts += [flag, str(value)]
+    return shlex.join(parts)
+
+
+# ------------------------------------------------------------------ evaluate
+def run_evaluate(args) -> int:
+    from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_factory, expert_method
+    from sg_bench.bench.results import summarize, to_frame
+
+    kwargs = _kwargs(args.kwarg)
+    args.env = resolve_env_id(args.env) if args.env is not None else None
+    command = _command("evaluate", args, ["checkpoint", "expert", "env", "episodes", "seed_start", "kwarg", "tier",
+                                          "obs_mode", "results"])
+    if (args.checkpoint is None) == (args.expert is None):
+        raise ConfigError("give exactly one of --checkpoint PATH (a trained agent) or --expert "
+                          f"{'|'.join(KNOWLEDGE)} (a reference row)")
+    if args.checkpoint is not None:
+        from sg_bench.bench.learned import checkpoint_eval  # torch and the agents: only this path needs them
+
+        agent, cfg = checkpoint_eval(args.checkpoint, args.env, kwargs if args.kwarg else None)
+        factory = lambda env: agent  # noqa: E731
+    else:
+        if args.env is None:
+            raise ConfigError("--expert needs --env ID")
+        cfg = EvalConfig(args.env, kwargs, method=expert_method(args.expert), tier=args.tier, obs_mode=args.obs_mode,
+                         policy={"expert": True, "knowledge": args.expert})
+        factory = expert_factory(args.expert)
+    rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed_start), config=cfg,
+                    log=args.results, videos=args.videos, video_dir=args.video_dir, command=command,
+                    progress=not args.quiet)
+    s = summarize(to_frame(rows)).iloc[0]
+    reached = ", ".join(f"{n} {100 * r:.0f} %" for n, r in zip(s["subtask_names"], s["reached"]))
+    print(f"{s['task']} ({s['scenario']}) {s['method']} [{s['tier']}]: success {100 * s['success_rate']:.0f} % "
+          f"[{100 * s['ci_low']:.0f}, {100 * s['ci_high']:.0f}] of {s['episodes']} (seeds {s['seed_range'][0]}-"
+          f"{s['seed_range'][1]}); reached {reached}; {s['mean_steps']:.0f} steps; ms/step env {s['env_ms']:.2f}, "
+          f"perception {s['perception_ms']:.2f}, policy {s['policy_ms']:.2f}; rows in {args.results}")
+    return 0
+
+
+def add_evaluate(sub, func) -> None:
+    p = sub.add_parser("evaluate", help="evaluate a checkpoint or an expert reference (resumable result rows)")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--checkpoint", default=None, help="a trained agent's checkpoint (.pt)")
+    who.add_argument("--expert", choices=KNOWLEDGE, default=None, help="a scripted expert at this knowledge level")
+    p.add_argument("--env", default=None, help="task id (default for a checkpoint: its training env)")
+    p.add_argument("--episodes", type=positive_int, default=50)
+    p.add_argument("--seed-start", type=non_negative_int, default=0,
+                   help="offset k of the first evaluation seed (seeds are EVAL_SEED + k)")
+    p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE", help="env kwarg, e.g. num_toys=2")
+    p.add_argument("--tier", default="quick", help="tier label of expert rows (a checkpoint carries its own)")
+    p.add_argument("--obs-mode", choices=("state", "rgbd"), default="state", help="expert env observations")
+    p.add_argument("--results", default=RESULTS, help=f"results log to append to (default {RESULTS})")
+    p.add_argument("--videos", type=non_negative_int, default=0, help="write videos of the first N episodes")
+    p.add_argument("--video-dir", default="outputs/videos")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=func)
+
+
+# --------------------------------------------------------------------- sweep
+def run_sweep(args) -> int:
+    from sg_bench.bench.grid import grid, resolve_methods, resolve_tasks
+    from sg_bench.bench.sweep import EXPERT_STAGES, SweepContext, cell_table, run_in_process, stages_for
+
+    methods = resolve_methods(args.methods)
+    cells = grid(resolve_tasks(args.tasks), methods, args.tier, args.seeds)
+    command = _command("sweep", args, ["tier", "tasks", "methods", "seeds", "episodes", "root", "results"])
+    ctx = SweepContext(root=args.root, results=args.results, episodes=args.episodes, videos=args.videos,
+                       command=command, cpus_per_cell=args.cpus_per_cell)
+    learned = None
+    if any(not c.is_expert for c in cells):
+        from sg_bench.bench.learned import LEARNED_STAGES  # torch and the agents: only learned cells need them
+
+        learned = LEARNED_STAGES
+    stages = lambda cell: stages_for(cell, EXPERT_STAGES, learned)  # noqa: E731
+    if args.status:
+        print(cell_table(cells, ctx, stages))
+        return 0
+    if args.ray_address or args.ray:
+        from sg_bench.bench.ray_runner import connect, run_on_ray
+
+        connect(args.ray_address or "local", num_cpus=args.ray_cpus)
+        outcomes = run_on_ray(cells, ctx, stages, max_retries=args.max_retries, progress=not args.quiet)
+    else:
+        outcomes = run_in_process(cells, ctx, stages, progress=not args.quiet)
+    print(cell_table(cells, ctx, stages))
+    failed = [o for o in outcomes if o.status != "done"]
+    for o in failed:
+        print(f"FAILED {o.cell.name}: {o.error}", file=sys.stderr)
+    print(f"{len(outcomes) - len(failed)}/{len(outcomes)} cells done; rerun the same command to resume; "
+          f"`sg-bench leaderboard --results {args.results}` rebuilds the page")
+    return 1 if failed else 0
+
+
+def add_sweep(sub, func) -> None:
+    p = sub.add_parser("sweep", help="run the benchmark grid, resumable (in-process or on Ray)")
+    p.add_argument("--tier", default="quick", choices=("smoke", "quick", "paper"))
+    p.add_argument("--tasks", default="all", help="all, tabletop, spot or comma-separated names")
+    p.add_argument("--methods", default="all", help="all, experts, learned or comma-separated method names")
+    p.add_argument("--seeds", type=positive_int, default=1, help="training seeds per learned cell")
+    p.add_argument("--episodes", type=positive_int, default=None, help="evaluation episodes per cell (default: tier's)")
+    p.add_argument("--root", default="runs/sweep", help="cell working folders")
+    p.add_argument("--results", default=RESULTS)
+    p.add_argument("--videos", type=non_negative_int, default=0)
+    p.add_argument("--status", action="store_true", help="print the cell table and exit")
+    p.add_argument("--ray-address", default=None, help="join this Ray cluster (auto, host:port, ray://...)")
+    p.add_argument("--ray", choices=("local",), default=None, help="start a local Ray cluster")
+    p.add_argument("--ray-cpus", type=positive_int, default=None, help="CPUs of a local Ray cluster")
+    p.add_argument("--cpus-per-cell", type=float, default=1.0)
+    p.add_argument("--max-retries", type=non_negative_int, default=2, help="Ray retries of a cell whose worker died")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=func)
+
+
+# --------------------------------------------------------------- leaderboard
+def run_leaderboard(args) -> int:
+    from sg_bench.bench.leaderboard import build
+
+    written = build(args.results, args.out)
+    print(f"rebuilt {args.out}: {len(written['plots'])} plots, {', '.join(p.name for p in written['tables'])}, "
+          f"README.md from {', '.join(args.results)}")
+    return 0
+
+
+def add_leaderboard(sub, func) -> None:
+    p = sub.add_parser("leaderboard", help="rebuild the plots, tables and README of the leaderboard from results")
+    p.add_argument("--results", nargs="+", default=[RESULTS], help="results logs (JSON lines)")
+    p.add_argument("--out", default="leaderboard")
+    p.set_defaults(func=func)
+
+
+__all__ = ["add_evaluate", "add_leaderboard", "add_sweep", "run_evaluate", "run_leaderboard", "run_sweep"]

@@ -1,0 +1,105 @@
+"""The benchmark grid: tasks with their scenarios, the methods, the tiers. Sweeps run it; the leaderboard page
+lists the cells of it that have no results yet."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from sg_bench.bench.results import scenario_of, task_name
+from sg_bench.envs import ALL_IDS, SPOT_IDS, TABLETOP_IDS
+from sg_bench.errors import ConfigError
+
+# Clean-Table is reported per toy count (the paper's three scenarios); every other task has one scenario.
+SCENARIOS: dict[str, tuple[dict[str, Any], ...]] = {
+    env_id: ({"num_toys": 1}, {"num_toys": 2}, {"num_toys": 3}) if task_name(env_id) == "CleanTable" else ({},)
+    for env_id in ALL_IDS
+}
+EXPERT_METHODS = ("expert_privileged", "expert_observed", "expert_memoryless")
+# The learned methods (presets of `sg_bench.agents.presets.METHODS`): baselines, ours, then our ablations.
+LEARNED_METHODS = ("rgb", "visible_objects", "ptp", "scene_graph", "sg_no_3d", "sg_no_location", "oracle_state")
+ABLATIONS = {"sg_no_3d": "scene_graph", "sg_no_location": "scene_graph"}
+METHODS = EXPERT_METHODS + LEARNED_METHODS
+TIERS = ("smoke", "quick", "paper")
+
+
+@dataclass(frozen=True, order=True)
+class Cell:
+    """One (task, scenario, method, tier, training seed) of the grid."""
+
+    env_id: str
+    method: str
+    tier: str
+    seed: int = 0
+    """Training seed (demos, initialisation); expert cells use 0."""
+    env_kwargs: tuple[tuple[str, Any], ...] = field(default=())
+
+    @property
+    def kwargs(self) -> dict[str, Any]:
+        return dict(self.env_kwargs)
+
+    @property
+    def task(self) -> str:
+        return task_name(self.env_id)
+
+    @property
+    def scenario(self) -> str:
+        return scenario_of(self.env_id, self.kwargs)
+
+    @property
+    def is_expert(self) -> bool:
+        return self.method in EXPERT_METHODS
+
+    @property
+    def name(self) -> str:
+        """A path-safe id: ``quick/CleanTable/num_toys2/scene_graph/seed0``."""
+        return f"{self.tier}/{self.task}/{self.scenario.replace('=', '')}/{self.method}/seed{self.seed}"
+
+
+def resolve_tasks(spec: str) -> tuple[str, ...]:
+    """``all``, ``tabletop``, ``spot`` or comma-separated names / ids (``PineappleBowl,sg_bench/ThrowTrash-v0``)."""
+    groups = {"all": ALL_IDS, "tabletop": TABLETOP_IDS, "spot": SPOT_IDS}
+    out: list[str] = []
+    for part in (p.strip() for p in spec.split(",") if p.strip()):
+        if part in groups:
+            out.extend(groups[part])
+            continue
+        match = [e for e in ALL_IDS if part in (e, task_name(e))]
+        if not match:
+            raise ConfigError(f"unknown task {part!r}: use all, tabletop, spot or names from "
+                             f"{[task_name(e) for e in ALL_IDS]}")
+        out.extend(match)
+    return tuple(dict.fromkeys(out))
+
+
+def resolve_methods(spec: str) -> tuple[str, ...]:
+    """``all``, ``experts``, ``learned`` or comma-separated method names."""
+    groups = {"all": METHODS, "experts": EXPERT_METHODS, "learned": LEARNED_METHODS}
+    out: list[str] = []
+    for part in (p.strip() for p in spec.split(",") if p.strip()):
+        if part in groups:
+            out.extend(groups[part])
+        elif part in METHODS:
+            out.append(part)
+        else:
+            raise ConfigError(f"unknown method {part!r}: use all, experts, learned or one of {METHODS}")
+    return tuple(dict.fromkeys(out))
+
+
+def grid(tasks: tuple[str, ...], methods: tuple[str, ...], tier: str, seeds: int) -> list[Cell]:
+    """Every cell; expert cells once (seed 0: they do not train), learned cells for seeds 0..seeds-1."""
+    if tier not in TIERS:
+        raise ConfigError(f"tier={tier!r}: use one of {TIERS}")
+    if seeds < 1:
+        raise ConfigError(f"seeds={seeds} must be >= 1")
+    cells = []
+    for env_id in tasks:
+        for kwargs in SCENARIOS[env_id]:
+            for method in methods:
+                for seed in ([0] if method in EXPERT_METHODS else range(seeds)):
+                    cells.append(Cell(env_id, method, tier, seed, tuple(sorted(kwargs.items()))))
+    return cells
+
+
+__all__ = ["ABLATIONS", "Cell", "EXPERT_METHODS", "LEARNED_METHODS", "METHODS", "SCENARIOS", "TIERS", "grid",
+           "resolve_methods", "resolve_tasks"]

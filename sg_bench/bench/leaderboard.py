@@ -1,0 +1,270 @@
+"""Plots and the leaderboard page, rebuilt from the results log alone.
+
+`stacked_bars` draws the paper's Figs. 3 and 5 for one task and scenario: a column per method (fixed colour per
+method, Okabe-Ito colour-blind palette), the bottom segment full-task success, each higher and lighter segment
+the episodes that stopped after an earlier subtask, a gray band on top for episodes with no subtask done, and
+Wilson 95 % whiskers at each cumulative level. Ablations stand beside the full method. `memory_horizon` plots the
+success of a task's memory-dependent subtask against the out-of-view stretch of its decisive object, per method.
+`build` writes the tidy tables, every plot and ``README.md``; the same results give byte-identical files
+(PNG metadata without the matplotlib version, fixed fonts, sizes and order).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from sg_bench.bench.grid import METHODS, SCENARIOS, Cell  # noqa: E402
+from sg_bench.bench.memory import MEMORY_PROBES  # noqa: E402
+from sg_bench.envs.rollout import EVAL_SEED  # noqa: E402
+from sg_bench.bench.results import read_rows, summarize, task_name, to_frame, wilson, write_tables  # noqa: E402
+from sg_bench.errors import ConfigError  # noqa: E402
+
+# One colour per method, everywhere (Okabe-Ito; experts in grays).
+METHOD_COLORS = {
+    "expert_privileged": "#000000", "expert_observed": "#4D4D4D", "expert_memoryless": "#8C8C8C",
+    "rgb": "#E69F00", "visible_objects": "#D55E00", "ptp": "#CC79A7", "scene_graph": "#0072B2",
+    "sg_no_3d": "#56B4E9", "sg_no_location": "#009E73", "oracle_state": "#F0E442",
+}
+NONE_DONE_COLOR = "#E6E6E6"
+RC = {"font.family": "DejaVu Sans", "font.size": 9, "axes.spines.top": False, "axes.spines.right": False,
+      "svg.hashsalt": "sg_bench", "figure.dpi": 100}
+HORIZON_BINS = 5
+
+
+def _method_order(methods) -> list[str]:
+    known = [m for m in METHODS if m in set(methods)]
+    return known + sorted(set(methods) - set(known))
+
+
+def _lighten(color: str, amount: float) -> tuple[float, float, float]:
+    rgb = np.array(matplotlib.colors.to_rgb(color))
+    return tuple(rgb + (1.0 - rgb) * amount)
+
+
+def stacked_bars(summary: pd.DataFrame, ax=None, title: str | None = None):
+    """Stacked subtask-success bars of one task and scenario; `summary` rows come from `results.summarize`."""
+    ax = ax or plt.subplots(figsize=(1.2 + 0.75 * len(summary), 3.2))[1]
+    methods = _method_order(summary["method"])
+    by_method = {r["method"]: r for _, r in summary.iterrows()}
+    names = list(summary["subtask_names"].iloc[0]) if len(summary) else []
+    num = len(names)
+    for x, method in enumerate(methods):
+        r = by_method[method]
+        reached = list(r["reached"])  # P(done >= k), k = 1..K
+        color = METHOD_COLORS.get(method, "#999999")
+        bottom = 0.0
+        for j in range(num, 0, -1):  # full task first, then the episodes that stopped after subtask j
+            height = reached[j - 1] - (reached[j] if j < num else 0.0)
+            ax.bar(x, height, bottom=bottom, width=0.7, color=_lighten(color, 0.62 * (num - j) / max(num - 1, 1)),
+                   edgecolor="white", linewidth=0.6)
+            bottom += height
+        ax.bar(x, 1.0 - bottom, bottom=bottom, width=0.7, color=NONE_DONE_COLOR, edgecolor="white", linewidth=0.6)
+        for j in range(1, num + 1):
+            lo, hi = r["reached_ci"][j - 1]
+            ax.errorbar(x + 0.2 * (j - num) / max(num, 1), reached[j - 1], yerr=[[reached[j - 1] - lo], [hi - reached[j - 1]]],
+                        color="black", linewidth=0.8, capsize=2)
+        ax.text(x, 1.02, f"n={int(r['episodes'])}", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(len(methods)), [m.replace("_", "\n", 1) for m in methods], fontsize=7)
+    for tick, method in zip(ax.get_xticklabels(), methods):
+        tick.set_color(METHOD_COLORS.get(method, "black") if method not in ("oracle_state",) else "#8a7d00")
+    ax.set_ylim(0, 1.1)
+    ax.set_ylabel("fraction of episodes")
+    ax.set_xlim(-0.6, max(len(methods), 1) - 0.4)
+    handles = [Patch(color=_lighten("#404040", 0.62 * (num - j) / max(num - 1, 1)),
+                     label="full task" if j == num else f"stopped after {names[j - 1]}") for j in range(num, 0, -1)]
+    handles.append(Patch(color=NONE_DONE_COLOR, label="no subtask done"))
+    ax.legend(handles=handles, fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2, frameon=False)
+    if title:
+        ax.set_title(title)
+    return ax
+
+
+def _memory_success(df: pd.DataFrame) -> np.ndarray:
+    out = []
+    for names, success, sub in zip(df["subtask_names"], df["subtask_success"], df["memory_subtask"]):
+        out.append(bool(list(success)[list(names).index(sub)]))
+    return np.array(out, bool)
+
+
+def horizon_edges(stretches: np.ndarray, bins: int = HORIZON_BINS) -> np.ndarray:
+    """Bin edges (whole steps) over the observed out-of-view stretches: `bins` equal-width bins."""
+    lo, hi = float(np.min(stretches)), float(np.max(stretches))
+    return np.unique(np.round(np.linspace(lo, hi + 1.0, bins + 1)))
+
+
+def memory_horizon(df: pd.DataFrame, ax=None, title: str | None = None):
+    """Success of the memory subtask vs the decisive object's out-of-view stretch (steps), one line per method,
+    Wilson 95 % whiskers; `df` holds the tidy rows of one task (episodes whose object was never seen are left out)."""
+    ax = ax or plt.subplots(figsize=(4.2, 3.0))[1]
+    df = df[df["out_of_view_steps"].notna()]
+    if len(df):
+        edges = horizon_edges(df["out_of_view_steps"].to_numpy(float))
+        methods = _method_order(df["method"].unique())
+        for i, method in enumerate(methods):
+            g = df[df["method"] == method]
+            stretch = g["out_of_view_steps"].to_numpy(float)
+            ok = _memory_success(g)
+            which = np.clip(np.digitize(stretch, edges) - 1, 0, len(edges) - 2)
+            xs, ys, lo, hi = [], [], [], []
+            for b in range(len(edges) - 1):
+                sel = which == b
+                if not sel.any():
+                    continue
+                k, n = int(ok[sel].sum()), int(sel.sum())
+                a, c = wilson(k, n)
+                xs.append(0.5 * (edges[b] + edges[b + 1]) + 0.6 * (i - (len(methods) - 1) / 2))
+                ys.append(k / n)
+                lo.append(k / n - a)
+                hi.append(c - k / n)
+            ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", markersize=3, linewidth=1, capsize=2,
+                        color=METHOD_COLORS.get(method, "#999999"), label=method)
+        ax.legend(fontsize=6, frameon=False)
+        sub, obj = df["memory_subtask"].iloc[0], df["memory_object"].iloc[0].split("+")[0]
+        ax.set_xlabel(f"steps the decisive object ({'toys' if '+' in df['memory_object'].iloc[0] else obj}) was out of view")
+        ax.set_ylabel(f"success of '{sub}'")
+    ax.set_ylim(-0.05, 1.08)
+    if title:
+        ax.set_title(title)
+    return ax
+
+
+def _save(fig, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format="png", metadata={"Software": None}, bbox_inches="tight")
+    plt.close(fig)
+
+
+def task_figure(summary: pd.DataFrame, task: str, tier: str):
+    """One figure per task: a stacked-bar panel per scenario."""
+    scen = sorted(summary["scenario"].unique())
+    ncols = max(len(_method_order(summary[summary["scenario"] == s]["method"])) for s in scen)
+    fig, axes = plt.subplots(1, len(scen), figsize=(len(scen) * max(3.2, 1.0 + 0.62 * ncols), 4.0), squeeze=False)
+    for ax, s in zip(axes[0], scen):
+        stacked_bars(summary[summary["scenario"] == s], ax=ax, title=f"{task} ({s}, {tier})" if s != "default"
+                     else f"{task} ({tier})")
+    fig.tight_layout()
+    return fig
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f} %"
+
+
+def _table(summary: pd.DataFrame) -> list[str]:
+    names = list(summary["subtask_names"].iloc[0])
+    head = ["method", "episodes", "success (95 % Wilson)", *[f"reached {n}" for n in names], "no subtask",
+            "mean steps", "ms/step env / perception / policy", "train seeds", "eval seeds"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
+    by_method = {r["method"]: r for _, r in summary.iterrows()}
+    for method in _method_order(summary["method"]):
+        r = by_method[method]
+        seeds = ", ".join(map(str, r["train_seeds"])) or "-"
+        lo, hi = r["seed_range"]
+        cells = [f"`{method}`", str(int(r["episodes"])),
+                 f"{_pct(r['success_rate'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]",
+                 *[_pct(v) for v in r["reached"]], _pct(r["none_done"]), f"{r['mean_steps']:.0f}",
+                 f"{r['env_ms']:.2f} / {r['perception_ms']:.2f} / {r['policy_ms']:.2f}", seeds, f"{lo}-{hi}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def missing_cells(summary: pd.DataFrame, tier: str) -> dict[str, list[str]]:
+    """Per task and scenario, the methods of the grid with no results at `tier`."""
+    have = {(r["task"], r["scenario"], r["method"]) for _, r in summary.iterrows() if r["tier"] == tier}
+    out: dict[str, list[str]] = {}
+    for env_id, scenarios in SCENARIOS.items():
+        for kwargs in scenarios:
+            cell = Cell(env_id, METHODS[0], tier, 0, tuple(sorted(kwargs.items())))
+            miss = [m for m in METHODS if (cell.task, cell.scenario, m) not in have]
+            if miss:
+                label = cell.task if cell.scenario == "default" else f"{cell.task} ({cell.scenario})"
+                out[label] = miss
+    return out
+
+
+def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str], list[str]], sources: list[str]) -> str:
+    """The leaderboard page (markdown) from the tidy rows and their summary."""
+    lines = ["# sg_bench leaderboard", "",
+             f"Rebuilt by `sg-bench leaderboard` from {', '.join(f'`{s}`' for s in sources)} alone "
+             f"({len(df)} episodes); every number below is computed from those rows. Do not edit by hand.", "",
+             f"Each row of the results is one evaluation episode (seeds {EVAL_SEED} + k, the same for every method, "
+             "disjoint from the training demos' seeds 0, 1, ...). Columns `reached <subtask>` give the fraction of "
+             "episodes that completed the subtasks in order up to that one; success is the last. Intervals are "
+             "Wilson 95 %. Times are mean milliseconds per step on the machine named below.", "",
+             "## Commands that produced these results", ""]
+    for cmd in sorted(set(df["command"].dropna())):
+        lines.append(f"- `{cmd}`")
+    prov = df.groupby(["git_commit", "machine"]).size().reset_index(name="episodes")
+    lines += ["", "Provenance (git commit, machine, episodes):", ""]
+    for _, p in prov.iterrows():
+        lines.append(f"- `{p['git_commit'][:12]}` on `{p['machine']}`: {p['episodes']}")
+    for tier in sorted(summary["tier"].unique()):
+        st = summary[summary["tier"] == tier]
+        lines += ["", f"## Tier `{tier}`"]
+        for task in sorted(st["task"].unique(), key=lambda t: [task_name(e) for e in SCENARIOS].index(t)
+                           if t in [task_name(e) for e in SCENARIOS] else 99):
+            tt = st[st["task"] == task]
+            probe = MEMORY_PROBES.get(task)
+            lines += ["", f"### {task}", ""]
+            if probe:
+                lines += [f"Memory probe: `{probe.subtask}` ({probe.why}).", ""]
+            for path in plots.get((tier, task), []):
+                lines += [f"![{task}]({path})", ""]
+            for scen in sorted(tt["scenario"].unique()):
+                if scen != "default":
+                    lines += [f"**{scen}**", ""]
+                lines += [*_table(tt[tt["scenario"] == scen]), ""]
+        miss = missing_cells(summary, tier)
+        lines += [f"### Cells still missing at tier `{tier}`", ""]
+        if miss:
+            lines += [f"- {label}: {', '.join(f'`{m}`' for m in methods)}" for label, methods in miss.items()]
+        else:
+            lines.append("None.")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path]]:
+    """Rebuild the tables, every plot and README.md in `out_dir` from the results logs `results`."""
+    out_dir = Path(out_dir)
+    rows = read_rows(results)
+    if not rows:
+        raise ConfigError(f"no result rows in {[str(r) for r in results]}: run `sg-bench evaluate` or `sg-bench sweep` first")
+    df = to_frame(rows)
+    summary = summarize(df)
+    written = {"tables": write_tables(df, out_dir)}
+    flat = summary.copy()
+    for col in ("subtask_names", "reached", "reached_ci", "train_seeds", "seed_range", "commits", "commands"):
+        flat[col] = [json.dumps(list(v)) for v in flat[col]]
+    flat.to_csv(out_dir / "summary.csv", index=False, lineterminator="\n", float_format="%.6f")
+    written["tables"].append(out_dir / "summary.csv")
+    plots: dict[tuple[str, str], list[str]] = {}
+    written["plots"] = []
+    with plt.rc_context(RC):
+        for (tier, task), st in summary.groupby(["tier", "task"], sort=True):
+            rel = [f"plots/{tier}_{task}.png"]
+            _save(task_figure(st, task, tier), out_dir / rel[0])
+            td = df[(df["tier"] == tier) & (df["task"] == task)]
+            if td["out_of_view_steps"].notna().any():
+                fig, ax = plt.subplots(figsize=(4.4, 3.0))
+                memory_horizon(td, ax=ax, title=f"{task}: memory horizon ({tier})")
+                fig.tight_layout()
+                rel.append(f"plots/{tier}_{task}_memory.png")
+                _save(fig, out_dir / rel[-1])
+            plots[(tier, task)] = rel
+            written["plots"] += [out_dir / p for p in rel]
+    sources = sorted({Path(r).name for r in results})
+    (out_dir / "README.md").write_text(readme(df, summary, plots, sources))
+    written["readme"] = [out_dir / "README.md"]
+    return written
+
+
+__all__ = ["METHOD_COLORS", "build", "memory_horizon", "missing_cells", "readme", "stacked_bars"]

@@ -1,0 +1,170 @@
+"""The stages of a learned-method cell: collect -> graph features -> train -> evaluate (torch via sg_bench.agents).
+
+Outputs, each detected by the stage's ``done``:
+
+    <root>/data/<tier>/<task>/<scenario>/                 demos (zarr store), shared by every method and seed
+    <root>/data/<tier>/<task>/<scenario>.features-<kind>.json  marker: the agents' replay cache is complete
+    <root>/<tier>/<task>/<scenario>/<method>/seed<k>/train/    the agent run (``snapshots/step_<steps>.pt`` = done)
+    results log rows                                      evaluation (per episode, resumable)
+
+The demo store holds camera observations (``rgbd``); what a method needs beyond it (privileged state, graph
+arrays) is rebuilt by the agents' `TrainingData`, which caches it beside the store; the features stage builds
+that cache once so training cells only read it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from sg_bench.agents import Agent, make_config, train
+from sg_bench.agents.config import config_to_dict
+from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, store_fingerprint
+from sg_bench.bench.evaluate import EvalConfig, evaluate
+from sg_bench.bench.grid import Cell
+from sg_bench.bench.sweep import SweepContext, evaluation_done
+from sg_bench.data.collect import collect, default_episodes
+from sg_bench.data.store import EpisodeStore
+from sg_bench.errors import ConfigError
+
+# Successful demos per task and scenario by tier (the paper's counts at the paper tier).
+DEMOS = {"smoke": 4, "quick": 100, "paper": None}
+IMAGE_SIZE = 128
+
+
+def data_dir(cell: Cell, ctx: SweepContext) -> Path:
+    return Path(ctx.root) / "data" / cell.tier / cell.task / cell.scenario.replace("=", "")
+
+
+def demos_for(cell: Cell) -> int:
+    from_tier = DEMOS[cell.tier]
+    return from_tier if from_tier is not None else default_episodes(cell.env_id)
+
+
+def agent_config(cell: Cell):
+    return make_config(cell.method, cell.tier, seed=cell.seed)
+
+
+def train_dir(cell: Cell, ctx: SweepContext) -> Path:
+    return ctx.cell_dir(cell) / "train"
+
+
+def final_snapshot(cell: Cell, ctx: SweepContext) -> Path:
+    return train_dir(cell, ctx) / "snapshots" / f"step_{agent_config(cell).train.steps:07d}.pt"
+
+
+@dataclass(frozen=True)
+class Collect:
+    name: str = "collect"
+
+    def applies(self, cell: Cell) -> bool:
+        return not cell.is_expert
+
+    def done(self, cell: Cell, ctx: SweepContext) -> bool:
+        path = data_dir(cell, ctx)
+        return path.exists() and EpisodeStore(path).summary()["episodes"] >= demos_for(cell)
+
+    def run(self, cell: Cell, ctx: SweepContext) -> None:
+        collect(cell.env_id, demos_for(cell), data_dir(cell, ctx), seed=0, workers=1, env_kwargs=cell.kwargs,
+                image_size=IMAGE_SIZE, progress=False)
+
+
+@dataclass(frozen=True)
+class GraphFeatures:
+    """Build the agents' replay cache (graph arrays, or privileged state) once per store and kind."""
+
+    name: str = "features"
+
+    def applies(self, cell: Cell) -> bool:
+        return not cell.is_expert
+
+    @staticmethod
+    def kind(cell: Cell) -> str:
+        cfg = agent_config(cell)
+        return "graph" if cfg.obs.scene_graph else ("state" if "state" in cfg.obs.lowdim_keys else "none")
+
+    def marker(self, cell: Cell, ctx: SweepContext) -> Path:
+        path = data_dir(cell, ctx)
+        return path.with_name(f"{path.name}.features-{self.kind(cell)}.json")
+
+    def done(self, cell: Cell, ctx: SweepContext) -> bool:
+        if self.kind(cell) == "none":
+            return True
+        marker = self.marker(cell, ctx)
+        if not marker.exists():
+            return False
+        store = EpisodeStore(data_dir(cell, ctx))
+        return json.loads(marker.read_text()).get("fingerprint") == store_fingerprint(store, store.episodes())
+
+    def run(self, cell: Cell, ctx: SweepContext) -> None:
+        data = TrainingData(data_dir(cell, ctx), agent_config(cell))
+        store = EpisodeStore(data_dir(cell, ctx))
+        self.marker(cell, ctx).write_text(json.dumps(
+            {"fingerprint": store_fingerprint(store, store.episodes()), "kind": self.kind(cell),
+             "episodes": len(data.names)}))
+
+
+@dataclass(frozen=True)
+class Train:
+    name: str = "train"
+    threads: int = 1
+
+    def applies(self, cell: Cell) -> bool:
+        return not cell.is_expert
+
+    def done(self, cell: Cell, ctx: SweepContext) -> bool:
+        return final_snapshot(cell, ctx).exists()
+
+    def run(self, cell: Cell, ctx: SweepContext) -> None:
+        train(agent_config(cell), data_dir(cell, ctx), train_dir(cell, ctx), threads=self.threads, progress=False)
+
+
+def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dict | None = None,
+                    threads: int = 1) -> tuple[Agent, EvalConfig]:
+    """The agent a checkpoint holds and the evaluation config of its env stack (method, tier and graph mode from
+    its resolved config; env, kwargs and image size from its training dataset unless given)."""
+    torch.set_num_threads(threads)
+    agent = Agent.from_checkpoint(path)
+    cfg, ds = agent.cfg, dict(agent.dataset or {})
+    trained_on = ds.get("env_id")
+    if env_id is not None and trained_on is not None and env_id != trained_on:
+        raise ConfigError(f"{path} was trained on {trained_on}, not {env_id}; pass --env {trained_on}")
+    env_id = env_id or trained_on
+    if env_id is None:
+        raise ConfigError(f"{path} names no training env: pass --env")
+    kwargs = dict(env_kwargs if env_kwargs is not None else ds.get("env_kwargs") or {})
+    return agent, EvalConfig(
+        env_id, kwargs, method=cfg.method, tier=cfg.tier, obs_mode=cfg.obs.obs_mode,
+        image_size=int(ds.get("image_size") or IMAGE_SIZE),
+        graph_kwargs=graph_wrapper_kwargs(cfg) if cfg.obs.scene_graph else None, train_seed=cfg.train.seed,
+        policy={"checkpoint": str(path), "checkpoint_step": agent.checkpoint_step,
+                "dataset_fingerprint": ds.get("fingerprint"), "agent_config": config_to_dict(cfg)})
+
+
+@dataclass(frozen=True)
+class CheckpointEvaluate:
+    name: str = "evaluate"
+
+    def applies(self, cell: Cell) -> bool:
+        return not cell.is_expert
+
+    def config(self, cell: Cell, ctx: SweepContext) -> tuple[Agent, EvalConfig]:
+        return checkpoint_eval(final_snapshot(cell, ctx), cell.env_id, cell.kwargs)
+
+    def done(self, cell: Cell, ctx: SweepContext) -> bool:
+        if not final_snapshot(cell, ctx).exists():
+            return False
+        return evaluation_done(self.config(cell, ctx)[1], ctx, ctx.episodes_for(cell))
+
+    def run(self, cell: Cell, ctx: SweepContext) -> None:
+        agent, cfg = self.config(cell, ctx)
+        evaluate(lambda env: agent, cell.env_id, ctx.episodes_for(cell), config=cfg, log=ctx.log(),
+                 videos=ctx.videos, video_dir=ctx.cell_dir(cell) / "videos", command=ctx.command)
+
+
+LEARNED_STAGES = (Collect(), GraphFeatures(), Train(), CheckpointEvaluate())
+
+__all__ = ["CheckpointEvaluate", "Collect", "DEMOS", "GraphFeatures", "LEARNED_STAGES", "Train", "checkpoint_eval"]

@@ -1,0 +1,232 @@
+"""Resumable sweeps over the benchmark grid: each cell (task, scenario, method, tier, seed) runs its stages.
+
+A stage has ``applies(cell)``, ``done(cell, ctx)`` (detected from its outputs alone) and ``run(cell, ctx)``;
+a cell runs, in order, every stage that applies and is not done, so a rerun after a kill at any point redoes
+only what had not finished (the evaluate stage resumes per episode, through the results log). The stages of a
+learned cell are collect -> graph features -> train -> evaluate (`sg_bench.bench.learned`); an expert-reference
+cell has only evaluate (`ExpertEvaluate`). Stages are plain objects, so a caller can pass its own.
+
+Runners: `run_in_process` (default, one cell after another, with a tqdm bar) and
+`sg_bench.bench.ray_runner.run_on_ray` (each cell a Ray task with its CPU count, retried when a worker dies).
+Both return one `CellOutcome` per cell; `cell_table` is the progress view.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from tqdm import tqdm
+
+from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_factory
+from sg_bench.bench.grid import Cell
+from sg_bench.bench.results import ResultsLog, episode_key
+from sg_bench.errors import ConfigError
+
+# Evaluation episodes per cell by tier (a sweep's --episodes overrides).
+EVAL_EPISODES = {"smoke": 2, "quick": 50, "paper": 100}
+
+
+@dataclass(frozen=True)
+class SweepContext:
+    """Where a sweep keeps its outputs, and what every cell shares."""
+
+    root: str = "runs/sweep"
+    """Cell working folders (demos, features, checkpoints, state files) live under here."""
+    results: str = "leaderboard/results.jsonl"
+    """The results log every evaluate stage appends to."""
+    episodes: int | None = None
+    """Evaluation episodes per cell (None: `EVAL_EPISODES` of the cell's tier)."""
+    videos: int = 0
+    """Videos of the first episodes of each cell (under ``<root>/<cell>/videos``)."""
+    command: str | None = None
+    """The command line recorded in every row."""
+    expert_obs_mode: str = "state"
+    """Expert references run without rendering (their actions do not read camera images)."""
+    cpus_per_cell: float = 1.0
+    """Ray: CPUs reserved per cell."""
+
+    def episodes_for(self, cell: Cell) -> int:
+        return self.episodes or EVAL_EPISODES[cell.tier]
+
+    def cell_dir(self, cell: Cell) -> Path:
+        return Path(self.root) / cell.name
+
+    def log(self) -> ResultsLog:
+        return ResultsLog(self.results)
+
+
+class Stage(Protocol):
+    name: str
+
+    def applies(self, cell: Cell) -> bool: ...
+
+    def done(self, cell: Cell, ctx: SweepContext) -> bool: ...
+
+    def run(self, cell: Cell, ctx: SweepContext) -> None: ...
+
+
+def evaluation_done(cfg: EvalConfig, ctx: SweepContext, episodes: int) -> bool:
+    """Whether the results log holds every evaluation seed of `cfg`."""
+    done = ctx.log().done()
+    base = {"env_id": cfg.env_id, "env_kwargs": cfg.env_kwargs, "method": cfg.method, "tier": cfg.tier,
+            "train_seed": cfg.train_seed, "config_hash": cfg.hash}
+    return all(episode_key({**base, "seed": s}) in done for s in eval_seeds(episodes))
+
+
+@dataclass(frozen=True)
+class ExpertEvaluate:
+    """Evaluate the scripted expert at the cell's knowledge level (``expert_<knowledge>``): a reference row."""
+
+    name: str = "evaluate"
+
+    def applies(self, cell: Cell) -> bool:
+        return cell.is_expert
+
+    def config(self, cell: Cell, ctx: SweepContext) -> EvalConfig:
+        knowledge = cell.method.removeprefix("expert_")
+        return EvalConfig(cell.env_id, cell.kwargs, method=cell.method, tier=cell.tier, obs_mode=ctx.expert_obs_mode,
+                          policy={"expert": True, "knowledge": knowledge})
+
+    def done(self, cell: Cell, ctx: SweepContext) -> bool:
+        return evaluation_done(self.config(cell, ctx), ctx, ctx.episodes_for(cell))
+
+    def run(self, cell: Cell, ctx: SweepContext) -> None:
+        cfg = self.config(cell, ctx)
+        evaluate(expert_factory(cfg.policy["knowledge"]), cell.env_id, ctx.episodes_for(cell), config=cfg,
+                 log=ctx.log(), videos=ctx.videos, video_dir=ctx.cell_dir(cell) / "videos", command=ctx.command)
+
+
+EXPERT_STAGES: tuple[Stage, ...] = (ExpertEvaluate(),)
+
+
+@dataclass
+class CellOutcome:
+    cell: Cell
+    status: str
+    """``done`` (every stage finished), ``failed`` (a stage raised: see `error`)."""
+    ran: list[str] = field(default_factory=list)
+    """Stages run now (the others were done already or do not apply)."""
+    skipped: list[str] = field(default_factory=list)
+    error: str | None = None
+    seconds: float = 0.0
+
+
+def _write_state(ctx: SweepContext, cell: Cell, state: dict[str, Any]) -> None:
+    path = ctx.cell_dir(cell) / "state.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(state, sort_keys=True, indent=1))
+    os.replace(tmp, path)
+
+
+def read_state(ctx: SweepContext, cell: Cell) -> dict[str, Any] | None:
+    path = ctx.cell_dir(cell) / "state.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage]) -> CellOutcome:
+    """Run every stage of `stages` that applies to `cell` and is not done yet; a failing stage stops the cell
+    (its error is in the outcome and the cell's ``state.json``; later stages need its outputs)."""
+    t0 = time.perf_counter()
+    out = CellOutcome(cell, "done")
+    todo = [s for s in stages if s.applies(cell)]
+    if not todo:
+        raise ConfigError(f"no stage applies to {cell.name}: pass the stages for {'expert' if cell.is_expert else 'learned'} "
+                         f"cells (sg_bench.bench.learned.LEARNED_STAGES for learned methods)")
+    for stage in todo:
+        if stage.done(cell, ctx):
+            out.skipped.append(stage.name)
+            continue
+        _write_state(ctx, cell, {"cell": cell.name, "status": "running", "stage": stage.name, "pid": os.getpid(),
+                                 "ran": out.ran, "skipped": out.skipped})
+        try:
+            stage.run(cell, ctx)
+        except Exception as exc:  # noqa: BLE001  (the sweep goes on; the cell's state says what failed)
+            out.status, out.error = "failed", f"{stage.name}: {type(exc).__name__}: {exc}"
+            _write_state(ctx, cell, {"cell": cell.name, "status": "failed", "stage": stage.name, "error": out.error,
+                                     "traceback": traceback.format_exc(), "ran": out.ran, "skipped": out.skipped})
+            break
+        if not stage.done(cell, ctx):
+            out.status, out.error = "failed", f"{stage.name} ran but its outputs are not complete"
+            break
+        out.ran.append(stage.name)
+    out.seconds = round(time.perf_counter() - t0, 2)
+    if out.status == "done":
+        _write_state(ctx, cell, {"cell": cell.name, "status": "done", "ran": out.ran, "skipped": out.skipped,
+                                 "seconds": out.seconds})
+    return out
+
+
+def stages_for(cell: Cell, expert: Sequence[Stage], learned: Sequence[Stage] | None) -> Sequence[Stage]:
+    if cell.is_expert:
+        return expert
+    if learned is None:
+        raise ConfigError(f"{cell.method} is a learned method: its cells need the learned stages (collect, features, "
+                         f"train, evaluate from sg_bench.bench.learned); run experts only with --methods experts")
+    return learned
+
+
+def run_in_process(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell], Sequence[Stage]],
+                   progress: bool = True) -> list[CellOutcome]:
+    """Each cell in turn, in this process."""
+    outcomes = []
+    bar = tqdm(cells, desc="sweep", unit="cell", disable=not progress)
+    for cell in bar:
+        bar.set_postfix_str(cell.name)
+        outcomes.append(run_cell(cell, ctx, stages(cell)))
+    return outcomes
+
+
+def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell], Sequence[Stage]]) -> str:
+    """The progress view: one line per cell with its state (done stages detected from outputs, the state file's
+    status and error) and the episodes logged for it."""
+    rows = ctx.log().rows()
+    lines = [f"{'cell':58s} {'state':9s} {'stages done':34s} episodes"]
+    for cell in cells:
+        names = []
+        try:
+            applicable = [s for s in stages(cell) if s.applies(cell)]
+            names = [s.name for s in applicable if s.done(cell, ctx)]
+            complete = len(names) == len(applicable)
+        except ValueError:
+            applicable, complete = [], False
+        state = read_state(ctx, cell) or {}
+        status = "done" if complete else state.get("status", "pending")
+        if status == "running" and not complete:
+            status = "running" if _alive(state.get("pid")) else "stopped"
+        n = sum(1 for r in rows if r.get("env_id") == cell.env_id and r.get("env_kwargs") == cell.kwargs
+                and r.get("method") == cell.method and r.get("tier") == cell.tier
+                and r.get("train_seed") in (None if cell.is_expert else cell.seed,))
+        lines.append(f"{cell.name:58s} {status:9s} {','.join(names) or '-':34s} {n}/{ctx.episodes_for(cell)}"
+                     + (f"  {state['error']}" if status == "failed" and state.get("error") else ""))
+    return "\n".join(lines)
+
+
+def _alive(pid) -> bool:
+    if not isinstance(pid, int):
+        return False
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    return True
+
+
+def outcome_dict(o: CellOutcome) -> dict[str, Any]:
+    d = asdict(o)
+    d["cell"] = o.cell.name
+    return d
+
+
+__all__ = ["CellOutcome", "EVAL_EPISODES", "EXPERT_STAGES", "ExpertEvaluate", "Stage", "SweepContext", "cell_table",
+           "evaluation_done", "read_state", "run_cell", "run_in_process", "stages_for"]
