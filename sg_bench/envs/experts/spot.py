@@ -1,5 +1,9 @@
 """Scripted experts for the Spot tasks: base navigation in locomotion mode, arm IK in manipulation mode.
 
+Object facts (poses, the door's angle) come from the expert's `Belief` (``self.belief``), re-read every step
+while walking (closed loop); arm targets are read when each arm move starts (the base stands still then). The
+robot's own state (base odometry, arm joints, the grasp) is proprioception, read from the simulator.
+
 Experts record the raw mode they command (1 manipulation, 0 locomotion); `smoothed_mode` turns the record into
 the supplement's training target. Arm motions are joint-space interpolations towards IK solutions, at most
 `arm_speed` rad/s per joint.
@@ -12,7 +16,9 @@ from collections.abc import Iterator
 import mujoco
 import numpy as np
 
+from sg_bench.envs.experts.belief import Belief
 from sg_bench.envs.robots.spot import ARM_JOINTS as ARM_JOINT_NAMES
+from sg_bench.envs.spot.heat_up_tea import DOOR_OPEN_TO
 from sg_bench.envs.robots.spot import ARM_STOW, JAW_FACE, MAX_SPEED, clip_norm
 from sg_bench.envs.tabletop.base import rotation_error
 
@@ -34,8 +40,11 @@ class SpotExpert:
     arm_speed = 1.5  # rad/s
     kp_base, kp_yaw = 1.5, 2.0
 
-    def __init__(self, env):
+    look_speed = 1.0  # normalised yaw rate of a look-around (1 rad/s)
+
+    def __init__(self, env, knowledge: str = "privileged"):
         self.env = env
+        self.belief = Belief(env, knowledge)
         self._script: Iterator[np.ndarray] | None = None
         self.modes: list[int] = []
         # A legged base stands still below ~0.15 m/s, so the learned backend gets a floor on the commanded speed
@@ -53,6 +62,7 @@ class SpotExpert:
         return (v[0], v[1], w)
 
     def reset(self) -> None:
+        self.belief.reset()
         self.modes = []
         self.arm_target = ARM_STOW.copy()
         self.gripper = 1.0
@@ -61,6 +71,7 @@ class SpotExpert:
     def act(self, obs=None, info=None) -> np.ndarray:
         if self._script is None:
             self.reset()
+        self.belief.update()
         try:
             a = next(self._script)
         except StopIteration:
@@ -72,10 +83,14 @@ class SpotExpert:
         return np.concatenate([base, self.arm_target, [self.gripper, float(mode)]]).astype(np.float32)
 
     # ------------------------------------------------------------ base
-    def walk_to(self, xy, yaw: float, tol: float = 0.04, yaw_tol: float = 0.05, max_steps: int = 200):
-        """Turn towards the goal, walk, and turn to `yaw` (locomotion mode)."""
+    def walk_to(self, xy, yaw: float | None = None, tol: float = 0.04, yaw_tol: float = 0.05, max_steps: int = 200):
+        """Turn towards the goal, walk, and turn to `yaw` (locomotion mode).
+
+        `xy` may be a callable returning ``(xy, yaw)``, re-read every step (a goal computed from the belief)."""
         env = self.env
+        goal = xy if callable(xy) else (lambda: (xy, yaw))
         for _ in range(max_steps):
+            xy, yaw = goal()
             x, y, th = env.base.pose(env.data)
             d = np.asarray(xy) - [x, y]
             dist = np.linalg.norm(d)
@@ -103,6 +118,29 @@ class SpotExpert:
             w = np.clip(self.kp_yaw * wrap(yaw - th), -1, 1)
             yield self._action(base=self._floored(v, w, np.linalg.norm(d) >= tol, abs(wrap(yaw - th)) >= yaw_tol),
                                mode=0)
+
+    def look_for(self, name: str, max_turn: float = 2 * np.pi):
+        """Turn left on the spot until `name` is in view of an observation camera (a teleoperator's look-around).
+
+        Returns the yaw turned through."""
+        env = self.env
+        turned, last = 0.0, env.base.pose(env.data)[2]
+        while not self.belief.visible[name] and turned < max_turn:
+            yield self._action(base=(0.0, 0.0, self.look_speed), mode=0)
+            th = env.base.pose(env.data)[2]
+            turned += wrap(th - last)
+            last = th
+        return turned
+
+    def face(self, name: str, max_steps: int = 100):
+        """Turn on the spot to face `name`'s believed position."""
+        env = self.env
+        here = env.base.pose(env.data)[:2].copy()
+
+        def goal():
+            d = self.belief.pos(name)[:2] - here
+            return here, float(np.arctan2(d[1], d[0]))
+        yield from self.walk_to(goal, max_steps=max_steps)
 
     # ------------------------------------------------------------- arm
     def arm_ik(self, pos, rot=DOWN, iters: int = 200) -> np.ndarray:
@@ -184,25 +222,37 @@ JAW_TOL = 0.005  # rad per arm joint before closing
 
 
 class ThrowTrashExpert(SpotExpert):
+    """Look round for the trash can, pick up the box, walk to the can and drop the box in.
+
+    Reads from the belief: the trash can's position (seen in the look-around, then behind the robot while the
+    box is picked; the walk to it re-reads it every step), the box's position and yaw (in view at the start and
+    while it is picked). The look-around turns left until the can is in view, then back the shorter way to face
+    the box: no target is set from an object that no camera has shown.
+    """
+
     reach = 0.8  # how far in front of the body centre the gripper works
 
     def approach_box(self):
         env = self.env
-        box = env.data.body("box").xpos[:2].copy()
-        here = env.base.pose(env.data)[:2]
-        yaw = np.arctan2(box[1] - here[1], box[0] - here[0])
-        yield from self.walk_to(box - self.reach * np.array([np.cos(yaw), np.sin(yaw)]), yaw)
+        here = env.base.pose(env.data)[:2].copy()
+        box = self.belief.pos("box")[:2]
+        yaw = float(np.arctan2(box[1] - here[1], box[0] - here[0]))
+        u = np.array([np.cos(yaw), np.sin(yaw)])
+        yield from self.walk_to(lambda: (self.belief.pos("box")[:2] - self.reach * u, yaw))
+
+    def look_around(self):
+        yield from self.look_for("trash_can")  # then `approach_box` turns back to the box the shorter way
 
     def script(self):
         env = self.env
         from sg_bench.envs.spot.throw_trash import BOX_HALF, CAN_HEIGHT
 
+        yield from self.look_around()
         for _attempt in range(3):  # a missed grasp is retried from a fresh approach, as a teleoperator would
             yield from self.approach_box()
-            box = env.data.body("box").xpos.copy()
-            q = env.data.body("box").xquat
+            box = self.belief.pos("box").copy()
             _, _, th = env.base.pose(env.data)
-            box_yaw = th + (wrap(2 * np.arctan2(q[3], q[0]) - th) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+            box_yaw = th + (wrap(self.belief.yaw("box") - th) + np.pi / 4) % (np.pi / 2) - np.pi / 4
             rot = rot_z(box_yaw) @ DOWN  # the jaws close across the box face nearest the heading
             jaw = box + [0, 0, BOX_HALF] - (BOX_HALF + JAW_GAP) * rot[:, 2]  # fixed jaw just beside that face
             yield from self.set_gripper(-1.0, steps=4)
@@ -214,11 +264,14 @@ class ThrowTrashExpert(SpotExpert):
             yield from self.set_gripper(-1.0, steps=4)
             yield from self.move_arm(self.arm_ik(jaw + [0, 0, BOX_HALF + 0.25], rot))
         yield from self.move_arm(self.arm_ik(self.world_point([0.6, 0.0], 0.7)))
-        can = env.data.body("trash_can").xpos[:2].copy()
-        here = env.base.pose(env.data)[:2]
-        yaw = np.arctan2(can[1] - here[1], can[0] - here[0])
-        yield from self.walk_to(can - 0.75 * np.array([np.cos(yaw), np.sin(yaw)]), yaw)
-        top = np.array([*env.data.body("trash_can").xpos[:2], CAN_HEIGHT + 0.2])
+
+        def to_can():
+            can, here = self.belief.pos("trash_can")[:2], env.base.pose(env.data)[:2]
+            d = can - here
+            yaw = float(np.arctan2(d[1], d[0]))
+            return can - 0.75 * np.array([np.cos(yaw), np.sin(yaw)]), yaw
+        yield from self.walk_to(to_can)
+        top = np.array([*self.belief.pos("trash_can")[:2], CAN_HEIGHT + 0.2])
         yield from self.move_arm(self.arm_ik(top))
         yield from self.set_gripper(-1.0, steps=8)
         yield from self.move_arm(ARM_STOW, max_steps=30)
@@ -239,29 +292,60 @@ FORWARD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 class HeatUpTeaExpert(SpotExpert):
-    """Open the door part way (35-55 degrees, random per demo), fetch the cup, push the door wide open with the
+    """Open the door part way (`DOOR_OPEN_TO`: 35-55 degrees, random per demo), fetch the cup, push the door wide open with the
     body, place the cup inside.
 
-    Positions are planned in the microwave's frame (its opening faces local -x; the robot works facing +x). The
-    nudge reads the door's angle from the state (privileged), as a teleoperator remembers how far they opened it.
+    Positions are planned in the microwave's frame (its opening faces local -x; the robot works facing +x).
+    Reads from the belief: the door's pose and angle, which also give the microwave's frame (every door and
+    placing target is planned in it: where to grasp and pull the handle, where the free edge is for the nudge,
+    when the push is done, where the cup goes in); the cup's position and yaw (walk and grasp; re-read every
+    step of the walk). It first looks round
+    (turning left) until the cup is in view, then turns back to the microwave; the cup is held while it is
+    placed (felt, so its offset in the gripper is known at every level).
     """
 
     reach = 0.8  # cup centre ahead of the base when picking
     jaw_gap = 0.005  # the fixed jaw's face this close to the cup: the finger's first touch completes the grasp
     grasp_height = 0.042  # grip site above the cup's bottom: the cup wholly between the jaws, tips 6 mm off the table
     push_to = np.deg2rad(100)  # the body pushes the door at least this far open
+    push_y = 0.18  # ...which it is once the body's centre is this far left of the oven's centre (measured)
 
     def reset(self) -> None:
         super().reset()
         rng = np.random.default_rng(int(self.env.np_random.integers(2**31)))
-        self.open_to = np.deg2rad(rng.uniform(35, 55))  # how far the arm opens the door: varies per demo
+        self.open_to = np.deg2rad(rng.uniform(*DOOR_OPEN_TO))  # how far the arm opens the door: varies per demo
+
+    def _mw(self) -> tuple[np.ndarray, np.ndarray]:
+        """The believed microwave pose (position, 3x3 rotation), from the door's: the door is what the cameras see
+        of the oven from the front (the oven's own walls' centres hide behind the door and the counter's edge)."""
+        r = np.zeros(9)
+        mujoco.mju_quat2Mat(r, self.belief.quat("microwave_door"))
+        r = r.reshape(3, 3) @ rot_z(self.door_angle())  # the door turns about the hinge's -z axis
+        return self.belief.pos("microwave_door") - r @ self.env.hinge(), r
+
+    def from_microwave(self, p) -> np.ndarray:
+        pos, r = self._mw()
+        return pos + r @ np.asarray(p, float)
+
+    def to_microwave(self, p) -> np.ndarray:
+        pos, r = self._mw()
+        return r.T @ (np.asarray(p, float) - pos)
+
+    def door_angle(self) -> float:
+        return float(self.belief.extra("microwave_door", "angle"))
 
     def mw_pose(self, local_xy):
         """World xy of a point given in the microwave's frame."""
-        return self.env.from_microwave([*local_xy, 0.0])[:2]
+        return self.from_microwave([*local_xy, 0.0])[:2]
 
     def mw_yaw(self, local_yaw: float = 0.0) -> float:
-        return self.env.microwave_frame()[1] + local_yaw
+        r = self._mw()[1]
+        return float(np.arctan2(r[1, 0], r[0, 0])) + local_yaw
+
+    def look_around(self):
+        """Turn left until the cup is in view, then back to face the microwave (the shorter way)."""
+        yield from self.look_for("cup")
+        yield from self.face("microwave_door")
 
     def mw_rot(self, local_yaw: float = 0.0, base: np.ndarray = FORWARD) -> np.ndarray:
         return rot_z(self.mw_yaw(local_yaw)) @ base
@@ -271,10 +355,10 @@ class HeatUpTeaExpert(SpotExpert):
 
         env = self.env
         front = -MW_DEPTH / 2 - 0.02
-        yield from self.walk_to(self.mw_pose([front - 1.0, -0.1]), self.mw_yaw())
+        yield from self.walk_to(lambda: (self.mw_pose([front - 1.0, -0.1]), self.mw_yaw()))
         for _attempt in range(3):
             rot = self.mw_rot()
-            jaw = side_grasp_site(env.from_microwave(env.handle(0.0)), 0.011, rot)
+            jaw = side_grasp_site(self.from_microwave(env.handle(0.0)), 0.011, rot)
             yield from self.set_gripper(-1.0, steps=4)
             yield from self.move_arm(self.arm_ik(jaw - 0.1 * rot[:, 0], rot))
             yield from self.move_arm(self.arm_ik(jaw, rot), tol=JAW_TOL, settle=5)
@@ -287,17 +371,18 @@ class HeatUpTeaExpert(SpotExpert):
         # gripper's actual pose in the door's frame round the hinge, so the arm follows the door's own arc and
         # the weld (and the base) feel no more than the hinge's friction.
         site = env.model.site("spot/grip").id
-        door = env.data.body("microwave_door")
-        hinge, r_door = door.xpos.copy(), door.xmat.reshape(3, 3).copy()  # (views would follow the door)
+        r_door = np.zeros(9)
+        mujoco.mju_quat2Mat(r_door, self.belief.quat("microwave_door"))
+        hinge, r_door = self.belief.pos("microwave_door").copy(), r_door.reshape(3, 3)
         p_local = r_door.T @ (env.data.site_xpos[site] - hinge)
         r_local = r_door.T @ env.data.site_xmat[site].reshape(3, 3)
-        start = env.door_angle()
+        start = self.door_angle()
         for angle in np.linspace(start, self.open_to, 10)[1:]:
             r_at = rot_z(-(angle - start)) @ r_door  # the door turns about the hinge's -z axis
             yield from self.move_arm(self.arm_ik(hinge + r_at @ p_local, r_at @ r_local), tol=0.05,
                                      max_steps=10, settle=0)
         yield from self.set_gripper(-1.0, steps=4)
-        rot = self.mw_rot(-env.door_angle())
+        rot = self.mw_rot(-self.door_angle())
         yield from self.move_arm(self.arm_ik(env.data.site_xpos[site] - 0.12 * rot[:, 0], rot))
         yield from self.move_arm(ARM_STOW, max_steps=30)
 
@@ -308,15 +393,16 @@ class HeatUpTeaExpert(SpotExpert):
 
         env = self.env
         half = CUP_COLLIDER * CUP_RADIUS
+        def to_cup():
+            cup, here = self.belief.pos("cup")[:2], env.base.pose(env.data)[:2]
+            yaw = float(np.arctan2(cup[1] - here[1], cup[0] - here[0]))
+            return cup - self.reach * np.array([np.cos(yaw), np.sin(yaw)]), yaw
+
         for attempt in range(3):
-            cup = env.data.body("cup").xpos.copy()
-            here = env.base.pose(env.data)[:2]
-            yaw = np.arctan2(cup[1] - here[1], cup[0] - here[0])
-            yield from self.walk_to(cup[:2] - self.reach * np.array([np.cos(yaw), np.sin(yaw)]), yaw,
-                                    max_steps=600)
+            yield from self.walk_to(to_cup, max_steps=600)
+            cup = self.belief.pos("cup").copy()
             _, _, th = env.base.pose(env.data)
-            q = env.data.body("cup").xquat
-            cup_yaw = th + (wrap(2 * np.arctan2(q[3], q[0]) - th) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+            cup_yaw = th + (wrap(self.belief.yaw("cup") - th) + np.pi / 4) % (np.pi / 2) - np.pi / 4
             rot = rot_z(cup_yaw) @ DOWN  # the jaws close across the collider face nearest the heading
             gap = self.jaw_gap - 0.004 * attempt  # a retry puts the fixed jaw closer (a stalled finger)
             jaw = cup + [0, 0, self.grasp_height] - (half + gap - JAW_FACE) * rot[:, 2]
@@ -337,19 +423,22 @@ class HeatUpTeaExpert(SpotExpert):
 
         env = self.env
         front = -MW_DEPTH / 2 - DOOR_THICKNESS
-        a = env.door_angle()  # privileged: the angle the door was left at
-        edge = env.hinge()[:2] + MW_WIDTH * np.array([-np.sin(a), -np.cos(a)])
-        side = edge[1] - 0.2  # the body's left flank clears the free edge on the way in
+
+        def side() -> float:
+            a = self.door_angle()  # the angle the door was left at, as the belief holds it
+            edge = env.hinge()[:2] + MW_WIDTH * np.array([-np.sin(a), -np.cos(a)])
+            return float(edge[1] - 0.2)  # the body's left flank clears the free edge on the way in
+        yield from self.walk_to(lambda: (self.mw_pose([front - 1.1, side()]), self.mw_yaw()), max_steps=600)
         yaw = self.mw_yaw()
-        yield from self.walk_to(self.mw_pose([front - 1.1, side]), yaw, max_steps=600)
-        yield from self.shift_to(self.mw_pose([front - 0.5, side]), yaw)
-        hinge_y = env.hinge()[1]
+        yield from self.shift_to(self.mw_pose([front - 0.5, side()]), yaw)
         for _ in range(80):
-            if env.door_angle() >= self.push_to:
+            if self.door_angle() >= self.push_to:
                 break
             x, y, th = env.base.pose(env.data)
-            local = env.to_microwave([x, y, 0.0])
-            vy = 0.35 if local[1] < hinge_y + 0.05 else 0.0  # strafe left, holding the distance and heading
+            local = self.to_microwave([x, y, 0.0])
+            if local[1] >= self.push_y:  # the door is past `push_to` with the body there (out of view, close up)
+                break
+            vy = 0.35  # strafe left, holding the distance and heading
             yield self._action(base=(np.clip(1.5 * (front - 0.5 - local[0]), -0.3, 0.3) / MAX_SPEED, vy / MAX_SPEED,
                                      np.clip(2.0 * wrap(yaw - th), -1, 1)), mode=0)
         yield from self.shift_to(self.mw_pose([front - 0.8, 0.0]), yaw)  # back off, centred on the opening
@@ -362,10 +451,10 @@ class HeatUpTeaExpert(SpotExpert):
         site = env.model.site("spot/grip").id
         # Where the cup sits in the gripper (the weld keeps it): place the gripper so the cup lands on target.
         r_now = env.data.site_xmat[site].reshape(3, 3)
-        offset = r_now.T @ (env.data.body("cup").xpos - env.data.site_xpos[site])
+        offset = r_now.T @ (self.belief.pos("cup") - env.data.site_xpos[site])
         z = MW_WALL + 0.015  # the cup's bottom, 1.5 cm above the floor when released
-        outside = env.from_microwave([-MW_DEPTH / 2 - 0.12, 0.0, z]) - rot @ offset
-        inside = env.from_microwave([0.0, 0.0, z]) - rot @ offset
+        outside = self.from_microwave([-MW_DEPTH / 2 - 0.12, 0.0, z]) - rot @ offset
+        inside = self.from_microwave([0.0, 0.0, z]) - rot @ offset
         yield from self.move_arm(self.arm_ik(outside, rot))  # in front of the opening, then straight in
         yield from self.move_line(outside, inside, rot)
         yield from self.set_gripper(-1.0, steps=8)
@@ -373,6 +462,7 @@ class HeatUpTeaExpert(SpotExpert):
         yield from self.move_arm(ARM_STOW, max_steps=30)
 
     def script(self):
+        yield from self.look_around()
         yield from self.open_door()
         yield from self.pick_cup()
         yield from self.nudge_door()

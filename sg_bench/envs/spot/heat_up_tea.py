@@ -8,6 +8,7 @@ import numpy as np
 from sg_bench.envs.assets.objects import (
     DOOR_THICKNESS, add_cup, add_microwave, add_table, microwave_handle,
 )
+from sg_bench.envs.experts.belief import ObjectState
 from sg_bench.envs.spot.base import SpotEnv, add_room
 from sg_bench.errors import ConfigError
 
@@ -18,6 +19,8 @@ CUP_RADIUS, CUP_HEIGHT = 0.04, 0.06  # a wide, low tea cup: sits wholly between 
 OPENED = np.deg2rad(20)  # the door counts as opened beyond this angle
 MW_X, MW_Y, MW_YAW = (1.5, 1.9), (-0.4, 0.4), (-0.25, 0.25)  # microwave counter (front centre ahead of the robot)
 CUP_BEARING = np.deg2rad((150, 210))  # direction from the microwave to the cup table (towards -x)
+CUP_JITTER = 0.06  # the cup stands within this far (m, per axis) of its table's centre
+DOOR_OPEN_TO = (35.0, 55.0)  # degrees: how far the experts' arm opens the door (uniform per demo)
 
 
 def rot2(yaw: float) -> np.ndarray:
@@ -37,7 +40,7 @@ class HeatUpTeaEnv(SpotEnv):
 
     **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.4 m, yaw within +-0.25 rad, facing the
     robot; cup table at `cup_distance` (uniform in the given range) from the microwave at a bearing of 150-210
-    degrees (behind the robot's start); the cup within +-6 cm of the table's centre, random yaw.
+    degrees (behind the robot's start); the cup within `CUP_JITTER` (+-6 cm) of the table's centre, random yaw.
 
     **Subtasks.** ``open_door``: the door is open beyond 20 degrees. ``pick_cup``: the cup is held 4 cm above
     where it stood. ``cup_in_microwave``: the cup stands inside the microwave (centre within its interior,
@@ -94,20 +97,48 @@ class HeatUpTeaEnv(SpotEnv):
     def _initialize_episode(self) -> None:
         self._reset_robot()
         rng, m, d = self.np_random, self.model, self.data
+        centre, yaw, table = self._sample_layout(rng)
+        m.body("counter").pos = [*centre, 0.0]
+        m.body("counter").quat = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        m.body("cup_table").pos = [*table, 0.0]
+        d.qpos[self.door_qpos] = 0.0
+        d.qvel[self.door_dof] = 0.0
+        cup = table + rng.uniform(-CUP_JITTER, CUP_JITTER, size=2)
+        self._set_free_pose("cup", [*cup, TABLE_HEIGHT], yaw=rng.uniform(-np.pi, np.pi))
+        self._cup_start_z = TABLE_HEIGHT
+
+    def _sample_layout(self, rng) -> tuple[np.ndarray, float, np.ndarray]:
+        """(microwave centre xy, its yaw, cup table xy) from this task's randomisation."""
         mw = np.array([rng.uniform(*MW_X), rng.uniform(*MW_Y)])
         yaw = rng.uniform(*MW_YAW)
         # `mw` is where the microwave's front centre is; the counter body sits at the microwave's centre.
         centre = mw + rot2(yaw) @ [MW_DEPTH / 2, 0.0]
-        m.body("counter").pos = [*centre, 0.0]
-        m.body("counter").quat = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
         dist, bearing = rng.uniform(*self.cup_distance), rng.uniform(*CUP_BEARING)
-        table = mw + dist * np.array([np.cos(bearing), np.sin(bearing)])
-        m.body("cup_table").pos = [*table, 0.0]
-        d.qpos[self.door_qpos] = 0.0
-        d.qvel[self.door_dof] = 0.0
-        cup = table + rng.uniform(-0.06, 0.06, size=2)
-        self._set_free_pose("cup", [*cup, TABLE_HEIGHT], yaw=rng.uniform(-np.pi, np.pi))
-        self._cup_start_z = TABLE_HEIGHT
+        return centre, yaw, mw + dist * np.array([np.cos(bearing), np.sin(bearing)])
+
+    # ------------------------------------------------------------ belief hooks
+    def object_extras(self, name: str) -> dict:
+        """Task state beyond the pose: the door's angle (rad)."""
+        return {"angle": self.door_angle()} if name == "microwave_door" else {}
+
+    def guess_object(self, name: str, rng) -> ObjectState:
+        """A plausible state of `name` drawn from this task's randomisation (the memoryless belief's guess); the
+        door's angle is drawn from the range the experts open it to."""
+        centre, yaw, table = self._sample_layout(rng)
+        quat = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+        mw = np.array([*centre, COUNTER_HEIGHT])
+        if name == "microwave":
+            return ObjectState(mw, quat)
+        if name == "microwave_door":
+            a = np.deg2rad(rng.uniform(*DOOR_OPEN_TO))
+            hinge = mw + np.array([*rot2(yaw) @ self.hinge()[:2], 0.0])
+            door = yaw - a  # the door turns about the hinge's -z axis
+            return ObjectState(hinge, np.array([np.cos(door / 2), 0.0, 0.0, np.sin(door / 2)]), {"angle": a})
+        if name == "cup":
+            cup = table + rng.uniform(-CUP_JITTER, CUP_JITTER, size=2)
+            cup_yaw = rng.uniform(-np.pi, np.pi)
+            return ObjectState(np.array([*cup, TABLE_HEIGHT]), np.array([np.cos(cup_yaw / 2), 0, 0, np.sin(cup_yaw / 2)]))
+        raise KeyError(f"{name!r} is not a HeatUpTea object; objects: microwave, microwave_door, cup")
 
     # ------------------------------------------------------------ queries
     def door_angle(self) -> float:

@@ -6,11 +6,14 @@ import mujoco
 import numpy as np
 
 from sg_bench.envs.assets.objects import _free_body, _geom
+from sg_bench.envs.experts.belief import ObjectState
 from sg_bench.envs.spot.base import SpotEnv, add_room
 
 ROOM = 3.0  # half width of the square room (m)
 BOX_HALF = 0.05
 CAN_RADIUS, CAN_HEIGHT = 0.22, 0.35
+BOX_X, BOX_Y = (1.0, 1.6), (-0.6, 0.6)  # box xy range (m), ahead of the robot's start
+CAN_BEARING, CAN_DIST = (110.0, 250.0), (1.3, 2.0)  # trash can: bearing (degrees) and distance from the start
 
 
 def add_trash_can(parent, name: str = "trash_can", radius: float = CAN_RADIUS, height: float = CAN_HEIGHT):
@@ -61,12 +64,29 @@ class ThrowTrashEnv(SpotEnv):
     def _initialize_episode(self) -> None:
         self._reset_robot()
         rng = self.np_random
-        box = np.array([rng.uniform(1.0, 1.6), rng.uniform(-0.6, 0.6)])
-        bearing = np.deg2rad(rng.uniform(110, 250))
-        dist = rng.uniform(1.3, 2.0)
-        can = np.clip(dist * np.array([np.cos(bearing), np.sin(bearing)]), -ROOM + 0.4, ROOM - 0.4)
+        box, can = self._sample_box_xy(rng), self._sample_can_xy(rng)
         self._set_free_pose("box", [*box, 0.0], yaw=rng.uniform(-np.pi, np.pi))
         self.model.body("trash_can").pos = [*can, 0.0]
+
+    @staticmethod
+    def _sample_box_xy(rng) -> np.ndarray:
+        return np.array([rng.uniform(*BOX_X), rng.uniform(*BOX_Y)])
+
+    @staticmethod
+    def _sample_can_xy(rng) -> np.ndarray:
+        bearing = np.deg2rad(rng.uniform(*CAN_BEARING))
+        dist = rng.uniform(*CAN_DIST)
+        return np.clip(dist * np.array([np.cos(bearing), np.sin(bearing)]), -ROOM + 0.4, ROOM - 0.4)
+
+    def guess_object(self, name: str, rng) -> ObjectState:
+        """A plausible state of `name` drawn from this task's randomisation (the memoryless belief's guess)."""
+        if name == "box":
+            yaw = rng.uniform(-np.pi, np.pi)
+            return ObjectState(np.array([*self._sample_box_xy(rng), 0.0]),
+                               np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
+        if name == "trash_can":
+            return ObjectState(np.array([*self._sample_can_xy(rng), 0.0]))
+        raise KeyError(f"{name!r} is not a ThrowTrash object; objects: box, trash_can")
 
     def held(self) -> bool:
         return self.holding("box")
