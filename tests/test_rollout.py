@@ -1,0 +1,110 @@
+"""The one episode loop (`sg_bench.envs.rollout.run_episode`): policies, hooks, limits and per-component timing."""
+
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import sg_bench  # noqa: F401
+from sg_bench.envs.experts import expert_episode, make_expert
+from sg_bench.envs.rollout import Step, run_episode
+from sg_bench.wrappers import SceneGraphObservation
+
+ENV = "sg_bench/PineappleBowl-v0"
+
+
+def test_run_episode_reproduces_the_experts_own_loop():
+    env = gym.make(ENV, obs_mode="state")
+    expert = make_expert(env)
+    items = list(expert_episode(env, expert, seed=3))
+    final_obs, final_info = items[-1][0], items[-1][1]
+    last = {}
+    rec = run_episode(env, expert, 3, on_step=lambda s: last.update(obs=s.next_obs))
+    assert rec.steps == len(items) - 1
+    assert rec.success == bool(final_info["is_success"]) is True
+    assert rec.subtask_success == tuple(bool(x) for x in final_info["subtask_success"])
+    assert rec.subtasks_completed == final_info["subtasks_completed"] == 2
+    assert rec.subtask_names == ("pick", "place")
+    np.testing.assert_array_equal(last["obs"]["state"], final_obs["state"])
+    assert rec.terminated and not rec.truncated
+    env.close()
+
+
+def test_hooks_see_every_step_in_order():
+    env = gym.make(ENV, obs_mode="state")
+    expert = make_expert(env)
+    resets, befores, steps = [], [], []
+    rec = run_episode(env, expert, 0, on_reset=lambda o, i: resets.append(o), before_step=lambda t, o, i: befores.append((t, o)),
+                      on_step=[steps.append])
+    assert len(resets) == 1
+    assert [t for t, _ in befores] == list(range(rec.steps)) == [s.t for s in steps]
+    assert befores[0][1] is resets[0]
+    for a, b in zip(steps, steps[1:]):
+        assert b.obs is a.next_obs  # each action is chosen from the previous step's observation
+    assert all(isinstance(s, Step) for s in steps)
+    assert [s.done for s in steps] == [False] * (rec.steps - 1) + [True]
+    assert sum(s.reward for s in steps) == pytest.approx(2.0)  # one per subtask completed
+    env.close()
+
+
+class ConstantPolicy:
+    """A select_action-only policy (the agents' interface)."""
+
+    def __init__(self, dim):
+        self.dim, self.resets, self.calls = dim, 0, 0
+
+    def reset(self):
+        self.resets += 1
+
+    def select_action(self, obs):
+        self.calls += 1
+        return np.zeros(self.dim, np.float32)
+
+
+def test_select_action_policy_and_max_steps():
+    env = gym.make(ENV, obs_mode="state")
+    policy = ConstantPolicy(env.action_space.shape[0])
+    rec = run_episode(env, policy, 1, max_steps=5)
+    assert (rec.steps, rec.truncated, rec.terminated, rec.success) == (5, True, False, False)
+    assert policy.resets == 1 and policy.calls == 5
+    with pytest.raises(ValueError, match="max_steps"):
+        run_episode(env, policy, 1, max_steps=0)
+    with pytest.raises(TypeError, match="not a policy"):
+        run_episode(env, object(), 1)
+    env.close()
+
+
+class SlowWrapper(gym.Wrapper):
+    """Stands for perception: 20 ms per step above the task env."""
+
+    def step(self, action):
+        out = self.env.step(action)
+        time.sleep(0.02)
+        return out
+
+
+def test_time_is_split_into_env_perception_and_policy():
+    env = SlowWrapper(gym.make(ENV, obs_mode="state"))
+    rec = run_episode(env, ConstantPolicy(7), 0, max_steps=10)
+    ms = rec.ms_per_step()
+    assert ms["perception_ms"] >= 19.0  # the wrapper's sleep, not the env's
+    assert 0.0 < ms["env_ms"] < 15.0
+    assert ms["policy_ms"] < 5.0
+    assert "step" not in vars(env.unwrapped)  # the timer left the env as it was
+    plain = run_episode(gym.make(ENV, obs_mode="state"), ConstantPolicy(7), 0, max_steps=10)
+    assert plain.ms_per_step()["perception_ms"] < 1.0
+
+
+def test_scene_graph_wrapper_time_counts_as_perception():
+    env = SceneGraphObservation(gym.make(ENV, image_size=48))
+    expert = make_expert(env)
+    rec = run_episode(env, expert, 0, max_steps=15)
+    assert rec.steps == 15
+    assert rec.perception_s > 0.0 and rec.env_s > 0.0
+    bare = gym.make(ENV, image_size=48)
+    plain = run_episode(bare, make_expert(bare), 0, max_steps=15)
+    # detection, tracking and features cost far more than gymnasium's own wrappers
+    assert rec.ms_per_step()["perception_ms"] > 5 * plain.ms_per_step()["perception_ms"]
+    env.close()
+    bare.close()
