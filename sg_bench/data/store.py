@@ -90,6 +90,8 @@ class EpisodeStore:
             raise ValueError(f"mode={mode!r}: use 'r', 'a' or 'w'")
         self.path = Path(path)
         self.mode = mode
+        self._open: dict[tuple[str, str], Any] = {}  # episode groups opened by read_array (metadata only)
+        self._arrays: dict[tuple[str, str, str], tuple[Any, Any]] = {}  # their zarr arrays (metadata only)
         self.lock = WriterLock(self.path)
         exists = (self.path / "zarr.json").exists()
         if mode == "r" and not exists:
@@ -257,14 +259,22 @@ class EpisodeStore:
         CRC32C matches the one recorded at write time, then applies `sel`. Raises `DamagedEpisodeError`
         (a `StoreError`) naming the episode and array otherwise.
         """
-        return self._read(self.open_episode(name, split), name, key, split, sel)
+        group = self._open.get((split, name))
+        if group is None:
+            group = self._open[(split, name)] = self.open_episode(name, split)
+        return self._read(group, name, key, split, sel)
 
     def _damaged(self, split: str, name: str, key: str, reason: str) -> DamagedEpisodeError:
         return DamagedEpisodeError(Damage(split, name, key, reason), _fix(self.path))
 
     def _array(self, group, name: str, key: str, split: str):
+        cached = self._arrays.get((split, name, key))
+        if cached is not None and cached[0] is group:
+            return cached[1]
         try:
-            return group[key]
+            arr = group[key]
+            self._arrays[(split, name, key)] = (group, arr)
+            return arr
         except KeyError:
             keys = sorted(group.attrs.get("checksums", {})) or sorted(group.array_keys())
             raise self._damaged(split, name, key, f"no array {key!r} (the episode holds {keys})") from None
