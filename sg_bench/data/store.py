@@ -218,7 +218,13 @@ class EpisodeStore:
         group.attrs.update({"seed": int(seed), "success": bool(success), **attrs,
                             "checksum_algorithm": integrity.ALGORITHM, "checksums": checksums})
         os.rename(tmp, final)
+        self._forget(split, name)
         return final
+
+    def _forget(self, split: str, name: str) -> None:
+        self._open.pop((split, name), None)
+        for k in [k for k in self._arrays if k[:2] == (split, name)]:
+            del self._arrays[k]
 
     def quarantine(self, name: str, split: str = EPISODES, reasons: list[str] | tuple[str, ...] = ()) -> Path:
         """Move episode `split/name` to ``quarantine/split/`` (its seed is then collected again); returns where."""
@@ -233,6 +239,7 @@ class EpisodeStore:
             k += 1
             dest = dest_dir / f"{name}.{k}"
         os.rename(src, dest)
+        self._forget(split, name)
         record = {"split": split, "episode": name, "moved_to": str(dest.relative_to(self.path)),
                   "reasons": list(reasons), "time": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         with (self.path / QUARANTINE / "log.jsonl").open("a") as f:
