@@ -1,0 +1,262 @@
+"""Frozen configs of the one diffusion agent: what it observes, how it encodes it, the diffusion and the training.
+
+Every field is validated in ``__post_init__`` with a message that says what to change. Presets
+(`sg_bench.agents.presets`) build these with ``dataclasses.replace``; the resolved config goes into every
+checkpoint (`config_to_dict`) and is rebuilt from it (`config_from_dict`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+ENCODERS = ("lowdim", "rgb", "scene_graph")
+BACKBONES = ("unet", "transformer")
+PREDICTION_TYPES = ("epsilon", "sample")
+OBS_MODES = ("rgbd", "state")
+GRAPH_ABLATION_KEYS = ("centroid", "bbox")
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+@dataclass(frozen=True)
+class ObsConfig:
+    """Which observation the agent needs and how its env stack is built for evaluation."""
+
+    obs_mode: str = "rgbd"
+    """The env's ``obs_mode``: ``"rgbd"`` (cameras) or ``"state"`` (privileged low-dim state, no rendering)."""
+    scene_graph: bool = False
+    """Wrap the env in `SceneGraphObservation` with `graph_kwargs`."""
+    graph_kwargs: tuple[tuple[str, Any], ...] = ()
+    """`SceneGraphObservation` kwargs as sorted (name, value) pairs, e.g. ``(("memory", False),)``."""
+    lowdim_keys: tuple[str, ...] = ("proprio",)
+    """Low-dimensional observation keys fed to the encoder (normalised per dimension to [-1, 1])."""
+    image_keys: tuple[str, ...] = ()
+    """Camera keys fed to the image encoder (``wrist_rgb``...); empty means every ``*_rgb`` camera of the task."""
+
+    def __post_init__(self):
+        _check(self.obs_mode in OBS_MODES, f"obs_mode={self.obs_mode!r}: use one of {OBS_MODES}")
+        _check(not (self.scene_graph and self.obs_mode != "rgbd"),
+               "the scene-graph wrapper reads cameras: set obs_mode='rgbd' with scene_graph=True")
+        names = [k for k, _ in self.graph_kwargs]
+        _check(names == sorted(set(names)), f"graph_kwargs {names} must be unique and sorted by name")
+        _check(not (self.graph_kwargs and not self.scene_graph), "graph_kwargs given but scene_graph=False")
+        _check(len(self.lowdim_keys) > 0 or self.scene_graph or self.obs_mode == "rgbd",
+               "the agent needs at least one observation key")
+
+    @property
+    def graph(self) -> dict[str, Any]:
+        return dict(self.graph_kwargs)
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """The observation encoder: its kind and widths."""
+
+    kind: str = "lowdim"
+    """``"lowdim"`` (an MLP over the low-dim keys), ``"rgb"`` (ResNet-18 with GroupNorm per camera, plus the
+    low-dim keys) or ``"scene_graph"`` (node tokens through a transformer encoder, plus the low-dim keys)."""
+    hidden: int = 256
+    """Width of the MLPs (lowdim trunk; graph bbox/centroid MLPs use ``d_model``)."""
+    out_dim: int = 128
+    """Feature size per observation step (the conditioning vector is ``n_obs_steps * out_dim``)."""
+    # rgb
+    crop_fraction: float = 0.9
+    """Random crop side as a fraction of the image in training; the same-size centre crop at test."""
+    # scene graph
+    d_model: int = 64
+    """Token width of the graph transformer."""
+    n_layers: int = 2
+    """Transformer encoder layers."""
+    n_heads: int = 4
+    """Attention heads."""
+    crop_channels: tuple[int, ...] = (16, 32, 64)
+    """Channels of the small CNN over node crops (stride 2 each)."""
+    max_entities: int = 16
+    """Size of the entity-index embedding table (indices into the task's entity list)."""
+    dropout: float = 0.0
+    """Dropout in the graph transformer."""
+    frozen_from: str = ""
+    """PTP's frozen short-context encoder: a checkpoint path whose encoder is loaded and frozen, ``"init"`` to
+    freeze the encoder as initialised (tests only), or ``""`` to train the encoder end to end."""
+
+    def __post_init__(self):
+        _check(self.kind in ENCODERS, f"encoder kind={self.kind!r}: use one of {ENCODERS}")
+        _check(self.hidden > 0 and self.out_dim > 0, "hidden and out_dim must be positive")
+        _check(0.5 <= self.crop_fraction <= 1.0, f"crop_fraction={self.crop_fraction} must be in [0.5, 1]")
+        _check(self.d_model % self.n_heads == 0, f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
+        _check(self.n_layers >= 1 and len(self.crop_channels) >= 1, "need n_layers >= 1 and crop channels")
+        _check(0.0 <= self.dropout < 1.0, f"dropout={self.dropout} must be in [0, 1)")
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    """Diffusion over action chunks: horizons, noise schedule, the denoiser backbone."""
+
+    n_obs_steps: int = 2
+    """To: observation steps the policy conditions on."""
+    horizon: int = 16
+    """H: actions predicted per chunk."""
+    n_action_steps: int = 8
+    """Ta: actions of each chunk executed before predicting again."""
+    num_train_timesteps: int = 100
+    """DDPM training steps (squaredcos_cap_v2)."""
+    num_inference_steps: int = 10
+    """DDIM sampling steps (from the DDPM config; no retraining)."""
+    prediction_type: str = "epsilon"
+    """What the denoiser predicts: ``"epsilon"`` (the noise, Diffusion Policy) or ``"sample"`` (the clean chunk)."""
+    clip_sample: bool = True
+    """Clip the predicted clean chunk to [-1, 1] while sampling."""
+    backbone: str = "unet"
+    """``"unet"`` (1-D conditional U-Net with FiLM) or ``"transformer"`` (PTP's head)."""
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    """U-Net channels per level."""
+    kernel_size: int = 5
+    """U-Net temporal kernel."""
+    n_groups: int = 8
+    """GroupNorm groups in the U-Net."""
+    step_embed_dim: int = 128
+    """Sinusoidal diffusion-step embedding size."""
+    # transformer head (PTP)
+    t_layers: int = 4
+    """Transformer head layers."""
+    t_width: int = 256
+    """Transformer head width."""
+    t_heads: int = 4
+    """Transformer head attention heads."""
+    # PTP
+    n_past_actions: int = 0
+    """PTP: past actions in the action window (loss on them too); 0 for every other method."""
+    n_candidates: int = 1
+    """PTP: samples per chunk at test; the one whose predicted past best matches the executed past is run."""
+
+    def __post_init__(self):
+        _check(1 <= self.n_obs_steps <= self.horizon, f"n_obs_steps={self.n_obs_steps} must be in [1, horizon]")
+        future = self.horizon if self.n_past_actions else self.horizon - self.n_obs_steps + 1
+        _check(1 <= self.n_action_steps <= future,
+               f"n_action_steps={self.n_action_steps} must be in [1, {future}]: the executed actions start at the "
+               f"current step, index {self.exec_offset} of the {self.window}-step action window")
+        _check(self.prediction_type in PREDICTION_TYPES,
+               f"prediction_type={self.prediction_type!r}: use one of {PREDICTION_TYPES}")
+        _check(self.backbone in BACKBONES, f"backbone={self.backbone!r}: use one of {BACKBONES}")
+        _check(1 <= self.num_inference_steps <= self.num_train_timesteps,
+               f"num_inference_steps={self.num_inference_steps} must be in [1, num_train_timesteps]")
+        _check(all(d % self.n_groups == 0 for d in self.down_dims),
+               f"every down_dims entry {self.down_dims} must be divisible by n_groups={self.n_groups}")
+        _check(self.backbone == "transformer" or self.horizon % (2 ** (len(self.down_dims) - 1)) == 0,
+               f"horizon={self.horizon} must be divisible by 2**(len(down_dims)-1) for the U-Net")
+        _check(self.t_width % self.t_heads == 0, "t_width must be divisible by t_heads")
+        ptp = self.n_past_actions > 0 or self.n_candidates > 1
+        _check(not ptp or self.backbone == "transformer", "PTP settings need backbone='transformer'")
+        _check(self.n_candidates >= 1 and self.n_past_actions >= 0, "need n_candidates >= 1, n_past_actions >= 0")
+        _check(self.n_candidates == 1 or self.n_past_actions > 0,
+               "selecting among n_candidates samples needs predicted past actions (n_past_actions > 0)")
+
+    @property
+    def window(self) -> int:
+        """W: actions the denoiser sees. Diffusion Policy: H steps from the oldest observation step; PTP: the
+        ``n_past_actions`` executed before the current step, then H from it."""
+        return self.n_past_actions + self.horizon if self.n_past_actions else self.horizon
+
+    @property
+    def exec_offset(self) -> int:
+        """Index in the action window of the current step's action (what runs first)."""
+        return self.n_past_actions if self.n_past_actions else self.n_obs_steps - 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimiser, schedule, EMA and bookkeeping."""
+
+    steps: int = 10_000
+    """Gradient steps in total (a resumed run trains up to this many)."""
+    batch_size: int = 64
+    """Windows per step."""
+    lr: float = 1e-4
+    """AdamW peak learning rate."""
+    betas: tuple[float, float] = (0.95, 0.999)
+    """AdamW betas."""
+    weight_decay: float = 1e-6
+    """AdamW weight decay."""
+    warmup_steps: int = 500
+    """Linear warm-up of the cosine schedule."""
+    ema_power: float = 0.75
+    """EMA warm-up power (Diffusion Policy: 0.75)."""
+    ema_max_decay: float = 0.9999
+    """EMA decay ceiling."""
+    val_episodes: int = 5
+    """Held-out episodes (the last by name) for the validation loss."""
+    val_every: int = 500
+    """Steps between validation losses."""
+    log_every: int = 50
+    """Steps between loss rows in the CSV."""
+    checkpoint_every: int = 1000
+    """Steps between resumable checkpoints (``last.pt``) and EMA snapshots (``snapshots/step_*.pt``)."""
+    bf16: bool = False
+    """bf16 autocast on the CPU for forward and loss."""
+    seed: int = 0
+    """Seed of batches, noise, augmentation and initialisation."""
+
+    def __post_init__(self):
+        _check(self.steps >= 1 and self.batch_size >= 1, "steps and batch_size must be >= 1")
+        _check(self.lr > 0 and self.weight_decay >= 0, "lr must be > 0 and weight_decay >= 0")
+        _check(0 <= self.warmup_steps <= self.steps, f"warmup_steps={self.warmup_steps} must be in [0, steps]")
+        _check(0 < self.ema_power <= 1 and 0 < self.ema_max_decay < 1, "ema_power in (0, 1], ema_max_decay in (0, 1)")
+        _check(self.val_episodes >= 0, "val_episodes must be >= 0")
+        _check(min(self.val_every, self.log_every, self.checkpoint_every) >= 1, "intervals must be >= 1")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """One method at one tier: observation, encoder, diffusion and training."""
+
+    method: str = "oracle_state"
+    """Preset name (see `sg_bench.agents.presets.METHODS`)."""
+    tier: str = "quick"
+    """Tier name (smoke / quick / paper)."""
+    obs: ObsConfig = field(default_factory=ObsConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self):
+        if self.encoder.kind == "scene_graph":
+            _check(self.obs.scene_graph, "the scene_graph encoder needs obs.scene_graph=True")
+        if self.encoder.kind == "lowdim":
+            _check(bool(self.obs.lowdim_keys), "the lowdim encoder needs obs.lowdim_keys")
+        if self.obs.obs_mode == "state":
+            _check(self.encoder.kind == "lowdim", "obs_mode='state' renders nothing: use the lowdim encoder")
+
+
+def config_to_dict(cfg: AgentConfig) -> dict[str, Any]:
+    """A JSON-able dict of the resolved config (tuples become lists)."""
+    return dataclasses.asdict(cfg)
+
+
+def _tuplify(value):
+    if isinstance(value, list):
+        return tuple(_tuplify(v) for v in value)
+    return value
+
+
+def config_from_dict(d: dict[str, Any]) -> AgentConfig:
+    """Inverse of `config_to_dict`; an unknown field is an error naming it."""
+    parts = {"obs": ObsConfig, "encoder": EncoderConfig, "diffusion": DiffusionConfig, "train": TrainConfig}
+    kwargs = {}
+    for key, value in d.items():
+        if key in parts:
+            cls = parts[key]
+            known = {f.name for f in dataclasses.fields(cls)}
+            unknown = set(value) - known
+            if unknown:
+                raise ValueError(f"config section {key!r} has unknown fields {sorted(unknown)}; known: {sorted(known)}")
+            kwargs[key] = cls(**{k: _tuplify(v) for k, v in value.items()})
+        elif key in ("method", "tier"):
+            kwargs[key] = value
+        else:
+            raise ValueError(f"unknown config field {key!r}")
+    return AgentConfig(**kwargs)

@@ -1,0 +1,204 @@
+"""Training data for an agent: the observations it needs for every step of every stored demo, windows, statistics.
+
+Stored arrays (``proprio``, ``action``, cameras) are read from the episode store. Observations the store does not
+hold are rebuilt from the episode itself, the same way the agent sees them online: the env is reset with the
+episode's seed and stepped with its stored actions (``obs_mode="state"`` for the privileged ``state``;
+`SceneGraphObservation` with memory for the graph keys, from which every graph mode is derived by the encoder), and
+each replay is checked against the stored proprio so that a diverging replay is an error, not silent bad data. The
+rebuilt arrays are cached beside the store (``<store>.agent_cache/``), keyed by the store's fingerprint.
+
+Windows follow Diffusion Policy's sampler (`sg_bench.data.dataset.EpisodeWindows`): for the current step ``t`` the
+observations of steps ``t - To + 1 .. t`` and the actions of steps ``t - e .. t - e + W - 1`` (``e`` =
+``exec_offset``, ``W`` = ``window``), steps outside the episode repeating its first or last one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import sg_bench  # noqa: F401  (registers the env ids)
+from sg_bench.agents.config import AgentConfig
+from sg_bench.agents.encoders.scene_graph import GRAPH_KEYS
+from sg_bench.data.store import EpisodeStore
+from sg_bench.wrappers import SceneGraphObservation
+
+REPLAY_ATOL = 1e-4
+
+
+def store_fingerprint(store: EpisodeStore, names: list[str]) -> str:
+    """A hash of the dataset's metadata and its episodes (name, seed, steps): what a checkpoint was trained on."""
+    meta = {k: store.meta.get(k) for k in ("env_id", "env_version", "env_kwargs", "image_size", "obs_mode", "format")}
+    eps = [(n, int(store.open_episode(n).attrs["steps"])) for n in names]
+    return hashlib.sha256(json.dumps([meta, eps], sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def graph_wrapper_kwargs(cfg: AgentConfig) -> dict:
+    """The wrapper kwargs the agent's eval env uses (its graph mode)."""
+    return dict(cfg.obs.graph)
+
+
+def make_eval_env(cfg: AgentConfig, env_id: str, env_kwargs: dict | None = None, image_size: int = 128) -> gym.Env:
+    """The env stack an agent needs: the raw env (``obs_mode``), or `SceneGraphObservation` with the preset's kwargs."""
+    kwargs = dict(env_kwargs or {})
+    if cfg.obs.obs_mode == "rgbd":
+        kwargs["image_size"] = image_size
+    env = gym.make(env_id, obs_mode=cfg.obs.obs_mode, **kwargs)
+    if cfg.obs.scene_graph:
+        env = SceneGraphObservation(env, **graph_wrapper_kwargs(cfg))
+    return env
+
+
+def replay_episode(store: EpisodeStore, name: str, keys: tuple[str, ...], *, graph: bool) -> dict[str, np.ndarray]:
+    """Rebuild observation `keys` (T, ...) of a stored episode by stepping the env with its actions."""
+    meta = store.meta
+    group = store.open_episode(name)
+    seed = int(group.attrs["seed"])
+    actions = store.read_array(name, "action")
+    proprio = store.read_array(name, "proprio")
+    kwargs = dict(meta.get("env_kwargs") or {})
+    if graph:
+        env = SceneGraphObservation(gym.make(meta["env_id"], obs_mode="rgbd", image_size=meta["image_size"], **kwargs))
+    else:
+        env = gym.make(meta["env_id"], obs_mode="state", **kwargs)
+    obs, _ = env.reset(seed=seed)
+    out: dict[str, list] = {k: [] for k in keys}
+    for t, action in enumerate(actions):
+        if not np.allclose(obs["proprio"], proprio[t], atol=REPLAY_ATOL):
+            env.close()
+            raise RuntimeError(f"{store.path}/{name}: the replay of the stored actions left the stored trajectory at "
+                               f"step {t} (max |proprio diff| {np.abs(obs['proprio'] - proprio[t]).max():.2e}); the "
+                               "env changed since collection: collect the dataset again")
+        for k in keys:
+            out[k].append(obs[k])
+        obs, *_ = env.step(action)
+    env.close()
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+class TrainingData:
+    """Every step of every demo as in-memory arrays, split into training and held-out episodes.
+
+    Args:
+        path: the episode store.
+        cfg: the agent config (its observation keys, horizons and ``train.val_episodes``).
+        max_episodes: use only the first this many episodes (by name), e.g. for a smaller-data run.
+    """
+
+    def __init__(self, path: str | os.PathLike, cfg: AgentConfig, max_episodes: int | None = None,
+                 progress: bool = False):
+        self.path, self.cfg = Path(path), cfg
+        self.store = EpisodeStore(path)
+        names = self.store.episodes()[:max_episodes]
+        n_val = cfg.train.val_episodes
+        if len(names) <= n_val:
+            raise ValueError(f"{path} holds {len(names)} episodes; need more than val_episodes={n_val}")
+        self.fingerprint = store_fingerprint(self.store, names)
+        self.env_id = self.store.meta["env_id"]
+        self.env_kwargs = dict(self.store.meta.get("env_kwargs") or {})
+        self.image_size = int(self.store.meta.get("image_size", 128))
+        self.keys = self._keys(cfg)
+        episodes = []
+        for name in _progress(names, progress, "observations"):
+            episodes.append(self._episode(name))
+        self.names = names
+        self.train_eps, self.val_eps = episodes[:len(names) - n_val], episodes[len(names) - n_val:]
+        self.shapes = {k: tuple(v.shape[1:]) for k, v in episodes[0].items()}
+
+    @staticmethod
+    def _keys(cfg: AgentConfig) -> tuple[str, ...]:
+        keys = list(cfg.obs.lowdim_keys)
+        if cfg.encoder.kind == "rgb":
+            keys += list(cfg.obs.image_keys) or ["*_rgb"]
+        if cfg.encoder.kind == "scene_graph":
+            keys += GRAPH_KEYS
+        return tuple(keys)
+
+    def _episode(self, name: str) -> dict[str, np.ndarray]:
+        group = self.store.open_episode(name)
+        stored = set(group.array_keys())
+        arrays = {"action": self.store.read_array(name, "action")}
+        keys = [k for k in self.keys if k != "*_rgb"] + (sorted(k for k in stored if k.endswith("_rgb"))
+                                                         if "*_rgb" in self.keys else [])
+        rebuilt = [k for k in keys if k not in stored]
+        for k in keys:
+            if k in stored:
+                arrays[k] = self.store.read_array(name, k)
+        for kind, want in (("graph", [k for k in rebuilt if k.startswith("sg_")]),
+                           ("state", [k for k in rebuilt if not k.startswith("sg_")])):
+            if want:
+                arrays.update(self._cached_replay(name, kind, tuple(want)))
+        return arrays
+
+    def _cached_replay(self, name: str, kind: str, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+        group = self.store.open_episode(name)
+        tag = hashlib.sha256(json.dumps([self.store.meta.get("env_id"), self.store.meta.get("env_kwargs"),
+                                         self.store.meta.get("image_size"), int(group.attrs["steps"]),
+                                         int(group.attrs["seed"]), kind, sg_bench.__version__],
+                                        default=str).encode()).hexdigest()[:12]
+        cache = Path(f"{self.path}.agent_cache") / kind / f"{name}-{tag}.npz"
+        if cache.exists():
+            with np.load(cache) as z:
+                if all(k in z for k in keys):
+                    return {k: z[k] for k in keys}
+        graph = kind == "graph"
+        all_keys = tuple(GRAPH_KEYS) + ("sg_node_last_seen",) if graph else keys
+        arrays = replay_episode(self.store, name, all_keys, graph=graph)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
+        np.savez(tmp, **arrays)
+        os.replace(tmp, cache)
+        return {k: arrays[k] for k in keys}
+
+    # ------------------------------------------------------------ statistics
+    def stats(self) -> dict[str, dict[str, np.ndarray]]:
+        """min/max per dimension over the training episodes: action, low-dim keys, node centroids (present nodes)."""
+        out = {}
+        for key in ("action", *self.cfg.obs.lowdim_keys):
+            data = np.concatenate([e[key].reshape(len(e[key]), -1) for e in self.train_eps]).astype(np.float64)
+            out[key] = {"min": data.min(0).reshape(self.shapes[key]), "max": data.max(0).reshape(self.shapes[key])}
+        if self.cfg.encoder.kind == "scene_graph":
+            pts = np.concatenate([e["sg_node_centroid"][e["sg_node_mask"] > 0] for e in self.train_eps])
+            if len(pts) == 0:
+                raise ValueError(f"{self.path}: no graph node was ever present; the graph is empty")
+            out["sg_node_centroid"] = {"min": pts.min(0), "max": pts.max(0)}
+        return out
+
+    # --------------------------------------------------------------- windows
+    def window_index(self, split: str = "train") -> np.ndarray:
+        """(n, 2) (episode, current step t) of every window of the split."""
+        d = self.cfg.diffusion
+        future = d.window - d.exec_offset
+        rows = [(e, t) for e, ep in enumerate(self._split(split))
+                for t in range(0, len(ep["action"]) - 1 - (future - d.n_action_steps) + 1)]
+        return np.array(rows, dtype=np.int64).reshape(-1, 2)
+
+    def _split(self, split: str) -> list[dict[str, np.ndarray]]:
+        if split not in ("train", "val"):
+            raise ValueError(f"split={split!r}: use 'train' or 'val'")
+        return self.train_eps if split == "train" else self.val_eps
+
+    def batch(self, rows: np.ndarray, split: str = "train") -> dict[str, torch.Tensor]:
+        """Windows for `rows` (B, 2): observations (B, To, ...) and ``action`` (B, W, A)."""
+        d = self.cfg.diffusion
+        eps = self._split(split)
+        out: dict[str, list] = {}
+        for e, t in rows:
+            ep = eps[e]
+            n = len(ep["action"])
+            obs_steps = np.clip(np.arange(t - d.n_obs_steps + 1, t + 1), 0, n - 1)
+            act_steps = np.clip(np.arange(t - d.exec_offset, t - d.exec_offset + d.window), 0, n - 1)
+            for k, v in ep.items():
+                out.setdefault(k, []).append(v[act_steps] if k == "action" else v[obs_steps])
+        return {k: torch.as_tensor(np.stack(v)) for k, v in out.items()}
+
+
+def _progress(items, enabled: bool, desc: str):
+    return tqdm(items, desc=desc, unit="episode") if enabled else items

@@ -1,0 +1,219 @@
+"""The one diffusion agent: an observation encoder and a denoiser over action chunks (Diffusion Policy, PTP).
+
+Training (`forward`) is DDPM: noise the normalised action window at a random step of the ``squaredcos_cap_v2``
+schedule and regress the noise (or the clean window, ``prediction_type="sample"``). Sampling is DDIM from the same
+config. At test `select_action` queues the last ``n_obs_steps`` observations, predicts a window and executes
+``n_action_steps`` of it, starting at the current step. PTP's window also holds the ``n_past_actions`` executed
+before the current step; it samples ``n_candidates`` windows and runs the one whose predicted past is closest to
+the actions actually executed (`select_candidate`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+from diffusers.training_utils import EMAModel
+from torch import nn
+
+from sg_bench.agents.checkpoint import CheckpointError, config_of, read_checkpoint
+from sg_bench.agents.config import AgentConfig
+from sg_bench.agents.diffusion.normalizer import Normalizer
+from sg_bench.agents.diffusion.transformer import TransformerDenoiser
+from sg_bench.agents.diffusion.unet import ConditionalUnet1D
+from sg_bench.agents.encoders import build_encoder, image_keys
+from sg_bench.agents.encoders.scene_graph import GRAPH_KEYS
+
+
+def make_schedulers(cfg: AgentConfig) -> tuple[DDPMScheduler, DDIMScheduler]:
+    """DDPM for training and DDIM (from the DDPM config, so the same noise levels) for sampling."""
+    d = cfg.diffusion
+    ddpm = DDPMScheduler(num_train_timesteps=d.num_train_timesteps, beta_schedule="squaredcos_cap_v2",
+                         clip_sample=d.clip_sample, prediction_type=d.prediction_type)
+    ddim = DDIMScheduler.from_config(ddpm.config)
+    ddim.set_timesteps(d.num_inference_steps)
+    return ddpm, ddim
+
+
+def observation_keys(cfg: AgentConfig, shapes: dict[str, tuple[int, ...]]) -> tuple[str, ...]:
+    """Every observation key the agent reads."""
+    keys = list(cfg.obs.lowdim_keys)
+    if cfg.encoder.kind == "rgb":
+        keys += image_keys(cfg, shapes)
+    elif cfg.encoder.kind == "scene_graph":
+        keys += GRAPH_KEYS
+    return tuple(keys)
+
+
+def select_candidate(past_pred: torch.Tensor, executed: torch.Tensor, n_executed: int) -> int:
+    """PTP's test-time rule: the candidate whose predicted past matches the executed actions best.
+
+    past_pred (K, P, A) normalised past actions of K samples; executed (P, A) the executed past (normalised, the
+    oldest first); only the last `n_executed` steps are compared (none at an episode's start: candidate 0).
+    """
+    if n_executed <= 0:
+        return 0
+    n = min(n_executed, past_pred.shape[1])
+    err = ((past_pred[:, -n:] - executed[-n:][None]) ** 2).mean(dim=(1, 2))
+    return int(err.argmin())
+
+
+def make_ema(agent: nn.Module) -> EMAModel:
+    """Diffusion Policy's EMA: warm-up ``1 - (1 + step) ** -power`` capped at ``ema_max_decay``."""
+    t = agent.cfg.train
+    return EMAModel(agent.parameters(), decay=t.ema_max_decay, use_ema_warmup=True, power=t.ema_power, inv_gamma=1.0)
+
+
+class DiffusionAgent(nn.Module):
+    """Args:
+        cfg: the resolved `AgentConfig`.
+        stats: normalisation statistics ``{key: {"min", "max"}}`` for ``action`` and every normalised obs key.
+        shapes: per-step shape of every observation key and ``action`` (no batch or time axis).
+    """
+
+    def __init__(self, cfg: AgentConfig, stats: dict, shapes: dict[str, tuple[int, ...]]):
+        super().__init__()
+        self.cfg, self.shapes = cfg, {k: tuple(v) for k, v in shapes.items()}
+        self.obs_keys = observation_keys(cfg, self.shapes)
+        missing = [k for k in (*self.obs_keys, "action") if k not in self.shapes]
+        if missing:
+            raise KeyError(f"{cfg.method}: the data has no {missing}; it has {sorted(self.shapes)}")
+        self.norm_keys = tuple(cfg.obs.lowdim_keys) + (("sg_node_centroid",) if cfg.encoder.kind == "scene_graph" else ())
+        need = [k for k in ("action", *self.norm_keys) if k not in stats]
+        if need:
+            raise KeyError(f"{cfg.method}: normalisation statistics missing for {need}; compute them over the training "
+                           "data (TrainingData.stats)")
+        self.normalizer = Normalizer({k: stats[k] for k in ("action", *self.norm_keys)})
+        self.encoder = build_encoder(cfg, self.shapes)
+        if cfg.encoder.frozen_from:
+            self.encoder.requires_grad_(False)
+        d = cfg.diffusion
+        self.action_dim = self.shapes["action"][0]
+        if d.backbone == "unet":
+            self.denoiser = ConditionalUnet1D(self.action_dim, self.encoder.out_dim * d.n_obs_steps, d.down_dims,
+                                              d.kernel_size, d.n_groups, d.step_embed_dim)
+        else:
+            self.denoiser = TransformerDenoiser(self.action_dim, self.encoder.out_dim, d.window, d.n_obs_steps,
+                                                d.t_width, d.t_layers, d.t_heads)
+        self.noise_scheduler, self.sampler = make_schedulers(cfg)
+        self.generator: torch.Generator | None = None
+        self.reset()
+
+    @classmethod
+    def from_checkpoint(cls, path, *, use_ema: bool = True, env_id: str | None = None,
+                        config: AgentConfig | None = None) -> "DiffusionAgent":
+        """The agent a checkpoint holds, in eval mode, with its EMA weights unless ``use_ema=False``.
+
+        `env_id` / `config`, when given, must be what it was trained with (else `CheckpointError` says why).
+        """
+        payload = read_checkpoint(path, env_id=env_id, config=config)
+        agent = cls(config_of(payload), payload["stats"], payload["shapes"])
+        agent.load_state_dict(payload["model"])
+        if use_ema and payload.get("weights") != "ema":
+            if payload.get("ema") is None:
+                raise CheckpointError(f"{path} holds no EMA weights; load it with use_ema=False")
+            ema = make_ema(agent)
+            ema.load_state_dict(payload["ema"])
+            ema.copy_to(agent.parameters())
+        agent.dataset = payload["dataset"]
+        agent.checkpoint_step = payload.get("step")
+        return agent.eval()
+
+    # ------------------------------------------------------------------ core
+    def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """obs {key: (B, To, ...)} in data units -> conditioning: (B, To * F) for the U-Net, (B, To, F) tokens."""
+        obs = {k: (self.normalizer.normalize(k, v.float()) if k in self.norm_keys else v) for k, v in obs.items()
+               if k in self.obs_keys}
+        if self.cfg.encoder.frozen_from:
+            with torch.no_grad():
+                feat = self.encoder(obs)
+        else:
+            feat = self.encoder(obs)
+        return feat.flatten(1) if self.cfg.diffusion.backbone == "unet" else feat
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        """batch: observations (B, To, ...) and ``action`` (B, W, A) in data units -> (loss, logs)."""
+        cond = self.encode(batch)
+        actions = self.normalizer.normalize("action", batch["action"].float())
+        b = actions.shape[0]
+        noise = torch.randn(actions.shape, generator=self.generator)
+        steps = torch.randint(0, self.noise_scheduler.config.num_train_timesteps, (b,), generator=self.generator)
+        noisy = self.noise_scheduler.add_noise(actions, noise, steps)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):
+            pred = self.denoiser(noisy, steps, cond)
+        target = noise if self.cfg.diffusion.prediction_type == "epsilon" else actions
+        err = F.mse_loss(pred.float(), target, reduction="none")
+        loss = err.mean()
+        logs = {"loss": float(loss.detach())}
+        p = self.cfg.diffusion.n_past_actions
+        if p:
+            logs["loss_past"] = float(err[:, :p].mean().detach())
+            logs["loss_future"] = float(err[:, p:].mean().detach())
+        return loss, logs
+
+    @torch.no_grad()
+    def sample_window(self, obs: dict[str, torch.Tensor], n_samples: int = 1) -> torch.Tensor:
+        """obs {key: (B, To, ...)} -> normalised action windows (B, n_samples, W, A) by DDIM."""
+        cond = self.encode(obs)
+        b = cond.shape[0]
+        cond = cond.repeat_interleave(n_samples, dim=0)
+        d = self.cfg.diffusion
+        x = torch.randn((b * n_samples, d.window, self.action_dim), generator=self.generator)
+        for t in self.sampler.timesteps:
+            steps = torch.full((x.shape[0],), int(t), dtype=torch.long)
+            out = self.denoiser(x, steps, cond)
+            x = self.sampler.step(out, t, x, generator=self.generator).prev_sample
+        return x.view(b, n_samples, d.window, self.action_dim)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """obs {key: (B, To, ...)} -> the actions to execute (B, Ta, A) in data units (first candidate for PTP)."""
+        d = self.cfg.diffusion
+        window = self.sample_window(obs)[:, 0]
+        return self.normalizer.unnormalize("action", window[:, d.exec_offset:d.exec_offset + d.n_action_steps])
+
+    # --------------------------------------------------------------- acting
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode: empty queues; `seed` reseeds the sampling noise (same seed, same actions)."""
+        d = self.cfg.diffusion
+        self._obs = deque(maxlen=d.n_obs_steps)
+        self._actions: deque = deque()
+        self._executed = deque(maxlen=max(d.n_past_actions, 1))
+        if seed is not None:
+            self.generator = torch.Generator().manual_seed(int(seed))
+
+    def _to_tensor(self, obs: dict) -> dict[str, torch.Tensor]:
+        missing = [k for k in self.obs_keys if k not in obs]
+        if missing:
+            raise KeyError(f"{self.cfg.method} needs observation keys {missing}; got {sorted(obs)}. Build the env "
+                           "with `make_eval_env(agent.cfg, env_id)`")
+        return {k: torch.as_tensor(np.asarray(obs[k])) for k in self.obs_keys}
+
+    @torch.no_grad()
+    def select_action(self, obs: dict) -> np.ndarray:
+        """One env observation (no batch axis) -> the action (A,) to run now."""
+        d = self.cfg.diffusion
+        step = self._to_tensor(obs)
+        if not self._obs:
+            self._obs.extend([step] * d.n_obs_steps)  # the first observation repeated, as training pads
+        else:
+            self._obs.append(step)
+        if not self._actions:
+            batch = {k: torch.stack([o[k] for o in self._obs])[None] for k in self.obs_keys}
+            k = d.n_candidates
+            windows = self.sample_window(batch, k)[0]  # (K, W, A)
+            pick = 0
+            if d.n_past_actions:
+                past = torch.zeros(d.n_past_actions, self.action_dim)
+                done = list(self._executed)
+                if done:
+                    past[-len(done):] = self.normalizer.normalize("action", torch.stack(done))
+                pick = select_candidate(windows[:, :d.n_past_actions], past, len(done))
+            chunk = self.normalizer.unnormalize("action", windows[pick, d.exec_offset:d.exec_offset + d.n_action_steps])
+            self._actions.extend(chunk)
+        action = self._actions.popleft()
+        self._executed.append(action)
+        return action.numpy().astype(np.float32)

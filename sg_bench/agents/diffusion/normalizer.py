@@ -1,0 +1,61 @@
+"""Per-dimension min-max normalisation to [-1, 1], kept in the module's state dict (Diffusion Policy's scheme).
+
+A key without statistics is an error, never an identity transform. Dimensions whose range is below `eps`
+(constant in the data) map to 0 (centred on their value, unit scale).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+
+class Normalizer(nn.Module):
+    """Args:
+        stats: ``{key: {"min": (D,), "max": (D,)}}``; arrays may have more trailing dims (normalised per element
+            of the trailing shape, e.g. centroids (3,) shared by every node).
+    """
+
+    def __init__(self, stats: dict[str, dict[str, np.ndarray]], eps: float = 1e-4):
+        super().__init__()
+        self.keys = tuple(sorted(stats))
+        for key in self.keys:
+            lo = torch.as_tensor(np.asarray(stats[key]["min"]), dtype=torch.float32)
+            hi = torch.as_tensor(np.asarray(stats[key]["max"]), dtype=torch.float32)
+            if lo.shape != hi.shape:
+                raise ValueError(f"normaliser stats for {key!r}: min {tuple(lo.shape)} and max {tuple(hi.shape)} differ")
+            span = hi - lo
+            scale = torch.where(span < eps, torch.ones_like(span), 2.0 / span.clamp_min(eps))
+            offset = torch.where(span < eps, -lo, -lo * scale - 1.0)
+            self.register_buffer(self._name(key, "scale"), scale)
+            self.register_buffer(self._name(key, "offset"), offset)
+
+    @staticmethod
+    def _name(key: str, what: str) -> str:
+        return f"{key.replace('.', '_')}__{what}"
+
+    def _params(self, key: str) -> tuple[torch.Tensor, torch.Tensor]:
+        if key not in self.keys:
+            raise KeyError(f"no normalisation statistics for {key!r} (have {list(self.keys)}); compute them from the "
+                           "training data (`sg_bench.agents.dataset.TrainingData.stats`) and build the agent with them")
+        return getattr(self, self._name(key, "scale")), getattr(self, self._name(key, "offset"))
+
+    def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        """x (..., *D) in data units -> (..., *D) in [-1, 1] over the training data."""
+        scale, offset = self._params(key)
+        return x * scale + offset
+
+    def unnormalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        scale, offset = self._params(key)
+        return (x - offset) / scale
+
+    def stats(self) -> dict[str, dict[str, np.ndarray]]:
+        """The min/max this normaliser was built from (for checkpoints)."""
+        out = {}
+        for key in self.keys:
+            scale, offset = (t.numpy() for t in self._params(key))
+            lo = np.where(scale == 1.0, -offset, (-1.0 - offset) / scale)
+            hi = np.where(scale == 1.0, -offset, (1.0 - offset) / scale)
+            out[key] = {"min": lo, "max": hi}
+        return out

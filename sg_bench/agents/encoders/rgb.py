@@ -1,0 +1,53 @@
+"""Cameras through torchvision's ResNet-18 with GroupNorm, trained from scratch (Diffusion Policy's image encoder).
+
+One ResNet per camera (global average pool, 512 features), random crops of `crop_fraction` of the side in
+training (a different crop per sample) and the centre crop of the same size at test, then the low-dim keys.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torchvision.models import resnet18
+from torchvision.transforms import v2
+
+from sg_bench.agents.encoders.lowdim import concat_lowdim, flat_dim, mlp
+
+
+def resnet18_gn() -> nn.Module:
+    """ResNet-18, GroupNorm (16 channels a group) instead of BatchNorm, no classifier: (N, 3, H, W) -> (N, 512)."""
+    net = resnet18(weights=None, norm_layer=lambda c: nn.GroupNorm(c // 16, c))
+    net.fc = nn.Identity()
+    return net
+
+
+class RgbEncoder(nn.Module):
+    """obs {cam_rgb: (B, To, H, W, 3) uint8, lowdim: (B, To, D)} -> (B, To, out_dim)."""
+
+    def __init__(self, cfg, image_keys, lowdim_keys, shapes):
+        super().__init__()
+        self.image_keys, self.lowdim_keys = tuple(image_keys), tuple(lowdim_keys)
+        side = shapes[self.image_keys[0]][0]
+        self.crop = max(8, int(round(cfg.crop_fraction * side)))
+        self.random_crop, self.center_crop = v2.RandomCrop(self.crop), v2.CenterCrop(self.crop)
+        self.nets = nn.ModuleDict({k: resnet18_gn() for k in self.image_keys})
+        d_low = flat_dim(shapes, self.lowdim_keys) if self.lowdim_keys else 0
+        self.out_dim = cfg.out_dim
+        self.head = mlp(512 * len(self.image_keys) + d_low, cfg.hidden, cfg.out_dim)
+
+    def _prepare(self, images: torch.Tensor) -> torch.Tensor:
+        """(N, H, W, 3) uint8 -> (N, 3, crop, crop) float in [0, 1]."""
+        x = images.permute(0, 3, 1, 2).float() / 255.0
+        if self.training:
+            return torch.stack([self.random_crop(img) for img in x])
+        return self.center_crop(x)
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        feats = []
+        for key in self.image_keys:
+            img = obs[key]
+            b, t = img.shape[:2]
+            feats.append(self.nets[key](self._prepare(img.flatten(0, 1))).view(b, t, -1))
+        if self.lowdim_keys:
+            feats.append(concat_lowdim(obs, self.lowdim_keys))
+        return self.head(torch.cat(feats, dim=-1))

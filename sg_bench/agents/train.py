@@ -1,0 +1,210 @@
+"""Training: `train(cfg, data, out)` fits one agent from an episode store, resumable and deterministic for a seed.
+
+``OUT/`` after a run::
+
+    last.pt               resumable checkpoint: weights, EMA, optimiser, LR schedule, step, wall time, RNG states
+    snapshots/step_*.pt   EMA weights every ``checkpoint_every`` steps (evaluate them for success against minutes)
+    loss.csv, loss.png    training loss per ``log_every`` steps, validation loss on held-out episodes
+    config.json           the resolved config, the dataset and its fingerprint
+
+A rerun with the same ``OUT`` continues from ``last.pt`` (the config and dataset must be the same; a different one
+is refused with the reason) up to ``train.steps`` in total. Batches, diffusion noise and augmentation draw from
+seeded generators whose states are checkpointed, so an interrupted and resumed run equals an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from diffusers.optimization import get_cosine_schedule_with_warmup  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from sg_bench.agents.checkpoint import (CheckpointError, checkpoint_payload, config_of, read_checkpoint,  # noqa: E402
+                                        save_checkpoint)
+from sg_bench.agents.config import AgentConfig, config_to_dict  # noqa: E402
+from sg_bench.agents.dataset import TrainingData  # noqa: E402
+from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
+
+CSV_FIELDS = ("step", "minutes", "loss", "lr", "val_loss")
+VAL_WINDOWS = 256
+
+
+def build_agent(cfg: AgentConfig, data: TrainingData) -> DiffusionAgent:
+    """A fresh agent for `data`; PTP's frozen encoder is loaded from ``encoder.frozen_from``."""
+    agent = DiffusionAgent(cfg, data.stats(), {**data.shapes, "action": data.shapes["action"]})
+    src = cfg.encoder.frozen_from
+    if src and src != "init":
+        payload = read_checkpoint(src, env_id=data.env_id)
+        enc = {k[len("encoder."):]: v for k, v in payload["model"].items() if k.startswith("encoder.")}
+        try:
+            agent.encoder.load_state_dict(enc)
+        except RuntimeError as exc:
+            raise CheckpointError(f"{src}: its encoder does not fit this agent's ({exc}); give a checkpoint of the "
+                                  f"short-context method with the same encoder ({cfg.encoder.kind})") from exc
+    return agent
+
+
+def dataset_info(data: TrainingData) -> dict[str, Any]:
+    return {"path": str(data.path), "fingerprint": data.fingerprint, "env_id": data.env_id,
+            "env_kwargs": data.env_kwargs, "image_size": data.image_size, "episodes": len(data.names),
+            "train_episodes": len(data.train_eps), "val_episodes": len(data.val_eps)}
+
+
+def _val_loss(agent: DiffusionAgent, data: TrainingData, rows: np.ndarray) -> float:
+    """Mean diffusion loss on held-out windows with fixed noise (the same draw at every evaluation)."""
+    if len(rows) == 0:
+        return float("nan")
+    saved, agent.generator = agent.generator, torch.Generator().manual_seed(12345)
+    agent.eval()
+    losses = []
+    with torch.no_grad():
+        for i in range(0, len(rows), 64):
+            loss, _ = agent(data.batch(rows[i:i + 64], "val"))
+            losses.append(float(loss) * len(rows[i:i + 64]))
+    agent.train()
+    agent.generator = saved
+    return sum(losses) / len(rows)
+
+
+def plot_losses(csv_path: Path, png_path: Path, title: str = "", ax=None):
+    """Training and validation loss against minutes (log scale); returns the axes."""
+    rows = list(csv.DictReader(open(csv_path)))
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+    m = [float(r["minutes"]) for r in rows]
+    ax.plot(m, [float(r["loss"]) for r in rows], color="#0072B2", lw=1, label="train")
+    val = [(float(r["minutes"]), float(r["val_loss"])) for r in rows if r["val_loss"]]
+    if val:
+        ax.plot(*zip(*val), "o-", color="#D55E00", ms=3, label="validation (EMA)")
+    ax.set(xlabel="training minutes", ylabel="diffusion loss", yscale="log", title=title)
+    ax.legend()
+    if own:
+        fig.tight_layout()
+        fig.savefig(png_path, dpi=100)
+        plt.close(fig)
+    return ax
+
+
+def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: int | None = None,
+          progress: bool = True, stop_after: int | None = None) -> dict[str, Any]:
+    """Train (or resume) `cfg` on the store at `data_path` into `out`; returns a summary.
+
+    `stop_after` ends this call after that many steps (the run stays resumable), for tests and time slices.
+    """
+    torch.set_num_threads(threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    last = out / "last.pt"
+    t = cfg.train
+    torch.manual_seed(t.seed)
+    data = TrainingData(data_path, cfg, max_episodes=max_episodes, progress=progress)
+    agent = build_agent(cfg, data)
+    agent.generator = torch.Generator().manual_seed(t.seed + 1)
+    batch_gen = torch.Generator().manual_seed(t.seed + 2)
+    params = [p for p in agent.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
+    scheduler = get_cosine_schedule_with_warmup(optimizer, t.warmup_steps, t.steps)
+    ema = make_ema(agent)
+    step, wall = 0, 0.0
+    info = dataset_info(data)
+    if last.exists():
+        payload = read_checkpoint(last, env_id=data.env_id, config=cfg)
+        if payload["dataset"]["fingerprint"] != data.fingerprint:
+            raise CheckpointError(f"{last} was trained on dataset {payload['dataset']['path']} (fingerprint "
+                                  f"{payload['dataset']['fingerprint']}), not {data_path} ({data.fingerprint}); "
+                                  "use another --out")
+        agent.load_state_dict(payload["model"])
+        optimizer.load_state_dict(payload["optimizer"])
+        scheduler.load_state_dict(payload["lr_scheduler"])
+        ema.load_state_dict(payload["ema"])
+        step, wall = int(payload["step"]), float(payload["wall_s"])
+        torch.set_rng_state(payload["rng"]["torch"])
+        agent.generator.set_state(payload["rng"]["noise"])
+        batch_gen.set_state(payload["rng"]["batch"])
+    (out / "config.json").write_text(json.dumps({"config": config_to_dict(cfg), "dataset": info}, indent=1, default=str))
+    index = data.window_index("train")
+    val_index = data.window_index("val")
+    val_rows = val_index[np.linspace(0, len(val_index) - 1, min(VAL_WINDOWS, len(val_index))).astype(int)] \
+        if len(val_index) else val_index
+    csv_path = out / "loss.csv"
+    if not csv_path.exists() or step == 0:
+        with open(csv_path, "w", newline="") as f:
+            csv.writer(f).writerow(CSV_FIELDS)
+    else:  # drop rows logged after the checkpoint we resume from
+        rows = [r for r in csv.DictReader(open(csv_path)) if int(r["step"]) <= step]
+        with open(csv_path, "w", newline="") as f:
+            w = csv.DictWriter(f, CSV_FIELDS)
+            w.writeheader()
+            w.writerows(rows)
+
+    def save(path: Path, resumable: bool):
+        if resumable:
+            payload = checkpoint_payload(agent, info, ema.state_dict(), optimizer=optimizer.state_dict(),
+                                         lr_scheduler=scheduler.state_dict(), step=step, wall_s=wall,
+                                         rng={"torch": torch.get_rng_state(), "noise": agent.generator.get_state(),
+                                              "batch": batch_gen.get_state()})
+        else:
+            ema.store(agent.parameters())
+            ema.copy_to(agent.parameters())
+            payload = checkpoint_payload(agent, info, None, step=step, wall_s=wall, weights="ema")
+            ema.restore(agent.parameters())
+        save_checkpoint(path, payload)
+
+    end = t.steps if stop_after is None else min(t.steps, step + stop_after)
+    bar = tqdm(total=t.steps, initial=step, desc=f"{cfg.method}/{cfg.tier}", unit="step", disable=not progress)
+    agent.train()
+    running = []
+    t0 = time.perf_counter() - wall
+    start_step, start_wall = step, wall
+    with open(csv_path, "a", newline="") as f:
+        writer = csv.writer(f)
+        while step < end:
+            rows = index[torch.randint(len(index), (t.batch_size,), generator=batch_gen).numpy()]
+            loss, logs = agent(data.batch(rows))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            scheduler.step()
+            ema.step(agent.parameters())
+            step += 1
+            wall = time.perf_counter() - t0
+            running.append(logs["loss"])
+            val = ""
+            if step % t.val_every == 0 or step == t.steps:
+                ema.store(agent.parameters())
+                ema.copy_to(agent.parameters())
+                val = f"{_val_loss(agent, data, val_rows):.5f}"
+                ema.restore(agent.parameters())
+            if step % t.log_every == 0 or val:
+                writer.writerow([step, f"{wall / 60:.3f}", f"{np.mean(running):.5f}", f"{scheduler.get_last_lr()[0]:.3e}", val])
+                f.flush()
+                bar.set_postfix(loss=f"{np.mean(running):.4f}", **({"val": val} if val else {}))
+                running = []
+            if step % t.checkpoint_every == 0 or step == end:
+                save(last, resumable=True)
+                if step % t.checkpoint_every == 0 or step == t.steps:
+                    save(out / "snapshots" / f"step_{step:07d}.pt", resumable=False)
+                plot_losses(csv_path, out / "loss.png", f"{cfg.method} / {cfg.tier}")
+            bar.update(1)
+    bar.close()
+    rate = (step - start_step) / max(wall - start_wall, 1e-9)
+    return {"out": str(out), "step": step, "minutes": wall / 60, "steps_per_s": rate, **info}
+
+
+def resume_config(out) -> AgentConfig:
+    """The config a run directory was started with (to continue it without naming the preset again)."""
+    return config_of(read_checkpoint(Path(out) / "last.pt"))
+
+
+__all__ = ["build_agent", "plot_losses", "resume_config", "train"]
