@@ -8,6 +8,8 @@ Commands:
                               expert demos into a crash-safe, resumable zarr episode store
     export-lerobot DATASET OUT  the successful demos as a LeRobotDataset (v2.1 layout)
     inspect DATASET           episodes, steps, success, size and a strip of frames of a stored dataset
+    train --method M --data DATASET --tier quick --out DIR
+                              train an agent from an episode store (resumable; loss CSV/PNG, EMA snapshots)
     evaluate --checkpoint C | --expert K --env ID --episodes N
                               one result row per episode (seeds 100000 + k), for the leaderboard
     sweep --tier T --tasks all --methods all --seeds S
@@ -327,6 +329,12 @@ def cmd_inspect(args) -> int:
     return 1 if damage else 0
 
 
+def cmd_train(args) -> int:
+    from sg_bench.agents.train import train_command  # torch: only this verb needs it
+
+    return train_command(args)
+
+
 def cmd_export_lerobot(args) -> int:
     from sg_bench.data.lerobot import export_lerobot
 
@@ -428,6 +436,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-memory", action="store_true", help="the Visible-Objects baseline")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("train", help="train an agent (a method preset at a tier) from an episode store (resumable)")
+    p.add_argument("--method", required=True, help="rgb, visible_objects, scene_graph, sg_no_3d, sg_no_location, "
+                   "ptp or oracle_state")
+    p.add_argument("--data", required=True, help="the episode store (from `sg-bench collect`)")
+    p.add_argument("--tier", default="quick", choices=("smoke", "quick", "paper"))
+    p.add_argument("--out", required=True, help="run directory; a rerun continues from OUT/last.pt")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--steps", type=positive_int, default=None, help="total training steps (default: the tier's)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: two jobs share two cores)")
+    p.add_argument("--max-episodes", type=positive_int, default=None, help="use only the first N demos")
+    p.add_argument("--frozen-from", default=None, help="ptp: the short-context (rgb) checkpoint whose encoder it freezes")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train)
 
     add_evaluate(sub, run_evaluate)
     add_sweep(sub, run_sweep)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,8 @@ from sg_bench.agents.checkpoint import (CheckpointError, checkpoint_payload, con
 from sg_bench.agents.config import AgentConfig, config_to_dict  # noqa: E402
 from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
+from sg_bench.agents.presets import make_config  # noqa: E402
+from sg_bench.errors import ConfigError  # noqa: E402
 
 CSV_FIELDS = ("step", "minutes", "loss", "lr", "val_loss")
 VAL_WINDOWS = 256
@@ -202,9 +205,30 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
     return {"out": str(out), "step": step, "minutes": wall / 60, "steps_per_s": rate, **info}
 
 
+def train_command(args) -> int:
+    """``sg-bench train``: the preset of ``--method`` at ``--tier``, with the seed / steps / PTP encoder given."""
+    overrides = {"seed": args.seed}
+    if args.steps:
+        overrides["steps"] = args.steps
+        overrides["warmup_steps"] = min(make_config(args.method, args.tier).train.warmup_steps, args.steps)
+    cfg = make_config(args.method, args.tier, **overrides)
+    if args.frozen_from:
+        cfg = replace(cfg, encoder=replace(cfg.encoder, frozen_from=args.frozen_from))
+    elif cfg.encoder.frozen_from == "" and cfg.diffusion.n_past_actions and args.tier != "paper":
+        raise ConfigError(f"{args.method} at tier {args.tier} freezes a short-context encoder: train the rgb method "
+                          "first and pass its checkpoint with --frozen-from RUN/last.pt")
+    summary = train(cfg, args.data, args.out, threads=args.threads, max_episodes=args.max_episodes,
+                    progress=not args.quiet)
+    print(f"{args.out}: {cfg.method}/{cfg.tier} at step {summary['step']} of {cfg.train.steps}, "
+          f"{summary['minutes']:.1f} training minutes, {summary['steps_per_s']:.2f} steps/s in this call; "
+          f"dataset {summary['path']} ({summary['train_episodes']} train / {summary['val_episodes']} held-out "
+          f"episodes, fingerprint {summary['fingerprint']})")
+    return 0
+
+
 def resume_config(out) -> AgentConfig:
     """The config a run directory was started with (to continue it without naming the preset again)."""
     return config_of(read_checkpoint(Path(out) / "last.pt"))
 
 
-__all__ = ["build_agent", "plot_losses", "resume_config", "train"]
+__all__ = ["build_agent", "plot_losses", "resume_config", "train", "train_command"]
