@@ -15,7 +15,9 @@ import sg_bench  # noqa: F401
 from sg_bench.envs.experts import expert_episode, make_expert
 from sg_bench.wrappers import SceneGraphObservation, to_graph_instance
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
-from sg_bench.wrappers.perception.entities import LLMExtractor, VocabularyExtractor, parse_entity_list
+from sg_bench.wrappers.adapters import name_words
+from sg_bench.wrappers.perception.entities import LLMExtractor, VocabularyExtractor, parse_entity_list, resolve_entities
+from sg_bench.wrappers.perception.geometry import crop_resize, erode, resize
 from tests.fake_camera_env import FakeCameraEnv
 
 
@@ -289,3 +291,169 @@ def test_dinov2_encoder_with_a_tiny_random_model():
     np.testing.assert_array_equal(encoder.encode_image(rgb), cls)
     assert patches.shape == (4, 4, 32)
     np.testing.assert_allclose(ea, patches[0, 0], rtol=1e-5)  # the 20x20 corner mask holds patch (0, 0)
+
+
+def tiny_dinov2():
+    torch = pytest.importorskip("torch")
+    transformers = pytest.importorskip("transformers")
+    from sg_bench.wrappers.perception.encoders import DinoV2Encoder
+
+    cfg = transformers.Dinov2Config(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64,
+                                    patch_size=14, image_size=56)
+    torch.manual_seed(0)
+    return DinoV2Encoder(transformers.Dinov2Model(cfg), image_size=56)
+
+
+def test_dinov2_features_follow_the_frame_content_not_its_address():
+    encoder = tiny_dinov2()
+    rng = np.random.default_rng(1)
+    a, b = (rng.random((64, 64, 3)) * 255).astype(np.uint8), (rng.random((64, 64, 3)) * 255).astype(np.uint8)
+    buffer = np.empty_like(a)  # an env that renders every frame into one buffer
+    buffer[...] = a
+    root_a = encoder.encode_image(buffer).copy()
+    buffer[...] = b
+    root_b = encoder.encode_image(buffer)
+    assert not np.allclose(root_a, root_b), "a new frame in the same buffer got the old frame's embedding"
+    np.testing.assert_array_equal(root_b, tiny_dinov2().encode_image(b))
+    # Consecutive frames of a moving camera, and the first frame after a reset, get their own root embedding.
+    env = SceneGraphObservation(FakeCameraEnv(), encoder=encoder)
+    roots = [env.reset(seed=0)[0]["sg_root_embedding"]]
+    roots += [env.step(np.array([0.3]))[0]["sg_root_embedding"] for _ in range(2)]
+    roots.append(env.reset(seed=0)[0]["sg_root_embedding"])
+    assert not np.allclose(roots[0], roots[1]) and not np.allclose(roots[1], roots[2])
+    np.testing.assert_allclose(roots[3], roots[0], rtol=1e-6)
+
+
+def test_entity_index_space_is_bounded_by_the_entities_not_the_slots():
+    # Only the plate (entity 1 of ['cube', 'plate']) is in view: with one slot its index exceeds max_nodes - 1.
+    fake = FakeCameraEnv({"cube": (0.8, 0.0, 0.05, 0.1), "plate": (0.0, 0.0, 0.1, 0.02)})
+    env = SceneGraphObservation(fake, max_nodes=1)
+    obs, _ = env.reset(seed=0)
+    assert env.entities == ["cube", "plate"] and obs["sg_node_entity"][0] == 1
+    assert env.observation_space["sg_node_entity"].high.tolist() == [1]
+    assert env.observation_space.contains(obs)
+
+
+def test_image_size_that_an_sg_bench_env_does_not_render_is_refused():
+    with pytest.raises(ValueError, match=r"renders camera 'cam' at 64x64.*gym.make"):
+        SceneGraphObservation(FakeCameraEnv(), image_size=96)
+    with pytest.raises(ValueError, match=r"renders camera 'wrist' at 48x48"):
+        SceneGraphObservation(gym.make("sg_bench/PineappleBowl-v0", image_size=48), image_size=96)
+    SceneGraphObservation(FakeCameraEnv(), image_size=64)  # the size it renders is accepted
+
+
+def test_distinct_bodies_named_distinctly_get_distinct_entities():
+    vocab = {n: name_words(n) for n in ("ball", "target_ball", "aux_1", "aux_2")}
+    assert name_words("aux_1") == ("aux 1", "aux") and name_words("target_ball2") == ("target ball 2", "target", "ball")
+    assert resolve_entities(["ball", "target_ball"], vocab) == {"ball": ["ball"], "target_ball": ["target_ball"]}
+    assert resolve_entities(["ball", "target"], vocab) == {"ball": ["ball"], "target": ["target_ball"]}
+    assert resolve_entities(["aux_1", "aux_2"], vocab) == {"aux_1": ["aux_1"], "aux_2": ["aux_2"]}
+    assert resolve_entities(["aux"], vocab) == {"aux": ["aux_1", "aux_2"]}, "one word for both: one entity"
+    # Ant-v5: each aux body is its own entity, so their nodes never share an entity index.
+    env = SceneGraphObservation(gym.make("Ant-v5"), instruction="walk with the aux legs", camera="free", image_size=64)
+    env.reset(seed=0)
+    names = {env.adapter.instance_names[n.instance_id]: n.entity for n in env.nodes}
+    aux = [names[k] for k in ("aux_1", "aux_2", "aux_3", "aux_4") if k in names]
+    assert len(aux) >= 2 and len(set(aux)) == len(aux), names
+    env.close()
+
+
+def test_free_camera_fits_the_scene_and_an_unseen_entity_warns():
+    env = SceneGraphObservation(gym.make("Reacher-v5"), instruction="touch the target with the fingertip",
+                                camera="free", image_size=64)
+    obs, info = env.reset(seed=0)
+    assert env.entities == ["fingertip", "target"] and info["sg_num_nodes"] == 2
+    data = env.unwrapped.data
+    for i, node in enumerate(env.nodes):
+        assert np.linalg.norm(obs["sg_node_centroid"][i] - data.xpos[node.instance_id]) < 0.02
+    env.close()
+    far = SceneGraphObservation(gym.make("Reacher-v5"), instruction="touch the target with the fingertip",
+                                camera="free:90,-45,4", image_size=64, warn_after=5)
+    with pytest.warns(RuntimeWarning, match=r"\['fingertip', 'target'\].*not detected in the first 5 steps"):
+        _, info = far.reset(seed=0)
+        for _ in range(5):
+            *_, info = far.step(far.action_space.sample())
+    assert info["sg_num_nodes"] == 0
+    far.close()
+    with pytest.raises(ValueError, match="free:azimuth,elevation,distance"):
+        SceneGraphObservation(gym.make("Reacher-v5"), instruction="reach", camera="free:90,-45")
+
+
+def test_occluder_depth_on_a_small_mask_edge_is_rejected():
+    # A small diamond (6 px in view) whose mask's bottom row (4 px) holds the depth of an arm in front of it.
+    fake = FakeCameraEnv({"cube": (0.0, 0.0, 0.05, 0.1, "diamond"), "plate": (0.8, 0.2, 0.1, 0.02)},
+                         occluder=(0.0, -0.22, 0.5, 0.25, 0.4, 1))
+    env = SceneGraphObservation(fake)
+    obs, _ = env.reset(seed=0)
+    cube = node_of(env, "cube")
+    mask = env.nodes[cube].mask
+    depth = obs["cam_depth"][mask]
+    assert mask.sum() == 6 and np.isclose(depth, 0.6).sum() == 4, "the setup: most of the mask is the arm's depth"
+    x, y, z = obs["sg_node_centroid"][cube]
+    assert 0.05 < z < 0.11 and 0.0 < y < 0.05, f"centroid {x, y, z}: the cube's top is at z=0.1, the arm at 0.4"
+
+
+def test_pusher_object_centroid_is_not_pulled_onto_the_arm():
+    import mujoco
+
+    base = gym.make("Pusher-v5")
+    cam = mujoco.MjvCamera()
+    mujoco.mjv_defaultFreeCamera(base.unwrapped.model, cam)  # the view of the first report (0.40 m off)
+    env = SceneGraphObservation(base, instruction="push the object to the goal", image_size=96,
+                                camera=f"free:{cam.azimuth},{cam.elevation},{cam.distance}")
+    obs, _ = env.reset(seed=0)
+    data = env.unwrapped.data
+    errors = []
+    for _ in range(20):
+        for i, node in enumerate(env.nodes):
+            if obs["sg_node_visible"][i] and env.adapter.instance_names[node.instance_id] == "object":
+                errors.append(np.linalg.norm(obs["sg_node_centroid"][i] - data.xpos[node.instance_id]))
+        obs, *_ = env.step(np.zeros(env.action_space.shape, np.float32))
+    assert len(errors) == 20 and max(errors) < 0.07, f"object centroid errors {np.round(errors, 3)}"
+    env.close()
+
+
+def test_image_ops_use_area_interpolation_and_replicate_edges():
+    stripes = np.zeros((64, 64, 3), np.uint8)
+    stripes[:, ::2] = 255  # one-pixel stripes: nearest-neighbour shrinking keeps only one colour
+    crop = crop_resize(stripes, np.array([0.25, 0.75, 0.25, 0.75]), 16, pad=0.0)
+    assert crop.shape == (16, 16, 3) and np.abs(crop.astype(int) - 128).max() <= 1
+    assert np.abs(resize(stripes, 32).astype(int) - 128).max() <= 1
+    ramp = np.repeat(np.arange(64, dtype=np.uint8)[None, :, None], 64, 0).repeat(3, 2)
+    edge = crop_resize(ramp, np.array([0.0, 0.125, 0.4, 0.6]), 16, pad=0.0)  # the square leaves the image
+    assert edge[:, 0].max() == 0 and edge[:, -1].min() > 5, "left of the image: column 0 replicated"
+    mask = np.zeros((5, 5), bool)
+    mask[1:4, 1:4] = True
+    mask[0, 2] = True
+    expected = np.zeros((5, 5), bool)
+    expected[1:3, 2] = True  # 4-neighbour erosion: the centre and the pixel below the spike
+    np.testing.assert_array_equal(erode(mask), expected)
+
+
+@pytest.mark.parametrize("env_id, instruction, camera, names", [
+    ("dm_control/cartpole-swingup-v0", "swing up the pole on the cart", "fixed", ("cart", "pole_1")),
+    ("dm_control/manipulator-bring_ball-v0", "bring the ball to the target", "fixed", ("ball", "target_ball")),
+])
+def test_dm_control_suite_envs_through_shimmy(env_id, instruction, camera, names):
+    shimmy = pytest.importorskip("shimmy")
+    gym.register_envs(shimmy)
+    env = SceneGraphObservation(gym.make(env_id), instruction=instruction, camera=camera, image_size=64)
+    obs, info = env.reset(seed=0)
+    assert env.entities == list(names) and env.entity_objects == {n: [n] for n in names}
+    assert info["sg_num_nodes"] == len(names) and env.observation_space.contains(obs)
+    physics = env.unwrapped._env.physics if hasattr(env.unwrapped, "_env") else env.unwrapped.physics
+    model, data = physics.model.ptr, physics.data.ptr
+    seen = {}
+    for _ in range(3):
+        for i in np.flatnonzero(obs["sg_node_visible"]):
+            node = env.nodes[i]
+            name = env.adapter.instance_names[node.instance_id]
+            seen[name] = env.entities[node.entity]
+            # A seen surface of the body: inside the bounding sphere of one of its geoms (the cart is 0.4 m wide).
+            geoms = np.flatnonzero(model.geom_bodyid == node.instance_id)
+            gap = np.linalg.norm(data.geom_xpos[geoms] - obs["sg_node_centroid"][i], axis=1) - model.geom_rbound[geoms]
+            assert gap.min() < 0.01, name
+        obs, *_ = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs)
+    assert seen == {n: n for n in names}, "each body is its own entity, and each gets a node"
+    env.close()

@@ -13,27 +13,15 @@ missing instead of failing later.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
 from sg_bench.envs.rendering import CameraRenderer, camera_intrinsics
+from sg_bench.wrappers.perception.frame import CameraFrame
 
-
-@dataclass
-class CameraFrame:
-    """One camera's view. Shapes: rgb (H, W, 3) uint8, depth (H, W) float32 m, segmentation (H, W) int32."""
-
-    rgb: np.ndarray
-    depth: np.ndarray
-    intrinsics: np.ndarray
-    extrinsics: np.ndarray
-    max_depth: float
-    segmentation: np.ndarray | None = None
-    """Instance ids (0 = background), when the source has them (simulators)."""
-    instance_names: dict[int, str] = field(default_factory=dict)
+__all__ = ["CameraFrame", "MujocoAdapter", "SgBenchAdapter", "make_adapter", "name_words"]
 
 
 class SgBenchAdapter:
@@ -57,6 +45,9 @@ class SgBenchAdapter:
         self.max_depth = float(space[f"{camera}_depth"].high.max())
         self.image_shape = space[f"{camera}_rgb"].shape
 
+    def new_episode(self) -> None:
+        """Nothing to prepare: the env renders its own camera."""
+
     def read(self, env: gym.Env, obs: dict) -> CameraFrame:
         c = self.camera
         return CameraFrame(obs[f"{c}_rgb"], obs[f"{c}_depth"], obs[f"{c}_intrinsics"], obs[f"{c}_extrinsics"],
@@ -77,20 +68,30 @@ def _model_and_data(env: gym.Env) -> tuple[mujoco.MjModel, mujoco.MjData]:
 
 
 def name_words(name: str) -> tuple[str, ...]:
-    """Words of a model name: ``"target_ball2"`` -> ``("target ball", "target", "ball")``."""
-    words = [w for w in re.split(r"[^a-zA-Z]+", re.sub(r"([a-z])([A-Z])", r"\1 \2", name).lower()) if w]
-    return tuple(dict.fromkeys([" ".join(words), *words]))
+    """Synonyms of a model name: the whole name, then its words (numbers stay in the whole name only):
+    ``"target_ball2"`` -> ``("target ball 2", "target", "ball")``, ``"aux_1"`` -> ``("aux 1", "aux")``."""
+    spaced = re.sub(r"([a-z])([A-Z])|([a-zA-Z])([0-9])|([0-9])([a-zA-Z])", r"\1\3\5 \2\4\6", name).lower()
+    tokens = [w for w in re.split(r"[^a-z0-9]+", spaced) if w]
+    words = [w for w in tokens if not w.isdigit()]
+    return tuple(dict.fromkeys([" ".join(tokens), *words]))
 
 
 class MujocoAdapter:
     """Renders a camera of any MuJoCo-backed env; instances are the model's named bodies.
 
     Args:
-        camera: a camera name in the model, or ``"free"`` for MuJoCo's default free camera (many gymnasium
-            envs define no camera), optionally ``"free:azimuth,elevation,distance"`` to aim it.
+        camera: a camera name in the model; ``"free"``: MuJoCo's free camera (many gymnasium envs define no
+            camera) at the model's default azimuth and elevation, aimed at the scene and moved back until the
+            bounding sphere of every body's geoms (the world body's floor and walls excluded) fills the view, fitted
+            at each episode's first frame; ``"free:azimuth,elevation,distance"`` (degrees, degrees, metres) aims
+            it at the model's centre (``model.stat.center``); ``"free:azimuth,elevation,distance,x,y,z"`` at the
+            point x, y, z.
         instruction: the task description (third-party envs carry none).
         image_size: rendered (height, width) or an int.
     """
+
+    FIT_MARGIN = 1.1
+    """The fitted free camera leaves this much room around the scene's bounding sphere."""
 
     def __init__(self, env: gym.Env, camera: str, instruction: str, image_size: int | tuple[int, int] = 128):
         model, _ = _model_and_data(env)
@@ -98,31 +99,61 @@ class MujocoAdapter:
         if not instruction:
             raise ValueError("a third-party env has no instruction: pass instruction='...' to the wrapper")
         self.camera, self.instruction = camera, instruction
-        if camera.startswith("free"):
+        self._fit = False
+        if camera == "free" or camera.startswith("free:"):
             self.cam_id = mujoco.MjvCamera()
             mujoco.mjv_defaultFreeCamera(model, self.cam_id)
-            if ":" in camera:
+            if camera == "free":
+                self._fit = True
+            else:
                 try:
-                    az, el, dist = (float(v) for v in camera.split(":", 1)[1].split(","))
+                    values = [float(v) for v in camera.split(":", 1)[1].split(",")]
+                    if len(values) not in (3, 6):
+                        raise ValueError
                 except ValueError:
-                    raise ValueError(f"camera={camera!r}: write 'free:azimuth,elevation,distance'") from None
-                self.cam_id.azimuth, self.cam_id.elevation, self.cam_id.distance = az, el, dist
+                    raise ValueError(f"camera={camera!r}: write 'free', 'free:azimuth,elevation,distance' or "
+                                     "'free:azimuth,elevation,distance,x,y,z' (degrees, metres)") from None
+                self.cam_id.azimuth, self.cam_id.elevation, self.cam_id.distance = values[:3]
+                if len(values) == 6:
+                    self.cam_id.lookat[:] = values[3:]
             self._fovy = float(model.vis.global_.fovy)
         elif camera in cams:
             self.cam_id = cams.index(camera)
             self._fovy = float(model.cam_fovy[self.cam_id])
         else:
             raise ValueError(f"camera {camera!r} is not in {type(env.unwrapped).__name__}'s model; cameras: {cams} "
-                             "or 'free'")
+                             "or 'free' (or 'free:azimuth,elevation,distance')")
         h, w = (image_size, image_size) if np.isscalar(image_size) else image_size
         self.image_shape = (h, w, 3)
         body_of_geom = model.geom_bodyid.astype(np.int32)
         self.instance_names = {b: model.body(b).name for b in range(1, model.nbody) if model.body(b).name}
         self.vocabulary = {name: name_words(name) for name in self.instance_names.values()}
         self._geom_instance = np.where(np.isin(body_of_geom, list(self.instance_names)), body_of_geom, 0)
+        shown = np.array(mujoco.MjvOption().geomgroup, bool)
+        self._fit_geoms = np.flatnonzero((body_of_geom > 0) & (model.geom_type != mujoco.mjtGeom.mjGEOM_PLANE)
+                                         & (model.geom_rgba[:, 3] > 0)
+                                         & shown[np.clip(model.geom_group, 0, len(shown) - 1)])
         self._renderer: CameraRenderer | None = None
         self._size = (h, w)
         self.max_depth = float(model.vis.map.zfar * model.stat.extent)
+        self._refit = self._fit
+
+    def new_episode(self) -> None:
+        """A fitted free camera is aimed again at the next frame (the scene of the new episode)."""
+        self._refit = self._fit
+
+    def _fit_free_camera(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        geoms = self._fit_geoms
+        if not len(geoms):
+            return  # nothing but the world: MuJoCo's default view
+        pos, rad = data.geom_xpos[geoms], model.geom_rbound[geoms]
+        lo, hi = (pos - rad[:, None]).min(axis=0), (pos + rad[:, None]).max(axis=0)
+        centre = (lo + hi) / 2
+        radius = float(np.max(np.linalg.norm(pos - centre, axis=1) + rad))
+        half_fov = np.deg2rad(self._fovy) / 2 * min(1.0, self._size[1] / self._size[0])
+        self.cam_id.lookat[:] = centre
+        self.cam_id.distance = self.FIT_MARGIN * max(radius, 1e-3) / np.sin(half_fov)
+        self._refit = False
 
     def read(self, env: gym.Env, obs) -> CameraFrame:
         model, data = _model_and_data(env)
@@ -131,6 +162,8 @@ class MujocoAdapter:
             if model.vis.global_.offwidth < w or model.vis.global_.offheight < h:
                 model.vis.global_.offwidth, model.vis.global_.offheight = max(w, 640), max(h, 480)
             self._renderer = CameraRenderer(model, w, h, self._geom_instance)
+        if self._refit:
+            self._fit_free_camera(model, data)
         frame = self._renderer.render(data, self.cam_id)
         k = camera_intrinsics(self._fovy, w, h)
         return CameraFrame(frame["rgb"], frame["depth"], k, self._renderer.scene_camera_extrinsics(), self.max_depth,
@@ -142,17 +175,38 @@ class MujocoAdapter:
             self._renderer = None
 
 
-def make_adapter(env: gym.Env, camera: str | None, instruction: str | None, image_size=128):
-    """`SgBenchAdapter` for envs with sg_bench's contract (our tasks, or any env exposing ``camera_names``,
-    ``instruction``, ``vocabulary``, ``object_names`` and the camera observation keys), `MujocoAdapter` for any
-    other MuJoCo env."""
-    base = env.unwrapped
-    if all(hasattr(base, a) for a in ("camera_names", "instruction", "vocabulary", "object_names")):
+DEFAULT_IMAGE_SIZE = 128
+"""What `MujocoAdapter` renders when no image size is given."""
+
+
+def _hw(image_size: int | tuple[int, int]) -> tuple[int, int]:
+    return (int(image_size), int(image_size)) if np.isscalar(image_size) else tuple(int(v) for v in image_size)
+
+
+def is_sg_bench_env(env: gym.Env) -> bool:
+    """Whether `env` follows sg_bench's camera contract (our tasks, or any env exposing ``camera_names``,
+    ``instruction``, ``vocabulary``, ``object_names`` and the camera observation keys)."""
+    return all(hasattr(env.unwrapped, a) for a in ("camera_names", "instruction", "vocabulary", "object_names"))
+
+
+def make_adapter(env: gym.Env, camera: str | None, instruction: str | None,
+                 image_size: int | tuple[int, int] | None = None):
+    """`SgBenchAdapter` for envs with sg_bench's contract, `MujocoAdapter` for any other MuJoCo env.
+
+    `image_size` is what a third-party env is rendered at (default `DEFAULT_IMAGE_SIZE`); an sg_bench env
+    renders its own images, so there it must be left out or match them."""
+    if is_sg_bench_env(env):
         adapter = SgBenchAdapter(env, camera)
+        if image_size is not None and _hw(image_size) != tuple(adapter.image_shape[:2]):
+            raise ValueError(
+                f"image_size={image_size!r}, but {env.spec.id if env.spec else type(env.unwrapped).__name__} renders "
+                f"camera {adapter.camera!r} at {adapter.image_shape[0]}x{adapter.image_shape[1]}: an sg_bench env "
+                "renders its own images; pass image_size to gym.make(...) instead and leave it out of the wrapper"
+            )
         if instruction:
             adapter.instruction = instruction
         return adapter
     if camera is None:
         raise ValueError(f"{type(env.unwrapped).__name__} is not an sg_bench env: name the camera to read "
-                         "(camera='...')")
-    return MujocoAdapter(env, camera, instruction or "", image_size)
+                         "(camera='...', e.g. camera='free')")
+    return MujocoAdapter(env, camera, instruction or "", _hw(image_size or DEFAULT_IMAGE_SIZE))

@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from sg_bench.wrappers.adapters import CameraFrame
+from sg_bench.wrappers.perception.frame import CameraFrame
 
 
 @dataclass

@@ -55,8 +55,9 @@ class DinoV2Encoder:
         self._cache = None
 
     def _features(self, rgb: np.ndarray):
-        key = rgb.ctypes.data, rgb.shape
-        if self._cache is not None and self._cache[0] == key:
+        # One forward pass serves the root and every node of a frame; the cache is keyed by the frame's content
+        # (an env may render each frame into the same buffer, and a freed frame's address is reused).
+        if self._cache is not None and np.array_equal(self._cache[0], rgb):
             return self._cache[1]
         img = resize(rgb, self.image_size).astype(np.float32) / 255.0
         mean, std = np.array([0.485, 0.456, 0.406]), np.array([0.229, 0.224, 0.225])
@@ -65,7 +66,7 @@ class DinoV2Encoder:
             hidden = self.model(pixel_values=x).last_hidden_state[0]
         g = self.image_size // self.patch
         out = hidden[0].cpu().numpy(), hidden[1:1 + g * g].reshape(g, g, -1).cpu().numpy()
-        self._cache = (key, out)
+        self._cache = (np.array(rgb, copy=True), out)
         return out
 
     def encode(self, rgb: np.ndarray, bboxes, masks) -> list[np.ndarray]:

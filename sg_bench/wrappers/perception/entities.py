@@ -35,8 +35,9 @@ def _singular(word: str) -> str:
 
 
 def normalise(text: str) -> list[str]:
-    """Lower-case singular word tokens of `text`."""
-    return [_singular(w) for w in re.findall(r"[a-z]+", text.lower())]
+    """Lower-case singular word tokens of `text`; numbers are tokens of their own (``"aux_1"`` -> aux, 1), so
+    names that differ by a number stay apart."""
+    return [_singular(w) for w in re.findall(r"[a-z]+|[0-9]+", text.lower())]
 
 
 def _contains(tokens: list[str], phrase: list[str]) -> bool:
@@ -131,11 +132,29 @@ def parse_entity_list(content: str) -> list[str]:
 
 
 def resolve_entities(words: list[str], vocabulary: dict[str, tuple[str, ...]]) -> dict[str, list[str]]:
-    """Entity word -> the env objects it names (by name or synonym, plural-insensitive). Words naming nothing
-    map to an empty list (an LLM may name objects the scene does not have)."""
-    out = {}
+    """Entity word -> the env objects it names (by name or synonym, plural-insensitive).
+
+    Distinct objects named distinctly stay apart. A word that is some object's own name claims only the
+    objects it names that way (``"ball"`` claims ``ball``, not ``target_ball``, of which it is a word); a word
+    claims an object only at the most specific level any word reaches for it (own name before synonym), so
+    with ``["target_ball", "ball"]`` each claims its own body; words tied at one level share the object. Words
+    naming nothing map to an empty list (an LLM may name objects the scene does not have)."""
+    level: dict[str, dict[str, int]] = {}
     for word in words:
         w = normalise(word)
-        out[word] = [name for name, syn in vocabulary.items()
-                     if w and any(normalise(p) == w for p in (name.replace("_", " "), *syn))]
-    return out
+        level[word] = {}
+        if not w:
+            continue
+        for name, synonyms in vocabulary.items():
+            if normalise(name.replace("_", " ")) == w:
+                level[word][name] = 2
+            elif any(normalise(p) == w for p in synonyms):
+                level[word][name] = 1
+        if 2 in level[word].values():  # the word is a name: it names those objects only
+            level[word] = {name: lv for name, lv in level[word].items() if lv == 2}
+    best: dict[str, int] = {}
+    for matches in level.values():
+        for name, lv in matches.items():
+            best[name] = max(best.get(name, 0), lv)
+    return {word: [name for name in vocabulary if level[word].get(name, 0) == best.get(name, -1)]
+            for word in words}

@@ -6,6 +6,7 @@ row + 0.5), world-from-camera extrinsics in OpenCV axes, z-depth in metres.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
@@ -26,14 +27,32 @@ def mask_bbox(mask: np.ndarray, window: tuple[int, int, int, int] | None = None)
     return np.array([c0 / w, c1 / w, r0 / h, r1 / h], dtype=np.float32)
 
 
+CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
 def erode(mask: np.ndarray) -> np.ndarray:
-    """4-neighbour binary erosion by one pixel (mask edges mix foreground and background depth)."""
-    out = mask.copy()
-    out[1:] &= mask[:-1]
-    out[:-1] &= mask[1:]
-    out[:, 1:] &= mask[:, :-1]
-    out[:, :-1] &= mask[:, 1:]
-    out[0, :] = out[-1, :] = out[:, 0] = out[:, -1] = False
+    """4-neighbour binary erosion by one pixel (OpenCV); pixels outside the array count as background."""
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    return cv2.erode(m, CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+
+
+CONTINUITY_PIXELS = 3.0
+"""A mask-edge pixel whose depth is within this many pixel footprints (depth / focal length) of an adjacent
+pixel outside the mask belongs to that outside surface (an occluder in front, or what lies behind), not to the
+object: segmentation and depth can disagree by a pixel at occlusion boundaries."""
+
+
+def continuous_with_outside(depth: np.ndarray, mask: np.ndarray, focal: float) -> np.ndarray:
+    """Mask pixels whose depth continues smoothly into a 4-neighbour outside the mask, (H, W) bool."""
+    tol = CONTINUITY_PIXELS * depth / focal
+    out = np.zeros_like(mask)
+    for axis, step in ((0, 1), (0, -1), (1, 1), (1, -1)):
+        nb_depth = np.roll(depth, step, axis=axis)
+        nb_out = ~np.roll(mask, step, axis=axis)
+        edge = [slice(None)] * 2
+        edge[axis] = 0 if step == 1 else -1
+        nb_out[tuple(edge)] = False  # np.roll wrapped round: there is no neighbour beyond the array
+        out |= mask & nb_out & (np.abs(depth - nb_depth) < tol)
     return out
 
 
@@ -62,8 +81,9 @@ def robust_centroid(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray,
                     window: tuple[int, int, int, int] | None = None) -> np.ndarray | None:
     """World-frame 3-D centroid of an object from its mask and the depth image, or None if unusable.
 
-    Robust to mask edges (the mask is eroded by a pixel when enough pixels remain), to depth holes (pixels
-    with no or far depth are dropped) and to depth outliers (e.g. background seen through a thin part: points
+    Robust to mask edges (the mask is eroded by a pixel when enough pixels remain; a mask too small for that
+    drops the edge pixels whose depth continues into a neighbour outside the mask, `continuous_with_outside`:
+    an occluder's depth on the mask's edge row), to depth holes (pixels with no or far depth are dropped) and to depth outliers (e.g. background seen through a thin part: points
     far from the median depth are dropped); the centroid is the mean of the remaining points. A camera sees
     only an object's near side: with `to_centre` that surface centroid is pushed along the viewing ray by `SURFACE_TO_CENTRE` times the object's apparent radius (half the smaller
     side of its mask's box, in metres at the median depth), which brings it to the centre of a compact object;
@@ -74,13 +94,15 @@ def robust_centroid(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray,
     pr0, pc0 = max(r0 - 1, 0), max(c0 - 1, 0)
     m = mask[pr0:r1 + 1, pc0:c1 + 1]
     d = depth[pr0:r1 + 1, pc0:c1 + 1]
-    inner = erode(m)
-    use = inner if inner.sum() >= min_pixels else m
-    valid = use & np.isfinite(d) & (d > 1e-4) & (d < 0.999 * max_depth)
+    good = np.isfinite(d) & (d > 1e-4) & (d < 0.999 * max_depth)
+    inner = erode(m) & good
+    if inner.sum() >= min_pixels:
+        valid = inner
+    else:  # too small to erode: keep the edge pixels whose depth is the object's, not a neighbour's
+        clean = m & good & ~continuous_with_outside(d, m, 0.5 * float(intrinsics[0, 0] + intrinsics[1, 1]))
+        valid = clean if clean.any() else m & good
     if not valid.any():
         return None
-    # Depth outliers (background through a gap, a mask bleeding onto a neighbour) are dropped around the
-    # median depth; the centroid is the mean of what remains.
     zs = d[valid]
     z = float(np.partition(zs, len(zs) // 2)[len(zs) // 2])
     near = np.abs(d - z) < max(0.1, 0.5 * z * (c1 - c0 + r1 - r0) / (intrinsics[0, 0] + intrinsics[1, 1]))
@@ -94,21 +116,27 @@ def robust_centroid(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray,
     return centre.astype(np.float32)
 
 
+def _interpolation(src_side: int, dst_side: int) -> int:
+    """Area averaging when shrinking (no aliasing), bilinear when enlarging."""
+    return cv2.INTER_AREA if src_side >= dst_side else cv2.INTER_LINEAR
+
+
 def crop_resize(rgb: np.ndarray, bbox: np.ndarray, size: int, pad: float = 0.1) -> np.ndarray:
-    """Square crop (size, size, 3) uint8 around a normalised box, padded by `pad`, nearest-neighbour resized."""
+    """Square crop (size, size, 3) uint8 around a normalised box, padded by `pad` (at least 4 px wide); image
+    edges are replicated where the square leaves the image; area interpolation when shrinking."""
     h, w = rgb.shape[:2]
     x0, x1, y0, y1 = bbox
     cx, cy = (x0 + x1) / 2 * w, (y0 + y1) / 2 * h
-    half = max((x1 - x0) * w, (y1 - y0) * h) * (1 + pad) / 2
-    half = max(half, 2.0)
-    xs = np.clip(np.floor(cx - half + (np.arange(size) + 0.5) * (2 * half / size)).astype(int), 0, w - 1)
-    ys = np.clip(np.floor(cy - half + (np.arange(size) + 0.5) * (2 * half / size)).astype(int), 0, h - 1)
-    return rgb[ys[:, None], xs[None, :]]
+    side = max(int(np.ceil(max((x1 - x0) * w, (y1 - y0) * h) * (1 + pad))), 4)
+    c0, r0 = int(np.floor(cx - side / 2)), int(np.floor(cy - side / 2))
+    c1, r1 = c0 + side, r0 + side
+    patch = rgb[max(r0, 0):min(r1, h), max(c0, 0):min(c1, w)]  # the box is in the image, so never empty
+    patch = cv2.copyMakeBorder(np.ascontiguousarray(patch), max(-r0, 0), max(r1 - h, 0), max(-c0, 0),
+                               max(c1 - w, 0), cv2.BORDER_REPLICATE)
+    return cv2.resize(patch, (size, size), interpolation=_interpolation(side, size))
 
 
 def resize(rgb: np.ndarray, size: int) -> np.ndarray:
-    """Nearest-neighbour resize of a whole image to (size, size, 3)."""
+    """A whole image resized to (size, size, 3): area interpolation when shrinking, bilinear when enlarging."""
     h, w = rgb.shape[:2]
-    ys = np.minimum((np.arange(size) + 0.5) * h / size, h - 1).astype(int)
-    xs = np.minimum((np.arange(size) + 0.5) * w / size, w - 1).astype(int)
-    return rgb[ys[:, None], xs[None, :]]
+    return cv2.resize(np.ascontiguousarray(rgb), (size, size), interpolation=_interpolation(min(h, w), size))

@@ -18,7 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from sg_bench.envs.rendering import project_points
-from sg_bench.wrappers.adapters import CameraFrame
+from sg_bench.wrappers.perception.frame import CameraFrame
 from sg_bench.wrappers.perception.detectors import Detection
 from sg_bench.wrappers.perception.geometry import robust_centroid
 

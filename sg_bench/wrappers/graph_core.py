@@ -1,0 +1,258 @@
+"""The scene graph's per-step algorithm (paper Algorithm 1) without gymnasium: one code path for the online
+wrapper (`SceneGraphObservation`) and the offline pass over stored episodes (`sg_bench.data.graph_cache`).
+
+`SceneGraphConfig` holds every setting as plain values (a frozen dataclass, hashed to key the offline cache);
+`SceneGraph` holds the entities and nodes of one camera stream and turns each `CameraFrame` into the arrays
+of the *memory* graph (every node ever seen, with its visibility flag); `derive_mode` derives the paper's
+modes from those arrays (Visible-Objects, w/o 3D, w/o locations), for one step or a whole episode.
+
+Arrays (N = ``max_nodes``; an episode adds a leading time axis T):
+
+    sg_root_crop (C, C, 3) uint8 | sg_root_embedding (D,) float32   whole-image appearance of the root node
+    sg_node_mask        (N,) int8       1 for a node that exists (and, with memory=False, is visible)
+    sg_node_visible     (N,) int8       1 for a node seen in this frame
+    sg_node_bbox        (N, 4) float32  [x_min, x_max, y_min, y_max] normalised; zeros when not visible
+    sg_node_centroid    (N, 3) float32  world frame; kept while out of view
+    sg_node_crop        (N, C, C, 3) uint8 | sg_node_embedding (N, D) float32   last-seen appearance
+    sg_node_entity      (N,) int64      index into `entities` (-1 for an empty slot)
+    sg_node_last_seen   (N,) int64      step the node was last seen (-1 for an empty slot)
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
+from sg_bench.wrappers.perception.encoders import CropStore
+from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_entities
+from sg_bench.wrappers.perception.frame import CameraFrame
+from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid
+from sg_bench.wrappers.perception.tracking import InstanceTracker, Node, ReprojectionTracker, mask_overlap
+
+DROPPABLE = ("centroid", "bbox")
+TRACKERS = ("auto", "instance", "reprojection")
+ROOT_BBOX = np.array([0.0, 1.0, 0.0, 1.0], np.float32)
+GRAPH_KEYS = ("sg_node_mask", "sg_node_visible", "sg_node_bbox", "sg_node_centroid", "sg_node_entity",
+              "sg_node_last_seen")
+"""The keys every graph has besides the appearance keys (``sg_root_*``, ``sg_node_crop``/``_embedding``)."""
+
+
+@dataclass(frozen=True)
+class SceneGraphConfig:
+    """Every setting of the scene graph, as plain values (what the offline cache is keyed by).
+
+    The perception components are the defaults: the instruction's entities from `VocabularyExtractor`, the
+    simulator's segmentation (`GroundTruthDetector`) and crop appearance (`CropStore`). The wrapper takes other
+    component objects as well (an LLM extractor, Grounding DINO, DINOv2); those do not go through a config.
+    """
+
+    camera: str | None = None
+    """Camera to read (sg_bench: the env's first camera when None; third-party envs: required)."""
+    instruction: str | None = None
+    """The task description; None: the sg_bench env's own."""
+    max_nodes: int = 8
+    """Node slots; detections beyond them are counted in ``info["sg_dropped"]``."""
+    memory: bool = True
+    """Keep nodes that left the view (False: the Visible-Objects baseline). Derived at load, not cached."""
+    drop: tuple[str, ...] = ()
+    """Node attributes zeroed, a subset of ``("centroid", "bbox")`` (the paper's ablations). Derived at load."""
+    tau_m: float = 0.5
+    """Mask-overlap threshold below which a detection starts a new node."""
+    crop_size: int = 32
+    """Side of the stored appearance crops."""
+    min_pixels: int = 4
+    """The detector ignores instances covering fewer pixels."""
+    tracker: str = "auto"
+    """``"instance"`` (the detector's instance ids), ``"reprojection"``, or ``"auto"`` (instance ids when the
+    detector reports them)."""
+    image_size: int | tuple[int, int] | None = None
+    """Rendered size for third-party envs (default 128); an sg_bench env renders its own images."""
+    warn_after: int = 50
+    """Warn when an entity named by the instruction has not been detected in this many steps of an episode."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "drop", tuple(self.drop))
+        if isinstance(self.image_size, list):
+            object.__setattr__(self, "image_size", tuple(self.image_size))
+        if not set(self.drop) <= set(DROPPABLE):
+            raise ValueError(f"drop={self.drop!r}: only {DROPPABLE} can be dropped")
+        if not 0.0 < self.tau_m <= 1.0:
+            raise ValueError(f"tau_m={self.tau_m} must be in (0, 1]")
+        if not 1 <= self.max_nodes <= 256:
+            raise ValueError(f"max_nodes={self.max_nodes} must be in [1, 256]")
+        if not 8 <= self.crop_size <= 224:
+            raise ValueError(f"crop_size={self.crop_size} must be within [8, 224]")
+        if self.min_pixels < 1:
+            raise ValueError(f"min_pixels={self.min_pixels} must be at least 1")
+        if self.tracker not in TRACKERS:
+            raise ValueError(f"tracker={self.tracker!r}: choose one of {TRACKERS}")
+        if self.warn_after < 1:
+            raise ValueError(f"warn_after={self.warn_after} must be at least 1 step")
+
+    def memory_graph_fields(self) -> dict[str, Any]:
+        """The fields that decide the stored memory graph (all but the modes and the warning)."""
+        out = asdict(self)
+        for derived in ("memory", "drop", "warn_after"):
+            out.pop(derived)
+        return out
+
+
+def derive_mode(arrays: dict[str, np.ndarray], *, memory: bool = True, drop: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """A mode of the memory graph: ``memory=False`` empties the slots of nodes not visible (Visible-Objects);
+    `drop` zeroes attributes (``("centroid",)``: w/o 3D, ``("centroid", "bbox")``: w/o locations).
+
+    `arrays` are a memory graph's, for one step (N, ...) or an episode (T, N, ...); returns new arrays (keys
+    the graph does not have, such as the env's own observation, pass through unchanged)."""
+    drop = tuple(drop)
+    if not set(drop) <= set(DROPPABLE):
+        raise ValueError(f"drop={drop!r}: only {DROPPABLE} can be dropped")
+    out = dict(arrays)
+    gone = None if memory else arrays["sg_node_visible"] == 0
+    for key in ("sg_node_mask", "sg_node_visible", "sg_node_bbox", "sg_node_centroid", "sg_node_crop",
+                "sg_node_embedding", "sg_node_entity", "sg_node_last_seen"):
+        if key not in arrays:
+            continue
+        value = np.array(arrays[key], copy=True)
+        if gone is not None:  # Visible-Objects: what is out of view does not exist
+            empty = -1 if key in ("sg_node_entity", "sg_node_last_seen") else 0
+            value[gone] = empty
+        if key.removeprefix("sg_node_") in drop:
+            value[...] = 0
+        out[key] = value
+    return out
+
+
+class SceneGraph:
+    """Entities and nodes of one camera stream; `update` runs Algorithm 1 on one frame.
+
+    Args:
+        instruction: the task description the entities come from (once, at construction).
+        vocabulary: object name -> synonyms (the env's; for third-party envs the words of body names).
+        config: the settings (the modes in it are not applied here: `update` returns the memory graph).
+        extractor, detector, tracker, encoder: component objects overriding the config's defaults.
+        source: what the frames are, for messages (e.g. "camera 'free' of Reacher-v5").
+        warn_each_entity: warn when any named entity goes undetected for ``config.warn_after`` steps (True:
+            third-party scenes, where every named body is in the scene), or only when none is detected (False:
+            sg_bench tasks park objects out of the scene by design, such as FeedAnimals' other animal).
+    """
+
+    def __init__(self, instruction: str, vocabulary: dict[str, tuple[str, ...]], config: SceneGraphConfig, *,
+                 extractor=None, detector=None, tracker=None, encoder=None, source: str = "the camera",
+                 warn_each_entity: bool = True):
+        self.config, self.source, self.warn_each_entity = config, source, warn_each_entity
+        self.instruction = instruction
+        self.extractor = extractor or VocabularyExtractor()
+        self.detector = detector or GroundTruthDetector(config.min_pixels)
+        if tracker is None and config.tracker != "auto":
+            tracker = InstanceTracker() if config.tracker == "instance" else ReprojectionTracker()
+        self.tracker = tracker
+        self.encoder = encoder or CropStore(config.crop_size)
+        words = self.extractor.extract(instruction, vocabulary)
+        self.entity_objects: dict[str, list[str]] = resolve_entities(words, vocabulary)
+        self.entities: list[str] = [w for w in words if self.entity_objects[w]] or list(words)
+        self.appearance_key = "crop" if self.encoder.kind == "crop" else "embedding"
+        self.reset()
+
+    # ------------------------------------------------------------------ arrays
+    def array_specs(self) -> dict[str, tuple[tuple[int, ...], np.dtype, float, float]]:
+        """key -> (shape, dtype, low, high) of every array `update` returns (the wrapper's space)."""
+        n, app = self.config.max_nodes, tuple(self.encoder.shape)
+        crop = self.appearance_key == "crop"
+        low, high, dtype = (0, 255, np.uint8) if crop else (-np.inf, np.inf, np.float32)
+        big = np.iinfo(np.int64).max
+        return {
+            f"sg_root_{self.appearance_key}": (app, np.dtype(dtype), low, high),
+            f"sg_node_{self.appearance_key}": ((n, *app), np.dtype(dtype), low, high),
+            "sg_node_mask": ((n,), np.dtype(np.int8), 0, 1),
+            "sg_node_visible": ((n,), np.dtype(np.int8), 0, 1),
+            "sg_node_bbox": ((n, 4), np.dtype(np.float32), 0.0, 1.0),
+            "sg_node_centroid": ((n, 3), np.dtype(np.float32), -np.inf, np.inf),
+            "sg_node_entity": ((n,), np.dtype(np.int64), -1, len(self.entities) - 1),
+            "sg_node_last_seen": ((n,), np.dtype(np.int64), -1, big),
+        }
+
+    # --------------------------------------------------------------- episodes
+    def reset(self) -> None:
+        """Forget every node: the next `update` is step 0 of a new episode."""
+        self.nodes: list[Node] = []
+        self.t = -1
+        self._detected: set[int] = set()
+        self._warned = False
+
+    def update(self, frame: CameraFrame) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+        """Algorithm 1 on the next frame; returns the memory graph's arrays and ``{"sg_num_nodes",
+        "sg_dropped"}``."""
+        self.t += 1
+        detections = self.detector.detect(frame, self.entities, self.entity_objects)
+        tracker = self.tracker or (InstanceTracker() if all(d.instance_id is not None for d in detections)
+                                   else ReprojectionTracker())
+        assigned = tracker.assign(self.nodes, detections, frame)
+        seen: dict[int, Detection] = {i: detections[j] for i, j in assigned.items()}
+        for i, node in enumerate(self.nodes):
+            node.visible = i in seen
+            if not node.visible:
+                node.bbox = np.zeros(4, np.float32)  # out of view: no box, centroid and appearance kept
+        # New nodes: detections whose mask overlaps every tracked node's mask by less than tau_m.
+        tracked_masks = [d.mask for d in seen.values()]
+        dropped = 0
+        claimed = set(assigned.values())
+        for j, det in enumerate(detections):
+            if j in claimed or any(mask_overlap(det.mask, m) >= self.config.tau_m for m in tracked_masks):
+                continue
+            if len(self.nodes) >= self.config.max_nodes:
+                dropped += 1
+                continue
+            self.nodes.append(Node(det.entity, det.instance_id))
+            seen[len(self.nodes) - 1] = det
+            tracked_masks.append(det.mask)
+        # Features of every node seen in this frame.
+        visible = sorted(seen)
+        windows = [mask_window(seen[i].mask) for i in visible]
+        bboxes = [mask_bbox(seen[i].mask, w) for i, w in zip(visible, windows)]
+        appearances = self.encoder.encode(frame.rgb, bboxes, [seen[i].mask for i in visible]) if visible else []
+        for i, window, bbox, app in zip(visible, windows, bboxes, appearances):
+            node, det = self.nodes[i], seen[i]
+            centroid = robust_centroid(frame.depth, det.mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
+                                       window=window)
+            if centroid is not None:
+                node.centroid = centroid
+            node.bbox, node.appearance, node.mask = bbox, app, det.mask
+            node.last_seen, node.visible = self.t, True
+        self._detected.update(d.entity for d in detections)
+        self._warn_undetected(frame)
+        return self._arrays(frame), {"sg_num_nodes": len(self.nodes), "sg_dropped": dropped}
+
+    def _warn_undetected(self, frame: CameraFrame) -> None:
+        if self._warned or self.t + 1 < self.config.warn_after:
+            return
+        self._warned = True
+        missing = [e for k, e in enumerate(self.entities) if k not in self._detected]
+        if missing and (self.warn_each_entity or len(missing) == len(self.entities)):
+            h, w = frame.rgb.shape[:2]
+            warnings.warn(
+                f"scene graph: {missing} (named by the instruction) not detected in the first "
+                f"{self.config.warn_after} steps from {self.source} ({w}x{h} px; the detector needs "
+                f"{getattr(self.detector, 'min_pixels', '?')} px of an object): aim the camera closer "
+                "(camera='free' fits the scene, or 'free:azimuth,elevation,distance'), render larger "
+                "(image_size=...), or check that the instruction names objects of this env",
+                RuntimeWarning, stacklevel=3)
+
+    def _arrays(self, frame: CameraFrame) -> dict[str, np.ndarray]:
+        specs = self.array_specs()
+        out = {k: np.zeros(shape, dtype) for k, (shape, dtype, _, _) in specs.items()}
+        out["sg_node_entity"][:] = -1
+        out["sg_node_last_seen"][:] = -1
+        app = out[f"sg_node_{self.appearance_key}"]
+        for i, node in enumerate(self.nodes):
+            out["sg_node_mask"][i], out["sg_node_visible"][i] = 1, int(node.visible)
+            out["sg_node_entity"][i], out["sg_node_last_seen"][i] = node.entity, node.last_seen
+            out["sg_node_bbox"][i], out["sg_node_centroid"][i] = node.bbox, node.centroid
+            if node.appearance is not None:
+                app[i] = node.appearance
+        out[f"sg_root_{self.appearance_key}"] = np.asarray(self.encoder.encode_image(frame.rgb),
+                                                           dtype=app.dtype)
+        return out
