@@ -196,6 +196,10 @@ class TrainConfig:
     """Steps between loss rows in the CSV."""
     checkpoint_every: int = 1000
     """Steps between resumable checkpoints (``last.pt``) and EMA snapshots (``snapshots/step_*.pt``)."""
+    eval_every: int = 0
+    """Steps between in-training evaluations of the EMA weights (``evals.csv``: success against minutes); 0: none."""
+    eval_episodes: int = 20
+    """Episodes per in-training evaluation (seeds ``EVAL_SEED + k``, disjoint from the demos' seeds)."""
     bf16: bool = False
     """bf16 autocast on the CPU for forward and loss."""
     seed: int = 0
@@ -208,6 +212,7 @@ class TrainConfig:
         _check(0 < self.ema_power <= 1 and 0 < self.ema_max_decay < 1, "ema_power in (0, 1], ema_max_decay in (0, 1)")
         _check(self.val_episodes >= 0, "val_episodes must be >= 0")
         _check(min(self.val_every, self.log_every, self.checkpoint_every) >= 1, "intervals must be >= 1")
+        _check(self.eval_every >= 0 and self.eval_episodes >= 1, "eval_every must be >= 0 and eval_episodes >= 1")
 
 
 @dataclass(frozen=True)

@@ -56,30 +56,31 @@ def make_eval_env(cfg: AgentConfig, env_id: str, env_kwargs: dict | None = None,
     return env
 
 
-def replay_episode(store: EpisodeStore, name: str, keys: tuple[str, ...], *, graph: bool) -> dict[str, np.ndarray]:
-    """Rebuild observation `keys` (T, ...) of a stored episode by stepping the env with its actions."""
+def replay_env(store: EpisodeStore, graph: bool) -> gym.Env:
+    """The env a replay steps: state mode (privileged state), or the cameras with the memory scene graph."""
     meta = store.meta
+    kwargs = dict(meta.get("env_kwargs") or {})
+    if graph:
+        return SceneGraphObservation(gym.make(meta["env_id"], obs_mode="rgbd", image_size=meta["image_size"], **kwargs))
+    return gym.make(meta["env_id"], obs_mode="state", **kwargs)
+
+
+def replay_episode(store: EpisodeStore, name: str, keys: tuple[str, ...], env: gym.Env) -> dict[str, np.ndarray]:
+    """Rebuild observation `keys` (T, ...) of a stored episode by stepping `env` (`replay_env`) with its actions."""
     group = store.open_episode(name)
     seed = int(group.attrs["seed"])
     actions = store.read_array(name, "action")
     proprio = store.read_array(name, "proprio")
-    kwargs = dict(meta.get("env_kwargs") or {})
-    if graph:
-        env = SceneGraphObservation(gym.make(meta["env_id"], obs_mode="rgbd", image_size=meta["image_size"], **kwargs))
-    else:
-        env = gym.make(meta["env_id"], obs_mode="state", **kwargs)
     obs, _ = env.reset(seed=seed)
     out: dict[str, list] = {k: [] for k in keys}
     for t, action in enumerate(actions):
         if not np.allclose(obs["proprio"], proprio[t], atol=REPLAY_ATOL):
-            env.close()
             raise RuntimeError(f"{store.path}/{name}: the replay of the stored actions left the stored trajectory at "
                                f"step {t} (max |proprio diff| {np.abs(obs['proprio'] - proprio[t]).max():.2e}); the "
                                "env changed since collection: collect the dataset again")
         for k in keys:
             out[k].append(obs[k])
         obs, *_ = env.step(action)
-    env.close()
     return {k: np.stack(v) for k, v in out.items()}
 
 
@@ -105,9 +106,13 @@ class TrainingData:
         self.env_kwargs = dict(self.store.meta.get("env_kwargs") or {})
         self.image_size = int(self.store.meta.get("image_size", 128))
         self.keys = self._keys(cfg)
+        self._envs: dict[str, gym.Env] = {}
         episodes = []
         for name in _progress(names, progress, "observations"):
             episodes.append(self._episode(name))
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
         self.names = names
         self.train_eps, self.val_eps = episodes[:len(names) - n_val], episodes[len(names) - n_val:]
         self.shapes = {k: tuple(v.shape[1:]) for k, v in episodes[0].items()}
@@ -150,7 +155,9 @@ class TrainingData:
                     return {k: z[k] for k in keys}
         graph = kind == "graph"
         all_keys = tuple(GRAPH_KEYS) + ("sg_node_last_seen",) if graph else keys
-        arrays = replay_episode(self.store, name, all_keys, graph=graph)
+        if kind not in self._envs:
+            self._envs[kind] = replay_env(self.store, graph)
+        arrays = replay_episode(self.store, name, all_keys, self._envs[kind])
         cache.parent.mkdir(parents=True, exist_ok=True)
         tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
         np.savez(tmp, **arrays)

@@ -1,7 +1,7 @@
 """Evaluation: roll an agent out in the env stack it needs, on seeds disjoint from the training seeds.
 
-Demos are collected from seeds 0, 1, ...; evaluation seeds start at `EVAL_SEED` (100000), so no evaluation
-episode repeats a training scene. One record per episode, from the one episode loop (`sg_bench.envs.rollout`).
+Demos are collected from seeds 0, 1, ...; evaluation seeds start at `EVAL_SEED` (100000,
+`sg_bench.envs.rollout`), so no evaluation episode repeats a training scene. One record per episode, from the one episode loop (`sg_bench.envs.rollout`).
 """
 
 from __future__ import annotations
@@ -14,9 +14,7 @@ from tqdm import tqdm
 
 from sg_bench.agents.dataset import make_eval_env
 from sg_bench.agents.diffusion import DiffusionAgent
-from sg_bench.envs.rollout import run_episode
-
-EVAL_SEED = 100_000
+from sg_bench.envs.rollout import EVAL_SEED, run_episode
 
 
 def evaluate(agent: DiffusionAgent, env_id: str | None = None, episodes: int = 50, seed: int = EVAL_SEED, *,

@@ -55,7 +55,7 @@ def _tier(cfg: AgentConfig, tier: str) -> AgentConfig:
                     prediction_type="epsilon", t_width=128, t_layers=3)
         e = replace(e, hidden=256, out_dim=64, d_model=64, n_heads=4, n_layers=2, crop_channels=(16, 32, 64))
         t = replace(t, steps=12_000, batch_size=64, lr=1e-3, warmup_steps=200, val_episodes=8, val_every=500,
-                    log_every=50, checkpoint_every=1000)
+                    log_every=50, checkpoint_every=1000, eval_every=2000, eval_episodes=20)
     elif tier == "paper":
         d = replace(d, down_dims=(256, 512, 1024), num_inference_steps=16, step_embed_dim=128)
         e = replace(e, hidden=512, out_dim=256, d_model=256, n_heads=8, n_layers=4)

@@ -35,10 +35,12 @@ from sg_bench.agents.checkpoint import (CheckpointError, checkpoint_payload, con
 from sg_bench.agents.config import AgentConfig, config_to_dict  # noqa: E402
 from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
+from sg_bench.agents.evaluate import EVAL_SEED, evaluate  # noqa: E402
 from sg_bench.agents.presets import make_config  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
 
-CSV_FIELDS = ("step", "minutes", "loss", "lr", "val_loss")
+CSV_FIELDS = ("step", "minutes", "cpu_minutes", "loss", "lr", "val_loss")
+EVAL_FIELDS = ("step", "minutes", "cpu_minutes", "episodes", "success_rate", "mean_subtasks", "eval_cpu_minutes")
 VAL_WINDOWS = 256
 
 
@@ -79,18 +81,36 @@ def _val_loss(agent: DiffusionAgent, data: TrainingData, rows: np.ndarray) -> fl
     return sum(losses) / len(rows)
 
 
+def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: int) -> tuple[list[dict], float]:
+    """Evaluate the EMA weights without disturbing training's RNG streams; returns (records, CPU seconds)."""
+    c0 = time.process_time()
+    torch_state, noise = torch.get_rng_state(), agent.generator.get_state()
+    ema.store(agent.parameters())
+    ema.copy_to(agent.parameters())
+    try:
+        records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, EVAL_SEED, env_kwargs=data.env_kwargs,
+                           image_size=data.image_size, threads=threads, progress=False)
+    finally:
+        ema.restore(agent.parameters())
+        agent.generator = torch.Generator().manual_seed(0)
+        agent.generator.set_state(noise)
+        torch.set_rng_state(torch_state)
+        agent.train()
+    return records, time.process_time() - c0
+
+
 def plot_losses(csv_path: Path, png_path: Path, title: str = "", ax=None):
     """Training and validation loss against minutes (log scale); returns the axes."""
     rows = list(csv.DictReader(open(csv_path)))
     own = ax is None
     if own:
         fig, ax = plt.subplots(figsize=(6, 3.5))
-    m = [float(r["minutes"]) for r in rows]
+    m = [float(r["cpu_minutes"]) for r in rows]
     ax.plot(m, [float(r["loss"]) for r in rows], color="#0072B2", lw=1, label="train")
-    val = [(float(r["minutes"]), float(r["val_loss"])) for r in rows if r["val_loss"]]
+    val = [(float(r["cpu_minutes"]), float(r["val_loss"])) for r in rows if r["val_loss"]]
     if val:
         ax.plot(*zip(*val), "o-", color="#D55E00", ms=3, label="validation (EMA)")
-    ax.set(xlabel="training minutes", ylabel="diffusion loss", yscale="log", title=title)
+    ax.set(xlabel="training CPU minutes (process time)", ylabel="diffusion loss", yscale="log", title=title)
     ax.legend()
     if own:
         fig.tight_layout()
@@ -119,7 +139,7 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
     optimizer = torch.optim.AdamW(params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
     scheduler = get_cosine_schedule_with_warmup(optimizer, t.warmup_steps, t.steps)
     ema = make_ema(agent)
-    step, wall = 0, 0.0
+    step, wall, cpu = 0, 0.0, 0.0
     info = dataset_info(data)
     if last.exists():
         payload = read_checkpoint(last, env_id=data.env_id, config=cfg)
@@ -131,7 +151,7 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
         optimizer.load_state_dict(payload["optimizer"])
         scheduler.load_state_dict(payload["lr_scheduler"])
         ema.load_state_dict(payload["ema"])
-        step, wall = int(payload["step"]), float(payload["wall_s"])
+        step, wall, cpu = int(payload["step"]), float(payload["wall_s"]), float(payload.get("cpu_s", 0.0))
         torch.set_rng_state(payload["rng"]["torch"])
         agent.generator.set_state(payload["rng"]["noise"])
         batch_gen.set_state(payload["rng"]["batch"])
@@ -151,16 +171,21 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
             w.writeheader()
             w.writerows(rows)
 
+    evals_path = out / "evals.csv"
+    if t.eval_every and not evals_path.exists():
+        evals_path.write_text(",".join(EVAL_FIELDS) + "\n")
+    eval_cpu = 0.0  # this call's evaluation time, kept out of the training minutes
+
     def save(path: Path, resumable: bool):
         if resumable:
             payload = checkpoint_payload(agent, info, ema.state_dict(), optimizer=optimizer.state_dict(),
-                                         lr_scheduler=scheduler.state_dict(), step=step, wall_s=wall,
+                                         lr_scheduler=scheduler.state_dict(), step=step, wall_s=wall, cpu_s=cpu,
                                          rng={"torch": torch.get_rng_state(), "noise": agent.generator.get_state(),
                                               "batch": batch_gen.get_state()})
         else:
             ema.store(agent.parameters())
             ema.copy_to(agent.parameters())
-            payload = checkpoint_payload(agent, info, None, step=step, wall_s=wall, weights="ema")
+            payload = checkpoint_payload(agent, info, None, step=step, wall_s=wall, cpu_s=cpu, weights="ema")
             ema.restore(agent.parameters())
         save_checkpoint(path, payload)
 
@@ -168,7 +193,7 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
     bar = tqdm(total=t.steps, initial=step, desc=f"{cfg.method}/{cfg.tier}", unit="step", disable=not progress)
     agent.train()
     running = []
-    t0 = time.perf_counter() - wall
+    t0, c0 = time.perf_counter() - wall, time.process_time() - cpu
     start_step, start_wall = step, wall
     with open(csv_path, "a", newline="") as f:
         writer = csv.writer(f)
@@ -181,7 +206,7 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
             scheduler.step()
             ema.step(agent.parameters())
             step += 1
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             running.append(logs["loss"])
             val = ""
             if step % t.val_every == 0 or step == t.steps:
@@ -190,7 +215,7 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
                 val = f"{_val_loss(agent, data, val_rows):.5f}"
                 ema.restore(agent.parameters())
             if step % t.log_every == 0 or val:
-                writer.writerow([step, f"{wall / 60:.3f}", f"{np.mean(running):.5f}", f"{scheduler.get_last_lr()[0]:.3e}", val])
+                writer.writerow([step, f"{wall / 60:.3f}", f"{cpu / 60:.3f}", f"{np.mean(running):.5f}", f"{scheduler.get_last_lr()[0]:.3e}", val])
                 f.flush()
                 bar.set_postfix(loss=f"{np.mean(running):.4f}", **({"val": val} if val else {}))
                 running = []
@@ -199,10 +224,21 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
                 if step % t.checkpoint_every == 0 or step == t.steps:
                     save(out / "snapshots" / f"step_{step:07d}.pt", resumable=False)
                 plot_losses(csv_path, out / "loss.png", f"{cfg.method} / {cfg.tier}")
+            if t.eval_every and step % t.eval_every == 0:
+                w_eval = time.perf_counter()
+                records, spent = _in_training_eval(agent, ema, data, threads)
+                eval_cpu += spent
+                rate = float(np.mean([r["success"] for r in records]))
+                with open(evals_path, "a") as ef:
+                    ef.write(f"{step},{wall / 60:.3f},{cpu / 60:.3f},{len(records)},{rate:.3f},"
+                             f"{np.mean([r['subtasks_completed'] for r in records]):.3f},{spent / 60:.3f}\n")
+                bar.write(f"step {step}: success {rate:.0%} of {len(records)} (EMA weights)")
+                c0 += spent  # evaluation is not training time
+                t0 += time.perf_counter() - w_eval
             bar.update(1)
     bar.close()
     rate = (step - start_step) / max(wall - start_wall, 1e-9)
-    return {"out": str(out), "step": step, "minutes": wall / 60, "steps_per_s": rate, **info}
+    return {"out": str(out), "step": step, "minutes": wall / 60, "cpu_minutes": cpu / 60, "steps_per_s": rate, **info}
 
 
 def train_command(args) -> int:
