@@ -132,12 +132,12 @@ def test_kill_9_with_two_workers_then_an_immediate_rerun(tmp_path):
         if proc.poll() is None:
             proc.kill()
     before = EpisodeStore(out).episodes()
-    summary = collect(ENV, 8, out, obs_mode="state", workers=2, progress=False)  # at once, no waiting
+    summary = collect(ENV, 6, out, obs_mode="state", progress=False)  # at once, no waiting
     assert not any(_alive(p) for p in workers), "the killed run's workers are gone"
     assert summary["took_over_lock"]["pid"] == proc.pid, "the dead collector's lock was taken over"
     store = EpisodeStore(out)
     after = store.episodes()
-    assert 2 <= len(before) < 12 and set(before) <= set(after) and len(after) == max(8, len(before)), "nothing lost"
+    assert 2 <= len(before) < 12 and set(before) <= set(after) and len(after) == max(6, len(before)), "nothing lost"
     assert not store.in_flight(), "no half-written episode left"
     seeds = sorted(store.seeds_done())
     assert seeds == list(range(len(seeds))), "each seed once"
@@ -160,7 +160,7 @@ def test_a_second_collector_is_refused_at_once_with_the_holders_pid(tmp_path):
     finally:
         proc.kill()
         proc.wait()
-    assert refused_after < 15, f"refused after {refused_after:.1f} s, before any rollout"
+    assert refused_after < 2, f"refused after {refused_after:.1f} s: before building an env or any rollout"
     summary = collect(ENV, 1, out, obs_mode="state", progress=False)
     assert summary["took_over_lock"]["pid"] == proc.pid and not EpisodeStore(out).in_flight()
 

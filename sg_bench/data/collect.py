@@ -27,7 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 import sg_bench  # registers the ids (also in spawned workers)
-from sg_bench.data.lock import hold_worker_lock, wait_for_workers
+from sg_bench.data.lock import WriterLock, hold_worker_lock, wait_for_workers
 from sg_bench.data.store import EpisodeStore
 from sg_bench.envs import TABLETOP_IDS
 from sg_bench.envs.experts import make_expert
@@ -179,8 +179,8 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
             max_seeds: int | None = None, progress: bool = True, git_commit: str = "unknown") -> dict[str, Any]:
     """Collect until the store at `out` holds `episodes` successful demos (or `max_seeds` seeds were tried).
 
-    Order: the env config is validated (nothing written if it is bad); the store's writer lock is taken (a
-    second collector is refused with this one's pid); workers of a killed earlier run are waited for; then
+    Order: a live writer of `out` is refused at once (with its pid); the env config is validated (nothing
+    written if it is bad); the store's writer lock is taken; workers of a killed earlier run are waited for; then
     half-written episodes are removed and the missing seeds collected. Returns the store's summary plus this
     run's counts (``took_over_lock``: the record of a killed holder whose stale lock was taken over).
     """
@@ -189,6 +189,7 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
     if workers < 1:
         raise ValueError(f"workers={workers}: use at least 1 process")
     env_kwargs = dict(env_kwargs or {})
+    WriterLock(out).refuse_if_held()  # a running collector is named before the seconds of building an env
     validate_config(env_id, env_kwargs, image_size, obs_mode)
     meta = dataset_meta(env_id, env_kwargs, image_size, obs_mode)
     with EpisodeStore(out, meta=meta, mode="w" if overwrite else "a", overwrite=overwrite) as store:

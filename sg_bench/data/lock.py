@@ -46,6 +46,11 @@ def describe(holder: dict | None) -> str:
             f"{holder.get('command', '?')})")
 
 
+def _busy(folder: Path, holder: dict | None) -> str:
+    return (f"{folder} is being written by {describe(holder)}; only one writer at a time: wait for it to finish, "
+            "or stop it, then rerun")
+
+
 class WriterLock:
     """The exclusive writer lock of the store folder `folder`; `took_over` is the record of a stale holder."""
 
@@ -61,10 +66,7 @@ class WriterLock:
         except BlockingIOError:
             holder = _read_holder(fd)
             os.close(fd)
-            raise StoreError(
-                f"{self.path.parent} is being written by {describe(holder)}; only one writer at a time: wait for "
-                "it to finish, or stop it, then rerun"
-            ) from None
+            raise StoreError(_busy(self.path.parent, holder)) from None
         self.took_over = _read_holder(fd)  # only a dead process can have left a record on an unlocked file
         me = {"pid": os.getpid(), "host": socket.gethostname(),
               "since": datetime.now(timezone.utc).isoformat(timespec="seconds"), "command": " ".join(sys.argv)[:300]}
@@ -72,6 +74,20 @@ class WriterLock:
         os.pwrite(fd, json.dumps(me).encode(), 0)
         self._fd = fd
         return self
+
+    def refuse_if_held(self) -> None:
+        """Raise now if a live writer holds the lock; changes nothing (the real check is `acquire`)."""
+        try:
+            fd = os.open(self.path, os.O_RDWR)
+        except FileNotFoundError:
+            return
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        except BlockingIOError:
+            raise StoreError(_busy(self.path.parent, _read_holder(fd))) from None
+        finally:
+            os.close(fd)
 
     def release(self) -> None:
         if self._fd is not None:
