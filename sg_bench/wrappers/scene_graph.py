@@ -35,7 +35,19 @@ from gymnasium import spaces
 from sg_bench.wrappers.adapters import MujocoAdapter, make_adapter
 from sg_bench.wrappers.graph_core import ROOT_BBOX, SceneGraph, SceneGraphConfig, derive_mode
 
-__all__ = ["SceneGraphObservation", "to_graph_instance"]
+__all__ = ["SceneGraphObservation", "env_name", "scene_graph_for", "to_graph_instance"]
+
+
+def env_name(env: gym.Env) -> str:
+    return env.spec.id if env.spec else type(env.unwrapped).__name__
+
+
+def scene_graph_for(adapter, config: SceneGraphConfig, env_label: str, **components) -> SceneGraph:
+    """The `SceneGraph` of an adapter's camera stream: what the wrapper runs online and the offline graph cache
+    runs over stored episodes (`components`: extractor, detector, tracker, encoder objects, or None)."""
+    return SceneGraph(adapter.instruction, adapter.vocabulary, config, **components,
+                      source=f"camera {adapter.camera!r} of {env_label}",
+                      warn_each_entity=isinstance(adapter, MujocoAdapter))
 
 
 class SceneGraphObservation(gym.Wrapper):
@@ -84,11 +96,9 @@ class SceneGraphObservation(gym.Wrapper):
         self.instruction = self.adapter.instruction
         if self.config.camera is None and hasattr(self.adapter, "camera"):
             self.config = replace(self.config, camera=self.adapter.camera)
-        source = f"camera {self.adapter.camera!r} of {env.spec.id if env.spec else type(env.unwrapped).__name__}"
-        self.graph = SceneGraph(self.instruction, self.adapter.vocabulary, self.config, extractor=extractor,
-                                detector=detector, tracker=tracker_obj,
-                                encoder=None if isinstance(encoder, str) else encoder, source=source,
-                                warn_each_entity=isinstance(self.adapter, MujocoAdapter))
+        self.graph = scene_graph_for(self.adapter, self.config, env_name(env), extractor=extractor,
+                                     detector=detector, tracker=tracker_obj,
+                                     encoder=None if isinstance(encoder, str) else encoder)
         self.keep_original = keep_original
         self.observation_space = self._make_space()
 

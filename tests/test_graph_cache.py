@@ -1,0 +1,154 @@
+"""Offline scene graphs of stored episodes (sg_bench.data.graph_cache): equal to the online wrapper's
+observations, modes derived at load equal to the wrapper's own, one cache per config, atomic files."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import sg_bench  # noqa: F401
+from sg_bench.data.collect import collect
+from sg_bench.data.graph_cache import (CACHE_DIR, GraphConfig, build_graph_cache, cache_dir, graph_episode)
+from sg_bench.data.store import EpisodeStore
+from sg_bench.wrappers import SceneGraphObservation, derive_mode
+from sg_bench.wrappers.graph_core import GRAPH_KEYS
+
+ENV, SIZE = "sg_bench/PineappleBowl-v0", 48
+MODE_STEPS = 40
+"""The mode tests replay this many steps online (the bowl leaves the view at about step 25)."""
+MODES = {"memory": {}, "visible_objects": {"memory": False}, "no_3d": {"drop": ("centroid",)},
+         "no_locations": {"drop": ("centroid", "bbox")}}
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    path = tmp_path_factory.mktemp("graphs") / "pineapple"
+    collect(ENV, 2, path, image_size=SIZE, progress=False)
+    return path
+
+
+def online(store_path, name, config, steps=None):
+    """The wrapper's graph observations (T, ...) on the episode's seed and stored actions (the first `steps`)."""
+    st = EpisodeStore(store_path)
+    seed = int(st.open_episode(name).attrs["seed"])
+    actions = st.read_array(name, "action")[:steps]
+    env = SceneGraphObservation.from_config(gym.make(ENV, image_size=SIZE), config, keep_original=False)
+    obs, _ = env.reset(seed=seed)
+    steps = [obs]
+    for action in actions[:-1]:
+        obs, *_ = env.step(action)
+        steps.append(obs)
+    env.close()
+    return {k: np.stack([o[k] for o in steps]) for k in steps[0]}
+
+
+def test_offline_graph_equals_the_online_wrapper(store):
+    config = GraphConfig()
+    names = EpisodeStore(store).episodes()
+    assert len(names) == 2
+    for name in names:
+        offline = graph_episode(store, name, config)
+        live = online(store, name, config)
+        assert sorted(offline) == sorted(live) == sorted(["sg_root_crop", "sg_node_crop", *GRAPH_KEYS])
+        for key in live:
+            assert offline[key].dtype == live[key].dtype, key
+            np.testing.assert_array_equal(offline[key], live[key], err_msg=f"{name}/{key}")
+        # The episode exercises memory: the bowl is remembered while out of view.
+        out_of_view = (offline["sg_node_mask"] == 1) & (offline["sg_node_visible"] == 0)
+        assert out_of_view.any() and offline["sg_node_mask"].sum(axis=1).max() == 2
+
+
+@pytest.mark.parametrize("mode", [m for m in MODES if m != "memory"])
+def test_each_mode_derived_at_load_equals_the_wrappers_own(store, mode):
+    name = EpisodeStore(store).episodes()[0]
+    config = GraphConfig(**MODES[mode])
+    assert cache_dir(store, config) == cache_dir(store, GraphConfig()), "modes share the memory graph's cache"
+    offline = graph_episode(store, name, config)
+    live = online(store, name, config, steps=MODE_STEPS)
+    offline = {k: v[:MODE_STEPS] for k, v in offline.items()}
+    for key in live:
+        np.testing.assert_array_equal(offline[key], live[key], err_msg=f"{mode}/{key}")
+    memory = {k: v[:MODE_STEPS] for k, v in graph_episode(store, name, GraphConfig()).items()}
+    changed = [k for k in live if not np.array_equal(memory[k], offline[k])]
+    assert changed, f"{mode} must differ from the memory graph somewhere"
+    for key, value in derive_mode(memory, **MODES[mode]).items():
+        np.testing.assert_array_equal(value, offline[key])
+
+
+def test_another_config_is_another_cache(store):
+    base = GraphConfig()
+    folders = {cache_dir(store, c) for c in (base, dataclasses.replace(base, tau_m=0.6),
+                                             dataclasses.replace(base, max_nodes=4),
+                                             dataclasses.replace(base, crop_size=16))}
+    assert len(folders) == 4 and all(f.parent == store / CACHE_DIR for f in folders)
+    small = GraphConfig(max_nodes=4, crop_size=16)
+    name = EpisodeStore(store).episodes()[0]
+    arrays = graph_episode(store, name, small)
+    assert arrays["sg_node_crop"].shape[1:] == (4, 16, 16, 3)
+    assert graph_episode(store, name, base)["sg_node_crop"].shape[1:] == (8, 32, 32, 3)
+    assert (cache_dir(store, small) / f"{name}.npz").is_file() and (cache_dir(store, base) / f"{name}.npz").is_file()
+    assert '"max_nodes": 4' in (cache_dir(store, small) / "config.json").read_text()
+
+
+def test_build_is_resumable_and_a_half_written_file_is_never_read(store, monkeypatch):
+    config = GraphConfig(tau_m=0.4)  # a cache of its own
+    names = EpisodeStore(store).episodes()
+    first = build_graph_cache(store, config)
+    assert first["built"] == 2 and first["cached"] == 0 and first["episodes"] == 2
+    folder = cache_dir(store, config)
+    good = {n: graph_episode(store, n, config) for n in names}
+    stamp = {n: os.stat(folder / f"{n}.npz").st_mtime_ns for n in names}
+    again = build_graph_cache(store, config)
+    assert again["built"] == 0 and again["cached"] == 2
+    assert all(os.stat(folder / f"{n}.npz").st_mtime_ns == stamp[n] for n in names), "cached files are kept"
+
+    # A killed writer's temporary file is ignored; a truncated final file is rebuilt, not served.
+    (folder / f".tmp-{names[0]}-999.npz").write_bytes(b"PK\x03\x04 half")
+    blob = (folder / f"{names[1]}.npz").read_bytes()
+    (folder / f"{names[1]}.npz").write_bytes(blob[: len(blob) // 2])
+    assert build_graph_cache(store, config)["built"] == 1
+    for n in names:
+        for key, value in graph_episode(store, n, config).items():
+            np.testing.assert_array_equal(value, good[n][key])
+
+    # A crash while writing leaves no final file behind (and no temporary one).
+    (folder / f"{names[0]}.npz").unlink()
+
+    def crash(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez_compressed", crash)
+    with pytest.raises(OSError, match="disk full"):
+        graph_episode(store, names[0], config)
+    assert not (folder / f"{names[0]}.npz").exists()
+    assert not [p for p in folder.iterdir() if p.name.startswith(f".tmp-{names[0]}-{os.getpid()}")]
+    monkeypatch.undo()
+    np.testing.assert_array_equal(graph_episode(store, names[0], config)["sg_node_centroid"],
+                                  good[names[0]]["sg_node_centroid"])
+
+
+def test_a_cache_file_of_another_episode_version_is_rebuilt(store):
+    config = GraphConfig(tau_m=0.45)
+    names = EpisodeStore(store).episodes()
+    folder = cache_dir(store, config)
+    truth = graph_episode(store, names[1], config)
+    graph_episode(store, names[0], config)
+    # Episode 0's file under episode 1's name: its meta names another episode, so it is not served.
+    os.replace(folder / f"{names[0]}.npz", folder / f"{names[1]}.npz")
+    for key, value in graph_episode(store, names[1], config).items():
+        np.testing.assert_array_equal(value, truth[key])
+
+
+def test_bad_requests_say_what_to_fix(store):
+    with pytest.raises(Exception, match="no episode episodes/ep_999999"):
+        graph_episode(store, "ep_999999", GraphConfig())
+    with pytest.raises(TypeError, match="SceneGraphConfig"):
+        graph_episode(store, "ep_000000", {"max_nodes": 8})
+    with pytest.raises(ValueError, match="renders camera 'wrist' at 48x48"):
+        graph_episode(store, EpisodeStore(store).episodes()[0], GraphConfig(image_size=96, tau_m=0.3))
+    with pytest.raises(ValueError, match="tau_m"):
+        GraphConfig(tau_m=0.0)
