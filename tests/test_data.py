@@ -16,6 +16,7 @@ import sg_bench  # noqa: F401
 from sg_bench.cli import main
 from sg_bench.data.collect import collect, dataset_meta, rerender
 from sg_bench.data.dataset import EpisodeWindows
+from sg_bench.data.lock import wait_for_workers
 from sg_bench.data.store import EpisodeStore, StoreError
 
 ENV = "sg_bench/PineappleBowl-v0"
@@ -163,6 +164,33 @@ def test_a_second_collector_is_refused_at_once_with_the_holders_pid(tmp_path):
     assert refused_after < 2, f"refused after {refused_after:.1f} s: before building an env or any rollout"
     summary = collect(ENV, 1, out, obs_mode="state", progress=False)
     assert summary["took_over_lock"]["pid"] == proc.pid and not EpisodeStore(out).in_flight()
+
+
+def test_a_new_collector_waits_for_orphaned_workers(tmp_path):
+    """A process still holding the workers' lock (a worker of a killed run) keeps a new collector from writing."""
+    out = tmp_path / "orphans"
+    out.mkdir()
+    code = f"import time; from sg_bench.data.lock import hold_worker_lock; hold_worker_lock({str(out)!r}); time.sleep(60)"
+    orphan = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        assert _wait_for(lambda: orphan.pid in _lock_holders(out / ".workers.lock"))
+        with pytest.raises(StoreError, match=f"pids \\[{orphan.pid}\\]\\) still hold"):
+            wait_for_workers(out, timeout_s=0.5)
+    finally:
+        orphan.kill()
+        orphan.wait()
+    wait_for_workers(out, timeout_s=0.5)  # returns once the orphan is gone
+
+
+def _lock_holders(path: Path) -> list[int]:
+    pids = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            if any(str(fd.readlink()) == str(path) for fd in (proc / "fd").iterdir()):
+                pids.append(int(proc.name))
+        except OSError:
+            continue
+    return pids
 
 
 def test_bad_config_with_two_workers_gives_the_real_reason(tmp_path):

@@ -156,3 +156,27 @@ def test_quarantine_refused_while_a_writer_holds_the_lock(store_copy):
         with pytest.raises(StoreError, match="pid"):
             EpisodeStore(store_copy, mode="a").quarantine(EP)
     assert EP in EpisodeStore(store_copy).episodes()
+
+
+def test_multi_chunk_arrays_are_checked_chunk_by_chunk(tmp_path):
+    """Reads decode only the chunks they touch: a lost second chunk fails the reads that need it, not others."""
+    value = np.random.default_rng(0).standard_normal((100, 64, 64)).astype(np.float32)  # 16 KiB/step: 64 per chunk
+    with EpisodeStore(tmp_path / "s", meta={"env_id": "synthetic"}, mode="a") as store:
+        store.write_episode(0, {"x": value}, {"steps": 100}, success=True)
+    store = EpisodeStore(tmp_path / "s")
+    assert len(store.open_episode("ep_000000").attrs["checksums"]["x"]) == 2
+    np.testing.assert_array_equal(store.read_array("ep_000000", "x", sel=slice(60, 70)), value[60:70])
+    np.testing.assert_array_equal(store.read_array("ep_000000", "x"), value)
+    (tmp_path / "s" / "episodes" / "ep_000000" / "x" / "c" / "1" / "0" / "0").unlink()
+    np.testing.assert_array_equal(store.read_array("ep_000000", "x", sel=slice(0, 64)), value[:64])
+    with pytest.raises(DamagedEpisodeError, match=r"\['c/1/0/0'\] missing"):
+        store.read_array("ep_000000", "x", sel=slice(60, 70))
+    assert [d.array for d in store.verify(read_data=False)] == ["x"]
+
+
+def test_a_store_without_checksums_is_refused_with_the_fix(store_copy):
+    root = json.loads((store_copy / "zarr.json").read_text())
+    root["attributes"]["format"] = "sg_bench.episodes/1"
+    (store_copy / "zarr.json").write_text(json.dumps(root))
+    with pytest.raises(StoreError, match="format 1 stores carry no checksums.*--overwrite"):
+        EpisodeStore(store_copy)

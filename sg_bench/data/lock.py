@@ -137,7 +137,7 @@ def wait_for_workers(folder: str | os.PathLike, timeout_s: float = 30.0) -> None
                     pids = [p for p in _holders(path) if p != os.getpid()]
                     raise StoreError(
                         f"workers of an earlier collection (pids {pids or 'unknown'}) still hold {path} after "
-                        f"{timeout_s:.0f} s; stop them (kill PID), then rerun") from None
+                        f"{timeout_s:.1f} s; stop them (kill PID), then rerun") from None
                 time.sleep(0.05)
     finally:
         os.close(fd)
