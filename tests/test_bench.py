@@ -1,0 +1,405 @@
+"""The benchmark: evaluation rows, the results log, Wilson intervals, the memory probe, plots and the page
+(byte-identical rebuilds), the grid, resumable sweeps (a kill and a rerun; a Ray worker killed mid-cell)."""
+
+import json
+import multiprocessing as mp
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import imageio.v2 as imageio
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from sg_bench.bench import leaderboard
+from sg_bench.bench.evaluate import EVAL_SEED_BASE, EvalConfig, eval_seeds, evaluate, expert_factory
+from sg_bench.bench.grid import EXPERT_METHODS, LEARNED_METHODS, SCENARIOS, Cell, grid, resolve_methods, resolve_tasks
+from sg_bench.bench.memory import MEMORY_PROBES, OutOfViewProbe
+from sg_bench.bench.results import ResultsLog, summarize, to_frame, wilson
+from sg_bench.bench.sweep import EXPERT_STAGES, ExpertEvaluate, SweepContext, cell_table, read_state, run_cell, run_in_process
+from sg_bench.cli import main
+from sg_bench.envs import ALL_IDS
+from sg_bench.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+PB = "sg_bench/PineappleBowl-v0"
+
+
+# ------------------------------------------------------------------ results
+def test_wilson_interval_known_values():
+    assert wilson(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
+    assert wilson(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    with pytest.raises(ValueError, match="at least one episode"):
+        wilson(0, 0)
+
+
+def test_results_log_skips_a_cut_line_and_appends_after_it(tmp_path):
+    log = ResultsLog(tmp_path / "r.jsonl")
+    log.append({"a": 1})
+    with open(log.path, "a") as f:
+        f.write('{"a": 2, "cut')  # a killed writer
+    assert log.rows() == [{"a": 1}]
+    log.append({"a": 3})
+    assert log.rows() == [{"a": 1}, {"a": 3}]
+    assert log.path.read_text().count("\n") == 3
+
+
+def _append_many(path, k):
+    log = ResultsLog(path)
+    for i in range(50):
+        log.append({"writer": k, "i": i, "pad": "x" * 3000})
+
+
+def test_results_log_parallel_writers_never_interleave(tmp_path):
+    path = tmp_path / "r.jsonl"
+    procs = [mp.get_context("fork").Process(target=_append_many, args=(path, k)) for k in range(4)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    rows = ResultsLog(path).rows()
+    assert len(rows) == 200
+    assert sorted((r["writer"], r["i"]) for r in rows) == [(k, i) for k in range(4) for i in range(50)]
+
+
+def _rows(method, done, num=2, task="PineappleBowl", scenario="default", tier="quick"):
+    names = ["pick", "place"] if num == 2 else [f"s{k}" for k in range(num)]
+    return [{"task": task, "scenario": scenario, "method": method, "tier": tier, "train_seed": None,
+             "seed": EVAL_SEED_BASE + i, "subtasks_completed": d, "num_subtasks": num, "success": d == num,
+             "steps": 100 + i, "truncated": d < num, "env_ms": 4.0, "perception_ms": 0.5, "policy_ms": 1.0,
+             "reset_ms": 1.0, "wall_s": 0.5, "subtask_names": names, "subtask_success": [k < d for k in range(num)],
+             "memory_subtask": names[-1], "memory_object": "bowl", "out_of_view_steps": 10 + 5 * i,
+             "env_id": PB, "env_kwargs": {}, "config_hash": f"h-{method}", "command": f"sg-bench test {method}",
+             "git_commit": "0" * 40, "git_dirty": False, "machine": "test", "python": "3", "sg_bench_version": "0"}
+            for i, d in enumerate(done)]
+
+
+def test_summary_reaches_and_intervals():
+    df = to_frame(_rows("scene_graph", [2] * 4 + [1] * 3 + [0] * 3))
+    s = summarize(df).iloc[0]
+    assert (s["episodes"], s["successes"]) == (10, 4)
+    assert s["reached"] == pytest.approx([0.7, 0.4])
+    assert s["none_done"] == pytest.approx(0.3)
+    assert (s["ci_low"], s["ci_high"]) == pytest.approx(wilson(4, 10))
+    assert s["reached_ci"][0] == pytest.approx(wilson(7, 10))
+    assert s["seed_range"] == (EVAL_SEED_BASE, EVAL_SEED_BASE + 9)
+
+
+def test_to_frame_refuses_foreign_rows():
+    with pytest.raises(ValueError, match="lack the columns"):
+        to_frame([{"env_id": PB, "seed": 0}])
+
+
+# ------------------------------------------------------------------- plots
+def test_stacked_bars_segments_are_the_paper_layout():
+    df = to_frame(_rows("scene_graph", [2] * 4 + [1] * 3 + [0] * 3) + _rows("rgb", [2] * 1 + [1] * 8 + [0] * 1))
+    summary = summarize(df)
+    ax = leaderboard.stacked_bars(summary)
+    bars = [p for p in ax.patches if p.get_width() == pytest.approx(0.7)]
+    by_x = {}
+    for p in bars:
+        by_x.setdefault(round(p.get_x() + p.get_width() / 2), []).append((p.get_y(), p.get_height(), p.get_facecolor()))
+    labels = [t.get_text().replace("\n", "_") for t in ax.get_xticklabels()]
+    assert labels == ["rgb", "scene_graph"]  # fixed method order
+    sg = sorted(by_x[1])
+    assert [h for _, h, _ in sg] == pytest.approx([0.4, 0.3, 0.3])  # full task, stopped after pick, none done
+    assert sg[-1][2][:3] == pytest.approx(plt.matplotlib.colors.to_rgb(leaderboard.NONE_DONE_COLOR))
+    assert sg[0][2][:3] == pytest.approx(plt.matplotlib.colors.to_rgb(leaderboard.METHOD_COLORS["scene_graph"]))
+    assert [h for _, h, _ in sorted(by_x[0])] == pytest.approx([0.1, 0.8, 0.1])
+    plt.close(ax.figure)
+
+
+def test_memory_horizon_bins_success_by_out_of_view_stretch():
+    rows = _rows("scene_graph", [2] * 6) + _rows("rgb", [2, 2, 2, 1, 1, 1])
+    ax = leaderboard.memory_horizon(to_frame(rows))
+    lines = {c.get_label(): c.lines[0] for c in ax.containers}
+    assert set(lines) == {"rgb", "scene_graph"}
+    assert np.all(lines["scene_graph"].get_ydata() == 1.0)
+    ys = lines["rgb"].get_ydata()
+    assert ys[0] == 1.0 and ys[-1] == 0.0  # short stretches succeed, long ones fail
+    plt.close(ax.figure)
+
+
+def _tree(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_leaderboard_rebuild_is_byte_identical_and_lists_missing_cells(tmp_path):
+    log = ResultsLog(tmp_path / "results.jsonl")
+    for row in (_rows("expert_privileged", [2] * 5) + _rows("scene_graph", [2, 2, 1, 0, 0])
+                + _rows("rgb", [1, 1, 0, 2, 0], num=4, task="CleanTable", scenario="num_toys=3")):
+        log.append(row)
+    a, b = tmp_path / "a", tmp_path / "b"
+    leaderboard.build([log.path], a)
+    leaderboard.build([log.path], b)
+    ta, tb = _tree(a), _tree(b)
+    assert set(ta) >= {"README.md", "results.parquet", "results.csv", "summary.csv", "plots/quick_PineappleBowl.png",
+                       "plots/quick_PineappleBowl_memory.png", "plots/quick_CleanTable.png"}
+    assert ta == tb
+    text = ta["README.md"].decode()
+    assert "| `scene_graph` | 5 | 40 % [12 %, 77 %] | 60 % | 40 % | 40 % |" in text
+    assert "sg-bench test scene_graph" in text
+    assert "- PineappleBowl: `expert_observed`, `expert_memoryless`, `rgb`," in text
+    assert "- FeedGiraffe: `expert_privileged`" in text
+    assert "CleanTable (num_toys=3): `expert_privileged`" in text and "**num_toys=3**" in text
+
+
+# ------------------------------------------------------------------ memory
+class FakeBase:
+    object_names = {1: "pineapple", 2: "bowl"}
+    camera_names = ("wrist",)
+
+    def __init__(self, bowl_visible):
+        self.vis, self.t = list(bowl_visible), 0
+
+    def in_view(self, cam):
+        return np.array([True, self.vis[self.t]])
+
+
+class FakeEnv:
+    def __init__(self, base):
+        self.unwrapped = base
+
+
+@dataclass
+class FakeStep:
+    info: dict
+
+
+def test_out_of_view_probe_counts_the_longest_stretch_after_first_sight():
+    vis = [False, False, True, False, False, False, True, False, False, False, False, False]
+    base = FakeBase(vis)
+    probe = OutOfViewProbe(FakeEnv(base), "PineappleBowl")
+    info = {"subtask_names": ("pick", "place"), "subtask_success": np.array([False, False])}
+    probe.on_reset(None, info)
+    for t in range(1, 10):
+        base.t = t
+        done = t >= 9  # 'place' completes at step 9: later steps no longer count
+        probe.on_step(FakeStep({**info, "subtask_success": np.array([True, done])}))
+    assert probe.result() == {"memory_subtask": "place", "memory_object": "bowl", "out_of_view_steps": 3}
+    never = OutOfViewProbe(FakeEnv(FakeBase([False] * 5)), "PineappleBowl")
+    never.on_reset(None, info)
+    assert never.result()["out_of_view_steps"] is None
+
+
+def test_every_task_has_a_memory_probe_on_its_subtasks():
+    for env_id in ALL_IDS:
+        task = env_id.split("/")[1].rsplit("-v", 1)[0]
+        env = gym.make(env_id, obs_mode="state")
+        env.reset(seed=0)
+        probe = MEMORY_PROBES[task]
+        assert probe.subtask in env.unwrapped.subtask_names
+        assert set(probe.objects(env.unwrapped)) <= set(env.unwrapped.object_names.values())
+        env.close()
+
+
+# --------------------------------------------------------------- evaluate
+def test_evaluate_expert_rows_resume_and_video(tmp_path):
+    log = tmp_path / "r.jsonl"
+    rows = evaluate(expert_factory("privileged"), PB, 2, method="expert_privileged", log=log, videos=1,
+                    video_dir=tmp_path / "v", command="test")
+    assert [r["seed"] for r in rows] == [EVAL_SEED_BASE, EVAL_SEED_BASE + 1]
+    for r in rows:
+        assert r["success"] and r["subtasks_completed"] == 2 and r["subtask_success"] == [True, True]
+        assert r["task"] == "PineappleBowl" and r["scenario"] == "default" and r["tier"] == "quick"
+        assert r["env_ms"] > 0 and r["policy_ms"] > 0 and len(r["config_hash"]) == 12 and len(r["git_commit"]) == 40
+        assert r["memory_object"] == "bowl" and 0 < r["out_of_view_steps"] < r["steps"]
+    frames = imageio.mimread(rows[0]["video"])
+    assert len(frames) == rows[0]["steps"] + 1 and frames[0].shape[0] >= 256
+    assert "video" not in rows[1]
+    lines = log.read_text().count("\n")
+    again = evaluate(expert_factory("privileged"), PB, 2, method="expert_privileged", log=log)
+    assert log.read_text().count("\n") == lines  # nothing rerun
+    assert [r["steps"] for r in again] == [r["steps"] for r in rows]
+
+
+def test_evaluation_seeds_are_fixed_and_disjoint_from_training():
+    assert eval_seeds(3) == (EVAL_SEED_BASE, EVAL_SEED_BASE + 1, EVAL_SEED_BASE + 2)
+    assert min(eval_seeds(50)) > 3 * 400 + 20  # above any seed collection tries for 400 demos
+    with pytest.raises(ConfigError, match="below EVAL_SEED_BASE"):
+        evaluate(expert_factory("privileged"), PB, 2, seeds=(0, 1))
+    with pytest.raises(ConfigError, match="knowledge"):
+        expert_factory("omniscient")
+
+
+def test_config_hash_changes_with_what_defines_the_cell():
+    a = EvalConfig(PB, method="expert_privileged")
+    assert a.hash == EvalConfig(PB, method="expert_privileged").hash
+    assert a.hash != EvalConfig(PB, method="expert_privileged", tier="paper").hash
+    assert a.hash != EvalConfig("sg_bench/CleanTable-v0", {"num_toys": 2}, method="expert_privileged").hash
+    with pytest.raises(ConfigError, match="obs_mode='rgbd'"):
+        EvalConfig(PB, graph_kwargs={})
+
+
+def test_cli_evaluate_and_leaderboard(tmp_path, capsys):
+    res = tmp_path / "r.jsonl"
+    assert main(["evaluate", "--expert", "privileged", "--env", "PineappleBowl-v0", "--episodes", "2",
+                 "--results", str(res), "--quiet"]) == 0
+    assert "success 100 %" in capsys.readouterr().out
+    rows = ResultsLog(res).rows()
+    assert rows[0]["command"] == (f"sg-bench evaluate --expert privileged --env {PB} --episodes 2 --seed-start 0 "
+                                  f"--tier quick --obs-mode state --results {res}")
+    assert main(["leaderboard", "--results", str(res), "--out", str(tmp_path / "lb")]) == 0
+    assert "expert_privileged" in (tmp_path / "lb" / "README.md").read_text()
+    assert main(["evaluate", "--expert", "privileged", "--episodes", "2", "--results", str(res)]) == 2
+    assert "--expert needs --env" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------- grid
+def test_grid_covers_every_task_scenario_and_method():
+    cells = grid(resolve_tasks("all"), resolve_methods("all"), "quick", 2)
+    scenarios = sum(len(SCENARIOS[e]) for e in ALL_IDS)
+    assert scenarios == 9  # seven tasks, Clean-Table three times
+    assert len(cells) == scenarios * (len(EXPERT_METHODS) + 2 * len(LEARNED_METHODS))
+    assert {c.seed for c in cells if c.is_expert} == {0}
+    assert Cell("sg_bench/CleanTable-v0", "rgb", "quick", 1, (("num_toys", 2),)).name == \
+        "quick/CleanTable/num_toys2/rgb/seed1"
+    with pytest.raises(ConfigError, match="unknown task"):
+        resolve_tasks("Pinapple")
+    with pytest.raises(ConfigError, match="unknown method"):
+        resolve_methods("scenegraph")
+
+
+def test_learned_methods_are_the_agents_presets():
+    from sg_bench.agents import METHODS
+
+    assert set(LEARNED_METHODS) == set(METHODS)
+
+
+# ------------------------------------------------------------------ sweeps
+def _ctx(tmp_path, episodes=2):
+    return SweepContext(root=str(tmp_path / "runs"), results=str(tmp_path / "r.jsonl"), episodes=episodes,
+                        command="test")
+
+
+def test_sweep_in_process_runs_then_skips(tmp_path):
+    ctx = _ctx(tmp_path)
+    cells = grid(resolve_tasks("PineappleBowl,ThrowTrash"), ("expert_privileged",), "quick", 1)
+    out = run_in_process(cells, ctx, lambda c: EXPERT_STAGES, progress=False)
+    assert [(o.status, o.ran) for o in out] == [("done", ["evaluate"])] * 2
+    rows = ctx.log().rows()
+    assert sorted((r["task"], r["seed"]) for r in rows) == sorted(
+        (t, s) for t in ("PineappleBowl", "ThrowTrash") for s in eval_seeds(2))
+    again = run_in_process(cells, ctx, lambda c: EXPERT_STAGES, progress=False)
+    assert [(o.status, o.ran, o.skipped) for o in again] == [("done", [], ["evaluate"])] * 2
+    assert len(ctx.log().rows()) == 4
+    table = cell_table(cells, ctx, lambda c: EXPERT_STAGES)
+    states = {line.split()[0]: (line.split()[1], line.split()[-1]) for line in table.splitlines()[1:]}
+    assert states == {c.name: ("done", "2/2") for c in cells}
+
+
+@dataclass(frozen=True)
+class Boom:
+    name: str = "boom"
+
+    def applies(self, cell):
+        return True
+
+    def done(self, cell, ctx):
+        return False
+
+    def run(self, cell, ctx):
+        raise RuntimeError("the stage broke")
+
+
+def test_a_failing_stage_fails_its_cell_and_says_why(tmp_path):
+    ctx = _ctx(tmp_path)
+    cell = grid((PB,), ("expert_privileged",), "quick", 1)[0]
+    out = run_cell(cell, ctx, (Boom(), ExpertEvaluate()))
+    assert out.status == "failed" and out.error == "boom: RuntimeError: the stage broke"
+    state = read_state(ctx, cell)
+    assert state["status"] == "failed" and "the stage broke" in state["traceback"]
+    assert ctx.log().rows() == []  # later stages did not run
+    with pytest.raises(ConfigError, match="no stage applies"):
+        run_cell(grid((PB,), ("rgb",), "quick", 1)[0], ctx, EXPERT_STAGES)
+
+
+def test_sweep_killed_mid_cell_resumes_without_duplicates(tmp_path):
+    res, root = tmp_path / "r.jsonl", tmp_path / "runs"
+    cmd = [sys.executable, "-m", "sg_bench.cli", "sweep", "--tasks", "PineappleBowl,FeedAnimals", "--methods",
+           "expert_privileged", "--episodes", "4", "--results", str(res), "--root", str(root), "--quiet"]
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(ResultsLog(res).rows()) < 2:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    first = ResultsLog(res).rows()
+    assert 2 <= len(first) < 8  # killed inside the sweep: two cells x 4 episodes not all done
+    state = json.loads(next(root.rglob("state.json")).read_text())
+    assert state["status"] == "running"
+    out = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rows = ResultsLog(res).rows()
+    keys = [(r["task"], r["seed"]) for r in rows]
+    assert len(keys) == len(set(keys)) == 8
+    assert rows[: len(first)] == first  # what was logged before the kill is kept, not redone
+    assert "2/2 cells done" in out.stdout
+
+
+# -------------------------------------------------------------------- ray
+@dataclass(frozen=True)
+class FirstTwoEpisodes:
+    """Evaluate two episodes of the cell (so the kill below lands mid-cell, after rows were written)."""
+
+    name: str = "first_two"
+
+    def applies(self, cell):
+        return True
+
+    def done(self, cell, ctx):
+        return sum(1 for r in ctx.log().rows() if r["task"] == cell.task) >= 2
+
+    def run(self, cell, ctx):
+        cfg = ExpertEvaluate().config(cell, ctx)
+        evaluate(expert_factory("privileged"), cell.env_id, 2, config=cfg, log=ctx.log(), command=ctx.command)
+
+
+@dataclass(frozen=True)
+class KillWorkerOnce:
+    """SIGKILL the worker process on the cell's first attempt (the marker file says it happened)."""
+
+    marker: str
+    name: str = "kill_once"
+
+    def applies(self, cell):
+        return True
+
+    def done(self, cell, ctx):
+        return Path(self.marker).exists()
+
+    def run(self, cell, ctx):
+        Path(self.marker).write_text(str(os.getpid()))
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def test_ray_worker_killed_mid_cell_is_retried_and_finishes(tmp_path):
+    ray = pytest.importorskip("ray")
+    from ray import cloudpickle
+
+    from sg_bench.bench.ray_runner import connect, run_on_ray
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    ctx = _ctx(tmp_path, episodes=4)
+    marker = tmp_path / "killed"
+    stages = (FirstTwoEpisodes(), KillWorkerOnce(str(marker)), ExpertEvaluate())
+    cells = grid((PB,), ("expert_privileged",), "quick", 1)
+    connect("local", num_cpus=2)
+    try:
+        out = run_on_ray(cells, ctx, lambda c: stages, max_retries=1, progress=False)
+    finally:
+        ray.shutdown()
+    assert marker.exists()  # the first attempt's worker was killed
+    assert out[0].status == "done", out[0].error
+    assert out[0].skipped == ["first_two", "kill_once"] and out[0].ran == ["evaluate"]  # the retry resumed
+    seeds = [r["seed"] for r in ctx.log().rows()]
+    assert sorted(seeds) == list(eval_seeds(4))  # no episode lost or repeated
+    assert int(marker.read_text()) != os.getpid()
