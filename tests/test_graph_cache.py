@@ -152,3 +152,15 @@ def test_bad_requests_say_what_to_fix(store):
         graph_episode(store, EpisodeStore(store).episodes()[0], GraphConfig(image_size=96, tau_m=0.3))
     with pytest.raises(ValueError, match="tau_m"):
         GraphConfig(tau_m=0.0)
+
+
+@pytest.mark.slow
+def test_workers_build_the_same_files(store):
+    one, two = GraphConfig(tau_m=0.35), GraphConfig(tau_m=0.35, min_pixels=3)  # two fresh caches
+    assert build_graph_cache(store, one, workers=1)["built"] == 2
+    summary = build_graph_cache(store, two, workers=2)
+    assert summary["built"] == 2 and summary["path"] == str(cache_dir(store, two))
+    for name in EpisodeStore(store).episodes():
+        a, b = graph_episode(store, name, one), graph_episode(store, name, two)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)  # min_pixels 3 vs 4 changes nothing here

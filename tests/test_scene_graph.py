@@ -359,13 +359,22 @@ def test_distinct_bodies_named_distinctly_get_distinct_entities():
 
 
 def test_free_camera_fits_the_scene_and_an_unseen_entity_warns():
+    # MuJoCo's default free view showed the fingertip and target at 2 px; the fitted one keeps both in view
+    # (about 11 px each at 128 px) while the arm swings.
     env = SceneGraphObservation(gym.make("Reacher-v5"), instruction="touch the target with the fingertip",
-                                camera="free", image_size=64)
+                                camera="free", image_size=128)
+    env.action_space.seed(0)
     obs, info = env.reset(seed=0)
     assert env.entities == ["fingertip", "target"] and info["sg_num_nodes"] == 2
     data = env.unwrapped.data
-    for i, node in enumerate(env.nodes):
-        assert np.linalg.norm(obs["sg_node_centroid"][i] - data.xpos[node.instance_id]) < 0.02
+    seen = np.zeros(2)
+    for _ in range(20):
+        for i in np.flatnonzero(obs["sg_node_visible"]):
+            node = env.nodes[i]
+            assert np.linalg.norm(obs["sg_node_centroid"][i] - data.xpos[node.instance_id]) < 0.02
+            seen[i] += 1
+        obs, *_ = env.step(env.action_space.sample())
+    assert seen.min() >= 18, f"steps each node was seen, of 20: {seen}"
     env.close()
     far = SceneGraphObservation(gym.make("Reacher-v5"), instruction="touch the target with the fingertip",
                                 camera="free:90,-45,4", image_size=64, warn_after=5)

@@ -82,8 +82,8 @@ class MujocoAdapter:
     Args:
         camera: a camera name in the model; ``"free"``: MuJoCo's free camera (many gymnasium envs define no
             camera) at the model's default azimuth and elevation, aimed at the scene and moved back until the
-            bounding sphere of every body's geoms (the world body's floor and walls excluded) fills the view, fitted
-            at each episode's first frame; ``"free:azimuth,elevation,distance"`` (degrees, degrees, metres) aims
+            sphere holding every body tree's reach about its root (the world body's floor and walls excluded)
+            fills the view, fitted at each episode's first frame; ``"free:azimuth,elevation,distance"`` (degrees, degrees, metres) aims
             it at the model's centre (``model.stat.center``); ``"free:azimuth,elevation,distance,x,y,z"`` at the
             point x, y, z.
         instruction: the task description (third-party envs carry none).
@@ -143,13 +143,19 @@ class MujocoAdapter:
         self._refit = self._fit
 
     def _fit_free_camera(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Aim at the sphere holding every kinematic tree's reach: for each root body (a child of the world),
+        the sphere about it that holds its subtree's geoms, so an arm swinging about its base stays in view."""
         geoms = self._fit_geoms
         if not len(geoms):
             return  # nothing but the world: MuJoCo's default view
-        pos, rad = data.geom_xpos[geoms], model.geom_rbound[geoms]
-        lo, hi = (pos - rad[:, None]).min(axis=0), (pos + rad[:, None]).max(axis=0)
+        roots = model.body_rootid[model.geom_bodyid[geoms]]
+        reach = np.linalg.norm(data.geom_xpos[geoms] - data.xpos[roots], axis=1) + model.geom_rbound[geoms]
+        ids = np.unique(roots)
+        centres = data.xpos[ids]
+        radii = np.array([reach[roots == r].max() for r in ids])
+        lo, hi = (centres - radii[:, None]).min(axis=0), (centres + radii[:, None]).max(axis=0)
         centre = (lo + hi) / 2
-        radius = float(np.max(np.linalg.norm(pos - centre, axis=1) + rad))
+        radius = float(np.max(np.linalg.norm(centres - centre, axis=1) + radii))
         half_fov = np.deg2rad(self._fovy) / 2 * min(1.0, self._size[1] / self._size[0])
         self.cam_id.lookat[:] = centre
         self.cam_id.distance = self.FIT_MARGIN * max(radius, 1e-3) / np.sin(half_fov)

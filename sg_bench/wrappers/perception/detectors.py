@@ -45,7 +45,7 @@ class GroundTruthDetector:
         self._lut = None
 
     def _entity_lut(self, frame: CameraFrame, entities, entity_objects) -> np.ndarray:
-        key = (id(frame.instance_names), tuple(entities))
+        key = (id(frame.instance_names), tuple(entities), tuple(tuple(entity_objects.get(e, ())) for e in entities))
         if key != self._lut_key:
             lut = np.full(max(frame.instance_names, default=0) + 1, -1, dtype=np.int64)
             for iid, name in frame.instance_names.items():
