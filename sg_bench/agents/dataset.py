@@ -1,11 +1,12 @@
 """Training data for an agent: the observations it needs for every step of every stored demo, windows, statistics.
 
-Stored arrays (``proprio``, ``action``, cameras) are read from the episode store. Observations the store does not
-hold are rebuilt from the episode itself, the same way the agent sees them online: the env is reset with the
-episode's seed and stepped with its stored actions (``obs_mode="state"`` for the privileged ``state``;
-`SceneGraphObservation` with memory for the graph keys, from which every graph mode is derived by the encoder), and
-each replay is checked against the stored proprio so that a diverging replay is an error, not silent bad data. The
-rebuilt arrays are cached beside the store (``<store>.agent_cache/``), keyed by the store's fingerprint.
+Stored arrays (``proprio``, ``action``, cameras) are read from the episode store. The graph keys come from the
+offline graph pass (`sg_bench.data.graph_cache.graph_episode`: the wrapper's own per-step code over the stored
+frames, cached in the store, in the preset's mode). The privileged ``state`` of ``obs_mode="state"`` is rebuilt by
+the stored object poses when the task adds no extras to them (checked against a real reset), else by replay: the
+env is reset with the episode's seed and stepped with its stored actions, each step checked against the stored
+proprio so that a diverging replay is an error, not silent bad data; a replay is cached beside the store
+(``<store>.agent_cache/``), keyed by the episode and the package version.
 
 Windows follow Diffusion Policy's sampler (`sg_bench.data.dataset.EpisodeWindows`): for the current step ``t`` the
 observations of steps ``t - To + 1 .. t`` and the actions of steps ``t - e .. t - e + W - 1`` (``e`` =
@@ -27,6 +28,7 @@ from tqdm import tqdm
 import sg_bench  # noqa: F401  (registers the env ids)
 from sg_bench.agents.config import AgentConfig
 from sg_bench.agents.encoders.scene_graph import GRAPH_KEYS
+from sg_bench.data.graph_cache import SceneGraphConfig, graph_episode
 from sg_bench.data.store import EpisodeStore
 from sg_bench.wrappers import SceneGraphObservation
 
@@ -56,13 +58,10 @@ def make_eval_env(cfg: AgentConfig, env_id: str, env_kwargs: dict | None = None,
     return env
 
 
-def replay_env(store: EpisodeStore, graph: bool) -> gym.Env:
-    """The env a replay steps: state mode (privileged state), or the cameras with the memory scene graph."""
+def replay_env(store: EpisodeStore) -> gym.Env:
+    """The env a replay steps: the dataset's env in state mode (privileged state, no rendering)."""
     meta = store.meta
-    kwargs = dict(meta.get("env_kwargs") or {})
-    if graph:
-        return SceneGraphObservation(gym.make(meta["env_id"], obs_mode="rgbd", image_size=meta["image_size"], **kwargs))
-    return gym.make(meta["env_id"], obs_mode="state", **kwargs)
+    return gym.make(meta["env_id"], obs_mode="state", **dict(meta.get("env_kwargs") or {}))
 
 
 def replay_episode(store: EpisodeStore, name: str, keys: tuple[str, ...], env: gym.Env) -> dict[str, np.ndarray]:
@@ -136,11 +135,37 @@ class TrainingData:
         for k in keys:
             if k in stored:
                 arrays[k] = self.store.read_array(name, k)
-        for kind, want in (("graph", [k for k in rebuilt if k.startswith("sg_")]),
-                           ("state", [k for k in rebuilt if not k.startswith("sg_")])):
-            if want:
-                arrays.update(self._cached_replay(name, kind, tuple(want)))
+        graph = [k for k in rebuilt if k.startswith("sg_")]
+        if graph:
+            arrays.update({k: v for k, v in graph_episode(self.path, name, self.graph_config).items() if k in graph})
+        state = tuple(k for k in rebuilt if not k.startswith("sg_"))
+        if state == ("state",) and self._state_is_stored_poses(name):
+            pos, quat = self.store.read_array(name, "object_pos"), self.store.read_array(name, "object_quat")
+            arrays["state"] = np.concatenate([pos, quat], axis=2).reshape(len(pos), -1).astype(np.float32)
+        elif state:
+            arrays.update(self._cached_replay(name, "state", state))
+        missing = [k for k in keys if k not in arrays]
+        if missing:
+            raise KeyError(f"{self.path}/{name}: no {missing} in the store, its graph or its replay")
         return arrays
+
+    def _state_is_stored_poses(self, name: str) -> bool:
+        """Whether ``state`` is just the stored object poses (no task extras): checked once against a real reset."""
+        if not hasattr(self, "_poses_only"):
+            env = replay_env(self.store)
+            seed = int(self.store.open_episode(name).attrs["seed"])
+            obs, _ = env.reset(seed=seed)
+            env.close()
+            pos, quat = self.store.read_array(name, "object_pos", sel=slice(0, 1)), \
+                self.store.read_array(name, "object_quat", sel=slice(0, 1))
+            poses = np.concatenate([pos[0], quat[0]], axis=1).ravel()
+            self._poses_only = poses.shape == obs["state"].shape and np.allclose(poses, obs["state"], atol=1e-5)
+        return self._poses_only
+
+    @property
+    def graph_config(self) -> SceneGraphConfig:
+        """The offline graph pass's config: the eval wrapper's kwargs (`graph_wrapper_kwargs`)."""
+        return SceneGraphConfig(**graph_wrapper_kwargs(self.cfg))
 
     def _cached_replay(self, name: str, kind: str, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
         group = self.store.open_episode(name)
@@ -153,11 +178,9 @@ class TrainingData:
             with np.load(cache) as z:
                 if all(k in z for k in keys):
                     return {k: z[k] for k in keys}
-        graph = kind == "graph"
-        all_keys = tuple(GRAPH_KEYS) + ("sg_node_last_seen",) if graph else keys
         if kind not in self._envs:
-            self._envs[kind] = replay_env(self.store, graph)
-        arrays = replay_episode(self.store, name, all_keys, self._envs[kind])
+            self._envs[kind] = replay_env(self.store)
+        arrays = replay_episode(self.store, name, keys, self._envs[kind])
         cache.parent.mkdir(parents=True, exist_ok=True)
         tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
         np.savez(tmp, **arrays)

@@ -1,0 +1,291 @@
+"""The agents (issue 13), smoke tier on the CPU: build, train, act, save/load, ablations, PTP, schedulers."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("diffusers")
+
+# Create an optimiser before anything renders in this process (EGL rendering followed by the first import of
+# triton segfaults; see test_render_then_train_process for the process that does it the other way round).
+torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
+
+from sg_bench.agents import Agent, METHODS, make_config, train  # noqa: E402
+from sg_bench.agents.checkpoint import CheckpointError, read_checkpoint  # noqa: E402
+from sg_bench.agents.config import DiffusionConfig, EncoderConfig, ObsConfig, TrainConfig  # noqa: E402
+from sg_bench.agents.dataset import TrainingData, make_eval_env  # noqa: E402
+from sg_bench.agents.diffusion import DiffusionAgent, Normalizer, make_schedulers, select_candidate  # noqa: E402
+from sg_bench.data.collect import collect  # noqa: E402
+
+ENV = "sg_bench/PineappleBowl-v0"
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """Three expert demos at 32x32 (cameras, so every method can train from it)."""
+    path = tmp_path_factory.mktemp("agents") / "pineapple"
+    collect(ENV, 3, path, workers=1, image_size=32, progress=False)
+    return path
+
+
+def smoke(method, **train):
+    cfg = make_config(method, "smoke", val_episodes=1, **train)
+    return cfg
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_every_method_trains_and_acts(method, store, tmp_path):
+    cfg = smoke(method, steps=3, checkpoint_every=3)
+    summary = train(cfg, store, tmp_path / method, progress=False)
+    assert summary["step"] == 3
+    rows = (tmp_path / method / "loss.csv").read_text().splitlines()
+    assert rows[0].startswith("step,minutes,cpu_minutes,loss") and len(rows) >= 2
+    assert np.isfinite(float(rows[-1].split(",")[3]))
+    agent = Agent.from_checkpoint(tmp_path / method / "last.pt", env_id=ENV)
+    env = make_eval_env(agent.cfg, ENV, image_size=32)
+    obs, _ = env.reset(seed=100_000)
+    agent.reset(seed=0)
+    actions = []
+    for _ in range(cfg.diffusion.n_action_steps + 1):  # crosses a chunk boundary: two chunks predicted
+        a = agent.select_action(obs)
+        assert a.shape == env.action_space.shape and np.isfinite(a).all()
+        actions.append(a)
+        obs, *_ = env.step(a)
+    env.close()
+    lo, hi = agent.normalizer.stats()["action"].values()
+    assert (np.stack(actions) >= lo - 1e-4).all() and (np.stack(actions) <= hi + 1e-4).all()  # clip_sample
+
+
+def test_loss_falls_when_overfitting(store):
+    cfg = smoke("oracle_state")
+    cfg = replace(cfg, diffusion=replace(cfg.diffusion, down_dims=(32, 64)),
+                  encoder=replace(cfg.encoder, hidden=64, out_dim=32))
+    data = TrainingData(store, replace(cfg, train=replace(cfg.train, val_episodes=0)), max_episodes=1)
+    torch.manual_seed(0)
+    agent = DiffusionAgent(cfg, data.stats(), data.shapes)
+    agent.generator = torch.Generator().manual_seed(0)
+    batch = data.batch(data.window_index()[:16])
+    opt = torch.optim.AdamW(agent.parameters(), lr=2e-3)
+    losses = []
+    for _ in range(150):
+        loss, _ = agent(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    assert np.mean(losses[-15:]) < 0.35 * np.mean(losses[:15]), (losses[:15], losses[-15:])
+
+
+def test_save_load_gives_identical_actions_for_a_seed(store, tmp_path):
+    train(smoke("scene_graph", steps=2, checkpoint_every=2), store, tmp_path, progress=False)
+    a, b = (Agent.from_checkpoint(tmp_path / "last.pt") for _ in range(2))
+    env = make_eval_env(a.cfg, ENV, image_size=32)
+    obs, _ = env.reset(seed=100_001)
+    acts = {}
+    for name, agent, seed in (("a", a, 7), ("b", b, 7), ("c", b, 8)):
+        agent.reset(seed=seed)
+        acts[name] = np.stack([agent.select_action(obs) for _ in range(3)])
+    env.close()
+    np.testing.assert_array_equal(acts["a"], acts["b"])
+    assert not np.allclose(acts["a"], acts["c"])  # the seed drives the sampling noise
+    snap = Agent.from_checkpoint(tmp_path / "snapshots" / "step_0000002.pt")
+    ema_sd, snap_sd = a.state_dict(), snap.state_dict()
+    assert all(torch.equal(ema_sd[k], snap_sd[k]) for k in ema_sd)  # the snapshot holds the EMA weights
+
+
+def test_resume_equals_an_uninterrupted_run(store, tmp_path):
+    cfg = smoke("oracle_state", steps=6, checkpoint_every=3, log_every=1)
+    train(cfg, store, tmp_path / "straight", progress=False)
+    train(cfg, store, tmp_path / "resumed", progress=False, stop_after=3)
+    assert read_checkpoint(tmp_path / "resumed" / "last.pt")["step"] == 3
+    train(cfg, store, tmp_path / "resumed", progress=False)
+    x, y = (read_checkpoint(tmp_path / d / "last.pt") for d in ("straight", "resumed"))
+    assert x["step"] == y["step"] == 6
+    for k in x["model"]:
+        assert torch.equal(x["model"][k], y["model"][k]), k
+    losses = [[r.split(",")[3] for r in (tmp_path / d / "loss.csv").read_text().splitlines()[1:]]
+              for d in ("straight", "resumed")]
+    assert losses[0] == losses[1] and len(losses[0]) == 6
+
+
+def test_checkpoint_refuses_another_env_or_config(store, tmp_path):
+    cfg = smoke("oracle_state", steps=1, checkpoint_every=1)
+    train(cfg, store, tmp_path, progress=False)
+    with pytest.raises(CheckpointError, match="trained on sg_bench/PineappleBowl-v0, not sg_bench/FeedAnimals-v0"):
+        Agent.from_checkpoint(tmp_path / "last.pt", env_id="sg_bench/FeedAnimals-v0")
+    other = replace(cfg, train=replace(cfg.train, lr=5e-4))
+    with pytest.raises(CheckpointError, match=r"differs in \['train'\]|train\.lr"):
+        Agent.from_checkpoint(tmp_path / "last.pt", config=other)
+    with pytest.raises(CheckpointError, match="another config"):
+        train(other, store, tmp_path, progress=False)  # resuming a run under another config
+
+
+def test_missing_statistic_is_an_error():
+    norm = Normalizer({"action": {"min": np.zeros(2), "max": np.ones(2)}})
+    x = torch.tensor([[0.0, 1.0], [0.5, 0.25]])
+    np.testing.assert_allclose(norm.normalize("action", x), [[-1, 1], [0, -0.5]])
+    np.testing.assert_allclose(norm.unnormalize("action", norm.normalize("action", x)), x, atol=1e-6)
+    with pytest.raises(KeyError, match="no normalisation statistics for 'proprio'"):
+        norm.normalize("proprio", x)
+    cfg = smoke("oracle_state")
+    shapes = {"proprio": (22,), "state": (14,), "action": (7,)}
+    with pytest.raises(KeyError, match=r"statistics missing for \['state'\]"):
+        DiffusionAgent(cfg, {k: {"min": np.zeros(v), "max": np.ones(v)} for k, v in shapes.items() if k != "state"},
+                       shapes)
+
+
+def test_ddim_from_the_ddpm_config_reproduces_add_noise():
+    ddpm, ddim = make_schedulers(make_config("scene_graph", "quick"))
+    assert ddpm.config.num_train_timesteps == 100 and ddpm.config.beta_schedule == "squaredcos_cap_v2"
+    assert ddim.config.clip_sample and len(ddim.timesteps) == 10
+    g = torch.Generator().manual_seed(0)
+    x, noise = torch.randn(5, 16, 7, generator=g), torch.randn(5, 16, 7, generator=g)
+    t = torch.tensor([0, 10, 50, 90, 99])
+    np.testing.assert_allclose(ddpm.add_noise(x, noise, t), ddim.add_noise(x, noise, t), atol=1e-6)
+    ac = ddpm.alphas_cumprod[t].view(-1, 1, 1)
+    np.testing.assert_allclose(ddpm.add_noise(x, noise, t), ac.sqrt() * x + (1 - ac).sqrt() * noise, atol=1e-5)
+    assert float(ddpm.alphas_cumprod[-1]) < 1e-3 < float(ddpm.alphas_cumprod[0])
+
+
+def test_ptp_window_holds_past_then_future(store):
+    cfg = smoke("ptp")
+    d = cfg.diffusion
+    assert (d.n_past_actions, d.exec_offset, d.window) == (3, 3, 3 + d.horizon)
+    data = TrainingData(store, cfg)
+    actions = data.train_eps[0]["action"]
+    t = 5
+    batch = data.batch(np.array([[0, t]]))
+    steps = np.clip(np.arange(t - 3, t + d.horizon), 0, len(actions) - 1)
+    np.testing.assert_array_equal(batch["action"][0].numpy(), actions[steps])  # past 3, then the current step on
+    np.testing.assert_array_equal(batch["action"][0, d.exec_offset].numpy(), actions[t])
+    assert batch["proprio"].shape[1] == d.n_obs_steps  # the long history
+    agent = DiffusionAgent(cfg, data.stats(), data.shapes)
+    _, logs = agent(data.batch(data.window_index()[:4]))
+    assert {"loss_past", "loss_future"} <= set(logs)
+    dp = smoke("oracle_state").diffusion  # Diffusion Policy: the window starts at the oldest observation
+    assert (dp.exec_offset, dp.window) == (dp.n_obs_steps - 1, dp.horizon)
+
+
+def test_ptp_selects_the_candidate_whose_past_matches():
+    executed = torch.zeros(4, 2)
+    executed[-2:] = torch.tensor([[1.0, 1.0], [2.0, 2.0]])  # two executed steps, the oldest first
+    cands = torch.zeros(3, 4, 2)
+    cands[0, -2:] = 5.0
+    cands[1, -2:] = executed[-2:] + 0.1
+    cands[2, :2] = 9.0  # its mismatch is only in steps that were never executed
+    cands[2, -2:] = executed[-2:] + 0.05
+    assert select_candidate(cands, executed, 2) == 2
+    assert select_candidate(cands, executed, 4) == 1  # the whole past counts once it was executed
+    assert select_candidate(cands, executed, 0) == 0  # nothing executed yet: the first sample
+
+
+def _graph_batch(n=4, t=2, b=1, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = {"proprio": torch.as_tensor(rng.normal(size=(b, t, 22)), dtype=torch.float32),
+           "sg_root_crop": torch.as_tensor(rng.integers(0, 255, (b, t, 8, 8, 3)), dtype=torch.uint8),
+           "sg_node_crop": torch.as_tensor(rng.integers(0, 255, (b, t, n, 8, 8, 3)), dtype=torch.uint8),
+           "sg_node_mask": torch.tensor([1, 1, 1, 0] * (b * t)).view(b, t, n),
+           "sg_node_visible": torch.tensor([1, 0, 1, 0] * (b * t)).view(b, t, n),  # node 1: out of view
+           "sg_node_bbox": torch.as_tensor(rng.uniform(size=(b, t, n, 4)), dtype=torch.float32),
+           "sg_node_centroid": torch.as_tensor(rng.normal(size=(b, t, n, 3)), dtype=torch.float32),
+           "sg_node_entity": torch.tensor([0, 1, 1, -1] * (b * t)).view(b, t, n)}
+    obs["sg_node_bbox"][:, :, 1] = 0.0
+    return obs
+
+
+def _graph_agent(method):
+    cfg = smoke(method)
+    obs = _graph_batch()
+    shapes = {k: tuple(v.shape[2:]) for k, v in obs.items()} | {"action": (7,)}
+    stats = {"action": {"min": -np.ones(7), "max": np.ones(7)}, "proprio": {"min": -np.ones(22), "max": np.ones(22)},
+             "sg_node_centroid": {"min": -np.ones(3), "max": np.ones(3)}}
+    torch.manual_seed(0)
+    return DiffusionAgent(cfg, stats, shapes).eval(), obs
+
+
+def _changed(method, edit):
+    agent, obs = _graph_agent(method)
+    edited = {k: v.clone() for k, v in obs.items()}
+    edit(edited)
+    with torch.no_grad():
+        return not torch.allclose(agent.encode(obs), agent.encode(edited), atol=1e-6)
+
+
+def _move_centroid(obs):
+    obs["sg_node_centroid"][:, :, 0] += 0.7
+
+
+def _move_box(obs):
+    obs["sg_node_bbox"][:, :, 0] = torch.tensor([0.1, 0.3, 0.6, 0.9])
+
+
+def _alter_out_of_view_node(obs):
+    obs["sg_node_centroid"][:, :, 1] += 0.9
+    obs["sg_node_crop"][:, :, 1] = 255 - obs["sg_node_crop"][:, :, 1]
+
+
+def test_each_ablation_removes_what_it_claims():
+    assert _changed("scene_graph", _move_centroid) and _changed("scene_graph", _move_box)
+    assert _changed("scene_graph", _alter_out_of_view_node)  # with memory, an out-of-view node counts
+    assert not _changed("sg_no_3d", _move_centroid) and _changed("sg_no_3d", _move_box)
+    assert not _changed("sg_no_location", _move_centroid) and not _changed("sg_no_location", _move_box)
+    assert not _changed("visible_objects", _alter_out_of_view_node) and _changed("visible_objects", _move_centroid)
+
+
+def test_presets_differ_only_where_the_method_does():
+    sg = make_config("scene_graph", "quick")
+    for m in ("sg_no_3d", "sg_no_location", "visible_objects"):
+        other = make_config(m, "quick")
+        assert (other.encoder, other.diffusion, other.train) == (sg.encoder, sg.diffusion, sg.train)
+        assert other.obs != sg.obs and other.obs.graph_kwargs != sg.obs.graph_kwargs
+    assert make_config("oracle_state", "quick").obs.obs_mode == "state"
+    assert make_config("rgb", "paper").diffusion.down_dims == (256, 512, 1024)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (lambda: DiffusionConfig(n_action_steps=16), "n_action_steps=16 must be in"),
+    (lambda: DiffusionConfig(prediction_type="v"), "prediction_type='v'"),
+    (lambda: DiffusionConfig(down_dims=(30, 64)), "divisible by n_groups"),
+    (lambda: ObsConfig(obs_mode="state", scene_graph=True), "set obs_mode='rgbd'"),
+    (lambda: EncoderConfig(kind="dino"), "use one of"),
+    (lambda: TrainConfig(warmup_steps=20, steps=10), "warmup_steps=20"),
+    (lambda: make_config("scene_graph", "tiny"), "tier='tiny'"),
+    (lambda: make_config("graph", "quick"), "method='graph'"),
+])
+def test_config_errors_say_what_to_change(bad, match):
+    with pytest.raises(ValueError, match=match):
+        bad()
+
+
+def test_render_then_train_process(tmp_path):
+    """A process that renders with EGL first and then builds an optimiser and trains (the hazard's order)."""
+    code = textwrap.dedent("""
+        import gymnasium as gym, numpy as np, sg_bench
+        env = gym.make("sg_bench/PineappleBowl-v0", image_size=32)
+        obs, _ = env.reset(seed=0)
+        assert obs["wrist_rgb"].std() > 0
+        import torch
+        from sg_bench.agents import make_config
+        from sg_bench.agents.diffusion import DiffusionAgent
+        shapes = {"proprio": (22,), "action": (7,), "wrist_rgb": (32, 32, 3)}
+        stats = {k: {"min": -np.ones(v), "max": np.ones(v)} for k, v in shapes.items() if k != "wrist_rgb"}
+        agent = DiffusionAgent(make_config("rgb", "smoke"), stats, shapes)
+        opt = torch.optim.AdamW(agent.parameters(), lr=1e-3)
+        batch = {"proprio": torch.zeros(2, 2, 22), "wrist_rgb": torch.as_tensor(np.stack([[obs["wrist_rgb"]] * 2] * 2)),
+                 "action": torch.zeros(2, 8, 7)}
+        loss, _ = agent(batch); loss.backward(); opt.step()
+        obs, *_ = env.step(env.action_space.sample())
+        print("ok", float(loss))
+    """)
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-2000:]}"
+    assert proc.stdout.startswith("ok")
