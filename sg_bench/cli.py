@@ -6,7 +6,7 @@ Commands:
     expert-eval [--env ID]    expert success over many seeds, written incrementally to a JSON-lines file
     collect --env ID --episodes N --out DIR
                               expert demos into a crash-safe, resumable zarr episode store
-    export-lerobot DATASET OUT  the successful demos as a LeRobotDataset (v2.1 layout)
+    export-lerobot DATASET OUT  the successful demos as a LeRobotDataset (v3.0, what lerobot >= 0.4 reads)
     inspect DATASET           episodes, steps, success, size and a strip of frames of a stored dataset
     train --method M --data DATASET --tier quick --out DIR
                               train an agent from an episode store (resumable; loss CSV/PNG, EMA snapshots)
@@ -336,12 +336,15 @@ def cmd_train(args) -> int:
 
 
 def cmd_export_lerobot(args) -> int:
-    from sg_bench.data.lerobot import export_lerobot
+    from sg_bench.data.lerobot import VideoOptions, export_lerobot  # pyarrow, pandas: only this verb needs them
 
-    out = export_lerobot(args.dataset, args.out, overwrite=args.overwrite)
+    out = export_lerobot(args.dataset, args.out, task=args.task, overwrite=args.overwrite,
+                         codebase_version=args.codebase_version, video=VideoOptions(args.pix_fmt, args.crf),
+                         progress=not args.quiet)
     info = json.loads((out / "meta" / "info.json").read_text())
-    print(f"wrote {out}: {info['total_episodes']} episodes, {info['total_frames']} frames, "
-          f"{info['total_videos']} videos")
+    cameras = [k for k, ft in info["features"].items() if ft["dtype"] == "video"]
+    print(f"wrote {out}: {info['total_episodes']} episodes, {info['total_frames']} frames at {info['fps']} fps, "
+          f"cameras {cameras} (LeRobotDataset {info['codebase_version']})")
     return 0
 
 
@@ -420,6 +423,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset")
     p.add_argument("out")
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--codebase-version", default="v3.0", choices=("v3.0", "v2.1"),
+                   help="v3.0: lerobot >= 0.4 (default); v2.1: older lerobot")
+    p.add_argument("--pix-fmt", default="yuv420p", choices=("yuv420p", "yuv444p"),
+                   help="yuv420p: what lerobot records and browsers play; yuv444p: full-resolution colour")
+    p.add_argument("--crf", type=int, default=18, help="x264 quality, 0 (best) .. 51 (lerobot records at 30)")
+    p.add_argument("--task", default=None, help="the task string (default: the env's instruction)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_export_lerobot)
 
     p = sub.add_parser("view", help="see what the scene graph holds during an expert rollout")

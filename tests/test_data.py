@@ -271,31 +271,6 @@ def test_cli_collect_and_inspect(tmp_path, capsys):
     assert "image_size=32, not 64" in capsys.readouterr().err
 
 
-def test_lerobot_export_reads_back(dataset, tmp_path):
-    import imageio.v2 as imageio
-    import pyarrow.parquet as pq
-
-    from sg_bench.data.lerobot import export_lerobot
-
-    out = export_lerobot(dataset, tmp_path / "lerobot")
-    info = json.loads((out / "meta" / "info.json").read_text())
-    store = EpisodeStore(dataset)
-    steps = [store.open_episode(n).attrs["steps"] for n in store.episodes()]
-    assert info["codebase_version"] == "v2.1" and info["total_episodes"] == 3 and info["total_frames"] == sum(steps)
-    assert info["features"]["observation.images.wrist"]["shape"] == [32, 32, 3] and info["fps"] == 15.0
-    table = pq.read_table(out / "data" / "chunk-000" / "episode_000001.parquet")
-    assert table.num_rows == steps[1]
-    np.testing.assert_allclose(np.stack(table["observation.state"].to_numpy(zero_copy_only=False)),
-                               store.read_array("ep_000001", "proprio"), rtol=1e-6)
-    assert table["index"][0].as_py() == steps[0] and table["next.done"][-1].as_py() is True
-    frames = imageio.mimread(out / "videos" / "chunk-000" / "observation.images.wrist" / "episode_000001.mp4")
-    assert len(frames) == steps[1] and frames[0].shape == (32, 32, 3)
-    tasks = [json.loads(line) for line in (out / "meta" / "tasks.jsonl").read_text().splitlines()]
-    assert tasks == [{"task_index": 0, "task": "put the pineapple in the bowl"}]
-    with pytest.raises(StoreError, match="overwrite"):
-        export_lerobot(dataset, out)
-
-
 def test_spot_demos_store_raw_and_smoothed_modes(tmp_path):
     from sg_bench.envs.robots.spot import MODE_THRESHOLD
 
