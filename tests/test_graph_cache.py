@@ -107,10 +107,13 @@ def test_build_is_resumable_and_a_half_written_file_is_never_read(store, monkeyp
     assert all(os.stat(folder / f"{n}.npz").st_mtime_ns == stamp[n] for n in names), "cached files are kept"
 
     # A killed writer's temporary file is ignored; a truncated final file is rebuilt, not served.
-    (folder / f".tmp-{names[0]}-999.npz").write_bytes(b"PK\x03\x04 half")
+    dead_pid = 4194305  # above Linux's largest pid: a writer that is gone
+    (folder / f".tmp-{names[0]}-{dead_pid}.npz").write_bytes(b"PK\x03\x04 half")
     blob = (folder / f"{names[1]}.npz").read_bytes()
     (folder / f"{names[1]}.npz").write_bytes(blob[: len(blob) // 2])
-    assert build_graph_cache(store, config)["built"] == 1
+    summary = build_graph_cache(store, config)
+    assert summary["built"] == 1 and summary["removed_tmp"] == 1
+    assert not (folder / f".tmp-{names[0]}-{dead_pid}.npz").exists()
     for n in names:
         for key, value in graph_episode(store, n, config).items():
             np.testing.assert_array_equal(value, good[n][key])

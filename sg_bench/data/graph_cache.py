@@ -172,6 +172,23 @@ def _write_config(folder: Path, identity: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def _remove_stale_tmp(folder: Path) -> int:
+    """Delete temporary files left by writers no longer running (their pid ends the name); returns how many."""
+    removed = 0
+    for path in folder.glob(f"{TMP_PREFIX}*") if folder.is_dir() else ():
+        pid = path.stem.rsplit("-", 1)[-1]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            path.unlink(missing_ok=True)
+            removed += 1
+        except (PermissionError, OverflowError):
+            pass  # alive under another user, or not a pid: leave it
+    return removed
+
+
 class _Cache:
     """One store and config: its folder, and the context built on the first miss."""
 
@@ -186,8 +203,13 @@ class _Cache:
         self.folder = self.store.path / CACHE_DIR / config_key(self.store, self.config)
         self._ctx: _Context | None = None
 
+    @property
+    def files(self) -> Path:
+        """The folder of this split's episode files (failed demos get a subfolder)."""
+        return self.folder if self.split == EPISODES else self.folder / self.split
+
     def path(self, name: str) -> Path:
-        return self.folder / f"{name}.npz" if self.split == EPISODES else self.folder / self.split / f"{name}.npz"
+        return self.files / f"{name}.npz"
 
     def meta(self, name: str) -> dict[str, Any]:
         """What a cache file of episode `name` must record to be served: format, key, episode, its steps and
@@ -246,11 +268,12 @@ def build_graph_cache(store_path: str | os.PathLike, config: SceneGraphConfig, w
     """Build the graphs of every episode of `split` not yet cached for `config` (resumable: a complete, current
     cache file is kept). Workers are spawned processes, each with its own perception stack.
 
-    Returns ``{"path", "episodes", "built", "cached"}``.
+    Returns ``{"path", "episodes", "built", "cached", "removed_tmp"}`` (temporary files of writers that are gone).
     """
     if workers < 1:
         raise ValueError(f"workers={workers}: use at least 1 process")
     cache = _Cache(store_path, config, split)
+    removed = _remove_stale_tmp(cache.files)
     names = cache.store.episodes(split)
     todo = [n for n in names if cache.cached(n) is None]
     bar = tqdm(total=len(names), initial=len(names) - len(todo), desc="scene graphs", unit="ep",
@@ -265,4 +288,5 @@ def build_graph_cache(store_path: str | os.PathLike, config: SceneGraphConfig, w
             for _ in pool.map(_build_one, todo):
                 bar.update(1)
     bar.close()
-    return {"path": str(cache.folder), "episodes": len(names), "built": len(todo), "cached": len(names) - len(todo)}
+    return {"path": str(cache.folder), "episodes": len(names), "built": len(todo), "cached": len(names) - len(todo),
+            "removed_tmp": removed}
