@@ -146,6 +146,17 @@ def _load(path: Path, meta: dict[str, Any]) -> dict[str, np.ndarray] | None:
     return arrays
 
 
+def _is_current(path: Path, meta: dict[str, Any]) -> bool:
+    """Whether a cache file opens and its meta matches `meta` (its arrays' CRCs are checked when loaded)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            stored = json.loads(str(f["__meta__"]))
+            stored.pop("keys")
+            return stored == meta
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, json.JSONDecodeError):
+        return False
+
+
 def _write(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
     """Write a cache file atomically: a temporary file in the same folder, flushed, then one rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -275,7 +286,7 @@ def build_graph_cache(store_path: str | os.PathLike, config: SceneGraphConfig, w
     cache = _Cache(store_path, config, split)
     removed = _remove_stale_tmp(cache.files)
     names = cache.store.episodes(split)
-    todo = [n for n in names if cache.cached(n) is None]
+    todo = [n for n in names if not _is_current(cache.path(n), cache.meta(n))]
     bar = tqdm(total=len(names), initial=len(names) - len(todo), desc="scene graphs", unit="ep",
                disable=not progress)
     if workers == 1 or len(todo) <= 1:
