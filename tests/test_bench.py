@@ -403,3 +403,28 @@ def test_ray_worker_killed_mid_cell_is_retried_and_finishes(tmp_path):
     seeds = [r["seed"] for r in ctx.log().rows()]
     assert sorted(seeds) == list(eval_seeds(4))  # no episode lost or repeated
     assert int(marker.read_text()) != os.getpid()
+
+
+@pytest.mark.slow
+def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys):
+    """collect -> features -> train -> evaluate for one smoke-tier cell, then the same checkpoint through
+    `sg-bench evaluate --checkpoint` (rows labelled by the checkpoint's own method, tier and training seed)."""
+    from sg_bench.bench.learned import LEARNED_STAGES, final_snapshot
+
+    ctx = _ctx(tmp_path, episodes=1)
+    cell = grid((PB,), ("oracle_state",), "smoke", 1)[0]
+    out = run_cell(cell, ctx, LEARNED_STAGES)
+    assert out.status == "done", out.error
+    assert out.ran == ["collect", "features", "train", "evaluate"]
+    (row,) = ctx.log().rows()
+    assert (row["method"], row["tier"], row["train_seed"], row["seed"]) == ("oracle_state", "smoke", 0, EVAL_SEED_BASE)
+    assert row["config"]["policy"]["checkpoint_step"] == 20 and row["policy_ms"] > 0
+    again = run_cell(cell, ctx, LEARNED_STAGES)
+    assert again.ran == [] and again.skipped == ["collect", "features", "train", "evaluate"]
+    res = tmp_path / "ckpt.jsonl"
+    assert main(["evaluate", "--checkpoint", str(final_snapshot(cell, ctx)), "--episodes", "1", "--results", str(res),
+                 "--quiet"]) == 0
+    (ckpt_row,) = ResultsLog(res).rows()
+    assert (ckpt_row["method"], ckpt_row["env_id"], ckpt_row["config_hash"]) == ("oracle_state", PB, row["config_hash"])
+    assert ckpt_row["subtask_success"] == row["subtask_success"]  # same seed, same noise: the same episode
+    assert ckpt_row["steps"] == row["steps"]
