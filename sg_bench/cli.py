@@ -178,6 +178,33 @@ def cmd_expert_eval(args) -> int:
     return 0
 
 
+def cmd_memory_demand(args) -> int:
+    """Resumable: one JSON line per (env, scenario, knowledge, seed); a rerun skips the rows already in the file."""
+    from tqdm import tqdm
+
+    from sg_bench.envs import ALL_IDS
+    from sg_bench.envs.experts import KNOWLEDGE
+    from sg_bench.envs.experts.memory_demand import markdown_table, row_key, run, summarise
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    done = {row_key(r) for r in _read_rows(out)} if out.exists() else set()
+    if out.exists() and out.stat().st_size and not out.read_bytes().endswith(b"\n"):
+        with out.open("a") as f:
+            f.write("\n")  # close a line cut short by a killed run
+    env_ids = ALL_IDS if args.env == "all" else [args.env]
+    kwargs = _parse_kwargs(args.kwarg) if args.kwarg else None
+    levels = KNOWLEDGE if args.knowledge == "all" else (args.knowledge,)
+    meta = {"git_commit": git_commit(), "machine": platform.node(), "python": platform.python_version()}
+    progress = None if args.quiet else (lambda todo, desc: tqdm(todo, desc=desc))
+    with out.open("a") as f:
+        for row in run(env_ids, kwargs, range(args.seed, args.seed + args.episodes), levels, done, progress):
+            f.write(json.dumps({**row, **meta}) + "\n")
+            f.flush()
+    print(markdown_table(summarise(_read_rows(out))))
+    return 0
+
+
 class RandomActions:
     """Uniform actions from the env's action space, seeded by `seed` at each reset: what `view` drives a
     third-party env with (it has no scripted expert)."""
@@ -395,6 +422,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="outputs/expert_eval.jsonl")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_expert_eval)
+
+    p = sub.add_parser("memory-demand", help="expert success at three knowledge levels, and how long the decisive "
+                                             "objects stay out of view (resumable JSON lines)")
+    p.add_argument("--env", type=env_id_or_all, default="all", help="task id or 'all' (CleanTable per toy count)")
+    p.add_argument("--episodes", type=positive_int, default=50)
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--knowledge", choices=("all", "privileged", "observed", "memoryless"), default="all")
+    p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE",
+                   help="one scenario's env kwargs (default: each task's scenarios)")
+    p.add_argument("--out", default="leaderboard/memory_demand.jsonl")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_memory_demand)
     p = sub.add_parser("collect", help="collect expert demos into an episode store (resumable)")
     p.add_argument("--env", type=env_id, default=DEFAULT_ENV)
     p.add_argument("--episodes", type=positive_int, default=None,

@@ -136,7 +136,7 @@ def test_grasp_rotation_turns_to_the_toy_faces():
     for toy, period in [("banana", np.pi), ("apple", np.pi / 2)]:
         q = env.data.body(toy).xquat
         yaw = 2 * np.arctan2(q[3], q[0])
-        R = grasp_rotation(env, toy)
+        R = grasp_rotation(env.data.body(toy).xquat, toy)
         turn = np.arctan2(R[1, 0], R[0, 0])
         assert abs(turn) <= period / 2 + 1e-9
         assert np.isclose(np.cos((turn - yaw) * 2 * np.pi / period), 1.0)

@@ -1,16 +1,22 @@
-"""Scripted experts: ``make_expert(env)`` returns an object with ``reset()`` and ``act(obs, info) -> action``.
+"""Scripted experts: ``make_expert(env, knowledge=...)`` returns an object with ``reset()`` and
+``act(obs, info) -> action``.
 
-Experts read privileged state through ``env.unwrapped`` only (never the observation), and drive the robot
-through the same action interface a policy uses, so their demos are physically real.
+Experts read object state through a `Belief` (``belief.py``) gated by `knowledge`: ``"privileged"`` (the true
+state; what demos are collected with), ``"observed"`` (as last seen by the observation cameras) or
+``"memoryless"`` (what is in view now, guesses for the rest). The robot's own state is read from ``env.unwrapped``.
+They drive the robot through the same action interface a policy uses, so their demos are physically real.
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
 
+from sg_bench.envs.experts.belief import KNOWLEDGE, Belief, check_knowledge
 
-def make_expert(env: gym.Env):
-    """The scripted expert of `env`'s task (any wrapper stack around an sg_bench env)."""
+
+def make_expert(env: gym.Env, knowledge: str = "privileged"):
+    """The scripted expert of `env`'s task (any wrapper stack around an sg_bench env) at knowledge level
+    `knowledge` (one of `KNOWLEDGE`)."""
     from sg_bench.envs.experts.spot import SPOT_EXPERTS
     from sg_bench.envs.experts.tabletop import TABLETOP_EXPERTS
 
@@ -18,7 +24,7 @@ def make_expert(env: gym.Env):
     experts = {**TABLETOP_EXPERTS, **SPOT_EXPERTS}
     for cls, expert in experts.items():
         if isinstance(base, cls):
-            return expert(base)
+            return expert(base, check_knowledge(knowledge))
     raise ValueError(f"no scripted expert for {type(base).__name__}; experts exist for "
                      f"{sorted(c.__name__ for c in experts)}")
 
@@ -38,4 +44,4 @@ def expert_episode(env: gym.Env, expert, seed: int):
         yield obs, info, terminated, truncated
 
 
-__all__ = ["expert_episode", "make_expert"]
+__all__ = ["KNOWLEDGE", "Belief", "expert_episode", "make_expert"]

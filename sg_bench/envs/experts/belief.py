@@ -19,7 +19,9 @@ beyond its pose, e.g. the microwave door's angle; optional) and ``guess_object(n
 (required for ``"memoryless"``).
 
 `Belief.update()` runs once per control step, before the expert chooses its action; it also keeps, per
-object, the steps out of view and the longest out-of-view stretch (`out_of_view_stats`).
+object, the steps out of view and the longest out-of-view stretch (`out_of_view_stats`), the first step it was
+in view (`first_seen`) and the first step the expert used its state to set a target (`first_use`: any read
+through `pos`, `quat`, `yaw` or `extra`; `get` and `known` are for deciding what to do and are not counted).
 """
 
 from __future__ import annotations
@@ -72,6 +74,8 @@ class Belief:
         self.out_steps = dict.fromkeys(self.names, 0)
         self.longest_out = dict.fromkeys(self.names, 0)
         self._stretch = dict.fromkeys(self.names, 0)
+        self.first_seen: dict[str, int] = {}
+        self.first_use: dict[str, int] = {}
 
     # ------------------------------------------------------------ per step
     def update(self) -> None:
@@ -84,6 +88,7 @@ class Belief:
             seen = bool(seen) or self._felt(name)
             self.visible[name] = seen
             if seen:
+                self.first_seen.setdefault(name, self.steps)
                 self._memory[name] = self._true(name)
                 self._guess.pop(name, None)
                 self._stretch[name] = 0
@@ -115,6 +120,18 @@ class Belief:
             self._guess[name] = self.env.guess_object(name, self.rng)
         return self._guess[name]
 
+    def used_before_seen(self) -> dict[str, tuple[int | None, int]]:
+        """Objects whose state set a target before any observation camera showed them: name -> (first step in
+        view or None, first use). Empty when the expert needed no privileged knowledge."""
+        return {n: (self.first_seen.get(n), u) for n, u in self.first_use.items()
+                if n not in self.first_seen or self.first_seen[n] > u}
+
+    def noticed(self, name: str) -> bool:
+        """Whether the expert is aware of `name` at all: it has been in view (privileged and observed; privileged
+        experts choose among noticed objects too, so a demo never goes for an object no camera has shown), or,
+        memoryless, always (a guess stands in)."""
+        return self.knowledge == "memoryless" or name in self.first_seen
+
     def known(self, name: str) -> bool:
         return self.get(name) is not None
 
@@ -132,6 +149,7 @@ class Belief:
         return float(2.0 * np.arctan2(q[3], q[0]))
 
     def _require(self, name: str) -> ObjectState:
+        self.first_use.setdefault(name, self.steps)
         state = self.get(name)
         if state is None:
             raise LookupError(f"{name!r} has not been in view yet (knowledge='observed'): the expert must look for "

@@ -2,7 +2,10 @@
 
 Each script moves the wrist camera the way a person teleoperating would: it starts with an overview of the
 table, goes down to the object it grasps (so the rest of the scene leaves the view), carries it at a low
-height and only sees the goal again on arrival. Motion commands are P-control on the tcp pose, clipped to the
+height and only sees the goal again on arrival. Object facts (poses, which animal, which level) come from the
+expert's `Belief` (``self.belief``) and are re-read on every step of a motion (closed loop): an object coming
+back into view corrects the target; the robot's own state (tcp, joints, grasp) is read from the simulator.
+Motion commands are P-control on the tcp pose, clipped to the
 action limits, so a demo is a smooth velocity trajectory a policy can imitate.
 """
 
@@ -10,9 +13,13 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import mujoco
 import numpy as np
 
+from sg_bench.envs.experts.belief import Belief
 from sg_bench.envs.tabletop.base import DOWN, TabletopEnv, rotation_error
+from sg_bench.envs.tabletop.clean_table import CABINET_DEPTH, CABINET_X, PARKING, TOYS
+from sg_bench.envs.tabletop.feed_animals import DIET, HIDDEN
 
 OPEN, CLOSE = -1.0, 1.0
 
@@ -36,20 +43,26 @@ class TabletopExpert:
     max_accel = 0.6  # m/s^2 of commanded tcp velocity change (a person's hand does not jerk a held toy)
     max_ang_accel = 4.0  # rad/s^2
 
-    def __init__(self, env: TabletopEnv):
+    look_steps = 30  # how long `look_for` waits at the start view for an object to come into view
+
+    def __init__(self, env: TabletopEnv, knowledge: str = "privileged"):
         self.env = env
+        self.belief = Belief(env, knowledge)
         self._script: Iterator[np.ndarray] | None = None
         self.gripper = OPEN
         self._last = np.zeros(6)
 
     def reset(self) -> None:
+        self.belief.reset()
         self.gripper = OPEN
         self._last = np.zeros(6)
+        self._start = self.env.tcp_pose()[0].copy()
         self._script = self.script()
 
     def act(self, obs=None, info=None) -> np.ndarray:
         if self._script is None:
             self.reset()
+        self.belief.update()
         try:
             return next(self._script)
         except StopIteration:
@@ -73,11 +86,12 @@ class TabletopExpert:
                 speed: float = 1.0) -> Iterator[np.ndarray]:
         """Servo the tcp to `pos`/`rot`; `speed` scales the velocity limit (1 = the action limit).
 
+        `pos` may be a callable returning the target, re-read every step (a target from the belief).
         Returns (as the generator's value) whether the pose was reached within `max_steps`."""
-        pos = np.asarray(pos, dtype=float)
+        target = pos if callable(pos) else (lambda: pos)
         for _ in range(max_steps):
             p, r = self.env.tcp_pose()
-            dp, dr = pos - p, rotation_error(rot, r)
+            dp, dr = np.asarray(target(), dtype=float) - p, rotation_error(rot, r)
             if np.linalg.norm(dp) < tol and np.linalg.norm(dr) < ang_tol:
                 return True
             v = self.kp_lin * dp
@@ -101,8 +115,6 @@ class TabletopExpert:
             dq = q_goal - env.data.qpos[ctrl.qpos_idx]
             if np.max(np.abs(dq)) < tol:
                 break
-            import mujoco
-
             mujoco.mj_jacSite(env.model, env.data, jacp, jacr, ctrl.tcp_site)
             twist = np.vstack([jacp[:, ctrl.dof_idx], jacr[:, ctrl.dof_idx]]) @ (2.0 * dq)
             yield self._action(twist[:3], twist[3:])
@@ -113,33 +125,48 @@ class TabletopExpert:
         for _ in range(self.grasp_steps if steps is None else steps):
             yield self._action(np.zeros(3), np.zeros(3))
 
+    def look_for(self, name: str) -> Iterator[np.ndarray]:
+        """Go back to the start view (which shows the table) and wait there until `name` is known."""
+        if self.belief.known(name):
+            return
+        yield from self.move_to(self._start, tol=0.02)
+        for _ in range(self.look_steps):
+            if self.belief.known(name):
+                return
+            yield self._action(np.zeros(3), np.zeros(3))
+
     def pick(self, body: str, grasp_z: float, rot=None, approach: float = 0.12, lift_to: float = 0.22) -> Iterator[np.ndarray]:
         """Hover over `body`, go down to `grasp_z` (tcp height), close, lift straight up to `lift_to`."""
-        rot = grasp_rotation(self.env, body) if rot is None else rot
-        xy = self.env.body_pos(body)[:2]
-        yield from self.move_to([*xy, grasp_z + approach], rot)
-        xy = self.env.body_pos(body)[:2]
-        yield from self.move_to([*xy, grasp_z], rot, tol=0.006, speed=0.6)
+        yield from self.look_for(body)
+        rot = grasp_rotation(self.belief.quat(body), body) if rot is None else rot
+        yield from self.move_to(lambda: [*self.belief.pos(body)[:2], grasp_z + approach], rot)
+        yield from self.move_to(lambda: [*self.belief.pos(body)[:2], grasp_z], rot, tol=0.006, speed=0.6)
         yield from self.set_gripper(CLOSE)
         p = self.env.tcp_pose()[0]
         yield from self.move_to([p[0], p[1], lift_to], rot, speed=0.6, tol=0.015)
 
-    def place(self, xyz, rot=DOWN, carry_z: float = 0.22) -> Iterator[np.ndarray]:
-        """Carry to above `xyz` at `carry_z`, go down to `xyz`, open, and back up."""
-        xyz = np.asarray(xyz, dtype=float)
-        above = [xyz[0], xyz[1], max(carry_z, xyz[2])]
+    def place(self, xyz, rot=DOWN, carry_z: float = 0.22, clearance: float = 0.0) -> Iterator[np.ndarray]:
+        """Carry to above `xyz` at `carry_z` (at least `clearance` above `xyz`), go down to `xyz`, open, and back up.
+
+        `xyz` may be a callable (re-read every step, e.g. from the belief)."""
+        target = xyz if callable(xyz) else (lambda: np.asarray(xyz, dtype=float))
+
+        def above():
+            x = target()
+            return [x[0], x[1], max(carry_z, x[2] + clearance)]
         if not (yield from self.move_to(above, rot, tol=0.015, max_steps=60)):
-            yield from self.move_joints_to(above, rot)  # the straight path ran into a joint limit
-        yield from self.move_to(xyz, rot, tol=0.01, speed=0.6)
+            yield from self.move_joints_to(above(), rot)  # the straight path ran into a joint limit
+        yield from self.move_to(target, rot, tol=0.01, speed=0.6)
         yield from self.set_gripper(OPEN)
+        xyz = np.asarray(target(), dtype=float)
         yield from self.move_to([xyz[0], xyz[1], xyz[2] + 0.1], rot, tol=0.02)
 
 
 class PineappleBowlExpert(TabletopExpert):
     def script(self):
         yield from self.pick("pineapple", grasp_z=GRASP_Z["pineapple"])
-        bowl = self.env.body_pos("bowl")
-        yield from self.place([bowl[0], bowl[1], 0.12])
+        yield from self.look_for("bowl")
+        yield from self.place(lambda: [*self.belief.pos("bowl")[:2], 0.12])
 
 
 # Pointing +x with the wrist camera above the gripper (from DOWN: yaw 180 degrees, then pitch 90 about y).
@@ -149,10 +176,9 @@ FORWARD = rot_y(-np.pi / 2) @ DOWN @ rot_z(np.pi)
 GRASP_Z = {"pineapple": 0.052, "apple": 0.034, "banana": 0.018}
 
 
-def grasp_rotation(env: TabletopEnv, body: str) -> np.ndarray:
-    """Top-down grasp turned to the toy's yaw: across an elongated toy (banana, mod pi), onto two flat faces of a
-    box-shaped toy base (mod pi/2), by the smallest wrist turn."""
-    quat = env.data.body(body).xquat
+def grasp_rotation(quat, body: str) -> np.ndarray:
+    """Top-down grasp turned to the yaw of toy `body` with orientation `quat` (w x y z): across an elongated toy
+    (banana, mod pi), onto two flat faces of a box-shaped toy base (mod pi/2), by the smallest wrist turn."""
     yaw = 2.0 * np.arctan2(quat[3], quat[0])
     period = np.pi if body == "banana" else np.pi / 2
     yaw = (yaw + period / 2) % period - period / 2
@@ -160,62 +186,100 @@ def grasp_rotation(env: TabletopEnv, body: str) -> np.ndarray:
 
 
 class FeedAnimalsExpert(TabletopExpert):
-    def script(self):
-        env = self.env
-        yield from self.set_gripper(OPEN, steps=3)  # a look at the animal from the start pose
-        fruit = env.target_fruit
-        yield from self.pick(fruit, grasp_z=GRASP_Z[fruit])
-        a = env.body_pos(env.animal)[:2]
-        q = env.model.body(env.animal).quat
-        yaw = 2 * np.arctan2(q[3], q[0])
+    """Reads from the belief: which animal stands on the table (in view from the start pose), the fruit's pose
+    (pick) and the animal's position and yaw (the drop point beside it, re-read every step of the carry)."""
+
+    def choose_animal(self) -> str:
+        """The animal the belief puts on the table, one in view first (never-seen animals are not candidates)."""
+        b = self.belief
+        on_table = [a for a in self.env.ANIMALS if b.noticed(a) and b.get(a).pos[2] > HIDDEN[2] / 2]
+        on_table.sort(key=lambda a: not b.visible[a])
+        if not on_table:
+            raise RuntimeError("no animal has been in view from the start pose; the FeedAnimals start view must "
+                               "show the animal (check the task's ANIMAL_XY against the wrist camera)")
+        return on_table[0]
+
+    def drop_point(self, animal: str, fruit: str) -> np.ndarray:
+        a = self.belief.pos(animal)[:2]
+        yaw = self.belief.yaw(animal)
         side = np.array([-np.sin(yaw), np.cos(yaw)])  # beside the animal (not onto its head or tail)...
         side *= np.sign(side @ -a) or 1.0  # ...on the robot's side
-        drop = a + 0.1 * side
-        yield from self.place([drop[0], drop[1], GRASP_Z[fruit] + 0.015])
+        return np.array([*(a + 0.1 * side), GRASP_Z[fruit] + 0.015])
+
+    def script(self):
+        yield from self.set_gripper(OPEN, steps=3)  # a look at the animal from the start pose
+        animal = self.choose_animal()
+        fruit = DIET[animal]
+        yield from self.pick(fruit, grasp_z=GRASP_Z[fruit])
+        yield from self.place(lambda: self.drop_point(animal, fruit))
 
 
 class FeedGiraffeExpert(TabletopExpert):
+    """Reads from the belief: the shelf's y (place target), the giraffe's height, which gives its level
+    (scanning stops as soon as the giraffe is in view; the place target is re-read every step of the carry), the
+    pineapple's pose (pick)."""
+
     scan_pitch = np.deg2rad(55.0)
 
     def script(self):
-        env = self.env
+        env, b = self.env, self.belief
         # Scan: pitch the camera up towards the shelf and look into each level, top to bottom, stopping as soon
         # as the giraffe is in view (as a person would).
+        # The scan aims at the middle of the shelf's y range: the shelf is out of view from the start pose.
         look = rot_y(-self.scan_pitch) @ DOWN
         for k in reversed(env.LEVELS):
-            lip = env.lip_center(k)
-            yield from self.move_joints_to([0.3, lip[1], lip[2] + 0.12], look, max_steps=60)
-            if env._subtask_success[0]:
+            lip = env.lip_center(k, shelf_y=float(np.mean(env.SHELF_Y)))
+            for action in self.move_joints_to([0.3, lip[1], lip[2] + 0.12], look, max_steps=60):
+                if b.visible["giraffe"]:
+                    break
+                yield action
+            if b.visible["giraffe"]:
                 yield from self.set_gripper(OPEN, steps=3)
                 break
         yield from self.move_joints_to([0.36, 0.0, 0.3], DOWN)
         yield from self.pick("pineapple", grasp_z=GRASP_Z["pineapple"], lift_to=0.25)
-        lip = env.lip_center(env.level)
-        yield from self.place([lip[0], lip[1], lip[2] + GRASP_Z["pineapple"] + 0.015], carry_z=lip[2] + 0.15)
+        yield from self.look_for("giraffe")
+
+        def target():
+            lip = env.lip_center(env.level_at(b.pos("giraffe")[2]), shelf_y=b.pos("bookshelf")[1])
+            return np.array([lip[0], lip[1], lip[2] + GRASP_Z["pineapple"] + 0.015])
+        # carried 15 cm above the level's lip
+        yield from self.place(target, carry_z=0.0, clearance=0.15 - GRASP_Z["pineapple"] - 0.015)
 
 
 class CleanTableExpert(TabletopExpert):
-    def script(self):
-        from sg_bench.envs.tabletop.clean_table import CABINET_DEPTH, CABINET_X
+    """Reads from the belief: which toys lie on the table (known, not parked under it, not inside the drawer) and
+    their poses (pick), the drawer's position (placing slots and the push that closes it). It stores the nearest
+    toy on the table until none is left, then closes the drawer; it chooses only among toys that have been in
+    view (`Belief.noticed`), at every knowledge level but memoryless."""
 
-        env = self.env
-        slots = [-0.09, 0.0, 0.09]
-        remaining = list(env.active_toys)
+    slots = (-0.09, 0.0, 0.09)  # drawer y offsets for the stored toys
+
+    def on_table(self) -> list[str]:
+        b = self.belief
+        drawer = b.pos("cabinet_drawer")
+        return [t for t in TOYS if b.noticed(t) and b.get(t).pos[2] > PARKING[2] / 2
+                and not self.env.drawer_holds(b.get(t).pos, drawer)]
+
+    def script(self):
+        env, b = self.env, self.belief
+        inner_depth = CABINET_DEPTH - 0.022
         k = 0
-        while remaining:
+        while remaining := self.on_table():
             tcp = env.tcp_pose()[0]
-            toy = min(remaining, key=lambda t: np.linalg.norm(env.body_pos(t)[:2] - tcp[:2]))
-            remaining.remove(toy)
+            toy = min(remaining, key=lambda t: np.linalg.norm(b.pos(t)[:2] - tcp[:2]))
             yield from self.pick(toy, grasp_z=GRASP_Z[toy], lift_to=0.3)
-            drawer = env.body_pos("cabinet_drawer")
-            inner_depth = CABINET_DEPTH - 0.022
-            x = drawer[0] - inner_depth / 2 + 0.075
-            yield from self.place([x, drawer[1] + slots[k], 0.2], carry_z=0.3)  # toys clear the cabinet top
+            slot = self.slots[k % len(self.slots)]
+
+            def target():
+                drawer = b.pos("cabinet_drawer")
+                return np.array([drawer[0] - inner_depth / 2 + 0.075, drawer[1] + slot, 0.2])
+            yield from self.place(target, carry_z=0.3)  # toys clear the cabinet top
             k += 1
         # Push the drawer shut with the closed gripper, below the handle.
-        drawer = env.body_pos("cabinet_drawer")
-        front = drawer[0] - (CABINET_DEPTH - 0.022) / 2 - 0.012
-        closed_front = CABINET_X - 0.005 - (CABINET_DEPTH - 0.022) / 2 - 0.012
+        drawer = b.pos("cabinet_drawer")
+        front = drawer[0] - inner_depth / 2 - 0.012
+        closed_front = CABINET_X - 0.005 - inner_depth / 2 - 0.012
         self.gripper = CLOSE
         yield from self.move_to([front - 0.06, drawer[1], 0.22], tol=0.015)
         yield from self.move_to([front - 0.06, drawer[1], 0.04], tol=0.01)

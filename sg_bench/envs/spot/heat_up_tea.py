@@ -121,6 +121,10 @@ class HeatUpTeaEnv(SpotEnv):
         """Task state beyond the pose: the door's angle (rad)."""
         return {"angle": self.door_angle()} if name == "microwave_door" else {}
 
+    def decisive_objects(self) -> tuple[str, ...]:
+        """What a policy must remember: the door (its angle, and the microwave's place) and where the cup is."""
+        return ("microwave_door", "cup")
+
     def guess_object(self, name: str, rng) -> ObjectState:
         """A plausible state of `name` drawn from this task's randomisation (the memoryless belief's guess); the
         door's angle is drawn from the range the experts open it to."""

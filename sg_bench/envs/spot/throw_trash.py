@@ -78,6 +78,10 @@ class ThrowTrashEnv(SpotEnv):
         dist = rng.uniform(*CAN_DIST)
         return np.clip(dist * np.array([np.cos(bearing), np.sin(bearing)]), -ROOM + 0.4, ROOM - 0.4)
 
+    def decisive_objects(self) -> tuple[str, ...]:
+        """What a policy must remember: where the trash can is."""
+        return ("trash_can",)
+
     def guess_object(self, name: str, rng) -> ObjectState:
         """A plausible state of `name` drawn from this task's randomisation (the memoryless belief's guess)."""
         if name == "box":

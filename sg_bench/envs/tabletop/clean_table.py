@@ -7,6 +7,7 @@ import numpy as np
 
 from sg_bench.envs.assets import add_apple, add_cabinet, add_pineapple
 from sg_bench.envs.assets.objects import add_banana
+from sg_bench.envs.experts.belief import ObjectState
 from sg_bench.envs.tabletop.base import TabletopEnv
 from sg_bench.errors import ConfigError
 
@@ -43,6 +44,8 @@ class CleanTableEnv(TabletopEnv):
         "cabinet_drawer": ("drawer",),
     }
     NUM_TOYS = (1, 2, 3)
+    CABINET_Y, CABINET_JITTER = 0.32, 0.02  # the cabinet's |y| and its jitter
+    TOY_X, TOY_Y, TOY_CLEARANCE = (0.28, 0.55), 0.34, 0.3  # toys: x range, |y| bound, y distance from the cabinet
 
     def __init__(self, *, num_toys: int | None = None, **kwargs):
         if num_toys is not None and num_toys not in self.NUM_TOYS:
@@ -79,28 +82,64 @@ class CleanTableEnv(TabletopEnv):
         n = self.fixed_num_toys or int(self.np_random.integers(1, 4))
         order = self.np_random.permutation(len(TOYS))
         self.active_toys = tuple(TOYS[i] for i in sorted(order[:n]))
-        self.cabinet_side = float(self.np_random.choice([-1.0, 1.0]))
-        cy = self.cabinet_side * 0.32 + self.np_random.uniform(-0.02, 0.02)
+        self.cabinet_side, cy = self._sample_cabinet(self.np_random)
         self.model.body("cabinet").pos = [CABINET_X, cy, 0.0]
         self.data.qpos[self._drawer_qpos] = DRAWER_OPEN
         placed = []
-        # Toys stay 0.3 m (in y) from the cabinet's centre line, so the hand clears the open drawer's side.
-        y_lo, y_hi = (-0.34, cy - 0.3) if self.cabinet_side > 0 else (cy + 0.3, 0.34)
+        low, high = self._toy_area(cy)
         for k, toy in enumerate(TOYS):
             if toy in self.active_toys:
-                xy = self._sample_xy([0.28, y_lo], [0.55, y_hi], avoid=placed, min_dist=0.12)
+                xy = self._sample_xy(low, high, avoid=placed, min_dist=0.12)
                 placed.append(xy)
                 self._set_free_pose(toy, [*xy, 0.0], yaw=self.np_random.uniform(-np.pi, np.pi))
             else:
                 self._set_free_pose(toy, PARKING + [0.0, 0.2 * (k - 1), 0.0])
 
-    def in_drawer(self, toy: str) -> bool:
-        """The toy's centre lies inside the drawer box (in the drawer's frame) and the gripper does not hold it."""
-        drawer = self.data.body("cabinet_drawer")
-        local = drawer.xmat.reshape(3, 3).T @ (self.data.body(toy).xipos - drawer.xpos)
+    def _sample_cabinet(self, rng) -> tuple[float, float]:
+        """(side, y) of the cabinet."""
+        side = float(rng.choice([-1.0, 1.0]))
+        return side, side * self.CABINET_Y + rng.uniform(-self.CABINET_JITTER, self.CABINET_JITTER)
+
+    def _toy_area(self, cabinet_y: float) -> tuple[list, list]:
+        """Low and high xy corners of where toys lie: `TOY_CLEARANCE` in y from the cabinet's centre line, so the
+        hand clears the open drawer's side."""
+        if cabinet_y > 0:
+            return [self.TOY_X[0], -self.TOY_Y], [self.TOY_X[1], cabinet_y - self.TOY_CLEARANCE]
+        return [self.TOY_X[0], cabinet_y + self.TOY_CLEARANCE], [self.TOY_X[1], self.TOY_Y]
+
+    def decisive_objects(self) -> tuple[str, ...]:
+        """What a policy must remember: each toy of this episode (stored or not)."""
+        return self.active_toys
+
+    def guess_object(self, name: str, rng) -> ObjectState:
+        """A plausible state of `name` from this task's randomisation (the memoryless belief's guess): a toy is on
+        the table with the chance a toy is used (``num_toys`` / 3, or 2/3 when the count is random), else parked;
+        the drawer is open as at reset."""
+        _, cy = self._sample_cabinet(rng)
+        cabinet = np.array([CABINET_X, cy, 0.0])
+        if name == "cabinet":
+            return ObjectState(cabinet)
+        if name == "cabinet_drawer":
+            m = self.model
+            axis = m.jnt_axis[m.joint("cabinet/drawer_slide").id]
+            return ObjectState(cabinet + m.body("cabinet_drawer").pos + DRAWER_OPEN * axis)
+        if name in TOYS:
+            used = (self.fixed_num_toys or 2) / len(TOYS)
+            yaw = rng.uniform(-np.pi, np.pi)
+            pos = np.array([*rng.uniform(*self._toy_area(cy)), 0.0]) if rng.random() < used else PARKING
+            return ObjectState(pos, np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
+        raise KeyError(f"{name!r} is not a CleanTable object; objects: {(*TOYS, 'cabinet', 'cabinet_drawer')}")
+
+    def drawer_holds(self, point, drawer_pos) -> bool:
+        """`point` lies inside the drawer box with the drawer at `drawer_pos` (the cabinet is not turned)."""
+        local = np.asarray(point) - np.asarray(drawer_pos)
         inner = np.array([CABINET_DEPTH / 2 - 0.02, CABINET_WIDTH / 2 - 0.02])
-        return bool(np.all(np.abs(local[:2]) < inner) and -0.01 < local[2] < CABINET_HEIGHT - 0.03
-                    and not self.is_grasped(toy))
+        return bool(np.all(np.abs(local[:2]) < inner) and -0.01 < local[2] < CABINET_HEIGHT - 0.03)
+
+    def in_drawer(self, toy: str) -> bool:
+        """The toy's centre lies inside the drawer box and the gripper does not hold it."""
+        return self.drawer_holds(self.data.body(toy).xipos, self.data.body("cabinet_drawer").xpos) and \
+            not self.is_grasped(toy)
 
     def _evaluate(self) -> np.ndarray:
         stored = sum(self.in_drawer(t) for t in self.active_toys)

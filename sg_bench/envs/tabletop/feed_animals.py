@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sg_bench.envs.assets import add_apple, add_chicken, add_giraffe, add_pineapple
+from sg_bench.envs.experts.belief import ObjectState
 from sg_bench.envs.tabletop.base import TabletopEnv
 from sg_bench.errors import ConfigError
 
@@ -39,6 +40,8 @@ class FeedAnimalsEnv(TabletopEnv):
         "chicken": ("chicken", "hen", "animal", "toy animal"),
     }
     ANIMALS = ("giraffe", "chicken")
+    ANIMAL_XY = ((0.62, -0.25), (0.72, 0.25))  # (low, high) corners of the animal's xy range
+    FRUIT_XY = ((0.3, -0.25), (0.45, 0.25))
     deliver_radius = 0.15
 
     def __init__(self, *, animal: str | None = None, **kwargs):
@@ -63,15 +66,28 @@ class FeedAnimalsEnv(TabletopEnv):
     def _initialize_episode(self) -> None:
         self._reset_robot()
         self.animal = self.fixed_animal or self.ANIMALS[int(self.np_random.integers(2))]
-        a = self._sample_xy([0.62, -0.25], [0.72, 0.25])
-        f1 = self._sample_xy([0.3, -0.25], [0.45, 0.25])
-        f2 = self._sample_xy([0.3, -0.25], [0.45, 0.25], avoid=[f1], min_dist=0.14)
+        a = self._sample_xy(*self.ANIMAL_XY)
+        f1 = self._sample_xy(*self.FRUIT_XY)
+        f2 = self._sample_xy(*self.FRUIT_XY, avoid=[f1], min_dist=0.14)
         self._set_free_pose("pineapple", [*f1, 0.0], yaw=self.np_random.uniform(-np.pi, np.pi))
         self._set_free_pose("apple", [*f2, 0.0], yaw=self.np_random.uniform(-np.pi, np.pi))
         for name in self.ANIMALS:
             self.model.body(name).pos = [*a, 0.0] if name == self.animal else HIDDEN
         yaw = self.np_random.uniform(-np.pi, np.pi)
         self.model.body(self.animal).quat = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+
+    def decisive_objects(self) -> tuple[str, ...]:
+        """What a policy must remember: the animal (which one it is, and where to deliver)."""
+        return (self.animal,)
+
+    def guess_object(self, name: str, rng) -> ObjectState:
+        """A plausible state of `name` from this task's randomisation (the memoryless belief's guess): an animal
+        is guessed standing on the table (where the expert looks for it), at a random place and yaw."""
+        if name not in self.object_names.values():
+            raise KeyError(f"{name!r} is not a FeedAnimals object; objects: {list(self.object_names.values())}")
+        yaw = rng.uniform(-np.pi, np.pi)
+        xy = rng.uniform(*(self.ANIMAL_XY if name in self.ANIMALS else self.FRUIT_XY))
+        return ObjectState(np.array([*xy, 0.0]), np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
 
     def delivered(self, fruit: str) -> bool:
         p, a = self.data.body(fruit).xipos, self.data.body(self.animal).xpos

@@ -6,6 +6,7 @@ import numpy as np
 
 from sg_bench.envs.assets import add_bookshelf, add_giraffe, add_pineapple
 from sg_bench.envs.assets.objects import bookshelf_level_heights
+from sg_bench.envs.experts.belief import ObjectState
 from sg_bench.envs.tabletop.base import TabletopEnv
 from sg_bench.errors import ConfigError
 
@@ -41,6 +42,8 @@ class FeedGiraffeEnv(TabletopEnv):
         "bookshelf": ("bookshelf", "shelf", "bookcase"),
     }
     LEVELS = (0, 1, 2)
+    SHELF_Y = (-0.1, 0.1)  # range of the shelf's y
+    FRUIT_XY = ((0.3, -0.2), (0.42, 0.2))  # (low, high) corners of the pineapple's xy range
     start_tcp = np.array([0.28, 0.0, 0.36])  # looks down at the table: no level's covered part is in view
 
     def __init__(self, *, level: int | None = None, **kwargs):
@@ -63,24 +66,52 @@ class FeedGiraffeEnv(TabletopEnv):
     def level_heights(self) -> np.ndarray:
         return bookshelf_level_heights(3, STEP)
 
-    def lip_center(self, level: int) -> np.ndarray:
-        """World xyz of the middle of a level's open lip (on its surface)."""
-        return np.array([SHELF_FRONT + LIP * (level + 0.5), self.shelf_y, self.level_heights[level]])
+    def lip_center(self, level: int, shelf_y: float | None = None) -> np.ndarray:
+        """World xyz of the middle of a level's open lip (on its surface), with the shelf at `shelf_y` (default:
+        where it is)."""
+        y = self.shelf_y if shelf_y is None else shelf_y
+        return np.array([SHELF_FRONT + LIP * (level + 0.5), y, self.level_heights[level]])
+
+    def level_at(self, z: float) -> int:
+        """The level whose board is nearest below height `z` (a giraffe's feet stand on it)."""
+        return int(np.argmin(np.abs(self.level_heights - z)))
 
     def _initialize_episode(self) -> None:
         self._reset_robot()
-        self.level = self.fixed_level if self.fixed_level is not None else int(self.np_random.integers(3))
-        self.shelf_y = float(self.np_random.uniform(-0.1, 0.1))
+        rng = self.np_random
+        self.level = self.fixed_level if self.fixed_level is not None else int(rng.integers(3))
+        self.shelf_y = float(rng.uniform(*self.SHELF_Y))
         self.model.body("bookshelf").pos = [SHELF_FRONT, self.shelf_y, 0.0]
-        # Deep under the next board; on the bottom level deeper still, out of the start view's steepest rays.
-        depth = self.np_random.uniform(0.11, 0.14) if self.level == 0 else self.np_random.uniform(0.05, 0.07)
-        gx = SHELF_FRONT + LIP * (self.level + 1) + depth
-        gy = self.shelf_y + self.np_random.uniform(-0.15, 0.15)
-        self.model.body("giraffe").pos = [gx, gy, self.level_heights[self.level]]
-        yaw = self.np_random.uniform(-np.pi, np.pi)
-        self.model.body("giraffe").quat = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
-        fruit = self._sample_xy([0.3, -0.2], [0.42, 0.2])
+        pos, quat = self._sample_giraffe(rng, self.level, self.shelf_y)
+        self.model.body("giraffe").pos = pos
+        self.model.body("giraffe").quat = quat
+        fruit = self._sample_xy(*self.FRUIT_XY)
         self._set_free_pose("pineapple", [*fruit, 0.0], yaw=self.np_random.uniform(-np.pi, np.pi))
+
+    def _sample_giraffe(self, rng, level: int, shelf_y: float) -> tuple[np.ndarray, np.ndarray]:
+        # Deep under the next board; on the bottom level deeper still, out of the start view's steepest rays.
+        depth = rng.uniform(0.11, 0.14) if level == 0 else rng.uniform(0.05, 0.07)
+        gx = SHELF_FRONT + LIP * (level + 1) + depth
+        gy = shelf_y + rng.uniform(-0.15, 0.15)
+        yaw = rng.uniform(-np.pi, np.pi)
+        return np.array([gx, gy, self.level_heights[level]]), np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+    def decisive_objects(self) -> tuple[str, ...]:
+        """What a policy must remember: the giraffe (its level)."""
+        return ("giraffe",)
+
+    def guess_object(self, name: str, rng) -> ObjectState:
+        """A plausible state of `name` from this task's randomisation (the memoryless belief's guess)."""
+        if name == "giraffe":
+            level = self.fixed_level if self.fixed_level is not None else int(rng.integers(3))
+            return ObjectState(*self._sample_giraffe(rng, level, float(rng.uniform(*self.SHELF_Y))))
+        if name == "bookshelf":
+            return ObjectState(np.array([SHELF_FRONT, rng.uniform(*self.SHELF_Y), 0.0]))
+        if name == "pineapple":
+            yaw = rng.uniform(-np.pi, np.pi)
+            return ObjectState(np.array([*rng.uniform(*self.FRUIT_XY), 0.0]),
+                               np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
+        raise KeyError(f"{name!r} is not a FeedGiraffe object; objects: pineapple, bookshelf, giraffe")
 
     def shelf_level_of(self, body: str) -> int | None:
         """The level `body`'s centre of mass rests above (inside the shelf), or None outside the shelf."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sg_bench.envs.assets import add_bowl, add_pineapple
+from sg_bench.envs.experts.belief import ObjectState
 from sg_bench.envs.tabletop.base import TabletopEnv
 
 
@@ -29,6 +30,8 @@ class PineappleBowlEnv(TabletopEnv):
     instruction = "put the pineapple in the bowl"
     vocabulary = {"pineapple": ("pineapple", "plush pineapple", "fruit"), "bowl": ("bowl", "dish")}
     bowl_radius = 0.085
+    FRUIT_XY = ((0.35, -0.2), (0.55, 0.2))  # (low, high) corners of the pineapple's xy range
+    BOWL_XY = ((0.3, -0.35), (0.68, 0.35))
 
     def _build_task(self, spec) -> None:
         add_pineapple(spec.worldbody, "pineapple")
@@ -38,10 +41,24 @@ class PineappleBowlEnv(TabletopEnv):
 
     def _initialize_episode(self) -> None:
         self._reset_robot()
-        fruit = self._sample_xy([0.35, -0.2], [0.55, 0.2])
-        bowl = self._sample_xy([0.3, -0.35], [0.68, 0.35], avoid=[fruit], min_dist=0.2)
+        fruit = self._sample_xy(*self.FRUIT_XY)
+        bowl = self._sample_xy(*self.BOWL_XY, avoid=[fruit], min_dist=0.2)
         self._set_free_pose("pineapple", [*fruit, 0.0], yaw=self.np_random.uniform(-np.pi, np.pi))
         self.model.body("bowl").pos[:2] = bowl
+
+    def decisive_objects(self) -> tuple[str, ...]:
+        """What a policy must remember: where the bowl is."""
+        return ("bowl",)
+
+    def guess_object(self, name: str, rng) -> ObjectState:
+        """A plausible state of `name` from this task's randomisation (the memoryless belief's guess)."""
+        if name == "pineapple":
+            yaw = rng.uniform(-np.pi, np.pi)
+            return ObjectState(np.array([*rng.uniform(*self.FRUIT_XY), 0.0]),
+                               np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
+        if name == "bowl":
+            return ObjectState(np.array([*rng.uniform(*self.BOWL_XY), self.model.body("bowl").pos[2]]))
+        raise KeyError(f"{name!r} is not a PineappleBowl object; objects: pineapple, bowl")
 
     def in_bowl(self, body: str) -> bool:
         p, c = self.data.body(body).xipos, self.data.body("bowl").xpos
