@@ -38,7 +38,8 @@ def measure_episode(env: gym.Env, expert, seed: int) -> dict:
             "subtasks_completed": int(info["subtasks_completed"]),
             "subtask_names": list(info["subtask_names"]),
             "subtask_success": [bool(x) for x in info["subtask_success"]],
-            "objects": {n: {k: round(float(v), 4) for k, v in s.items()} for n, s in objects.items()},
+            "objects": {n: {k: v if isinstance(v, int) else round(float(v), 4) for k, v in s.items()}
+                        for n, s in objects.items()},
             "wall_s": round(time.perf_counter() - t0, 3)}
 
 
