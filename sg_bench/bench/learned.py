@@ -7,9 +7,10 @@ Outputs, each detected by the stage's ``done``:
     <root>/<tier>/<task>/<scenario>/<method>/seed<k>/train/    the agent run (``snapshots/step_<steps>.pt`` = done)
     results log rows                                      evaluation (per episode, resumable)
 
-The demo store holds camera observations (``rgbd``); what a method needs beyond it (privileged state, graph
-arrays) is rebuilt by the agents' `TrainingData`, which caches it beside the store; the features stage builds
-that cache once so training cells only read it.
+The demo store holds camera observations (``rgbd``); the features stage runs the offline graph pass over it
+once (`sg_bench.data.graph_cache.build_graph_cache`, shared by every graph method: the modes are derived at load)
+or, for the privileged-state method, lets the agents' `TrainingData` rebuild the state; training cells then only
+read the cache.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from sg_bench.bench.evaluate import EvalConfig, evaluate
 from sg_bench.bench.grid import Cell
 from sg_bench.bench.sweep import SweepContext, evaluation_done
 from sg_bench.data.collect import collect, default_episodes
+from sg_bench.data.graph_cache import SceneGraphConfig, build_graph_cache
 from sg_bench.data.store import EpisodeStore
 from sg_bench.errors import ConfigError
 
@@ -100,11 +102,14 @@ class GraphFeatures:
         return json.loads(marker.read_text()).get("fingerprint") == store_fingerprint(store, store.episodes())
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
-        data = TrainingData(data_dir(cell, ctx), agent_config(cell))
-        store = EpisodeStore(data_dir(cell, ctx))
+        cfg, path = agent_config(cell), data_dir(cell, ctx)
+        if self.kind(cell) == "graph":  # the offline graph pass; every graph mode is derived from it at load
+            episodes = build_graph_cache(path, SceneGraphConfig(**graph_wrapper_kwargs(cfg)))["episodes"]
+        else:
+            episodes = len(TrainingData(path, cfg).names)
+        store = EpisodeStore(path)
         self.marker(cell, ctx).write_text(json.dumps(
-            {"fingerprint": store_fingerprint(store, store.episodes()), "kind": self.kind(cell),
-             "episodes": len(data.names)}))
+            {"fingerprint": store_fingerprint(store, store.episodes()), "kind": self.kind(cell), "episodes": episodes}))
 
 
 @dataclass(frozen=True)
