@@ -99,7 +99,7 @@ def _ref(path: Path) -> dict:
     ref = {k: [s.read_array(n, k) for n in names] for k in ("proprio", "action", "reward", "subtask_success")}
     ref["lengths"] = [len(a) for a in ref["action"]]
     ref["bounds"] = np.concatenate([[0], np.cumsum(ref["lengths"])]).tolist()
-    ref["wrist_rgb"] = [s.read_array(n, "wrist_rgb") for n in names] if "wrist_rgb" in s.open_episode(names[0]) else None
+    ref["wrist_rgb"] = [s.read_array(n, "wrist_rgb") for n in names]
     return ref
 
 
@@ -174,10 +174,11 @@ def test_episode_rows_tasks_and_subtasks(export, store):
     eps = pq.read_table(export / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
     assert [e["episode_index"] for e in eps] == [0, 1] and [e["length"] for e in eps] == ref["lengths"]
     assert [e["tasks"] for e in eps] == [["put the pineapple in the bowl"]] * 2
-    assert [(e["dataset_from_index"], e["dataset_to_index"]) for e in eps] == list(zip(ref["bounds"], ref["bounds"][1:]))
+    spans = list(zip(ref["bounds"], ref["bounds"][1:]))
+    assert [(e["dataset_from_index"], e["dataset_to_index"]) for e in eps] == spans
     key = "videos/observation.images.wrist"
-    assert [(e[f"{key}/from_timestamp"], e[f"{key}/to_timestamp"]) for e in eps] == [
-        (b / 15, b2 / 15) for b, b2 in zip(ref["bounds"], ref["bounds"][1:])]
+    timestamps = [(e[f"{key}/from_timestamp"], e[f"{key}/to_timestamp"]) for e in eps]
+    assert timestamps == [(b / 15, b2 / 15) for b, b2 in spans]
     assert all((e["data/chunk_index"], e["data/file_index"], e[f"{key}/file_index"]) == (0, 0, 0) for e in eps)
     np.testing.assert_allclose(eps[1]["stats/action/mean"], ref["action"][1].astype(np.float64).mean(0), rtol=1e-12)
     assert eps[0]["stats/observation.images.wrist/count"] == [ref["lengths"][0]]

@@ -24,10 +24,10 @@ sg_bench store (LeRobot has no standard feature for them). fps is the env's cont
 
 Files roll over at lerobot's sizes (100 MB of data, 200 MB of video per file, 1000 files per chunk folder) by
 lerobot's rule: an episode goes to a new file when it would take the current one past its size (an episode
-never spans files; each is encoded on its own, then a file's episodes are joined without re-encoding). Statistics are exact: pixel statistics
-come from per-channel histograms of the stored uint8 frames (lerobot samples frames), low-dim quantiles from
-``np.quantile``. ``codebase_version="v2.1"`` writes the older layout (a parquet and an mp4 per episode,
-``meta/*.jsonl``) for lerobot < 0.4.
+never spans files; each is encoded on its own, then a file's episodes are joined without re-encoding).
+Statistics are exact: pixel statistics come from per-channel histograms of the stored uint8 frames (lerobot
+samples frames), low-dim quantiles from ``np.quantile``. ``codebase_version="v2.1"`` writes the older layout
+(a parquet and an mp4 per episode, ``meta/*.jsonl``) for lerobot < 0.4.
 """
 
 from __future__ import annotations
