@@ -108,3 +108,11 @@ def test_scene_graph_wrapper_time_counts_as_perception():
     assert rec.ms_per_step()["perception_ms"] > 5 * plain.ms_per_step()["perception_ms"]
     env.close()
     bare.close()
+
+
+def test_a_third_party_env_runs_without_subtask_keys():
+    env = gym.make("Pendulum-v1")
+    rec = run_episode(env, ConstantPolicy(1), 2, max_steps=7)
+    assert (rec.steps, rec.truncated, rec.success, rec.subtask_names, rec.subtasks_completed) == (7, True, False, (), 0)
+    full = run_episode(env, ConstantPolicy(1), 2)
+    assert full.steps == 200 and full.truncated  # the registry's own limit

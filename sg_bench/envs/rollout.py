@@ -168,9 +168,10 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
                 hook(step)
             obs, info = next_obs, next_info
         env_s = inner.total
-    return EpisodeRecord(
-        seed=int(seed), steps=t, success=bool(info["is_success"]), subtasks_completed=int(info["subtasks_completed"]),
-        subtask_names=tuple(info["subtask_names"]), subtask_success=tuple(bool(x) for x in info["subtask_success"]),
+    return EpisodeRecord(  # a third-party env without the sg_bench info keys: no success, no subtasks
+        seed=int(seed), steps=t, success=bool(info.get("is_success", False)),
+        subtasks_completed=int(info.get("subtasks_completed", 0)), subtask_names=tuple(info.get("subtask_names", ())),
+        subtask_success=tuple(bool(x) for x in info.get("subtask_success", ())),
         terminated=bool(terminated), truncated=bool(truncated), env_s=env_s, perception_s=max(step_s - env_s, 0.0),
         policy_s=policy_s, reset_s=reset_s, wall_s=time.perf_counter() - wall0, final_info=info)
 
