@@ -75,25 +75,45 @@ def test_select_action_policy_and_max_steps():
     env.close()
 
 
+class SleepyEnv(gym.Env):
+    """A task env whose step takes 10 ms."""
+
+    observation_space = gym.spaces.Box(-1, 1, (2,))
+    action_space = gym.spaces.Box(-1, 1, (2,))
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        time.sleep(0.01)
+        return np.zeros(2, np.float32), 0.0, False, False, {}
+
+
 class SlowWrapper(gym.Wrapper):
-    """Stands for perception: 20 ms per step above the task env."""
+    """Stands for perception: 40 ms per step above the task env."""
 
     def step(self, action):
         out = self.env.step(action)
-        time.sleep(0.02)
+        time.sleep(0.04)
         return out
 
 
+class SlowPolicy(ConstantPolicy):
+    def select_action(self, obs):
+        time.sleep(0.02)
+        return super().select_action(obs)
+
+
 def test_time_is_split_into_env_perception_and_policy():
-    env = SlowWrapper(gym.make(ENV, obs_mode="state"))
-    rec = run_episode(env, ConstantPolicy(7), 0, max_steps=10)
+    env = SlowWrapper(SleepyEnv())
+    rec = run_episode(env, SlowPolicy(2), 0, max_steps=10)
     ms = rec.ms_per_step()
-    assert ms["perception_ms"] >= 19.0  # the wrapper's sleep, not the env's
-    assert 0.0 < ms["env_ms"] < 15.0
-    assert ms["policy_ms"] < 5.0
+    assert ms["env_ms"] >= 10.0 and ms["perception_ms"] >= 40.0 and ms["policy_ms"] >= 20.0
+    assert ms["env_ms"] < ms["policy_ms"] < ms["perception_ms"]  # each sleep lands in its own component
     assert "step" not in vars(env.unwrapped)  # the timer left the env as it was
-    plain = run_episode(gym.make(ENV, obs_mode="state"), ConstantPolicy(7), 0, max_steps=10)
-    assert plain.ms_per_step()["perception_ms"] < 1.0
+    plain = run_episode(SleepyEnv(), ConstantPolicy(2), 0, max_steps=10)
+    assert plain.ms_per_step()["perception_ms"] < 5.0 <= 10.0 <= plain.ms_per_step()["env_ms"]
 
 
 def test_scene_graph_wrapper_time_counts_as_perception():
