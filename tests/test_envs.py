@@ -107,6 +107,25 @@ def test_expert_solves_a_few_seeds(env_id):
     env.close()
 
 
+INVARIANT_SEEDS = 20
+
+
+def test_expert_sets_no_target_from_an_unseen_object(env_id):
+    """No privileged knowledge in the demos: every object whose pose, identity or state the (privileged) expert
+    uses to set a target has been in view of an observation camera (never the overview camera) at or before the
+    step it is first used, on every seed; and each task's decisive objects are used at all."""
+    env = gym.make(env_id, obs_mode="state")
+    expert = make_expert(env)
+    assert env.unwrapped.overview_camera not in env.unwrapped.camera_names
+    for seed in range(INVARIANT_SEEDS):
+        for _ in expert_episode(env, expert, seed):
+            pass
+        belief = expert.belief
+        assert belief.used_before_seen() == {}, f"seed {seed}: (first in view, first use) {belief.used_before_seen()}"
+        assert set(env.unwrapped.decisive_objects()) <= set(belief.first_use), f"seed {seed}: {belief.first_use}"
+    env.close()
+
+
 def _make(env_id, **kwargs):
     import sg_bench  # noqa: F401,F811  (a spawned worker starts with an empty registry)
 
