@@ -110,7 +110,8 @@ def test_time_is_split_into_env_perception_and_policy():
     rec = run_episode(env, SlowPolicy(2), 0, max_steps=10)
     ms = rec.ms_per_step()
     assert ms["env_ms"] >= 10.0 and ms["perception_ms"] >= 40.0 and ms["policy_ms"] >= 20.0
-    assert ms["env_ms"] < ms["policy_ms"] < ms["perception_ms"]  # each sleep lands in its own component
+    # each sleep lands in its own component: the sum is the step loop's time, none is counted twice
+    assert ms["env_ms"] + ms["perception_ms"] + ms["policy_ms"] <= 1e3 * rec.wall_s / rec.steps
     assert "step" not in vars(env.unwrapped)  # the timer left the env as it was
     plain = run_episode(SleepyEnv(), ConstantPolicy(2), 0, max_steps=10)
     assert plain.ms_per_step()["perception_ms"] < 5.0 <= 10.0 <= plain.ms_per_step()["env_ms"]
