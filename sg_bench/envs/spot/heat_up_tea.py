@@ -36,7 +36,10 @@ class HeatUpTeaEnv(SpotEnv):
     opens the door part way with the arm (pulling the handle), walks to the cup and picks it up, walks back,
     pushes the door wider open with its body and places the cup inside. The door stays at the angle it was
     left (hinge friction), so where the body has to push depends on how far the door was opened hundreds of
-    steps earlier, when the microwave was last in view.
+    steps earlier, when the microwave was last in view. The demos look first, as a teleoperator would: the
+    robot turns left on the spot until the cup is in view, then back to the microwave, so the cup has been seen
+    before the walk to it, and the microwave and its door are out of view while the cup is fetched (v0 changed
+    in place by issue 12: before, the expert walked to a cup no camera had shown).
 
     **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.4 m, yaw within +-0.25 rad, facing the
     robot; cup table at `cup_distance` (uniform in the given range) from the microwave at a bearing of 150-210

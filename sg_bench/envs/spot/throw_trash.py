@@ -35,7 +35,10 @@ class ThrowTrashEnv(SpotEnv):
 
     **Description.** A small box lies on the floor in front of Spot; the trash can stands behind or beside the
     robot, out of the front camera's view while the robot faces the box, so a policy must remember where the
-    can was (or search for it) after the pick.
+    can was (or search for it) after the pick. The demos look first, as a teleoperator would: the robot turns
+    left on the spot until the can is in view, then back to the box (the shorter way), so the can has been
+    seen before the walk to it and is out of view while the box is picked (v0 changed in place by issue 12:
+    before, the expert walked to a can no camera had shown).
 
     **Randomizations.** Box xy at 1.0-1.6 m ahead, y within +-0.6 m, random yaw; trash can at 1.3-2.0 m from
     the start, at a bearing of 110-250 degrees (behind the robot), inside the 6 m x 6 m room.
