@@ -308,6 +308,7 @@ def cmd_inspect(args) -> int:
     --verify every chunk decoded against its checksum. Exit 1 when something is damaged."""
     import imageio.v2 as imageio
     import numpy as np
+    from tqdm import tqdm
 
     from sg_bench.data.store import EpisodeStore
 
@@ -321,7 +322,9 @@ def cmd_inspect(args) -> int:
               f"{s['bytes'] / max(s['steps'], 1) / 1024:.1f} KiB/step"
               + (f", {s['in_flight']} half-written" if s["in_flight"] else "")
               + (f", {s['quarantined']} quarantined" if s["quarantined"] else ""))
-        damage = store.verify(read_data=args.verify)
+        with tqdm(total=s["episodes"] + s["failures"], desc="verify", unit="episode", leave=False,
+                  disable=not args.verify) as bar:
+            damage = store.verify(read_data=args.verify, progress=lambda done, total: bar.update(1))
         damaged: dict[tuple[str, str], list[str]] = {}
         for d in damage:
             damaged.setdefault((d.split, d.episode), []).append(str(d))
