@@ -156,6 +156,9 @@ class FakeBase:
     object_names = {1: "pineapple", 2: "bowl"}
     camera_names = ("wrist",)
 
+    def decisive_objects(self):
+        return ("bowl",)
+
     def __init__(self, bowl_visible):
         self.vis, self.t = list(bowl_visible), 0
 
@@ -196,7 +199,7 @@ def test_every_task_has_a_memory_probe_on_its_subtasks():
         env.reset(seed=0)
         probe = MEMORY_PROBES[task]
         assert probe.subtask in env.unwrapped.subtask_names
-        assert set(probe.objects(env.unwrapped)) <= set(env.unwrapped.object_names.values())
+        assert set(env.unwrapped.decisive_objects()) <= set(env.unwrapped.object_names.values())
         env.close()
 
 

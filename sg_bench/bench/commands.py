@@ -15,9 +15,9 @@ import sys
 
 from sg_bench.argtypes import non_negative_int, positive_int
 from sg_bench.envs import resolve_env_id
+from sg_bench.envs.experts import KNOWLEDGE
 from sg_bench.errors import ConfigError
 
-KNOWLEDGE = ("privileged", "observed", "memoryless")
 RESULTS = "leaderboard/results.jsonl"
 
 

@@ -31,14 +31,13 @@ from tqdm import tqdm
 import sg_bench  # noqa: F401  (registers the env ids)
 from sg_bench.bench.memory import OutOfViewProbe
 from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
-from sg_bench.envs.experts import make_expert
+from sg_bench.envs.experts import KNOWLEDGE, make_expert
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.visualize import graph_frame
 from sg_bench.errors import ConfigError
 
 EVAL_SEED_BASE = EVAL_SEED
-KNOWLEDGE = ("privileged", "observed", "memoryless")
 VIDEO_MIN_HEIGHT = 256
 
 
@@ -57,10 +56,8 @@ def expert_method(knowledge: str) -> str:
 
 
 def expert_factory(knowledge: str) -> Callable[[gym.Env], Any]:
-    """``env -> expert`` at a knowledge level (`make_expert`'s default is the privileged expert)."""
+    """``env -> expert`` at a knowledge level (`sg_bench.envs.experts.KNOWLEDGE`)."""
     expert_method(knowledge)
-    if knowledge == "privileged":
-        return make_expert
     return lambda env: make_expert(env, knowledge=knowledge)
 
 

@@ -1,17 +1,16 @@
 """The memory probe of each task: which subtask needs memory, of which object, and for how long it was out of view.
 
-For every task, `MEMORY_PROBES` names the subtask whose success depends on remembering an object and the
-object(s) to remember (from the task cards). `OutOfViewProbe` is a `run_episode` hook that reads the ground-truth
+For every task, `MEMORY_PROBES` names the subtask whose success depends on remembering; the objects to remember
+are the task's own ``decisive_objects()`` (one source with the knowledge-gated experts' memory-demand figures). `OutOfViewProbe` is a `run_episode` hook that reads the ground-truth
 in-view flags (`env.unwrapped.in_view`, every camera of the task) after the reset and after every step and
 records the **out-of-view stretch**: the longest run of consecutive steps during which the decisive object was
 in no camera's view, counted from the first step it was seen until the probed subtask completed (or the episode
 ended). ``None`` when the object was never seen (then the policy had nothing to remember). With several
-objects (Clean-Table's toys) the stretch is the longest over them.
+objects (Clean-Table's toys; HeatUpTea's door and cup) the stretch is the longest over them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,27 +21,18 @@ from sg_bench.errors import ConfigError
 class MemoryProbe:
     subtask: str
     """The subtask that needs the memory."""
-    objects: Callable[[object], tuple[str, ...]]
-    """The decisive object names of the current episode, from the unwrapped env."""
     why: str
     """One line for the leaderboard page."""
 
 
 MEMORY_PROBES: dict[str, MemoryProbe] = {
-    "PineappleBowl": MemoryProbe("place", lambda base: ("bowl",),
-                                 "the bowl leaves the wrist view once the pineapple is lifted"),
-    "FeedAnimals": MemoryProbe("pick_correct_fruit", lambda base: (base.animal,),
-                               "the animal is seen only at the start"),
-    "FeedGiraffe": MemoryProbe("place", lambda base: ("giraffe",),
-                               "the giraffe's level is seen only while scanning the shelf"),
-    "CleanTable": MemoryProbe("close_drawer", lambda base: tuple(base.active_toys),
-                              "which toys are already in the drawer (out of view once stored)"),
-    "ThrowTrash": MemoryProbe("in_can", lambda base: ("trash_can",),
-                              "the trash can is behind the robot while it picks the box"),
-    "HeatUpTea": MemoryProbe("cup_in_microwave", lambda base: ("microwave_door",),
-                             "how far the door was opened, while fetching the cup"),
-    "HeatUpTeaLong": MemoryProbe("cup_in_microwave", lambda base: ("microwave_door",),
-                                 "how far the door was opened, while fetching the far cup"),
+    "PineappleBowl": MemoryProbe("place", "the bowl leaves the wrist view once the pineapple is lifted"),
+    "FeedAnimals": MemoryProbe("pick_correct_fruit", "the animal is seen only at the start"),
+    "FeedGiraffe": MemoryProbe("place", "the giraffe's level is seen only while scanning the shelf"),
+    "CleanTable": MemoryProbe("close_drawer", "which toys are already in the drawer (out of view once stored)"),
+    "ThrowTrash": MemoryProbe("in_can", "the trash can is behind the robot while it picks the box"),
+    "HeatUpTea": MemoryProbe("cup_in_microwave", "how far the door was opened, while fetching the cup"),
+    "HeatUpTeaLong": MemoryProbe("cup_in_microwave", "how far the door was opened, while fetching the far cup"),
 }
 
 
@@ -59,7 +49,7 @@ class OutOfViewProbe:
 
     def on_reset(self, obs, info) -> None:
         base = self.base
-        names = self.probe.objects(base)
+        names = tuple(base.decisive_objects())
         index = {name: k for k, name in base.object_names.items()}
         missing = [n for n in names if n not in index]
         if missing:
