@@ -53,7 +53,7 @@ def test_bad_env_kwarg_is_a_clear_error(capsys):
 
 
 def test_rollout_shows_a_progress_bar(tmp_path, capsys):
-    assert main(["rollout", "--env", "PineappleBowl-v0", "--episodes", "1", "--size", "32",
+    assert main(["rollout", "--env", "sg_bench/PineappleBowl-v0", "--episodes", "1", "--size", "32",
                  "--out", str(tmp_path / "r.mp4")]) == 0
     captured = capsys.readouterr()
     assert "1/1" in captured.err and "episode/s" in captured.err.replace("s/episode", "episode/s"), captured.err
