@@ -199,14 +199,18 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
              f"Each row of the results is one evaluation episode (seeds {EVAL_SEED} + k, the same for every method, "
              "disjoint from the training demos' seeds 0, 1, ...). Columns `reached <subtask>` give the fraction of "
              "episodes that completed the subtasks in order up to that one; success is the last. Intervals are "
-             "Wilson 95 %. Times are mean milliseconds per step on the machine named below.", "",
+             "Wilson 95 %. Times are mean milliseconds per step on the machine named below; they depend on its load "
+             "(compare them within one run, not against `benchmarks/`).", "",
              "## Commands that produced these results", ""]
     for cmd in sorted(set(df["command"].dropna())):
         lines.append(f"- `{cmd}`")
-    prov = df.groupby(["git_commit", "machine"]).size().reset_index(name="episodes")
-    lines += ["", "Provenance (git commit, machine, episodes):", ""]
+    prov = df.assign(dirty=df["git_dirty"].fillna(False).astype(bool)).groupby(
+        ["git_commit", "dirty", "machine"]).size().reset_index(name="episodes")
+    lines += ["", "Provenance (git commit at the episode's run; whether tracked files differed from it; machine; "
+              "episodes):", ""]
     for _, p in prov.iterrows():
-        lines.append(f"- `{p['git_commit'][:12]}` on `{p['machine']}`: {p['episodes']}")
+        lines.append(f"- `{p['git_commit'][:12]}`{' (modified tracked files)' if p['dirty'] else ''} on "
+                     f"`{p['machine']}`: {p['episodes']}")
     for tier in sorted(summary["tier"].unique()):
         st = summary[summary["tier"] == tier]
         lines += ["", f"## Tier `{tier}`"]
