@@ -16,6 +16,7 @@ from collections import defaultdict
 import gymnasium as gym
 import numpy as np
 
+from sg_bench.envs import ALL_IDS
 from sg_bench.envs.experts import KNOWLEDGE, expert_episode, make_expert
 
 # Scenarios measured for `--env all`: the tasks' defaults, CleanTable per toy count.
@@ -73,9 +74,12 @@ def summarise(rows: list[dict]) -> list[dict]:
     for row in rows:
         groups[row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["knowledge"]].append(row)
     out = []
-    for (env_id, kw, level), rs in sorted(groups.items(), key=lambda g: (g[0][0], g[0][1], KNOWLEDGE.index(g[0][2]))):
+    order = {env_id: k for k, env_id in enumerate(ALL_IDS)}
+    for (env_id, kw, level), rs in sorted(groups.items(), key=lambda g: (order.get(g[0][0], len(order)), g[0][1],
+                                                                          KNOWLEDGE.index(g[0][2]))):
         objects = {}
-        for name in rs[0]["objects"]:
+        names = dict.fromkeys(n for r in rs for n in r["objects"])  # FeedAnimals: the animal of each episode
+        for name in names:
             stats = [r["objects"][name] for r in rs if name in r["objects"]]
             objects[name] = {"out_of_view_share": float(np.mean([s["out_of_view_share"] for s in stats])),
                              "longest_out_steps": int(max(s["longest_out_steps"] for s in stats)),
