@@ -150,3 +150,18 @@ def test_every_level_drives_the_same_expert_class():
     for _, info, _, _ in expert_episode(env, experts[1], seed=0):
         pass
     assert info["is_success"]
+
+
+def test_observed_expert_gives_up_on_an_object_it_never_sees():
+    """Knowing only what it saw, the expert cannot place into a bowl it never saw: it looks, then stops (no crash)."""
+    env = gym.make("sg_bench/PineappleBowl-v0", obs_mode="state", max_episode_steps=200)
+    expert = make_expert(env, "observed")
+    obs, info = env.reset(seed=0)
+    _hide_bowl(env.unwrapped)
+    expert.reset()
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
+        done = terminated or truncated
+    assert expert.gave_up is not None and "'bowl'" in expert.gave_up
+    assert info["subtask_success"].tolist() == [True, False]  # it did pick the pineapple it saw

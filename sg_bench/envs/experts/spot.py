@@ -63,6 +63,7 @@ class SpotExpert:
 
     def reset(self) -> None:
         self.belief.reset()
+        self.gave_up: str | None = None
         self.modes = []
         self.arm_target = ARM_STOW.copy()
         self.gripper = 1.0
@@ -75,6 +76,10 @@ class SpotExpert:
         try:
             a = next(self._script)
         except StopIteration:
+            a = self._action(mode=1)
+        except LookupError as exc:  # an object it needs never came into view: it gives up and holds still
+            self.gave_up = str(exc)
+            self._script = iter(())
             a = self._action(mode=1)
         self.modes.append(int(a[10] > 0.5))
         return a

@@ -57,6 +57,7 @@ class TabletopExpert:
         self.gripper = OPEN
         self._last = np.zeros(6)
         self._start = self.env.tcp_pose()[0].copy()
+        self.gave_up: str | None = None
         self._script = self.script()
 
     def act(self, obs=None, info=None) -> np.ndarray:
@@ -66,6 +67,10 @@ class TabletopExpert:
         try:
             return next(self._script)
         except StopIteration:
+            return self._action(np.zeros(3), np.zeros(3))
+        except LookupError as exc:  # an object it needs never came into view: it gives up and holds still
+            self.gave_up = str(exc)
+            self._script = iter(())
             return self._action(np.zeros(3), np.zeros(3))
 
     def script(self) -> Iterator[np.ndarray]:
