@@ -71,6 +71,8 @@ def make_config(method: str, tier: str = "quick", **train_overrides) -> AgentCon
     if method not in METHODS:
         raise ValueError(f"method={method!r}: use one of {sorted(METHODS)}")
     cfg = _tier(METHODS[method], tier)
+    if "steps" in train_overrides and "warmup_steps" not in train_overrides:
+        train_overrides["warmup_steps"] = min(cfg.train.warmup_steps, train_overrides["steps"])
     if train_overrides:
         cfg = replace(cfg, train=replace(cfg.train, **train_overrides))
     return cfg

@@ -20,16 +20,14 @@ class Normalizer(nn.Module):
     def __init__(self, stats: dict[str, dict[str, np.ndarray]], eps: float = 1e-4):
         super().__init__()
         self.keys = tuple(sorted(stats))
+        self.eps = eps
         for key in self.keys:
             lo = torch.as_tensor(np.asarray(stats[key]["min"]), dtype=torch.float32)
             hi = torch.as_tensor(np.asarray(stats[key]["max"]), dtype=torch.float32)
             if lo.shape != hi.shape:
                 raise ValueError(f"normaliser stats for {key!r}: min {tuple(lo.shape)} and max {tuple(hi.shape)} differ")
-            span = hi - lo
-            scale = torch.where(span < eps, torch.ones_like(span), 2.0 / span.clamp_min(eps))
-            offset = torch.where(span < eps, -lo, -lo * scale - 1.0)
-            self.register_buffer(self._name(key, "scale"), scale)
-            self.register_buffer(self._name(key, "offset"), offset)
+            self.register_buffer(self._name(key, "min"), lo)
+            self.register_buffer(self._name(key, "max"), hi)
 
     @staticmethod
     def _name(key: str, what: str) -> str:
@@ -39,7 +37,12 @@ class Normalizer(nn.Module):
         if key not in self.keys:
             raise KeyError(f"no normalisation statistics for {key!r} (have {list(self.keys)}); compute them from the "
                            "training data (`sg_bench.agents.dataset.TrainingData.stats`) and build the agent with them")
-        return getattr(self, self._name(key, "scale")), getattr(self, self._name(key, "offset"))
+        lo, hi = getattr(self, self._name(key, "min")), getattr(self, self._name(key, "max"))
+        span = hi - lo
+        const = span < self.eps
+        scale = torch.where(const, torch.ones_like(span), 2.0 / span.clamp_min(self.eps))
+        offset = torch.where(const, -lo, -lo * scale - 1.0)
+        return scale, offset
 
     def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
         """x (..., *D) in data units -> (..., *D) in [-1, 1] over the training data."""
@@ -52,10 +55,5 @@ class Normalizer(nn.Module):
 
     def stats(self) -> dict[str, dict[str, np.ndarray]]:
         """The min/max this normaliser was built from (for checkpoints)."""
-        out = {}
-        for key in self.keys:
-            scale, offset = (t.numpy() for t in self._params(key))
-            lo = np.where(scale == 1.0, -offset, (-1.0 - offset) / scale)
-            hi = np.where(scale == 1.0, -offset, (1.0 - offset) / scale)
-            out[key] = {"min": lo, "max": hi}
-        return out
+        return {k: {"min": getattr(self, self._name(k, "min")).numpy().copy(),
+                    "max": getattr(self, self._name(k, "max")).numpy().copy()} for k in self.keys}
