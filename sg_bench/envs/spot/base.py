@@ -66,7 +66,8 @@ class SpotEnv(MujocoTaskEnv):
     floor_half = 10.0  # m: half size of the floor plane (tasks with large rooms raise it)
 
     def __init__(self, *, base_controller: str = "holonomic", grasp_mode: str = "assisted",
-                 robot_visual: str = "collision", locomotion_policy: str | None = None, **kwargs):
+                 robot_visual: str = "collision", locomotion_policy: str | os.PathLike | None = None,
+                 **kwargs):
         if base_controller not in BASES:
             raise ConfigError(f"base_controller={base_controller!r} is not supported; choose one of {BASES}")
         if grasp_mode not in GRASP_MODES:
