@@ -227,6 +227,7 @@ def cmd_view(args) -> int:
     import numpy as np
 
     from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.rollout import run_episode
     from sg_bench.wrappers import SceneGraphObservation
     from sg_bench.wrappers.visualize import graph_frame
 
@@ -252,21 +253,17 @@ def cmd_view(args) -> int:
         if model is not None:  # the top-down map spans the model's extent around its centre
             c, r = model.stat.center, float(model.stat.extent)
             bounds = {"bounds": ((c[0] - r, c[0] + r), (c[1] - r, c[1] + r))}
-    limit = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 300
-    max_steps = min(args.max_steps or limit, limit)
+    has_limit = bool(env.spec and env.spec.max_episode_steps)
+    frames = []
 
     def picture(obs):
         frame = env.adapter.read(env.env, obs)  # the camera frame the graph was built from
-        return graph_frame(frame.rgb, obs, frame.extrinsics[:3, 3], **bounds)
+        frames.append(graph_frame(frame.rgb, obs, frame.extrinsics[:3, 3], **bounds))
 
-    obs, info = env.reset(seed=args.seed)
-    policy.reset()
-    frames, steps, done = [picture(obs)], 0, False
-    while not done and steps < max_steps:
-        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
-        frames.append(picture(obs))
-        steps += 1
-        done = terminated or truncated
+    rec = run_episode(env, policy, args.seed, on_reset=lambda obs, info: picture(obs),
+                      on_step=lambda step: picture(step.next_obs),
+                      max_steps=args.max_steps or (None if has_limit else 300))
+    info, steps = rec.final_info, rec.steps
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix.lower() == ".png":
