@@ -62,6 +62,15 @@ class ConstantPolicy:
         return np.zeros(self.dim, np.float32)
 
 
+def test_actions_reach_the_env_in_the_action_spaces_dtype():
+    env = gym.make(ENV, obs_mode="state")
+    seen = []
+    policy = ConstantPolicy(7)
+    policy.select_action = lambda obs: np.zeros(7, np.float64)
+    rec = run_episode(env, policy, 0, max_steps=3, on_step=seen.append)
+    assert rec.steps == 3 and all(s.action.dtype == np.float32 for s in seen)
+
+
 def test_select_action_policy_and_max_steps():
     env = gym.make(ENV, obs_mode="state")
     policy = ConstantPolicy(env.action_space.shape[0])

@@ -128,8 +128,10 @@ def memory_horizon(df: pd.DataFrame, ax=None, title: str | None = None):
             ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", markersize=3, linewidth=1, capsize=2,
                         color=METHOD_COLORS.get(method, "#999999"), label=method)
         ax.legend(fontsize=6, frameon=False)
-        sub, obj = df["memory_subtask"].iloc[0], df["memory_object"].iloc[0].split("+")[0]
-        ax.set_xlabel(f"steps the decisive object ({'toys' if '+' in df['memory_object'].iloc[0] else obj}) was out of view")
+        sub = df["memory_subtask"].iloc[0]
+        objects = df["memory_object"].unique()
+        what = objects[0].replace("+", " / ") if len(objects) == 1 else "the episode's decisive objects"
+        ax.set_xlabel(f"longest out-of-view stretch (steps) of {what}")
         ax.set_ylabel(f"success of '{sub}'")
     ax.set_ylim(-0.05, 1.08)
     if title:

@@ -134,12 +134,14 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
     """Run one episode of `policy` in `env` from ``env.reset(seed=seed)``; see the module docstring.
 
     `max_steps` stops early (the record then has ``truncated=True``) for callers that need a shorter episode
-    than the env's own limit.
+    than the env's own limit. Actions for a `Box` action space are cast to its dtype before the env sees them.
     """
     if max_steps is not None and max_steps < 1:
         raise ConfigError(f"max_steps={max_steps} must be >= 1 (or None for the env's own limit)")
     act = policy_caller(policy)
     before_hooks, step_hooks, reset_hooks = _hooks(before_step), _hooks(on_step), _hooks(on_reset)
+    # what the env runs and what a recorder stores is the action in the space's own dtype (float32 for ours)
+    dtype = env.action_space.dtype if isinstance(env.action_space, gym.spaces.Box) else None
     step_s = policy_s = 0.0
     wall0 = time.perf_counter()
     with _InnerStepTimer(env) as inner:
@@ -154,6 +156,8 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
                 hook(t, obs, info)
             t0 = time.perf_counter()
             action = act(obs, info)
+            if dtype is not None:
+                action = np.asarray(action, dtype=dtype)
             t1 = time.perf_counter()
             next_obs, reward, terminated, truncated, next_info = env.step(action)
             t2 = time.perf_counter()
@@ -162,7 +166,7 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
             t += 1
             if max_steps is not None and t >= max_steps and not terminated:
                 truncated = True
-            step = Step(t - 1, obs, info, np.asarray(action), float(reward), next_obs, next_info, bool(terminated),
+            step = Step(t - 1, obs, info, action, float(reward), next_obs, next_info, bool(terminated),
                         bool(truncated))
             for hook in step_hooks:
                 hook(step)
