@@ -3,9 +3,10 @@
     python benchmarks/policy_latency.py [--data DATASET] [--methods all] [--tiers smoke,quick] [--steps 20]
 
 Per method and tier: training steps/s (the tier's batch, real windows from the dataset), ms per predicted chunk
-(`predict_action_chunk`, batch 1, DDIM at the tier's steps; PTP samples its candidates), ms per executed step
-(`select_action` amortised over the chunk's executed actions, in a real episode of the eval env stack), and the
-same episode's env and perception (scene-graph wrapper) ms per step. Weights are as initialised: latency does not
+(batch 1, DDIM at the tier's steps; PTP samples all its candidates), ms per executed step (`select_action`
+amortised over the chunk's executed actions, in a real episode of the eval env stack), and the same episode's
+perception (scene-graph wrapper) ms per step. Each is given in wall time and in CPU time of this process
+(``cpu_*``, process time on one thread): on a shared machine the CPU figures are what one free core would take. Weights are as initialised: latency does not
 depend on training. Without ``--data`` a 3-demo store is collected into a temporary folder at 64x64.
 """
 
@@ -33,6 +34,23 @@ from sg_bench.envs.rollout import EVAL_SEED, run_episode  # noqa: E402
 _WARM = torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
 
 
+class CpuTimed:
+    """A policy wrapper that adds up the CPU time (process time) `select_action` takes."""
+
+    def __init__(self, agent):
+        self.agent, self.cpu_s, self.calls = agent, 0.0, 0
+
+    def reset(self):
+        self.agent.reset()
+
+    def select_action(self, obs):
+        c0 = time.process_time()
+        action = self.agent.select_action(obs)
+        self.cpu_s += time.process_time() - c0
+        self.calls += 1
+        return action
+
+
 def measure(method: str, tier: str, data_path, steps: int, chunks: int) -> dict:
     cfg = make_config(method, tier, val_episodes=1)
     if cfg.diffusion.n_past_actions:  # PTP: latency is the same with a freshly initialised frozen encoder
@@ -45,34 +63,40 @@ def measure(method: str, tier: str, data_path, steps: int, chunks: int) -> dict:
     index = data.window_index()
     rng = np.random.default_rng(0)
     agent.train()
-    times = []
+    times, cpu = [], []
     for i in range(steps + 2):
         batch = data.batch(index[rng.integers(len(index), size=cfg.train.batch_size)])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         loss, _ = agent(batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
         if i >= 2:
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
     agent.eval()
     obs = data.batch(index[:1])
-    chunk_ms = []
+    chunk_ms, chunk_cpu = [], []
     for i in range(chunks + 1):
-        t0 = time.perf_counter()
-        agent.predict_action_chunk(obs) if cfg.diffusion.n_candidates == 1 else agent.sample_window(obs, cfg.diffusion.n_candidates)
+        t0, c0 = time.perf_counter(), time.process_time()
+        agent.sample_window(obs, cfg.diffusion.n_candidates)
         if i:
             chunk_ms.append(1e3 * (time.perf_counter() - t0))
+            chunk_cpu.append(1e3 * (time.process_time() - c0))
     env = make_eval_env(cfg, data.env_id, data.env_kwargs, data.image_size)
-    rec = run_episode(env, agent, EVAL_SEED, max_steps=4 * cfg.diffusion.n_action_steps,
+    timed = CpuTimed(agent)
+    rec = run_episode(env, timed, EVAL_SEED, max_steps=4 * cfg.diffusion.n_action_steps,
                       on_reset=lambda o, i: agent.reset(seed=0))
     env.close()
     ms = rec.ms_per_step()
     n_params = sum(p.numel() for p in agent.parameters())
     return {"method": method, "tier": tier, "params_M": round(n_params / 1e6, 2), "batch": cfg.train.batch_size,
             "train_steps_per_s": round(1.0 / float(np.median(times)), 2),
-            "ms_per_chunk": round(float(np.median(chunk_ms)), 1), "ms_per_step": round(ms["policy_ms"], 2),
+            "train_steps_per_cpu_s": round(1.0 / float(np.median(cpu)), 2),
+            "ms_per_chunk": round(float(np.median(chunk_ms)), 1), "cpu_ms_per_chunk": round(float(np.median(chunk_cpu)), 1),
+            "ms_per_step": round(ms["policy_ms"], 2), "cpu_ms_per_step": round(1e3 * timed.cpu_s / max(timed.calls, 1), 2),
             "hz_amortised": round(1e3 / max(ms["policy_ms"] + ms["perception_ms"], 1e-6), 1),
+            "cpu_hz_amortised": round(1e3 / max(1e3 * timed.cpu_s / max(timed.calls, 1) + ms["perception_ms"], 1e-6), 1),
             "env_ms": round(ms["env_ms"], 2), "perception_ms": round(ms["perception_ms"], 2),
             "ddim_steps": cfg.diffusion.num_inference_steps, "executed_per_chunk": cfg.diffusion.n_action_steps}
 
@@ -94,8 +118,8 @@ def main() -> None:
             data = os.path.join(tmp, "store")
             collect("sg_bench/PineappleBowl-v0", 3, data, workers=1, image_size=64, progress=False)
         rows = [measure(m, t, data, args.steps, args.chunks) for t in args.tiers.split(",") for m in methods]
-    cols = ["method", "tier", "params_M", "batch", "train_steps_per_s", "ms_per_chunk", "ms_per_step", "hz_amortised",
-            "perception_ms", "env_ms"]
+    cols = ["method", "tier", "params_M", "batch", "train_steps_per_s", "train_steps_per_cpu_s", "ms_per_chunk",
+            "cpu_ms_per_chunk", "ms_per_step", "cpu_ms_per_step", "hz_amortised", "cpu_hz_amortised", "perception_ms"]
     print("| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
     for r in rows:
         print("| " + " | ".join(str(r[c]) for c in cols) + " |")
