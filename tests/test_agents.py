@@ -23,6 +23,8 @@ from sg_bench.agents.checkpoint import CheckpointError, read_checkpoint  # noqa:
 from sg_bench.agents.config import DiffusionConfig, EncoderConfig, ObsConfig, TrainConfig  # noqa: E402
 from sg_bench.agents.dataset import TrainingData, make_eval_env  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, Normalizer, make_schedulers, select_candidate  # noqa: E402
+from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
+from sg_bench.agents.train import cache_frozen_features  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 
 ENV = "sg_bench/PineappleBowl-v0"
@@ -172,6 +174,19 @@ def test_ptp_window_holds_past_then_future(store):
     assert {"loss_past", "loss_future"} <= set(logs)
     dp = smoke("oracle_state").diffusion  # Diffusion Policy: the window starts at the oldest observation
     assert (dp.exec_offset, dp.window) == (dp.n_obs_steps - 1, dp.horizon)
+
+
+def test_ptp_trains_on_cached_frozen_features_equal_to_the_live_encoder(store):
+    cfg = smoke("ptp")
+    data = TrainingData(store, cfg)
+    torch.manual_seed(0)
+    agent = DiffusionAgent(cfg, data.stats(), data.shapes).eval()
+    live = agent.encode(data.batch(np.array([[0, 4], [1, 0]])))
+    cache_frozen_features(agent, data)
+    assert set(data.train_eps[0]) == {"action", FROZEN_FEATURES}  # the images are gone: the head reads the cache
+    cached = agent.encode(data.batch(np.array([[0, 4], [1, 0]])))
+    np.testing.assert_allclose(cached.numpy(), live.numpy(), atol=1e-5)
+    assert not any(p.requires_grad for p in agent.encoder.parameters())
 
 
 def test_ptp_selects_the_candidate_whose_past_matches():

@@ -35,6 +35,7 @@ from sg_bench.agents.checkpoint import (CheckpointError, checkpoint_payload, con
 from sg_bench.agents.config import AgentConfig, config_to_dict  # noqa: E402
 from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
+from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
 from sg_bench.agents.evaluate import EVAL_SEED, evaluate  # noqa: E402
 from sg_bench.agents.presets import make_config  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
@@ -57,6 +58,15 @@ def build_agent(cfg: AgentConfig, data: TrainingData) -> DiffusionAgent:
             raise CheckpointError(f"{src}: its encoder does not fit this agent's ({exc}); give a checkpoint of the "
                                   f"short-context method with the same encoder ({cfg.encoder.kind})") from exc
     return agent
+
+
+def cache_frozen_features(agent: DiffusionAgent, data: TrainingData) -> None:
+    """Replace each episode's encoder inputs by the frozen encoder's per-step output (``frozen_features``, (T, F))."""
+    used = set(agent.obs_keys)
+    for ep in (*data.train_eps, *data.val_eps):
+        ep[FROZEN_FEATURES] = agent.frozen_features({k: v for k, v in ep.items() if k in used})
+        for k in used:
+            del ep[k]
 
 
 def dataset_info(data: TrainingData) -> dict[str, Any]:
@@ -133,6 +143,8 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
     torch.manual_seed(t.seed)
     data = TrainingData(data_path, cfg, max_episodes=max_episodes, progress=progress)
     agent = build_agent(cfg, data)
+    if cfg.encoder.frozen_from:
+        cache_frozen_features(agent, data)
     agent.generator = torch.Generator().manual_seed(t.seed + 1)
     batch_gen = torch.Generator().manual_seed(t.seed + 2)
     params = [p for p in agent.parameters() if p.requires_grad]

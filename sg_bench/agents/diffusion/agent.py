@@ -27,6 +27,8 @@ from sg_bench.agents.diffusion.unet import ConditionalUnet1D
 from sg_bench.agents.encoders import build_encoder, image_keys
 from sg_bench.agents.encoders.scene_graph import GRAPH_KEYS
 
+FROZEN_FEATURES = "frozen_features"
+
 
 def make_schedulers(cfg: AgentConfig) -> tuple[DDPMScheduler, DDIMScheduler]:
     """DDPM for training and DDIM (from the DDPM config, so the same noise levels) for sampling."""
@@ -124,15 +126,39 @@ class DiffusionAgent(nn.Module):
 
     # ------------------------------------------------------------------ core
     def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        """obs {key: (B, To, ...)} in data units -> conditioning: (B, To * F) for the U-Net, (B, To, F) tokens."""
-        obs = {k: (self.normalizer.normalize(k, v.float()) if k in self.norm_keys else v) for k, v in obs.items()
-               if k in self.obs_keys}
-        if self.cfg.encoder.frozen_from:
+        """obs {key: (B, To, ...)} in data units -> conditioning: (B, To * F) for the U-Net, (B, To, F) tokens.
+
+        With a frozen encoder, ``obs[FROZEN_FEATURES]`` (B, To, F), the encoder's cached per-step output
+        (`frozen_features`), stands in for the observations it was computed from.
+        """
+        if self.cfg.encoder.frozen_from and FROZEN_FEATURES in obs:
+            feat = obs[FROZEN_FEATURES].float()
+        elif self.cfg.encoder.frozen_from:
             with torch.no_grad():
-                feat = self.encoder(obs)
+                feat = self.encoder(self._normalized(obs))
         else:
-            feat = self.encoder(obs)
+            feat = self.encoder(self._normalized(obs))
         return feat.flatten(1) if self.cfg.diffusion.backbone == "unet" else feat
+
+    def _normalized(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: (self.normalizer.normalize(k, v.float()) if k in self.norm_keys else v) for k, v in obs.items()
+                if k in self.obs_keys}
+
+    @torch.no_grad()
+    def frozen_features(self, steps: dict[str, np.ndarray], chunk: int = 64) -> np.ndarray:
+        """A frozen encoder's output for every step of an episode: {key: (T, ...)} -> (T, F), as at test time
+        (eval mode: centre crops). PTP trains its head on these, computed once (Torne et al.: cached embeddings)."""
+        if not self.cfg.encoder.frozen_from:
+            raise ValueError(f"{self.cfg.method}: the encoder trains end to end; only a frozen one has cached features")
+        was = self.encoder.training
+        self.encoder.eval()
+        n = len(next(iter(steps.values())))
+        out = []
+        for i in range(0, n, chunk):
+            obs = {k: torch.as_tensor(v[i:i + chunk])[:, None] for k, v in steps.items() if k in self.obs_keys}
+            out.append(self.encoder(self._normalized(obs))[:, 0])
+        self.encoder.train(was)
+        return torch.cat(out).numpy()
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """batch: observations (B, To, ...) and ``action`` (B, W, A) in data units -> (loss, logs)."""
