@@ -31,6 +31,7 @@ from sg_bench.data.lock import WriterLock, hold_worker_lock, wait_for_workers
 from sg_bench.data.store import EpisodeStore
 from sg_bench.envs import TABLETOP_IDS
 from sg_bench.envs.experts import make_expert
+from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.robots.spot import smoothed_mode
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -59,16 +60,12 @@ def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarra
     base = env.unwrapped
     model, data = base.model, base.data
     state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
-    t0 = time.perf_counter()
-    obs, info = env.reset(seed=seed)
-    expert.reset()
     steps: dict[str, list] = {}
 
     def push(key, value):
         steps.setdefault(key, []).append(np.asarray(value))
 
-    done = False
-    while not done:
+    def before(t, obs, info):  # the state the action is chosen in
         for key, value in obs.items():
             push(key, value)
         scene = base.scene_state()
@@ -77,12 +74,14 @@ def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarra
         push("in_view", np.stack([scene["in_view"][c] for c in base.camera_names]))
         mujoco.mj_getState(model, data, state, STATE_SPEC)
         push("sim_state", state.copy())
-        action = np.asarray(expert.act(obs, info), dtype=np.float32)
-        obs, reward, terminated, truncated, info = env.step(action)
-        push("action", action)
-        push("reward", np.float32(reward))
-        push("subtask_success", info["subtask_success"])
-        done = terminated or truncated
+
+    def after(step):
+        push("action", np.asarray(step.action, dtype=np.float32))
+        push("reward", np.float32(step.reward))
+        push("subtask_success", step.info["subtask_success"])
+
+    rec = run_episode(env, expert, seed, on_step=after, before_step=before)
+    info, truncated = rec.final_info, rec.truncated
     arrays = {k: np.stack(v) for k, v in steps.items()}
     if hasattr(expert, "modes"):  # Spot: the raw mode the expert commanded and the supplement's smoothed target
         arrays["mode_raw"] = np.asarray(expert.modes, dtype=np.int8)
@@ -95,7 +94,7 @@ def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarra
         "subtasks_completed": int(info["subtasks_completed"]), "truncated": bool(truncated),
         "episode_info": {k: (v.item() if isinstance(v, np.generic) else v) for k, v in extra.items()},
         "object_names": {str(k): v for k, v in base.object_names.items()},
-        "expert": type(expert).__name__, "wall_s": round(time.perf_counter() - t0, 3),
+        "expert": type(expert).__name__, "wall_s": round(rec.wall_s, 3),
     }
     return arrays, attrs, bool(info["is_success"])
 
