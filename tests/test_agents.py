@@ -25,6 +25,7 @@ from sg_bench.agents.dataset import TrainingData, make_eval_env  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, Normalizer, make_schedulers, select_candidate  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
 from sg_bench.agents.train import cache_frozen_features  # noqa: E402
+from sg_bench.cli import main  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 
 ENV = "sg_bench/PineappleBowl-v0"
@@ -304,3 +305,14 @@ def test_render_then_train_process(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-2000:]}"
     assert proc.stdout.startswith("ok")
+
+
+def test_train_verb_runs_resumes_and_names_what_ptp_needs(store, tmp_path, capsys):
+    args = ["train", "--method", "oracle_state", "--data", str(store), "--tier", "smoke", "--out", str(tmp_path / "r"),
+            "--steps", "2", "--quiet"]
+    assert main(args) == 0
+    assert "at step 2 of 2" in capsys.readouterr().out
+    assert main([*args[:-2], "4", "--quiet"]) == 2  # another --steps is another config: refused, not reused
+    assert "another config" in capsys.readouterr().err
+    assert main(["train", "--method", "ptp", "--data", str(store), "--tier", "quick", "--out", str(tmp_path / "p")]) == 2
+    assert "--frozen-from" in capsys.readouterr().err

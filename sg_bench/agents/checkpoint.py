@@ -16,11 +16,12 @@ import torch
 
 import sg_bench
 from sg_bench.agents.config import AgentConfig, config_from_dict, config_to_dict
+from sg_bench.errors import SgBenchError
 
 FORMAT = "sg_bench.agent/1"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(SgBenchError, ValueError):
     """A checkpoint that cannot be used as asked (another env, config, format, or a missing part)."""
 
 
