@@ -32,7 +32,6 @@ import json
 import platform
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from sg_bench.argtypes import non_negative_int, positive_int
@@ -142,7 +141,8 @@ def cmd_expert_eval(args) -> int:
     from tqdm import tqdm
 
     from sg_bench.envs import ALL_IDS
-    from sg_bench.envs.experts import expert_episode, make_expert
+    from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.rollout import run_episode
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -163,14 +163,12 @@ def cmd_expert_eval(args) -> int:
             key = json.dumps(kwargs, sort_keys=True)
             todo = [s for s in range(args.seed, args.seed + args.episodes) if (env_id, key, s) not in done]
             for seed in tqdm(todo, desc=env_id, disable=args.quiet):
-                t0 = time.perf_counter()
-                steps = -1  # the first item is the reset
-                for _, info, _, _ in expert_episode(env, expert, seed):
-                    steps += 1
-                row = {"env_id": env_id, "env_kwargs": kwargs, "seed": seed, "steps": steps,
+                rec = run_episode(env, expert, seed)
+                info = rec.final_info
+                row = {"env_id": env_id, "env_kwargs": kwargs, "seed": seed, "steps": rec.steps,
                        "success": bool(info["is_success"]), "subtasks_completed": int(info["subtasks_completed"]),
                        "subtask_success": [bool(x) for x in info["subtask_success"]],
-                       "wall_s": round(time.perf_counter() - t0, 3), **meta}
+                       "wall_s": round(rec.wall_s, 3), **meta}
                 f.write(json.dumps(row) + "\n")
                 f.flush()
             env.close()
