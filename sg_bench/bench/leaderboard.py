@@ -34,7 +34,8 @@ METHOD_COLORS = {
     "rgb": "#E69F00", "visible_objects": "#D55E00", "ptp": "#CC79A7", "scene_graph": "#0072B2",
     "sg_no_3d": "#56B4E9", "sg_no_location": "#009E73", "oracle_state": "#F0E442",
 }
-NONE_DONE_COLOR = "#E6E6E6"
+NONE_DONE_COLOR = "#F2F2F2"  # the gray band of episodes with no subtask done, hatched: never a method's shade
+NONE_DONE_EDGE, NONE_DONE_HATCH = "#A0A0A0", "////"
 RC = {"font.family": "DejaVu Sans", "font.size": 9, "axes.spines.top": False, "axes.spines.right": False,
       "svg.hashsalt": "sg_bench", "figure.dpi": 100}
 HORIZON_BINS = 5
@@ -67,7 +68,8 @@ def stacked_bars(summary: pd.DataFrame, ax=None, title: str | None = None):
             ax.bar(x, height, bottom=bottom, width=0.7, color=_lighten(color, 0.62 * (num - j) / max(num - 1, 1)),
                    edgecolor="white", linewidth=0.6)
             bottom += height
-        ax.bar(x, 1.0 - bottom, bottom=bottom, width=0.7, color=NONE_DONE_COLOR, edgecolor="white", linewidth=0.6)
+        ax.bar(x, 1.0 - bottom, bottom=bottom, width=0.7, color=NONE_DONE_COLOR, edgecolor=NONE_DONE_EDGE,
+               hatch=NONE_DONE_HATCH, linewidth=0.6)
         for j in range(1, num + 1):
             lo, hi = r["reached_ci"][j - 1]
             ax.errorbar(x + 0.2 * (j - num) / max(num, 1), reached[j - 1], yerr=[[reached[j - 1] - lo], [hi - reached[j - 1]]],
@@ -81,7 +83,8 @@ def stacked_bars(summary: pd.DataFrame, ax=None, title: str | None = None):
     ax.set_xlim(-0.6, max(len(methods), 1) - 0.4)
     handles = [Patch(color=_lighten("#404040", 0.62 * (num - j) / max(num - 1, 1)),
                      label="full task" if j == num else f"stopped after {names[j - 1]}") for j in range(num, 0, -1)]
-    handles.append(Patch(color=NONE_DONE_COLOR, label="no subtask done"))
+    handles.append(Patch(facecolor=NONE_DONE_COLOR, edgecolor=NONE_DONE_EDGE, hatch=NONE_DONE_HATCH,
+                         label="no subtask done"))
     ax.legend(handles=handles, fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2, frameon=False)
     if title:
         ax.set_title(title)
@@ -96,9 +99,11 @@ def _memory_success(df: pd.DataFrame) -> np.ndarray:
 
 
 def horizon_edges(stretches: np.ndarray, bins: int = HORIZON_BINS) -> np.ndarray:
-    """Bin edges (whole steps) over the observed out-of-view stretches: `bins` equal-width bins."""
-    lo, hi = float(np.min(stretches)), float(np.max(stretches))
-    return np.unique(np.round(np.linspace(lo, hi + 1.0, bins + 1)))
+    """Bin edges (whole steps) at the quantiles of the out-of-view stretches of every method pooled: about as many
+    episodes in each of the `bins` bins; the last edge is one past the longest stretch."""
+    edges = np.round(np.quantile(stretches, np.linspace(0.0, 1.0, bins + 1)))
+    edges[-1] = np.max(stretches) + 1.0
+    return np.unique(edges)
 
 
 def memory_horizon(df: pd.DataFrame, ax=None, title: str | None = None):
@@ -222,7 +227,10 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
             probe = MEMORY_PROBES.get(task)
             lines += ["", f"### {task}", ""]
             if probe:
-                lines += [f"Memory probe: `{probe.subtask}` ({probe.why}).", ""]
+                lines += [f"Memory probe: `{probe.subtask}` ({probe.why}). The horizon plot bins episodes by the "
+                          "longest stretch the task's decisive objects were out of every camera's view before that "
+                          "subtask completed; in an episode that never completes it the stretch runs to the end, so "
+                          "long stretches are partly a consequence of failing, not only a cause.", ""]
             for path in plots.get((tier, task), []):
                 lines += [f"![{task}]({path})", ""]
             for scen in sorted(tt["scenario"].unique()):
