@@ -296,6 +296,8 @@ def test_sweep_in_process_runs_then_skips(tmp_path):
     table = cell_table(cells, ctx, lambda c: EXPERT_STAGES)
     states = {line.split()[0]: (line.split()[1], line.split()[-1]) for line in table.splitlines()[1:]}
     assert states == {c.name: ("done", "2/2") for c in cells}
+    more = cell_table(cells, _ctx(tmp_path, episodes=3), lambda c: EXPERT_STAGES)  # asking for more episodes
+    assert {line.split()[1] for line in more.splitlines()[1:]} == {"partial"} and "2/3" in more
 
 
 @dataclass(frozen=True)

@@ -188,8 +188,9 @@ def run_in_process(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[C
 
 
 def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell], Sequence[Stage]]) -> str:
-    """The progress view: one line per cell with its state (done stages detected from outputs, the state file's
-    status and error) and the episodes logged for it."""
+    """The progress view: one line per cell with its state (done: every stage's outputs are there; running /
+    stopped: a state file of a live / dead process; failed, with the error; partial: some outputs; pending), the
+    stages done and the episodes logged for it."""
     rows = ctx.log().rows()
     lines = [f"{'cell':58s} {'state':9s} {'stages done':34s} episodes"]
     for cell in cells:
@@ -201,12 +202,17 @@ def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell]
         except ValueError:
             applicable, complete = [], False
         state = read_state(ctx, cell) or {}
-        status = "done" if complete else state.get("status", "pending")
-        if status == "running" and not complete:
-            status = "running" if _alive(state.get("pid")) else "stopped"
         n = sum(1 for r in rows if r.get("env_id") == cell.env_id and r.get("env_kwargs") == cell.kwargs
                 and r.get("method") == cell.method and r.get("tier") == cell.tier
                 and r.get("train_seed") in (None if cell.is_expert else cell.seed,))
+        if complete:
+            status = "done"
+        elif state.get("status") == "running":  # a state file's "done" may be for fewer episodes than asked now
+            status = "running" if _alive(state.get("pid")) else "stopped"
+        elif state.get("status") == "failed":
+            status = "failed"
+        else:
+            status = "partial" if (n or names) else "pending"
         lines.append(f"{cell.name:58s} {status:9s} {','.join(names) or '-':34s} {n}/{ctx.episodes_for(cell)}"
                      + (f"  {state['error']}" if status == "failed" and state.get("error") else ""))
     return "\n".join(lines)
