@@ -26,14 +26,15 @@ register(id="sg_bench/CleanTable-v0", entry_point="sg_bench.envs.tabletop.clean_
 
 SPOT_IDS = ("sg_bench/ThrowTrash-v0", "sg_bench/HeatUpTea-v0", "sg_bench/HeatUpTeaLong-v0")
 
-# Spot runs at 10 Hz; about 1.35x the longest of 100 expert demos.
+# Spot runs at 10 Hz; about 1.35x the longest expert demo on either base (with the look-around: ThrowTrash 278,
+# HeatUpTea 490, HeatUpTeaLong 1053 steps; leaderboard/expert_success.jsonl).
 register(id="sg_bench/ThrowTrash-v0", entry_point="sg_bench.envs.spot.throw_trash:ThrowTrashEnv",
-         max_episode_steps=300)
+         max_episode_steps=380)
 register(id="sg_bench/HeatUpTea-v0", entry_point="sg_bench.envs.spot.heat_up_tea:HeatUpTeaEnv",
-         max_episode_steps=520)
+         max_episode_steps=660)
 # The same task builder with the cup table much further from the microwave.
 register(id="sg_bench/HeatUpTeaLong-v0", entry_point="sg_bench.envs.spot.heat_up_tea:HeatUpTeaEnv",
-         kwargs={"cup_distance": (24.0, 28.0)}, max_episode_steps=1350)
+         kwargs={"cup_distance": (24.0, 28.0)}, max_episode_steps=1420)
 
 ALL_IDS = TABLETOP_IDS + SPOT_IDS
 
