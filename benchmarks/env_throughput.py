@@ -23,8 +23,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 import sg_bench  # noqa: E402
-from sg_bench.argtypes import positive_int  # noqa: E402
-from sg_bench.cli import _parse_kwargs  # noqa: E402
+from sg_bench.argtypes import parse_kwargs, positive_int  # noqa: E402
 from sg_bench.envs import ALL_IDS  # noqa: E402
 
 
@@ -64,7 +63,7 @@ def main() -> None:
     parser.add_argument("--env", nargs="*", default=list(ALL_IDS), help="ids (the sg_bench/ prefix may be left out)")
     parser.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args()
-    kwargs = _parse_kwargs(args.kwarg)
+    kwargs = parse_kwargs(args.kwarg)
     print(f"machine: {platform.node()} ({platform.processor() or platform.machine()}), mujoco {mujoco.__version__}, "
           f"MUJOCO_GL={os.environ['MUJOCO_GL']}, image {args.size}x{args.size}, {args.steps} steps each"
           f"{', env kwargs ' + str(kwargs) if kwargs else ''}\n")

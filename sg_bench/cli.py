@@ -34,27 +34,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sg_bench.argtypes import non_negative_int, positive_int
+from sg_bench.argtypes import non_negative_int, parse_kwargs, positive_int
 from sg_bench.bench.commands import (add_evaluate, add_leaderboard, add_sweep, run_evaluate, run_leaderboard,
                                      run_sweep)
 from sg_bench.envs import resolve_env_id
 from sg_bench.errors import ConfigError, SgBenchError, UnknownEnvError
 
 DEFAULT_ENV = "sg_bench/PineappleBowl-v0"
-
-
-def _parse_kwargs(items: list[str]) -> dict:
-    """``key=value`` pairs; values are parsed as JSON when they can be (ints, floats, null, true)."""
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ConfigError(f"--kwarg expects key=value (e.g. --kwarg num_toys=2), got {item!r}")
-        key, value = item.split("=", 1)
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
 
 
 def env_id(text: str) -> str:
@@ -101,7 +87,7 @@ def cmd_rollout(args) -> int:
     from sg_bench.envs.experts import make_expert
     from sg_bench.envs.rollout import run_episode
 
-    kwargs = _parse_kwargs(args.kwarg)
+    kwargs = parse_kwargs(args.kwarg)
     out = Path(args.out)
     bar = tqdm(total=args.episodes, unit="episode", desc=args.env, disable=args.quiet, dynamic_ncols=True)
     try:
@@ -150,7 +136,7 @@ def cmd_expert_eval(args) -> int:
     if out.exists():
         for row in _read_rows(out):  # a line cut short by a killed run is redone
             done.add((row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["seed"]))
-    kwargs = _parse_kwargs(args.kwarg)
+    kwargs = parse_kwargs(args.kwarg)
     env_ids = ALL_IDS if args.env == "all" else [args.env]
     meta = {"git_commit": git_commit(), "machine": platform.node(), "python": platform.python_version()}
     if out.exists() and out.stat().st_size and not out.read_bytes().endswith(b"\n"):
@@ -191,7 +177,7 @@ def cmd_memory_demand(args) -> int:
         with out.open("a") as f:
             f.write("\n")  # close a line cut short by a killed run
     env_ids = ALL_IDS if args.env == "all" else [args.env]
-    kwargs = _parse_kwargs(args.kwarg) if args.kwarg else None
+    kwargs = parse_kwargs(args.kwarg) if args.kwarg else None
     levels = KNOWLEDGE if args.knowledge == "all" else (args.knowledge,)
     meta = {"git_commit": git_commit(), "machine": platform.node(), "python": platform.python_version()}
     progress = None if args.quiet else (lambda todo, desc: tqdm(todo, desc=desc))
@@ -229,7 +215,7 @@ def cmd_view(args) -> int:
     from sg_bench.wrappers import SceneGraphObservation
     from sg_bench.wrappers.visualize import graph_frame
 
-    kwargs = _parse_kwargs(args.kwarg)
+    kwargs = parse_kwargs(args.kwarg)
     ours = args.env.startswith("sg_bench/")
     if not ours and not args.instruction:
         raise ConfigError(f"{args.env} is not an sg_bench task, so it brings no instruction and no expert: pass "
@@ -286,7 +272,7 @@ def cmd_collect(args) -> int:
     episodes = default_episodes(args.env) if args.episodes is None else args.episodes
     workers = args.workers or os.cpu_count() or 1
     summary = collect(args.env, episodes, args.out, seed=args.seed, workers=workers,
-                      env_kwargs=_parse_kwargs(args.kwarg), image_size=args.size, overwrite=args.overwrite,
+                      env_kwargs=parse_kwargs(args.kwarg), image_size=args.size, overwrite=args.overwrite,
                       progress=not args.quiet, git_commit=git_commit())
     if summary["took_over_lock"]:
         old = summary["took_over_lock"]

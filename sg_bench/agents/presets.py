@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from sg_bench.agents.config import AgentConfig, DiffusionConfig, EncoderConfig, ObsConfig, TrainConfig
+from sg_bench.agents.config import AgentConfig, DiffusionConfig, EncoderConfig, ObsConfig
 
 _SG = ObsConfig(obs_mode="rgbd", scene_graph=True, graph_kwargs=(("drop", ()), ("memory", True)), lowdim_keys=("proprio",))
 

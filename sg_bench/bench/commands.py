@@ -9,29 +9,15 @@ produced it, rebuilt here from the parsed arguments in one canonical form.
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 
-from sg_bench.argtypes import non_negative_int, positive_int
+from sg_bench.argtypes import non_negative_int, parse_kwargs, positive_int
 from sg_bench.envs import resolve_env_id
 from sg_bench.envs.experts import KNOWLEDGE
 from sg_bench.errors import ConfigError
 
 RESULTS = "leaderboard/results.jsonl"
-
-
-def _kwargs(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ConfigError(f"--kwarg expects key=value (e.g. --kwarg num_toys=2), got {item!r}")
-        key, value = item.split("=", 1)
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
 
 
 def _command(verb: str, args: argparse.Namespace, keys: list[str]) -> str:
@@ -56,7 +42,7 @@ def run_evaluate(args) -> int:
     from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_factory, expert_method
     from sg_bench.bench.results import summarize, to_frame
 
-    kwargs = _kwargs(args.kwarg)
+    kwargs = parse_kwargs(args.kwarg)
     args.env = resolve_env_id(args.env) if args.env is not None else None
     command = _command("evaluate", args, ["checkpoint", "expert", "env", "episodes", "seed_start", "kwarg", "tier",
                                           "obs_mode", "results"])
