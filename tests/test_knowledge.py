@@ -139,7 +139,7 @@ def test_forgetting_costs_feed_giraffe_its_place():
     assert all(r["objects"]["giraffe"]["longest_out_steps"] > 50 for r in rows["observed"])
     table = markdown_table(summarise([{"env_id": "sg_bench/FeedGiraffe-v0", "env_kwargs": {}, "knowledge": k, **r}
                                       for k, rs in rows.items() for r in rs]))
-    assert "| `FeedGiraffe-v0` | default | 4 | - | **100%**" in table
+    assert "| `FeedGiraffe-v0` | default | 4 | - | **100%** of 4 (100% / 100% / 100%) | **" in table
 
 
 def test_every_level_drives_the_same_expert_class():

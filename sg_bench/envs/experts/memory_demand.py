@@ -98,7 +98,7 @@ def markdown_table(summary: list[dict]) -> str:
     by_task: dict[tuple, dict] = defaultdict(dict)
     for s in summary:
         by_task[s["env_id"], json.dumps(s["env_kwargs"], sort_keys=True)][s["knowledge"]] = s
-    lines = ["| task | scenario | episodes | privileged | observed | memoryless | decisive object: out of view "
+    lines = ["| task | scenario | fewest episodes | privileged | observed | memoryless | decisive object: out of view "
              "(share of steps; longest stretch) |", "|---|---|---:|---:|---:|---:|---|"]
     for (env_id, kw), levels in by_task.items():
         def cell(level):
@@ -106,7 +106,7 @@ def markdown_table(summary: list[dict]) -> str:
             if s is None:
                 return "-"
             subs = " / ".join(f"{v:.0%}" for v in s["subtask_success"])
-            return f"**{s['success']:.0%}** ({subs})"
+            return f"**{s['success']:.0%}** of {s['episodes']} ({subs})"
         ref = levels.get("observed") or next(iter(levels.values()))
         objs = "; ".join(f"{n}: {o['out_of_view_share']:.0%}; {o['longest_out_steps']} steps "
                          f"({o['longest_out_s']:.1f} s)" for n, o in ref["objects"].items())
