@@ -15,6 +15,7 @@ from tqdm import tqdm
 from sg_bench.agents.dataset import make_eval_env
 from sg_bench.agents.diffusion import DiffusionAgent
 from sg_bench.envs.rollout import EVAL_SEED, run_episode
+from sg_bench.errors import ConfigError
 
 
 def evaluate(agent: DiffusionAgent, env_id: str | None = None, episodes: int = 50, seed: int = EVAL_SEED, *,
@@ -29,9 +30,9 @@ def evaluate(agent: DiffusionAgent, env_id: str | None = None, episodes: int = 5
     ds = getattr(agent, "dataset", {}) or {}
     env_id = env_id or ds.get("env_id")
     if env_id is None:
-        raise ValueError("no env id: pass env_id, or load the agent with DiffusionAgent.from_checkpoint")
+        raise ConfigError("no env id: pass env_id, or load the agent with DiffusionAgent.from_checkpoint")
     if ds.get("env_id") and env_id != ds["env_id"]:
-        raise ValueError(f"the agent was trained on {ds['env_id']}, not {env_id}")
+        raise ConfigError(f"the agent was trained on {ds['env_id']}, not {env_id}")
     env = make_eval_env(agent.cfg, env_id, env_kwargs if env_kwargs is not None else ds.get("env_kwargs"),
                         image_size or ds.get("image_size") or 128)
     agent.eval()
