@@ -20,12 +20,15 @@ torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
 
 from sg_bench.agents import Agent, METHODS, make_config, train  # noqa: E402
 from sg_bench.agents.checkpoint import CheckpointError, read_checkpoint  # noqa: E402
-from sg_bench.agents.config import DiffusionConfig, EncoderConfig, ObsConfig, TrainConfig  # noqa: E402
+from sg_bench.agents.config import (DiffusionConfig, EncoderConfig, ObsConfig, TrainConfig,  # noqa: E402
+                                    override_config)
+from sg_bench.agents.encoders.rgb import resnet18_gn  # noqa: E402
 from sg_bench.agents.dataset import TrainingData, make_eval_env  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, Normalizer, make_schedulers, select_candidate  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
-from sg_bench.agents.train import cache_frozen_features  # noqa: E402
+from sg_bench.agents.train import cache_frozen_features, resume_config  # noqa: E402
 from sg_bench.cli import main  # noqa: E402
+from sg_bench.errors import ConfigError  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 
 ENV = "sg_bench/PineappleBowl-v0"
@@ -316,3 +319,37 @@ def test_train_verb_runs_resumes_and_names_what_ptp_needs(store, tmp_path, capsy
     assert "another config" in capsys.readouterr().err
     assert main(["train", "--method", "ptp", "--data", str(store), "--tier", "quick", "--out", str(tmp_path / "p")]) == 2
     assert "--frozen-from" in capsys.readouterr().err
+
+
+def test_set_overrides_a_preset_field_and_refuses_unknown_ones():
+    cfg = override_config(make_config("oracle_state", "quick"),
+                          ["diffusion.prediction_type=sample", "train.lr=3e-4", "diffusion.down_dims=[64,128,256]"])
+    assert (cfg.diffusion.prediction_type, cfg.train.lr, cfg.diffusion.down_dims) == ("sample", 3e-4, (64, 128, 256))
+    assert cfg.encoder == make_config("oracle_state", "quick").encoder
+    with pytest.raises(ConfigError, match="no field 'lrate'"):
+        override_config(cfg, ["train.lrate=1"])
+    with pytest.raises(ConfigError, match="unknown section 'optim'"):
+        override_config(cfg, ["optim.lr=1"])
+    with pytest.raises(ConfigError, match="section.field=value"):
+        override_config(cfg, ["lr=1"])
+    with pytest.raises(ConfigError, match="prediction_type='v'"):
+        override_config(cfg, ["diffusion.prediction_type=v"])
+
+
+def test_set_on_the_train_verb_is_recorded_in_the_checkpoint(store, tmp_path):
+    out = tmp_path / "r"
+    assert main(["train", "--method", "oracle_state", "--data", str(store), "--tier", "smoke", "--out", str(out),
+                 "--steps", "2", "--set", "diffusion.prediction_type=sample", "--quiet"]) == 0
+    assert resume_config(out).diffusion.prediction_type == "sample"
+
+
+def test_resnet18_width():
+    """Width 64 is torchvision's ResNet-18 itself; the quick tier's narrower one keeps its topology."""
+    full, narrow = resnet18_gn(64), resnet18_gn(16)
+    assert sum(p.numel() for p in full.parameters()) == 11_176_512  # torchvision resnet18 without its fc
+    x = torch.rand(2, 3, 58, 58)
+    assert full(x).shape == (2, 512) and narrow(x).shape == (2, 128)
+    convs = [m for m in narrow.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == len([m for m in full.modules() if isinstance(m, torch.nn.Conv2d)]) == 20
+    assert make_config("rgb", "quick").encoder.resnet_width == 16 and make_config("rgb", "paper").encoder.resnet_width == 64
+    assert make_config("scene_graph", "quick").encoder.resnet_width == 64  # unused by graph encoders: left default

@@ -21,7 +21,7 @@ from sg_bench.bench import leaderboard
 from sg_bench.bench.evaluate import EVAL_SEED_BASE, EvalConfig, eval_seeds, evaluate, expert_factory
 from sg_bench.bench.grid import EXPERT_METHODS, LEARNED_METHODS, SCENARIOS, Cell, grid, resolve_methods, resolve_tasks
 from sg_bench.bench.memory import MEMORY_PROBES, OutOfViewProbe
-from sg_bench.bench.results import ResultsLog, summarize, to_frame, wilson
+from sg_bench.bench.results import ResultsLog, current_rows, summarize, to_frame, wilson
 from sg_bench.bench.sweep import EXPERT_STAGES, ExpertEvaluate, SweepContext, cell_table, read_state, run_cell, run_in_process
 from sg_bench.cli import main
 from sg_bench.envs import ALL_IDS
@@ -90,6 +90,23 @@ def test_summary_reaches_and_intervals():
     assert (s["ci_low"], s["ci_high"]) == pytest.approx(wilson(4, 10))
     assert s["reached_ci"][0] == pytest.approx(wilson(7, 10))
     assert s["seed_range"] == (EVAL_SEED_BASE, EVAL_SEED_BASE + 9)
+
+
+def test_a_cell_evaluated_again_under_a_new_config_counts_only_its_newest_rows(tmp_path):
+    old = _rows("scene_graph", [0] * 5)
+    new = [{**r, "config_hash": "h-retrained"} for r in _rows("scene_graph", [2] * 3)]
+    other = _rows("rgb", [1] * 2)
+    kept, superseded = current_rows(old + other + new)
+    assert kept == other + new
+    assert superseded == {("PineappleBowl", "default", "scene_graph", "quick", None): 5}
+    log = ResultsLog(tmp_path / "results.jsonl")
+    for row in old + other + new:
+        log.append(row)
+    leaderboard.build([log.path], tmp_path / "lb")
+    text = (tmp_path / "lb" / "README.md").read_text()
+    assert "| `scene_graph` | 3 | 100 % " in text
+    assert "Superseded rows (5, kept in the log, not counted)" in text
+    assert "- quick PineappleBowl `scene_graph`: 5 episodes" in text
 
 
 def test_to_frame_refuses_foreign_rows():

@@ -8,6 +8,7 @@ checkpoint (`config_to_dict`) and is rebuilt from it (`config_from_dict`).
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,6 +68,8 @@ class EncoderConfig:
     # rgb
     crop_fraction: float = 0.9
     """Random crop side as a fraction of the image in training; the same-size centre crop at test."""
+    resnet_width: int = 64
+    """Base width of the ResNet-18 (64: torchvision's own; the quick tier's 16 scales every stage by 1/4)."""
     # scene graph
     d_model: int = 64
     """Token width of the graph transformer."""
@@ -88,6 +91,8 @@ class EncoderConfig:
         _check(self.kind in ENCODERS, f"encoder kind={self.kind!r}: use one of {ENCODERS}")
         _check(self.hidden > 0 and self.out_dim > 0, "hidden and out_dim must be positive")
         _check(0.5 <= self.crop_fraction <= 1.0, f"crop_fraction={self.crop_fraction} must be in [0.5, 1]")
+        _check(self.resnet_width >= 16 and self.resnet_width % 16 == 0,
+               f"resnet_width={self.resnet_width} must be a multiple of 16 (GroupNorm of 16 channels a group)")
         _check(self.d_model % self.n_heads == 0, f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
         _check(self.n_layers >= 1 and len(self.crop_channels) >= 1, "need n_layers >= 1 and crop channels")
         _check(0.0 <= self.dropout < 1.0, f"dropout={self.dropout} must be in [0, 1)")
@@ -246,6 +251,37 @@ def _tuplify(value):
     if isinstance(value, list):
         return tuple(_tuplify(v) for v in value)
     return value
+
+
+def override_config(cfg: AgentConfig, items: list[str] | tuple[str, ...]) -> AgentConfig:
+    """`cfg` with ``section.field=value`` overrides applied (``--set diffusion.prediction_type=sample``).
+
+    Values parse as JSON where they can (``3e-4``, ``[64,128,256]``, ``true``), else as strings; lists become
+    tuples. An unknown section or field, or a value the config refuses, is a `ConfigError` saying what to change.
+    """
+    from sg_bench.errors import ConfigError
+
+    parts = {"obs": ObsConfig, "encoder": EncoderConfig, "diffusion": DiffusionConfig, "train": TrainConfig}
+    changes: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        section, dot, name = key.partition(".")
+        if not sep or not dot:
+            raise ConfigError(f"--set expects section.field=value (e.g. diffusion.prediction_type=sample), got {item!r}")
+        if section not in parts:
+            raise ConfigError(f"--set {item!r}: unknown section {section!r}; use one of {sorted(parts)}")
+        known = {f.name for f in dataclasses.fields(parts[section])}
+        if name not in known:
+            raise ConfigError(f"--set {item!r}: {section} has no field {name!r}; known: {sorted(known)}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        changes.setdefault(section, {})[name] = _tuplify(value)
+    try:
+        return dataclasses.replace(cfg, **{s: dataclasses.replace(getattr(cfg, s), **c) for s, c in changes.items()})
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"--set {' '.join(items)}: {exc}") from exc
 
 
 def config_from_dict(d: dict[str, Any]) -> AgentConfig:

@@ -47,13 +47,14 @@ def _tier(cfg: AgentConfig, tier: str) -> AgentConfig:
                     n_action_steps=4, t_width=32, t_layers=1, t_heads=2,
                     **({"n_obs_steps": 3, "n_past_actions": 3, "n_candidates": 3} if ptp else {}))
         e = replace(e, hidden=32, out_dim=16, d_model=16, n_heads=2, n_layers=1, crop_channels=(8, 16),
-                    frozen_from="init" if ptp else "")
+                    resnet_width=16 if e.kind == "rgb" else e.resnet_width, frozen_from="init" if ptp else "")
         t = replace(t, steps=20, batch_size=8, lr=1e-3, warmup_steps=2, val_episodes=1, val_every=10, log_every=5,
                     checkpoint_every=10)
     elif tier == "quick":
         d = replace(d, down_dims=(32, 64, 128), n_groups=8, step_embed_dim=64, num_inference_steps=10,
                     prediction_type="epsilon", t_width=128, t_layers=3)
-        e = replace(e, hidden=256, out_dim=64, d_model=64, n_heads=4, n_layers=2, crop_channels=(16, 32, 64))
+        e = replace(e, hidden=256, out_dim=64, d_model=64, n_heads=4, n_layers=2, crop_channels=(16, 32, 64),
+                    resnet_width=16 if e.kind == "rgb" else e.resnet_width)
         t = replace(t, steps=12_000, batch_size=64, lr=1e-3, warmup_steps=200, val_episodes=8, val_every=500,
                     log_every=50, checkpoint_every=1000, eval_every=2000, eval_episodes=20)
     elif tier == "paper":

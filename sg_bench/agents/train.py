@@ -32,7 +32,7 @@ from tqdm import tqdm  # noqa: E402
 
 from sg_bench.agents.checkpoint import (CheckpointError, checkpoint_payload, config_of, read_checkpoint,  # noqa: E402
                                         save_checkpoint)
-from sg_bench.agents.config import AgentConfig, config_to_dict  # noqa: E402
+from sg_bench.agents.config import AgentConfig, config_to_dict, override_config  # noqa: E402
 from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
@@ -260,6 +260,7 @@ def train_command(args) -> int:
         overrides["steps"] = args.steps
         overrides["warmup_steps"] = min(make_config(args.method, args.tier).train.warmup_steps, args.steps)
     cfg = make_config(args.method, args.tier, **overrides)
+    cfg = override_config(cfg, getattr(args, "set", None) or [])
     if args.frozen_from:
         cfg = replace(cfg, encoder=replace(cfg.encoder, frozen_from=args.frozen_from))
     elif cfg.encoder.frozen_from == "" and cfg.diffusion.n_past_actions and args.tier != "paper":

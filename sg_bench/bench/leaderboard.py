@@ -25,7 +25,8 @@ from matplotlib.patches import Patch  # noqa: E402
 from sg_bench.bench.grid import METHODS, SCENARIOS, Cell  # noqa: E402
 from sg_bench.bench.memory import MEMORY_PROBES  # noqa: E402
 from sg_bench.envs.rollout import EVAL_SEED  # noqa: E402
-from sg_bench.bench.results import read_rows, summarize, task_name, to_frame, wilson, write_tables  # noqa: E402
+from sg_bench.bench.results import (current_rows, read_rows, summarize, task_name, to_frame, wilson,  # noqa: E402
+                                     write_tables)
 from sg_bench.errors import ConfigError  # noqa: E402
 
 # One colour per method, everywhere (Okabe-Ito; experts in grays).
@@ -198,7 +199,8 @@ def missing_cells(summary: pd.DataFrame, tier: str) -> dict[str, list[str]]:
     return out
 
 
-def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str], list[str]], sources: list[str]) -> str:
+def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str], list[str]], sources: list[str],
+           superseded: dict[tuple, int] | None = None) -> str:
     """The leaderboard page (markdown) from the tidy rows and their summary."""
     lines = ["# sg_bench leaderboard", "",
              f"Rebuilt by `sg-bench leaderboard` from {', '.join(f'`{s}`' for s in sources)} alone "
@@ -211,6 +213,13 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
              "## Commands that produced these results", ""]
     for cmd in sorted(set(df["command"].dropna())):
         lines.append(f"- `{cmd}`")
+    if superseded:
+        lines += ["", f"Superseded rows ({sum(superseded.values())}, kept in the log, not counted): cells evaluated "
+                  "again under a newer config hash (retrained or moved checkpoint, changed recipe) count only their "
+                  "newest configuration:", ""]
+        for (task, scen, method, tier, seed), n in sorted(superseded.items(), key=str):
+            where = task if scen == "default" else f"{task} ({scen})"
+            lines.append(f"- {tier} {where} `{method}`{'' if seed is None else f' seed {seed}'}: {n} episodes")
     prov = df.assign(dirty=df["git_dirty"].fillna(False).astype(bool)).groupby(
         ["git_commit", "dirty", "machine"]).size().reset_index(name="episodes")
     lines += ["", "Provenance (git commit at the episode's run; whether tracked files differed from it; machine; "
@@ -252,6 +261,7 @@ def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path
     rows = read_rows(results)
     if not rows:
         raise ConfigError(f"no result rows in {[str(r) for r in results]}: run `sg-bench evaluate` or `sg-bench sweep` first")
+    rows, superseded = current_rows(rows)
     df = to_frame(rows)
     summary = summarize(df)
     written = {"tables": write_tables(df, out_dir)}
@@ -276,7 +286,7 @@ def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path
             plots[(tier, task)] = rel
             written["plots"] += [out_dir / p for p in rel]
     sources = sorted({Path(r).name for r in results})
-    (out_dir / "README.md").write_text(readme(df, summary, plots, sources))
+    (out_dir / "README.md").write_text(readme(df, summary, plots, sources, superseded))
     written["readme"] = [out_dir / "README.md"]
     return written
 

@@ -4,7 +4,8 @@ Outputs, each detected by the stage's ``done``:
 
     <root>/data/<tier>/<task>/<scenario>/                 demos (zarr store), shared by every method and seed
     <root>/data/<tier>/<task>/<scenario>.features-<kind>.json  marker: the agents' replay cache is complete
-    <root>/<tier>/<task>/<scenario>/<method>/seed<k>/train/    the agent run (``snapshots/step_<steps>.pt`` = done)
+    <root>/<tier>/<task>/<scenario>/<method>/seed<k>/train-<hash>/  the agent run, keyed by its resolved config
+                                                          (``snapshots/step_<steps>.pt`` = done)
     results log rows                                      evaluation (per episode, resumable)
 
 The demo store holds camera observations (``rgbd``); the features stage runs the offline graph pass over it
@@ -26,15 +27,19 @@ from sg_bench.agents.config import config_to_dict
 from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, store_fingerprint
 from sg_bench.bench.evaluate import EvalConfig, evaluate
 from sg_bench.bench.grid import Cell
+from sg_bench.bench.results import config_hash
 from sg_bench.bench.sweep import SweepContext, evaluation_done
 from sg_bench.data.collect import collect, default_episodes
 from sg_bench.data.graph_cache import SceneGraphConfig, build_graph_cache
 from sg_bench.data.store import EpisodeStore
 from sg_bench.errors import ConfigError
 
-# Successful demos per task and scenario by tier (the paper's counts at the paper tier).
-DEMOS = {"smoke": 4, "quick": 100, "paper": None}
-IMAGE_SIZE = 128
+# Successful demos per task and scenario, and the camera size they are rendered at, by tier. The quick tier is
+# the recipe that passed issue 13's gate on PineappleBowl (200 demos at 64 px); the paper tier uses the paper's
+# demo counts (`default_episodes`) at 128 px.
+DEMOS = {"smoke": 4, "quick": 200, "paper": None}
+IMAGE_SIZES = {"smoke": 64, "quick": 64, "paper": 128}
+IMAGE_SIZE = IMAGE_SIZES["paper"]
 
 
 def data_dir(cell: Cell, ctx: SweepContext) -> Path:
@@ -51,7 +56,8 @@ def agent_config(cell: Cell):
 
 
 def train_dir(cell: Cell, ctx: SweepContext) -> Path:
-    return ctx.cell_dir(cell) / "train"
+    """The cell's agent run, keyed by its resolved config: a changed recipe trains a new run beside the old one."""
+    return ctx.cell_dir(cell) / f"train-{config_hash(config_to_dict(agent_config(cell)))[:10]}"
 
 
 def final_snapshot(cell: Cell, ctx: SweepContext) -> Path:
@@ -71,7 +77,7 @@ class Collect:
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         collect(cell.env_id, demos_for(cell), data_dir(cell, ctx), seed=0, workers=1, env_kwargs=cell.kwargs,
-                image_size=IMAGE_SIZE, progress=False)
+                image_size=IMAGE_SIZES[cell.tier], progress=False)
 
 
 @dataclass(frozen=True)
@@ -172,4 +178,4 @@ class CheckpointEvaluate:
 
 LEARNED_STAGES = (Collect(), GraphFeatures(), Train(), CheckpointEvaluate())
 
-__all__ = ["CheckpointEvaluate", "Collect", "DEMOS", "GraphFeatures", "LEARNED_STAGES", "Train", "checkpoint_eval"]
+__all__ = ["CheckpointEvaluate", "Collect", "DEMOS", "GraphFeatures", "IMAGE_SIZES", "LEARNED_STAGES", "Train", "checkpoint_eval"]

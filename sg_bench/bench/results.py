@@ -133,6 +133,26 @@ def read_rows(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
     return out
 
 
+def current_rows(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], dict[tuple, int]]:
+    """The rows of each cell's current configuration, and how many rows per cell an older one left behind.
+
+    A cell (task, scenario, method, tier, training seed) evaluated again under another config hash (a retrained
+    checkpoint, a changed recipe, a moved run) is superseded: the config hash appended last for the cell is its
+    current one. The log keeps every row (it is append-only); the leaderboard counts only current rows and says
+    how many it set aside.
+    """
+    def cell(r):
+        return (*(r.get(k) for k in CELL_KEYS), r.get("train_seed"))
+    last = {cell(r): r.get("config_hash") for r in rows}
+    kept, superseded = [], {}
+    for r in rows:
+        if r.get("config_hash") == last[cell(r)]:
+            kept.append(r)
+        else:
+            superseded[cell(r)] = superseded.get(cell(r), 0) + 1
+    return kept, superseded
+
+
 def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     """The tidy table: one row per episode, `COLUMNS` in order, sorted by cell and seed."""
     if not rows:
@@ -191,5 +211,5 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-__all__ = ["CELL_KEYS", "COLUMNS", "ResultsLog", "config_hash", "episode_key", "provenance", "read_rows",
+__all__ = ["CELL_KEYS", "COLUMNS", "ResultsLog", "config_hash", "current_rows", "episode_key", "provenance", "read_rows",
            "scenario_of", "summarize", "task_name", "to_frame", "wilson", "write_tables"]

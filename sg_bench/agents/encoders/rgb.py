@@ -1,6 +1,6 @@
 """Cameras through torchvision's ResNet-18 with GroupNorm, trained from scratch (Diffusion Policy's image encoder).
 
-One ResNet per camera (global average pool, 512 features), random crops of `crop_fraction` of the side in
+One ResNet per camera (global average pool, ``8 * resnet_width`` features), random crops of `crop_fraction` of the side in
 training (a different crop per sample) and the centre crop of the same size at test, then the low-dim keys.
 """
 
@@ -9,16 +9,39 @@ from __future__ import annotations
 import torch
 from torch import nn
 from torchvision.models import resnet18
+from torchvision.models.resnet import BasicBlock
 from torchvision.transforms import v2
 
 from sg_bench.agents.encoders.lowdim import concat_lowdim, flat_dim, mlp
 
 
-def resnet18_gn() -> nn.Module:
-    """ResNet-18, GroupNorm (16 channels a group) instead of BatchNorm, no classifier: (N, 3, H, W) -> (N, 512)."""
-    net = resnet18(weights=None, norm_layer=lambda c: nn.GroupNorm(c // 16, c))
-    net.fc = nn.Identity()
-    return net
+def _group_norm(c: int) -> nn.GroupNorm:
+    return nn.GroupNorm(max(1, c // 16), c)
+
+
+def resnet18_gn(width: int = 64) -> nn.Module:
+    """ResNet-18, GroupNorm (16 channels a group) instead of BatchNorm, no classifier: (N, 3, H, W) -> (N, 8 * width).
+
+    ``width=64`` is torchvision's `resnet18` itself; a narrower base width (the quick tier's 16: 1/16 of the FLOPs)
+    keeps ResNet-18's topology (stem, four stages of two torchvision `BasicBlock`s, strides 1/2/2/2) with every
+    stage's channels scaled, which torchvision's constructor cannot do for basic blocks.
+    """
+    if width == 64:
+        net = resnet18(weights=None, norm_layer=_group_norm)
+        net.fc = nn.Identity()
+        return net
+    layers: list[nn.Module] = [nn.Conv2d(3, width, 7, 2, 3, bias=False), _group_norm(width), nn.ReLU(inplace=True),
+                               nn.MaxPool2d(3, 2, 1)]
+    inplanes = width
+    for i, stride in enumerate((1, 2, 2, 2)):
+        planes = width * 2 ** i
+        down = None
+        if stride != 1 or inplanes != planes:
+            down = nn.Sequential(nn.Conv2d(inplanes, planes, 1, stride, bias=False), _group_norm(planes))
+        layers += [BasicBlock(inplanes, planes, stride, down, norm_layer=_group_norm),
+                   BasicBlock(planes, planes, norm_layer=_group_norm)]
+        inplanes = planes
+    return nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
 
 
 class RgbEncoder(nn.Module):
@@ -30,10 +53,10 @@ class RgbEncoder(nn.Module):
         side = shapes[self.image_keys[0]][0]
         self.crop = max(8, int(round(cfg.crop_fraction * side)))
         self.random_crop, self.center_crop = v2.RandomCrop(self.crop), v2.CenterCrop(self.crop)
-        self.nets = nn.ModuleDict({k: resnet18_gn() for k in self.image_keys})
+        self.nets = nn.ModuleDict({k: resnet18_gn(cfg.resnet_width) for k in self.image_keys})
         d_low = flat_dim(shapes, self.lowdim_keys) if self.lowdim_keys else 0
         self.out_dim = cfg.out_dim
-        self.head = mlp(512 * len(self.image_keys) + d_low, cfg.hidden, cfg.out_dim)
+        self.head = mlp(8 * cfg.resnet_width * len(self.image_keys) + d_low, cfg.hidden, cfg.out_dim)
 
     def _prepare(self, images: torch.Tensor) -> torch.Tensor:
         """(N, H, W, 3) uint8 -> (N, 3, crop, crop) float in [0, 1]."""
