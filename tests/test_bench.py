@@ -450,3 +450,49 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert (ckpt_row["method"], ckpt_row["env_id"], ckpt_row["config_hash"]) == ("oracle_state", PB, row["config_hash"])
     assert ckpt_row["subtask_success"] == row["subtask_success"]  # same seed, same noise: the same episode
     assert ckpt_row["steps"] == row["steps"]
+
+
+# ------------------------------------------------------------ attribution
+def _audited_expert_episode(env, seed=0):
+    from sg_bench.bench.attribution import PerceptionAudit
+    from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.rollout import run_episode
+
+    audit = PerceptionAudit(env)
+    rec = run_episode(env, make_expert(env), seed, on_step=[audit.on_step], on_reset=[audit.on_reset])
+    return rec, audit
+
+
+def test_perception_audit_finds_no_fault_in_ground_truth_perception_and_blames_a_shifted_centroid():
+    from sg_bench.wrappers import SceneGraphObservation
+
+    env = SceneGraphObservation(gym.make("sg_bench/FeedAnimals-v0", image_size=64))
+    rec, audit = _audited_expert_episode(env)
+    res = audit.result(rec.success)
+    errors = res["perception_errors"]
+    assert rec.success and res["failure"] is None
+    # the animal that is not on the table is named by the instruction but never in view: absent, not missed
+    assert errors["never_detected"] == [] and errors["identity_swaps"] == 0 and errors["centroid_faults"] == []
+    assert all(n <= 0.1 * errors["visible_steps"][k] for k, n in errors["centroid_error_steps"].items())
+    assert errors["visible_steps"]["apple"] > 10 and 0 < errors["max_centroid_error_m"]["apple"] < 0.05
+    assert audit.result(False)["failure"] == "policy"
+
+    class ShiftedCentroids(SceneGraphObservation):  # a perception fault: every centroid 10 cm off
+        def _update(self, obs):
+            out = super()._update(obs)
+            for node in self.graph.nodes:
+                node.centroid = node.centroid + np.array([0.1, 0.0, 0.0], np.float32)
+            return out
+
+    rec, audit = _audited_expert_episode(ShiftedCentroids(gym.make("sg_bench/FeedAnimals-v0", image_size=64)))
+    res = audit.result(False)
+    assert res["failure"] == "perception" and "apple" in res["perception_errors"]["centroid_faults"]
+
+
+def test_a_policy_without_perception_has_only_policy_failures():
+    from sg_bench.bench.attribution import PerceptionAudit
+
+    audit = PerceptionAudit(gym.make(PB, obs_mode="state"))
+    audit.on_reset({}, {})
+    assert audit.result(False) == {"failure": "policy", "perception_errors": None}
+    assert audit.result(True)["failure"] is None

@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 import sg_bench  # noqa: F401  (registers the env ids)
 from sg_bench.bench.memory import OutOfViewProbe
+from sg_bench.bench.attribution import PerceptionAudit
 from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
 from sg_bench.envs.experts import KNOWLEDGE, make_expert
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
@@ -220,9 +221,9 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
     try:
         policy = policy_factory(env)
         seeded = "seed" in inspect.signature(policy.reset).parameters
-        probe = OutOfViewProbe(env, cfg.task)
+        probe, audit = OutOfViewProbe(env, cfg.task), PerceptionAudit(env)
         for k, seed in tqdm(todo, desc=f"{cfg.task} {cfg.scenario} {cfg.method}", disable=not progress):
-            on_reset, on_step = [probe.on_reset], [probe.on_step]
+            on_reset, on_step = [probe.on_reset, audit.on_reset], [probe.on_step, audit.on_step]
             if seeded:
                 on_reset.insert(0, lambda obs, info, s=seed: policy.reset(seed=s))
             video = None
@@ -232,6 +233,7 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
                 on_step.append(video.on_step)
             rec = run_episode(env, policy, seed, on_step=on_step, on_reset=on_reset)
             rec.extras.update(probe.result())
+            rec.extras.update(audit.result(rec.success))
             row = episode_row(cfg, rec, command, prov)
             if video is not None:
                 name = f"{cfg.task}_{cfg.scenario}_{cfg.method}_{cfg.tier}_seed{seed}.mp4".replace("=", "")

@@ -167,10 +167,18 @@ def _pct(x: float) -> str:
     return f"{100 * x:.0f} %"
 
 
+def _failures(r) -> str:
+    """Failed episodes blamed on perception / on the policy (`sg_bench.bench.attribution`); rows logged before
+    the audit existed are counted as unattributed."""
+    text = f"{r['failed_perception']} / {r['failed_policy']}"
+    return text + (f" ({r['failed_unattributed']} not audited)" if r["failed_unattributed"] else "")
+
+
 def _table(summary: pd.DataFrame) -> list[str]:
     names = list(summary["subtask_names"].iloc[0])
     head = ["method", "episodes", "success (95 % Wilson)", *[f"reached {n}" for n in names], "no subtask",
-            "mean steps", "ms/step env / perception / policy", "train seeds", "eval seeds"]
+            "failed: perception / policy", "mean steps", "ms/step env / perception / policy", "train seeds",
+            "eval seeds"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
     by_method = {r["method"]: r for _, r in summary.iterrows()}
     for method in _method_order(summary["method"]):
@@ -179,7 +187,7 @@ def _table(summary: pd.DataFrame) -> list[str]:
         lo, hi = r["seed_range"]
         cells = [f"`{method}`", str(int(r["episodes"])),
                  f"{_pct(r['success_rate'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]",
-                 *[_pct(v) for v in r["reached"]], _pct(r["none_done"]), f"{r['mean_steps']:.0f}",
+                 *[_pct(v) for v in r["reached"]], _pct(r["none_done"]), _failures(r), f"{r['mean_steps']:.0f}",
                  f"{r['env_ms']:.2f} / {r['perception_ms']:.2f} / {r['policy_ms']:.2f}", seeds, f"{lo}-{hi}"]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
@@ -208,7 +216,10 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
              f"Each row of the results is one evaluation episode (seeds {EVAL_SEED} + k, the same for every method, "
              "disjoint from the training demos' seeds 0, 1, ...). Columns `reached <subtask>` give the fraction of "
              "episodes that completed the subtasks in order up to that one; success is the last. Intervals are "
-             "Wilson 95 %. Times are mean milliseconds per step on the machine named below; they depend on its load "
+             "Wilson 95 %. `failed: perception / policy` splits the failed episodes of a graph policy by "
+             "`sg_bench.bench.attribution` (perception: an instructed entity never detected, an identity swap against "
+             "the simulator's instance ids, or a compact object's centroid more than 5 cm off; otherwise policy); a "
+             "policy without a perception stage has only policy failures. Times are mean milliseconds per step on the machine named below; they depend on its load "
              "(compare them within one run, not against `benchmarks/`).", "",
              "## Commands that produced these results", ""]
     for cmd in sorted(set(df["command"].dropna())):

@@ -32,7 +32,7 @@ EPISODE_KEYS = ("env_id", "env_kwargs", "method", "tier", "train_seed", "config_
 COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s", "subtask_names",
-    "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "env_id", "env_kwargs",
+    "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", "env_id", "env_kwargs",
     "config_hash", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
 # Scenario: the env kwarg a task's results are reported per value of (the paper's Clean-Table toy counts).
@@ -203,6 +203,9 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
         out.append({**dict(zip(CELL_KEYS, cell)), "episodes": n, "successes": k, "success_rate": k / n,
                     "ci_low": lo, "ci_high": hi, "subtask_names": list(g["subtask_names"].iloc[0]),
                     "reached": reached, "reached_ci": reached_ci, "none_done": float((done == 0).mean()),
+                    "failed_perception": int((g["failure"] == "perception").sum()),
+                    "failed_policy": int((g["failure"] == "policy").sum()),
+                    "failed_unattributed": int((~g["success"].astype(bool) & g["failure"].isna()).sum()),
                     "mean_steps": float(g["steps"].mean()), "env_ms": float(g["env_ms"].mean()),
                     "perception_ms": float(g["perception_ms"].mean()), "policy_ms": float(g["policy_ms"].mean()),
                     "train_seeds": sorted({int(s) for s in g["train_seed"].dropna()}),

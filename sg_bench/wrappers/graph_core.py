@@ -226,11 +226,16 @@ class SceneGraph:
         self._warn_undetected(frame)
         return self._arrays(frame), {"sg_num_nodes": len(self.nodes), "sg_dropped": dropped}
 
+    @property
+    def undetected_entities(self) -> list[str]:
+        """The instruction's entities no frame since the reset has detected."""
+        return [e for k, e in enumerate(self.entities) if k not in self._detected]
+
     def _warn_undetected(self, frame: CameraFrame) -> None:
         if self._warned or self.t + 1 < self.config.warn_after:
             return
         self._warned = True
-        missing = [e for k, e in enumerate(self.entities) if k not in self._detected]
+        missing = self.undetected_entities
         if missing and (self.warn_each_entity or len(missing) == len(self.entities)):
             h, w = frame.rgb.shape[:2]
             warnings.warn(
