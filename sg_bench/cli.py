@@ -35,8 +35,8 @@ import sys
 from pathlib import Path
 
 from sg_bench.argtypes import non_negative_int, parse_kwargs, positive_int
-from sg_bench.bench.commands import (add_evaluate, add_leaderboard, add_sweep, run_evaluate, run_leaderboard,
-                                     run_sweep)
+from sg_bench.bench.commands import (add_demo, add_evaluate, add_leaderboard, add_sweep, run_demo, run_evaluate,
+                                     run_leaderboard, run_sweep)
 from sg_bench.envs import resolve_env_id
 from sg_bench.errors import ConfigError, SgBenchError, UnknownEnvError
 
@@ -487,6 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_train)
 
+    add_demo(sub, run_demo)
     add_evaluate(sub, run_evaluate)
     add_sweep(sub, run_sweep)
     add_leaderboard(sub, run_leaderboard)
@@ -497,7 +498,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:  # the main job on its embedded default
-        args = parser.parse_args(["rollout", *([] if argv is None else argv)])
+        args = parser.parse_args(["demo", *([] if argv is None else argv)])
     try:
         return args.func(args)
     except SgBenchError as exc:  # raised on purpose: the message says what to fix; anything else is a bug

@@ -452,6 +452,21 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert ckpt_row["steps"] == row["steps"]
 
 
+def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_path):
+    pytest.importorskip("torch")
+    from sg_bench.bench.learned import Train, agent_config, final_snapshot, short_context_cell, train_dir
+
+    ctx = _ctx(tmp_path)
+    ptp = grid((PB,), ("ptp",), "quick", 1)[0]
+    rgb = short_context_cell(ptp)
+    assert rgb.method == "rgb" and rgb.env_id == ptp.env_id and rgb.tier == "quick"
+    assert agent_config(ptp, ctx).encoder.frozen_from == str(final_snapshot(rgb, ctx))
+    assert train_dir(ptp, ctx) != train_dir(rgb, ctx)
+    with pytest.raises(ConfigError, match="sweep that cell first"):
+        Train().run(ptp, ctx)
+    assert agent_config(grid((PB,), ("ptp",), "paper", 1)[0], ctx).encoder.frozen_from == ""
+
+
 # ------------------------------------------------------------ attribution
 def _audited_expert_episode(env, seed=0):
     from sg_bench.bench.attribution import PerceptionAudit
@@ -496,3 +511,26 @@ def test_a_policy_without_perception_has_only_policy_failures():
     audit.on_reset({}, {})
     assert audit.result(False) == {"failure": "policy", "perception_errors": None}
     assert audit.result(True)["failure"] is None
+
+
+def test_demo_main_job_runs_end_to_end_and_prints_the_table(tmp_path, capsys):
+    pytest.importorskip("torch")
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--methods", "expert_privileged,oracle_state", "--episodes", "2", "--quiet"]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "| `expert_privileged` | 2 | 100 % " in text and "| `oracle_state` | 2 |" in text
+    png = out / "leaderboard" / "plots" / "smoke_PineappleBowl.png"
+    assert png.stat().st_size > 10_000 and (out / "leaderboard" / "README.md").exists()
+    assert len(ResultsLog(out / "results.jsonl").rows()) == 4
+    assert main(args) == 0  # a rerun resumes: nothing is evaluated twice
+    assert len(ResultsLog(out / "results.jsonl").rows()) == 4
+
+
+def test_demo_without_torch_says_what_to_install(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a))
+    assert main(["demo", "--out", str(tmp_path / "d"), "--quiet"]) == 2
+    assert 'pip install -e ".[agents]"' in capsys.readouterr().err

@@ -1,4 +1,5 @@
-"""The benchmark's `sg-bench` verbs: ``evaluate``, ``sweep`` and ``leaderboard`` (parsers and what they run).
+"""The benchmark's `sg-bench` verbs: ``demo`` (the main job), ``evaluate``, ``sweep`` and ``leaderboard``
+(parsers and what they run).
 
 `sg_bench.cli` adds these parsers; each verb calls into `sg_bench.bench`. Heavy modules (pandas, matplotlib,
 torch through the agents, Ray) are imported by the verb that needs them, so ``sg-bench list`` stays fast and a
@@ -146,6 +147,63 @@ def add_sweep(sub, func) -> None:
     p.set_defaults(func=func)
 
 
+# ---------------------------------------------------------------------- demo
+DEMO_METHODS = "expert_privileged,expert_observed,expert_memoryless,oracle_state,scene_graph"
+
+
+def run_demo(args) -> int:
+    """The main job: a small end-to-end benchmark (collect -> graph features -> train -> evaluate for two learned
+    methods, plus the expert references) on one task, ending with the stacked-bar PNG and the table."""
+    import importlib.util
+    from pathlib import Path
+
+    from sg_bench.bench.grid import grid, resolve_methods, resolve_tasks
+    from sg_bench.bench.sweep import EXPERT_STAGES, SweepContext, cell_table, run_in_process, stages_for
+
+    methods = resolve_methods(args.methods)
+    missing = [m for m in ("torch", "diffusers") if importlib.util.find_spec(m) is None]
+    if missing and any(not m.startswith("expert_") for m in methods):
+        raise ConfigError(f"the main job trains agents, which need {missing}: install them with "
+                          "pip install -e \".[agents]\" (or run `sg-bench rollout` for an expert video without torch)")
+    out = Path(args.out)
+    results = out / "results.jsonl"
+    cells = grid(resolve_tasks(args.task), methods, args.tier, 1)
+    command = _command("demo", args, ["task", "methods", "tier", "episodes", "out"])
+    ctx = SweepContext(root=str(out / "sweep"), results=str(results), episodes=args.episodes, command=command)
+    learned = None
+    if any(not c.is_expert for c in cells):
+        from sg_bench.bench.learned import LEARNED_STAGES
+
+        learned = LEARNED_STAGES
+    outcomes = run_in_process(cells, ctx, lambda cell: stages_for(cell, EXPERT_STAGES, learned),
+                              progress=not args.quiet)
+    failed = [o for o in outcomes if o.status != "done"]
+    for o in failed:
+        print(f"FAILED {o.cell.name}: {o.error}", file=sys.stderr)
+    from sg_bench.bench.leaderboard import build, task_tables
+
+    written = build([results], out / "leaderboard")
+    print("\n".join(task_tables(results)))
+    png = [p for p in written["plots"] if not p.stem.endswith("_memory")]
+    print(f"\nstacked bars: {', '.join(map(str, png))}; page: {out / 'leaderboard' / 'README.md'}; rerun to resume. "
+          f"Tier {args.tier}: "
+          + ("tiny nets trained for seconds, a check of the pipeline, not a result; the measured quick-tier numbers "
+             "are in leaderboard/README.md" if args.tier == "smoke" else "see leaderboard/README.md for the grid"))
+    return 1 if failed else 0
+
+
+def add_demo(sub, func) -> None:
+    p = sub.add_parser("demo", help="the main job: a small end-to-end benchmark on one task (collect, train two "
+                                    "methods, evaluate them and the experts, plot)")
+    p.add_argument("--task", default="PineappleBowl")
+    p.add_argument("--methods", default=DEMO_METHODS, help="comma-separated methods (experts and learned)")
+    p.add_argument("--tier", default="smoke", choices=("smoke", "quick", "paper"))
+    p.add_argument("--episodes", type=positive_int, default=10, help="evaluation episodes per method")
+    p.add_argument("--out", default="outputs/demo")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=func)
+
+
 # --------------------------------------------------------------- leaderboard
 def run_leaderboard(args) -> int:
     from sg_bench.bench.leaderboard import build
@@ -163,4 +221,5 @@ def add_leaderboard(sub, func) -> None:
     p.set_defaults(func=func)
 
 
-__all__ = ["add_evaluate", "add_leaderboard", "add_sweep", "run_evaluate", "run_leaderboard", "run_sweep"]
+__all__ = ["add_demo", "add_evaluate", "add_leaderboard", "add_sweep", "run_demo", "run_evaluate", "run_leaderboard",
+           "run_sweep"]

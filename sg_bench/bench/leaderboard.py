@@ -193,6 +193,16 @@ def _table(summary: pd.DataFrame) -> list[str]:
     return lines
 
 
+def task_tables(results) -> list[str]:
+    """The markdown tables of the current rows of the results log(s) `results`, one per tier, task and scenario."""
+    rows, _ = current_rows(read_rows([results] if isinstance(results, (str, Path)) else results))
+    summary = summarize(to_frame(rows))
+    lines = []
+    for (tier, task, scen), st in summary.groupby(["tier", "task", "scenario"], sort=True):
+        lines += ["", f"{task}{'' if scen == 'default' else f' ({scen})'}, tier {tier}:", "", *_table(st)]
+    return lines
+
+
 def missing_cells(summary: pd.DataFrame, tier: str) -> dict[str, list[str]]:
     """Per task and scenario, the methods of the grid with no results at `tier`."""
     have = {(r["task"], r["scenario"], r["method"]) for _, r in summary.iterrows() if r["tier"] == tier}
@@ -302,4 +312,4 @@ def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path
     return written
 
 
-__all__ = ["METHOD_COLORS", "build", "memory_horizon", "missing_cells", "readme", "stacked_bars"]
+__all__ = ["METHOD_COLORS", "build", "memory_horizon", "missing_cells", "readme", "stacked_bars", "task_tables"]

@@ -16,8 +16,9 @@ read the cache.
 
 from __future__ import annotations
 
+import dataclasses
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -51,17 +52,28 @@ def demos_for(cell: Cell) -> int:
     return from_tier if from_tier is not None else default_episodes(cell.env_id)
 
 
-def agent_config(cell: Cell):
-    return make_config(cell.method, cell.tier, seed=cell.seed)
+def short_context_cell(cell: Cell) -> Cell:
+    """PTP's source of its frozen encoder: the `rgb` cell of the same task, scenario, tier and seed."""
+    return replace(cell, method="rgb")
+
+
+def agent_config(cell: Cell, ctx: SweepContext | None = None):
+    """The cell's resolved agent config. PTP below the paper tier freezes the short-context encoder of its `rgb`
+    cell (that cell's final snapshot, under `ctx`'s root), as `sg-bench train --frozen-from` does by hand."""
+    cfg = make_config(cell.method, cell.tier, seed=cell.seed)
+    if cfg.diffusion.n_past_actions and not cfg.encoder.frozen_from and cell.tier != "paper":
+        src = final_snapshot(short_context_cell(cell), ctx or SweepContext())
+        cfg = dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, frozen_from=str(src)))
+    return cfg
 
 
 def train_dir(cell: Cell, ctx: SweepContext) -> Path:
     """The cell's agent run, keyed by its resolved config: a changed recipe trains a new run beside the old one."""
-    return ctx.cell_dir(cell) / f"train-{config_hash(config_to_dict(agent_config(cell)))[:10]}"
+    return ctx.cell_dir(cell) / f"train-{config_hash(config_to_dict(agent_config(cell, ctx)))[:10]}"
 
 
 def final_snapshot(cell: Cell, ctx: SweepContext) -> Path:
-    return train_dir(cell, ctx) / "snapshots" / f"step_{agent_config(cell).train.steps:07d}.pt"
+    return train_dir(cell, ctx) / "snapshots" / f"step_{agent_config(cell, ctx).train.steps:07d}.pt"
 
 
 @dataclass(frozen=True)
@@ -108,7 +120,7 @@ class GraphFeatures:
         return json.loads(marker.read_text()).get("fingerprint") == store_fingerprint(store, store.episodes())
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
-        cfg, path = agent_config(cell), data_dir(cell, ctx)
+        cfg, path = agent_config(cell, ctx), data_dir(cell, ctx)
         if self.kind(cell) == "graph":  # the offline graph pass; every graph mode is derived from it at load
             episodes = build_graph_cache(path, SceneGraphConfig(**graph_wrapper_kwargs(cfg)))["episodes"]
         else:
@@ -130,7 +142,12 @@ class Train:
         return final_snapshot(cell, ctx).exists()
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
-        train(agent_config(cell), data_dir(cell, ctx), train_dir(cell, ctx), threads=self.threads, progress=False)
+        cfg = agent_config(cell, ctx)
+        src = cfg.encoder.frozen_from
+        if src and src != "init" and not Path(src).exists():
+            raise ConfigError(f"{cell.name} freezes the encoder of {short_context_cell(cell).name}, which has no "
+                              f"final snapshot ({src}) yet: sweep that cell first (--methods rgb), then rerun")
+        train(cfg, data_dir(cell, ctx), train_dir(cell, ctx), threads=self.threads, progress=False)
 
 
 def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dict | None = None,
