@@ -533,4 +533,4 @@ def test_demo_without_torch_says_what_to_install(tmp_path, capsys, monkeypatch):
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a))
     assert main(["demo", "--out", str(tmp_path / "d"), "--quiet"]) == 2
-    assert 'pip install -e ".[agents]"' in capsys.readouterr().err
+    assert 'pip install -e ".[agents,bench]"' in capsys.readouterr().err

@@ -161,10 +161,14 @@ def run_demo(args) -> int:
     from sg_bench.bench.sweep import EXPERT_STAGES, SweepContext, cell_table, run_in_process, stages_for
 
     methods = resolve_methods(args.methods)
-    missing = [m for m in ("torch", "diffusers") if importlib.util.find_spec(m) is None]
-    if missing and any(not m.startswith("expert_") for m in methods):
-        raise ConfigError(f"the main job trains agents, which need {missing}: install them with "
-                          "pip install -e \".[agents]\" (or run `sg-bench rollout` for an expert video without torch)")
+    needs = ("pandas", "scipy", "matplotlib", "pyarrow")
+    if any(not m.startswith("expert_") for m in methods):
+        needs = ("torch", "diffusers", *needs)
+    missing = [m for m in needs if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ConfigError(f"the main job trains agents and plots, which need {missing}: install them with "
+                          "pip install -e \".[agents,bench]\" (or run `sg-bench rollout` for an expert video with "
+                          "neither)")
     out = Path(args.out)
     results = out / "results.jsonl"
     cells = grid(resolve_tasks(args.task), methods, args.tier, 1)
