@@ -491,6 +491,9 @@ def test_perception_audit_finds_no_fault_in_ground_truth_perception_and_blames_a
     assert all(n <= 0.1 * errors["visible_steps"][k] for k, n in errors["centroid_error_steps"].items())
     assert errors["visible_steps"]["apple"] > 10 and 0 < errors["max_centroid_error_m"]["apple"] < 0.05
     assert audit.result(False)["failure"] == "policy"
+    stage = audit.result(True, rec.steps)["perception_stage_ms"]
+    assert set(stage) == {"detect", "associate", "features", "assemble", "entity_extraction_once"}
+    assert all(v > 0 for v in stage.values()) and stage["features"] < 50
 
     class ShiftedCentroids(SceneGraphObservation):  # a perception fault: every centroid 10 cm off
         def _update(self, obs):
@@ -509,7 +512,7 @@ def test_a_policy_without_perception_has_only_policy_failures():
 
     audit = PerceptionAudit(gym.make(PB, obs_mode="state"))
     audit.on_reset({}, {})
-    assert audit.result(False) == {"failure": "policy", "perception_errors": None}
+    assert audit.result(False) == {"failure": "policy", "perception_errors": None, "perception_stage_ms": None}
     assert audit.result(True)["failure"] is None
 
 

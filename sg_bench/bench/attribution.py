@@ -13,6 +13,9 @@ After the reset and after every step it checks the scene graph against the simul
   `CENTROID_ERROR_SHARE` of the steps the object was visible (a few steps of a partial view at the image edge
   happen with exact depth too: 3 of 49 for FeedAnimals' chicken in an expert episode).
 
+The audit also sums the time of each stage of the graph's update (detect, associate, features, assemble: the
+paper's runtime breakdown) for the row's ``perception_stage_ms``.
+
 A failed episode is blamed on ``"perception"`` when any of these happened (the row keeps which, and how often),
 otherwise on ``"policy"``; a successful one gets ``None``. A policy with no perception stage (``rgb``, ``ptp``,
 ``oracle_state``, the experts) has nothing to audit: its failures are ``"policy"``.
@@ -56,6 +59,7 @@ class PerceptionAudit:
 
     # -------------------------------------------------------------- hooks
     def on_reset(self, obs, info) -> None:
+        self.stage_s = {}
         self.first_object: dict[int, int] = {}
         self.swaps = 0
         self.centroid_errors: dict[str, int] = {}
@@ -69,6 +73,8 @@ class PerceptionAudit:
 
     def on_step(self, step) -> None:
         if self.wrapper is not None:
+            for k, v in self.wrapper.graph.step_s.items():
+                self.stage_s[k] = self.stage_s.get(k, 0.0) + v
             self._audit(step.next_obs)
 
     # ------------------------------------------------------------ helpers
@@ -116,10 +122,14 @@ class PerceptionAudit:
                 if err > CENTROID_TOLERANCE:
                     self.centroid_errors[name] = self.centroid_errors.get(name, 0) + 1
 
-    def result(self, success: bool) -> dict[str, Any]:
-        """``failure`` and ``perception_errors`` for the episode row."""
+    def result(self, success: bool, steps: int | None = None) -> dict[str, Any]:
+        """``failure``, ``perception_errors`` and ``perception_stage_ms`` (mean ms per step of each stage of the
+        graph's update over `steps` steps, and the entity extraction's ms, once per task) for the episode row."""
         if self.wrapper is None:
-            return {"failure": None if success else "policy", "perception_errors": None}
+            return {"failure": None if success else "policy", "perception_errors": None, "perception_stage_ms": None}
+        n = max(int(steps or 1), 1)
+        stage_ms = {k: round(1e3 * v / n, 4) for k, v in self.stage_s.items()}
+        stage_ms["entity_extraction_once"] = round(1e3 * self.wrapper.graph.extraction_s, 4)
         graph = self.wrapper.graph
         never = [e for e in graph.undetected_entities if set(graph.entity_objects.get(e, ())) & self.in_frame]
         errors = {"never_detected": never, "identity_swaps": self.swaps,
@@ -129,7 +139,8 @@ class PerceptionAudit:
         off = [k for k, n in self.centroid_errors.items() if n > CENTROID_ERROR_SHARE * self.visible_steps[k]]
         errors["centroid_faults"] = sorted(off)
         faulty = bool(never or self.swaps or off)
-        return {"failure": None if success else ("perception" if faulty else "policy"), "perception_errors": errors}
+        return {"failure": None if success else ("perception" if faulty else "policy"), "perception_errors": errors,
+                "perception_stage_ms": stage_ms}
 
 
 __all__ = ["CENTROID_ERROR_SHARE", "CENTROID_TOLERANCE", "COMPACT_RADIUS", "SEEN_FRACTION", "PerceptionAudit", "find_graph_wrapper"]

@@ -233,7 +233,7 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
                 on_step.append(video.on_step)
             rec = run_episode(env, policy, seed, on_step=on_step, on_reset=on_reset)
             rec.extras.update(probe.result())
-            rec.extras.update(audit.result(rec.success))
+            rec.extras.update(audit.result(rec.success, rec.steps))
             row = episode_row(cfg, rec, command, prov)
             if video is not None:
                 name = f"{cfg.task}_{cfg.scenario}_{cfg.method}_{cfg.tier}_seed{seed}.mp4".replace("=", "")

@@ -193,6 +193,24 @@ def _table(summary: pd.DataFrame) -> list[str]:
     return lines
 
 
+def runtime_table(summary: pd.DataFrame) -> list[str]:
+    """The paper's runtime breakdown for the cells with a scene graph: ms per step of each perception stage, the
+    policy and the env, the one-off entity extraction, and perception + policy per episode (mean steps)."""
+    st = summary[summary["detect_ms"].notna()] if "detect_ms" in summary else summary.iloc[:0]
+    if st.empty:
+        return []
+    head = ["method", "scenario", "entity extraction, once (ms)", "detect", "associate", "features", "assemble",
+            "policy", "env", "perception + policy per episode (s)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(head) - 2)) + "|"]
+    for _, r in st.sort_values(["scenario", "method"], key=lambda c: c.map(str)).iterrows():
+        per_ep = (r["perception_ms"] + r["policy_ms"]) * r["mean_steps"] / 1e3
+        lines.append("| " + " | ".join([f"`{r['method']}`", r["scenario"], f"{r['entity_extraction_ms']:.2f}",
+                                        *[f"{r[c]:.2f}" for c in ("detect_ms", "associate_ms", "features_ms",
+                                                                  "assemble_ms", "policy_ms", "env_ms")],
+                                        f"{per_ep:.2f}"]) + " |")
+    return lines
+
+
 def task_tables(results) -> list[str]:
     """The markdown tables of the current rows of the results log(s) `results`, one per tier, task and scenario."""
     rows, _ = current_rows(read_rows([results] if isinstance(results, (str, Path)) else results))
@@ -267,6 +285,10 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
                 if scen != "default":
                     lines += [f"**{scen}**", ""]
                 lines += [*_table(tt[tt["scenario"] == scen]), ""]
+            runtime = runtime_table(tt)
+            if runtime:
+                lines += ["Runtime per component (mean ms per step on the evaluation machine; the scene graph's "
+                          "stages as in the paper's runtime section):", "", *runtime, ""]
         miss = missing_cells(summary, tier)
         lines += [f"### Cells still missing at tier `{tier}`", ""]
         if miss:
@@ -312,4 +334,5 @@ def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path
     return written
 
 
-__all__ = ["METHOD_COLORS", "build", "memory_horizon", "missing_cells", "readme", "stacked_bars", "task_tables"]
+__all__ = ["METHOD_COLORS", "build", "memory_horizon", "missing_cells", "readme", "runtime_table", "stacked_bars",
+           "task_tables"]

@@ -29,10 +29,13 @@ from sg_bench.errors import ConfigError
 CELL_KEYS = ("task", "scenario", "method", "tier")
 EPISODE_KEYS = ("env_id", "env_kwargs", "method", "tier", "train_seed", "config_hash", "seed")
 
+# The scene graph's per-step stages (ms per step, from the row's perception_stage_ms) and its one-off extraction.
+STAGE_COLUMNS = ("detect_ms", "associate_ms", "features_ms", "assemble_ms", "entity_extraction_ms")
 COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s", "subtask_names",
-    "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", "env_id", "env_kwargs",
+    "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", *STAGE_COLUMNS,
+    "env_id", "env_kwargs",
     "config_hash", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
 # Scenario: the env kwarg a task's results are reported per value of (the paper's Clean-Table toy counts).
@@ -160,7 +163,13 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     missing = sorted({c for r in rows for c in ("task", "method", "tier", "seed", "success") if c not in r})
     if missing:
         raise ConfigError(f"result rows lack the columns {missing}: they were not written by sg_bench.bench.evaluate")
-    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} for r in rows], columns=list(COLUMNS))
+    def stages(r):
+        ms = r.get("perception_stage_ms") or {}
+        return {f"{k}_ms": ms.get(k) for k in ("detect", "associate", "features", "assemble")} | \
+            {"entity_extraction_ms": ms.get("entity_extraction_once")}
+    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) for r in rows], columns=list(COLUMNS))
+    for c in STAGE_COLUMNS:
+        df[c] = df[c].astype("Float64")
     df["env_kwargs"] = [json.dumps(v, sort_keys=True) for v in df["env_kwargs"]]
     df["train_seed"] = df["train_seed"].astype("Int64")
     df["out_of_view_steps"] = df["out_of_view_steps"].astype("Float64")
@@ -208,6 +217,7 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                     "failed_unattributed": int((~g["success"].astype(bool) & g["failure"].isna()).sum()),
                     "mean_steps": float(g["steps"].mean()), "env_ms": float(g["env_ms"].mean()),
                     "perception_ms": float(g["perception_ms"].mean()), "policy_ms": float(g["policy_ms"].mean()),
+                    **{c: (float(g[c].mean()) if g[c].notna().any() else None) for c in STAGE_COLUMNS},
                     "train_seeds": sorted({int(s) for s in g["train_seed"].dropna()}),
                     "seed_range": (int(g["seed"].min()), int(g["seed"].max())),
                     "commits": sorted(set(g["git_commit"])), "commands": sorted(set(g["command"].dropna()))})

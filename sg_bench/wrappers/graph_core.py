@@ -20,6 +20,7 @@ Arrays (N = ``max_nodes``; an episode adds a leading time axis T):
 
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -34,6 +35,8 @@ from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust
 from sg_bench.wrappers.perception.tracking import InstanceTracker, Node, ReprojectionTracker, mask_overlap
 
 DROPPABLE = ("centroid", "bbox")
+STAGES = ("detect", "associate", "features", "assemble")
+"""The timed stages of `SceneGraph.update` (``SceneGraph.step_s``)."""
 TRACKERS = ("auto", "instance", "reprojection")
 ROOT_BBOX = np.array([0.0, 1.0, 0.0, 1.0], np.float32)
 GRAPH_KEYS = ("sg_node_mask", "sg_node_visible", "sg_node_bbox", "sg_node_centroid", "sg_node_entity",
@@ -151,9 +154,15 @@ class SceneGraph:
             tracker = InstanceTracker() if config.tracker == "instance" else ReprojectionTracker()
         self.tracker = tracker
         self.encoder = encoder or CropStore(config.crop_size)
+        t0 = time.perf_counter()
         words = self.extractor.extract(instruction, vocabulary)
         self.entity_objects: dict[str, list[str]] = resolve_entities(words, vocabulary)
         self.entities: list[str] = [w for w in words if self.entity_objects[w]] or list(words)
+        self.extraction_s = time.perf_counter() - t0
+        """Seconds entity extraction took (once per task, at construction)."""
+        self.step_s: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+        """Seconds each stage of the last `update` took: detect, associate (tracking and new nodes), features
+        (appearance and centroids of the nodes seen), assemble (the output arrays)."""
         self.appearance_key = "crop" if self.encoder.kind == "crop" else "embedding"
         self.reset()
 
@@ -187,7 +196,9 @@ class SceneGraph:
         """Algorithm 1 on the next frame; returns the memory graph's arrays and ``{"sg_num_nodes",
         "sg_dropped"}``."""
         self.t += 1
+        t0 = time.perf_counter()
         detections = self.detector.detect(frame, self.entities, self.entity_objects)
+        t1 = time.perf_counter()
         tracker = self.tracker or (InstanceTracker() if all(d.instance_id is not None for d in detections)
                                    else ReprojectionTracker())
         assigned = tracker.assign(self.nodes, detections, frame)
@@ -210,6 +221,7 @@ class SceneGraph:
             seen[len(self.nodes) - 1] = det
             tracked_masks.append(det.mask)
         # Features of every node seen in this frame.
+        t2 = time.perf_counter()
         visible = sorted(seen)
         windows = [mask_window(seen[i].mask) for i in visible]
         bboxes = [mask_bbox(seen[i].mask, w) for i, w in zip(visible, windows)]
@@ -224,7 +236,11 @@ class SceneGraph:
             node.last_seen, node.visible = self.t, True
         self._detected.update(d.entity for d in detections)
         self._warn_undetected(frame)
-        return self._arrays(frame), {"sg_num_nodes": len(self.nodes), "sg_dropped": dropped}
+        t3 = time.perf_counter()
+        arrays = self._arrays(frame)
+        self.step_s = {"detect": t1 - t0, "associate": t2 - t1, "features": t3 - t2,
+                       "assemble": time.perf_counter() - t3}
+        return arrays, {"sg_num_nodes": len(self.nodes), "sg_dropped": dropped}
 
     @property
     def undetected_entities(self) -> list[str]:
