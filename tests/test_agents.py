@@ -30,6 +30,7 @@ from sg_bench.agents.train import cache_frozen_features, resume_config  # noqa: 
 from sg_bench.cli import main  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
+from sg_bench.envs import ALL_IDS  # noqa: E402
 
 ENV = "sg_bench/PineappleBowl-v0"
 
@@ -353,3 +354,39 @@ def test_resnet18_width():
     assert len(convs) == len([m for m in full.modules() if isinstance(m, torch.nn.Conv2d)]) == 20
     assert make_config("rgb", "quick").encoder.resnet_width == 16 and make_config("rgb", "paper").encoder.resnet_width == 64
     assert make_config("scene_graph", "quick").encoder.resnet_width == 64  # unused by graph encoders: left default
+
+
+# Every task, every observation kind: the state MLP, the cameras' ResNet (Spot: front and hand cameras), the
+# scene-graph encoder (visible_objects and the ablations read the same keys through the same encoder) and PTP's
+# long-history transformer; PineappleBowl runs every method in test_every_method_trains_and_acts.
+OTHER_TASKS = tuple(e for e in ALL_IDS if e != ENV)
+
+
+@pytest.fixture(scope="module")
+def task_stores(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tasks")
+    out = {}
+    for env_id in OTHER_TASKS:
+        out[env_id] = root / env_id.split("/")[1]
+        collect(env_id, 2, out[env_id], workers=1, image_size=32, progress=False)
+    return out
+
+
+@pytest.mark.parametrize("method", ("oracle_state", "rgb", "scene_graph", "ptp"))
+@pytest.mark.parametrize("env_id", OTHER_TASKS)
+def test_each_observation_kind_trains_and_acts_in_every_task(env_id, method, task_stores, tmp_path):
+    cfg = smoke(method, steps=2, checkpoint_every=2)
+    assert train(cfg, task_stores[env_id], tmp_path / "run", progress=False)["step"] == 2
+    agent = Agent.from_checkpoint(tmp_path / "run" / "last.pt", env_id=env_id)
+    env = make_eval_env(agent.cfg, env_id, image_size=32)
+    obs, _ = env.reset(seed=100_000)
+    if method in ("rgb", "ptp"):
+        cams = sorted(k for k in obs if k.endswith("_rgb"))
+        assert sorted(agent.encoder.image_keys) == cams
+        assert len(cams) == (2 if env_id.startswith(("sg_bench/Throw", "sg_bench/Heat")) else 1)  # Spot: front, hand
+    agent.reset(seed=0)
+    for _ in range(cfg.diffusion.n_action_steps + 1):
+        a = agent.select_action(obs)
+        assert a.shape == env.action_space.shape and np.isfinite(a).all()
+        obs, *_ = env.step(a)
+    env.close()
