@@ -481,6 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: two jobs share two cores)")
     p.add_argument("--max-episodes", type=positive_int, default=None, help="use only the first N demos")
     p.add_argument("--frozen-from", default=None, help="ptp: the short-context (rgb) checkpoint whose encoder it freezes")
+    p.add_argument("--dinov2", default=None, metavar="CHECKPOINT",
+                   help="graph methods: frozen DINOv2 node features from this local transformers checkpoint folder "
+                        "(the paper tier's appearance), computed once per dataset and cached")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a config field of the preset, e.g. --set diffusion.prediction_type=sample "
                         "(recorded in the checkpoint's config)")

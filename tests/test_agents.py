@@ -390,3 +390,33 @@ def test_each_observation_kind_trains_and_acts_in_every_task(env_id, method, tas
         assert a.shape == env.action_space.shape and np.isfinite(a).all()
         obs, *_ = env.step(a)
     env.close()
+
+
+def test_graph_methods_train_and_act_on_frozen_dinov2_features(store, tmp_path):
+    """The paper tier's appearance: a local DINOv2 checkpoint (a tiny random one here), cached by the offline graph
+    pass under its own key, projected per token by the encoder; the eval wrapper builds the same encoder."""
+    transformers = pytest.importorskip("transformers")
+    from sg_bench.agents.presets import with_dinov2
+    from sg_bench.data.graph_cache import cache_dir
+    from sg_bench.wrappers.graph_core import SceneGraphConfig
+
+    ckpt = tmp_path / "dinov2-tiny"
+    transformers.Dinov2Model(transformers.Dinov2Config(
+        hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64, image_size=56,
+        patch_size=14)).save_pretrained(ckpt)
+    cfg = with_dinov2(smoke("sg_no_3d", steps=2, checkpoint_every=2), str(ckpt))
+    assert dict(cfg.obs.graph_kwargs) == {"drop": ("centroid",), "encoder": f"dinov2:{ckpt}", "memory": True}
+    assert train(cfg, store, tmp_path / "run", progress=False)["step"] == 2
+    graph_cfg = SceneGraphConfig(**dict(cfg.obs.graph_kwargs))
+    assert cache_dir(store, graph_cfg) != cache_dir(store, SceneGraphConfig(drop=("centroid",)))  # its own cache
+    assert any(cache_dir(store, graph_cfg).glob("*.npz"))
+    agent = Agent.from_checkpoint(tmp_path / "run" / "last.pt", env_id=ENV)
+    assert agent.encoder.embedded and not hasattr(agent.encoder, "crop_cnn")
+    env = make_eval_env(agent.cfg, ENV, image_size=32)
+    obs, _ = env.reset(seed=100_000)
+    assert obs["sg_node_embedding"].shape == (8, 32) and "sg_node_crop" not in obs
+    agent.reset(seed=0)
+    assert np.isfinite(agent.select_action(obs)).all()
+    env.close()
+    with pytest.raises(ValueError, match="graph methods only"):
+        with_dinov2(make_config("rgb", "smoke"), str(ckpt))

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 import sg_bench  # noqa: F401  (registers the env ids)
 from sg_bench.agents.config import AgentConfig
-from sg_bench.agents.encoders.scene_graph import GRAPH_KEYS
+from sg_bench.agents.encoders.scene_graph import graph_keys
 from sg_bench.data.graph_cache import SceneGraphConfig, graph_episode
 from sg_bench.data.store import EpisodeStore
 from sg_bench.wrappers import SceneGraphObservation
@@ -122,7 +122,7 @@ class TrainingData:
         if cfg.encoder.kind == "rgb":
             keys += list(cfg.obs.image_keys) or ["*_rgb"]
         if cfg.encoder.kind == "scene_graph":
-            keys += GRAPH_KEYS
+            keys += graph_keys(cfg.obs.graph)
         return tuple(keys)
 
     def _episode(self, name: str) -> dict[str, np.ndarray]:

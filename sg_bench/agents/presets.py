@@ -67,6 +67,15 @@ def _tier(cfg: AgentConfig, tier: str) -> AgentConfig:
     return replace(cfg, tier=tier, diffusion=d, encoder=e, train=t)
 
 
+def with_dinov2(cfg: AgentConfig, checkpoint: str) -> AgentConfig:
+    """A graph method's config with frozen DINOv2 node features from the local ``transformers`` checkpoint folder
+    `checkpoint` (computed once per dataset by the offline graph pass and cached) instead of learned crop CNNs."""
+    if not cfg.obs.scene_graph:
+        raise ValueError(f"{cfg.method} reads no scene graph: DINOv2 node features apply to the graph methods only")
+    kwargs = dict(cfg.obs.graph_kwargs) | {"encoder": f"dinov2:{checkpoint}"}
+    return replace(cfg, obs=replace(cfg.obs, graph_kwargs=tuple(sorted(kwargs.items()))))
+
+
 def make_config(method: str, tier: str = "quick", **train_overrides) -> AgentConfig:
     """The resolved config of `method` at `tier`; `train_overrides` replace `TrainConfig` fields (steps, seed...)."""
     if method not in METHODS:

@@ -37,7 +37,7 @@ from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
 from sg_bench.agents.evaluate import EVAL_SEED, evaluate  # noqa: E402
-from sg_bench.agents.presets import make_config  # noqa: E402
+from sg_bench.agents.presets import make_config, with_dinov2  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
 
 CSV_FIELDS = ("step", "minutes", "cpu_minutes", "loss", "lr", "val_loss")
@@ -261,6 +261,14 @@ def train_command(args) -> int:
         overrides["warmup_steps"] = min(make_config(args.method, args.tier).train.warmup_steps, args.steps)
     cfg = make_config(args.method, args.tier, **overrides)
     cfg = override_config(cfg, getattr(args, "set", None) or [])
+    if getattr(args, "dinov2", None):
+        if not Path(args.dinov2).is_dir():
+            raise ConfigError(f"--dinov2 {args.dinov2}: not a folder; give a local transformers DINOv2 checkpoint "
+                              "(e.g. a save_pretrained copy of facebook/dinov2-small)")
+        try:
+            cfg = with_dinov2(cfg, str(Path(args.dinov2).resolve()))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
     if args.frozen_from:
         cfg = replace(cfg, encoder=replace(cfg.encoder, frozen_from=args.frozen_from))
     elif cfg.encoder.frozen_from == "" and cfg.diffusion.n_past_actions and args.tier != "paper":

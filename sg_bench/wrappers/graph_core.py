@@ -67,6 +67,10 @@ class SceneGraphConfig:
     """Mask-overlap threshold below which a detection starts a new node."""
     crop_size: int = 32
     """Side of the stored appearance crops."""
+    encoder: str = "crop"
+    """Node appearance: ``"crop"`` (the crops, for an encoder learned end to end) or ``"dinov2:PATH"`` (frozen
+    DINOv2 features from the local ``transformers`` checkpoint at PATH: the paper tier's). ``"custom"`` marks an
+    encoder object given to the wrapper (it cannot be rebuilt from the config, so the offline cache refuses it)."""
     min_pixels: int = 4
     """The detector ignores instances covering fewer pixels."""
     tracker: str = "auto"
@@ -91,6 +95,8 @@ class SceneGraphConfig:
             raise ValueError(f"crop_size={self.crop_size} must be within [8, 224]")
         if self.min_pixels < 1:
             raise ValueError(f"min_pixels={self.min_pixels} must be at least 1")
+        if not (self.encoder in ("crop", "custom") or (self.encoder.startswith("dinov2:") and len(self.encoder) > 7)):
+            raise ValueError(f"encoder={self.encoder!r}: use 'crop' or 'dinov2:PATH' (a local DINOv2 checkpoint)")
         if self.tracker not in TRACKERS:
             raise ValueError(f"tracker={self.tracker!r}: choose one of {TRACKERS}")
         if self.warn_after < 1:
@@ -101,7 +107,24 @@ class SceneGraphConfig:
         out = asdict(self)
         for derived in ("memory", "drop", "warn_after"):
             out.pop(derived)
+        if out["encoder"] == "crop":  # the default before the field existed: caches built then keep their key
+            out.pop("encoder")
+        if out.get("encoder") == "custom":
+            raise ValueError("a graph built with an encoder object has no reproducible config: the offline cache "
+                             "needs encoder='crop' or 'dinov2:PATH'")
         return out
+
+
+def make_encoder(config: SceneGraphConfig):
+    """The appearance encoder `config.encoder` names (`CropStore`, or `DinoV2Encoder` from a local checkpoint)."""
+    if config.encoder == "crop":
+        return CropStore(config.crop_size)
+    if config.encoder.startswith("dinov2:"):
+        from sg_bench.wrappers.perception.encoders import DinoV2Encoder  # torch and transformers
+
+        return DinoV2Encoder(config.encoder[len("dinov2:"):])
+    raise ValueError(f"encoder={config.encoder!r} names an encoder object given to the wrapper: pass it again "
+                     "(an offline graph pass needs encoder='crop' or 'dinov2:PATH')")
 
 
 def derive_mode(arrays: dict[str, np.ndarray], *, memory: bool = True, drop: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
@@ -153,7 +176,7 @@ class SceneGraph:
         if tracker is None and config.tracker != "auto":
             tracker = InstanceTracker() if config.tracker == "instance" else ReprojectionTracker()
         self.tracker = tracker
-        self.encoder = encoder or CropStore(config.crop_size)
+        self.encoder = encoder or make_encoder(config)
         t0 = time.perf_counter()
         words = self.extractor.extract(instruction, vocabulary)
         self.entity_objects: dict[str, list[str]] = resolve_entities(words, vocabulary)

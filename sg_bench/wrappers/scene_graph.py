@@ -66,7 +66,8 @@ class SceneGraphObservation(gym.Wrapper):
         detector: default `GroundTruthDetector` (simulator instance segmentation, `min_pixels`).
         tracker: an object, or ``"auto"`` (default: `InstanceTracker` when the detector reports instance ids,
             else `ReprojectionTracker`), ``"instance"``, ``"reprojection"``.
-        encoder: ``"crop"`` (default) or an encoder object such as `DinoV2Encoder`.
+        encoder: ``"crop"`` (default), ``"dinov2:PATH"`` (frozen DINOv2 from a local checkpoint folder) or an
+            encoder object such as `DinoV2Encoder`.
         crop_size: side of stored crops.
         keep_original: keep the env's own observation keys alongside the graph (a non-Dict observation is kept
             under ``"observation"``).
@@ -89,9 +90,10 @@ class SceneGraphObservation(gym.Wrapper):
         self.config = SceneGraphConfig(
             camera=camera, instruction=instruction, max_nodes=max_nodes, memory=bool(memory), drop=tuple(drop),
             tau_m=tau_m, crop_size=crop_size, min_pixels=min_pixels,
-            tracker=tracker if isinstance(tracker, str) else "auto", image_size=image_size, warn_after=warn_after)
-        if isinstance(encoder, str) and encoder != "crop":
-            raise ValueError(f"encoder={encoder!r}: use 'crop' or an encoder object (e.g. DinoV2Encoder)")
+            tracker=tracker if isinstance(tracker, str) else "auto", image_size=image_size, warn_after=warn_after,
+            encoder=encoder if isinstance(encoder, str) else "custom")
+        if encoder == "custom":
+            raise ValueError("encoder='custom' marks an encoder object: pass the object itself")
         self.adapter = make_adapter(env, camera, instruction, image_size)
         self.instruction = self.adapter.instruction
         if self.config.camera is None and hasattr(self.adapter, "camera"):

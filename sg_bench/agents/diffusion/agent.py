@@ -25,7 +25,7 @@ from sg_bench.agents.diffusion.normalizer import Normalizer
 from sg_bench.agents.diffusion.transformer import TransformerDenoiser
 from sg_bench.agents.diffusion.unet import ConditionalUnet1D
 from sg_bench.agents.encoders import build_encoder, image_keys
-from sg_bench.agents.encoders.scene_graph import GRAPH_KEYS
+from sg_bench.agents.encoders.scene_graph import graph_keys
 
 FROZEN_FEATURES = "frozen_features"
 
@@ -46,7 +46,7 @@ def observation_keys(cfg: AgentConfig, shapes: dict[str, tuple[int, ...]]) -> tu
     if cfg.encoder.kind == "rgb":
         keys += image_keys(cfg, shapes)
     elif cfg.encoder.kind == "scene_graph":
-        keys += GRAPH_KEYS
+        keys += graph_keys(cfg.obs.graph)
     return tuple(keys)
 
 

@@ -1,7 +1,8 @@
 """The scene-graph encoder of the paper (sec. 3.2): node tokens through a transformer, read out at the root.
 
 Tokens ``[E_scene, E_1 .. E_n]`` with ``E_i = [e_i, MLP(b_i), MLP(c_i)]``: ``e_i`` the node's appearance (a small
-CNN over its last-seen crop, learned end to end in the quick tier, plus an embedding of its entity index), ``b_i``
+CNN over its last-seen crop, learned end to end in the quick tier, or a learned projection of frozen DINOv2
+features when the graph kwargs name ``encoder="dinov2:PATH"``, plus an embedding of its entity index), ``b_i``
 its 2-D box and ``c_i`` its world-frame centroid (normalised). Learned positional embeddings, a distinct one for the
 root; absent nodes are masked out of attention. An MLP maps the root's output, with the low-dim keys, to the
 per-step feature.
@@ -21,6 +22,14 @@ from sg_bench.agents.encoders.lowdim import concat_lowdim, flat_dim, mlp
 ROOT_BBOX = (0.0, 1.0, 0.0, 1.0)
 GRAPH_KEYS = ("sg_root_crop", "sg_node_mask", "sg_node_visible", "sg_node_bbox", "sg_node_centroid", "sg_node_crop",
               "sg_node_entity")
+
+
+def graph_keys(graph_kwargs: dict) -> tuple[str, ...]:
+    """The graph keys the encoder reads: crops (learned end to end) or, with ``encoder="dinov2:PATH"`` in the
+    graph kwargs, the frozen DINOv2 embeddings (``sg_root_embedding``, ``sg_node_embedding``)."""
+    if str(graph_kwargs.get("encoder", "crop")).startswith("dinov2:"):
+        return tuple(k.replace("_crop", "_embedding") for k in GRAPH_KEYS)
+    return GRAPH_KEYS
 
 
 class CropCNN(nn.Module):
@@ -43,7 +52,7 @@ class SceneGraphEncoder(nn.Module):
 
     def __init__(self, cfg, graph_kwargs: dict, lowdim_keys, shapes):
         super().__init__()
-        missing = [k for k in GRAPH_KEYS if k not in shapes]
+        missing = [k for k in graph_keys(graph_kwargs) if k not in shapes]
         if missing:
             raise KeyError(f"the scene-graph encoder needs {missing}; the observation has {sorted(shapes)}. Build the "
                            "env with SceneGraphObservation(encoder='crop') or train from graph observations")
@@ -53,7 +62,12 @@ class SceneGraphEncoder(nn.Module):
         self.lowdim_keys = tuple(lowdim_keys)
         self.max_nodes = shapes["sg_node_mask"][0]
         d = cfg.d_model
-        self.crop_cnn = CropCNN(cfg.crop_channels, d)
+        self.embedded = "sg_node_embedding" in graph_keys(graph_kwargs)
+        if self.embedded:  # frozen features (DINOv2): a learned projection per token
+            self.appearance = nn.Sequential(nn.LayerNorm(shapes["sg_node_embedding"][-1]),
+                                            nn.Linear(shapes["sg_node_embedding"][-1], d))
+        else:
+            self.crop_cnn = CropCNN(cfg.crop_channels, d)
         self.entity = nn.Embedding(cfg.max_entities + 1, d)  # 0: the root, 1 + k: entity k
         parts = d
         if self.use_bbox:
@@ -82,16 +96,19 @@ class SceneGraphEncoder(nn.Module):
         b, t, n = obs["sg_node_mask"].shape
         mask = self.node_mask(obs).flatten(0, 1)  # (BT, N)
         d = self.pos.shape[-1]
-        crops = obs["sg_node_crop"].flatten(0, 1)  # (BT, N, C, C, 3)
-        appearance = crops.new_zeros((b * t, n, d), dtype=self.pos.dtype)
+        key = "sg_node_embedding" if self.embedded else "sg_node_crop"
+        look = self.appearance if self.embedded else self.crop_cnn
+        nodes_in = obs[key].flatten(0, 1)  # (BT, N, C, C, 3) crops or (BT, N, D) embeddings
+        appearance = nodes_in.new_zeros((b * t, n, d), dtype=self.pos.dtype)
         if mask.any():
-            appearance[mask] = self.crop_cnn(crops[mask]).to(appearance.dtype)
+            appearance[mask] = look(nodes_in[mask].float() if self.embedded else nodes_in[mask]).to(appearance.dtype)
         entity = obs["sg_node_entity"].flatten(0, 1).long()
         if int(entity.max()) >= self.max_entities:
             raise ValueError(f"entity index {int(entity.max())} >= max_entities={self.max_entities}: raise "
                              "EncoderConfig.max_entities")
         node_parts = [appearance + self.entity((entity + 1).clamp_min(0))]
-        root_parts = [self.crop_cnn(obs["sg_root_crop"].flatten(0, 1))[:, None] + self.entity.weight[0]]
+        root_in = obs["sg_root_embedding" if self.embedded else "sg_root_crop"].flatten(0, 1)
+        root_parts = [look(root_in.float() if self.embedded else root_in)[:, None] + self.entity.weight[0]]
         if self.use_bbox:
             node_parts.append(self.bbox_mlp(obs["sg_node_bbox"].flatten(0, 1).float()))
             root_parts.append(self.bbox_mlp(self.pos.new_tensor(ROOT_BBOX)).expand(b * t, 1, d))
