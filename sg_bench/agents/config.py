@@ -204,7 +204,8 @@ class TrainConfig:
     eval_every: int = 0
     """Steps between in-training evaluations of the EMA weights (``evals.csv``: success against minutes); 0: none."""
     eval_episodes: int = 20
-    """Episodes per in-training evaluation (seeds ``EVAL_SEED + k``, disjoint from the demos' seeds)."""
+    """Episodes per in-training evaluation (validation seeds ``VALIDATION_SEED + k``: disjoint from the demos' seeds
+    and from the leaderboard's evaluation seeds ``EVAL_SEED + k``)."""
     bf16: bool = False
     """bf16 autocast on the CPU for forward and loss."""
     seed: int = 0

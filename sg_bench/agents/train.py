@@ -36,8 +36,9 @@ from sg_bench.agents.config import AgentConfig, config_to_dict, override_config 
 from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
-from sg_bench.agents.evaluate import EVAL_SEED, evaluate  # noqa: E402
+from sg_bench.agents.evaluate import evaluate  # noqa: E402
 from sg_bench.agents.presets import make_config, with_dinov2  # noqa: E402
+from sg_bench.envs.rollout import VALIDATION_SEED  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
 
 CSV_FIELDS = ("step", "minutes", "cpu_minutes", "loss", "lr", "val_loss")
@@ -98,7 +99,7 @@ def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: i
     ema.store(agent.parameters())
     ema.copy_to(agent.parameters())
     try:
-        records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, EVAL_SEED, env_kwargs=data.env_kwargs,
+        records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, VALIDATION_SEED, env_kwargs=data.env_kwargs,
                            image_size=data.image_size, threads=threads, progress=False)
     finally:
         ema.restore(agent.parameters())

@@ -30,6 +30,9 @@ from sg_bench.errors import ConfigError
 EVAL_SEED = 100_000
 """First evaluation seed: every method is evaluated on seeds ``EVAL_SEED + k``; demos are collected from seeds
 0, 1, ... (at most a few thousand), so no evaluation episode repeats a training scene."""
+VALIDATION_SEED = 50_000
+"""First validation seed: in-training evaluations and recipe search run on seeds ``VALIDATION_SEED + k``, disjoint
+from the demos' seeds and from the leaderboard's evaluation seeds, so choosing a recipe never looks at the test."""
 
 
 @dataclass
@@ -180,4 +183,4 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
         policy_s=policy_s, reset_s=reset_s, wall_s=time.perf_counter() - wall0, final_info=info)
 
 
-__all__ = ["EVAL_SEED", "EpisodeRecord", "Step", "policy_caller", "run_episode"]
+__all__ = ["EVAL_SEED", "VALIDATION_SEED", "EpisodeRecord", "Step", "policy_caller", "run_episode"]
