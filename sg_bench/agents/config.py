@@ -12,6 +12,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from sg_bench.errors import ConfigError
+
 ENCODERS = ("lowdim", "rgb", "scene_graph")
 BACKBONES = ("unet", "transformer")
 PREDICTION_TYPES = ("epsilon", "sample")
@@ -21,7 +23,7 @@ GRAPH_ABLATION_KEYS = ("centroid", "bbox")
 
 def _check(cond: bool, msg: str) -> None:
     if not cond:
-        raise ValueError(msg)
+        raise ConfigError(msg)
 
 
 @dataclass(frozen=True)
@@ -260,8 +262,6 @@ def override_config(cfg: AgentConfig, items: list[str] | tuple[str, ...]) -> Age
     Values parse as JSON where they can (``3e-4``, ``[64,128,256]``, ``true``), else as strings; lists become
     tuples. An unknown section or field, or a value the config refuses, is a `ConfigError` saying what to change.
     """
-    from sg_bench.errors import ConfigError
-
     parts = {"obs": ObsConfig, "encoder": EncoderConfig, "diffusion": DiffusionConfig, "train": TrainConfig}
     changes: dict[str, dict[str, Any]] = {}
     for item in items:
@@ -295,10 +295,10 @@ def config_from_dict(d: dict[str, Any]) -> AgentConfig:
             known = {f.name for f in dataclasses.fields(cls)}
             unknown = set(value) - known
             if unknown:
-                raise ValueError(f"config section {key!r} has unknown fields {sorted(unknown)}; known: {sorted(known)}")
+                raise ConfigError(f"config section {key!r} has unknown fields {sorted(unknown)}; known: {sorted(known)}")
             kwargs[key] = cls(**{k: _tuplify(v) for k, v in value.items()})
         elif key in ("method", "tier"):
             kwargs[key] = value
         else:
-            raise ValueError(f"unknown config field {key!r}")
+            raise ConfigError(f"unknown config field {key!r}")
     return AgentConfig(**kwargs)

@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 from sg_bench.envs.rendering import CameraRenderer, camera_intrinsics
+from sg_bench.errors import ConfigError
 from sg_bench.wrappers.perception.frame import CameraFrame
 
 __all__ = ["CameraFrame", "MujocoAdapter", "SgBenchAdapter", "make_adapter", "name_words"]
@@ -36,8 +37,8 @@ class SgBenchAdapter:
         missing = [k for k in keys if not isinstance(space, gym.spaces.Dict) or k not in space.spaces]
         if missing:
             hint = " (obs_mode='state' renders no camera; use obs_mode='rgbd')" if getattr(base, "obs_mode", "") == "state" else ""
-            raise ValueError(f"the env's observations lack {missing} for camera {camera!r}{hint}; "
-                             f"cameras: {list(cams)}")
+            raise ConfigError(f"the env's observations lack {missing} for camera {camera!r}{hint}; "
+                              f"cameras: {list(cams)}")
         self.camera = camera
         self.instruction = base.instruction
         self.vocabulary = dict(base.vocabulary)
@@ -61,7 +62,7 @@ def _model_and_data(env: gym.Env) -> tuple[mujoco.MjModel, mujoco.MjData]:
     physics = getattr(base, "physics", None) or getattr(getattr(base, "_env", None), "physics", None)
     if physics is not None:  # dm_control (directly or through shimmy)
         return physics.model.ptr, physics.data.ptr
-    raise ValueError(
+    raise ConfigError(
         f"{type(base).__name__} exposes no MuJoCo model: the scene-graph wrapper needs `unwrapped.model` and "
         "`unwrapped.data` (gymnasium MuJoCo envs) or a dm_control `unwrapped.physics`"
     )
@@ -97,7 +98,7 @@ class MujocoAdapter:
         model, _ = _model_and_data(env)
         cams = [model.camera(i).name for i in range(model.ncam)]
         if not instruction:
-            raise ValueError("a third-party env has no instruction: pass instruction='...' to the wrapper")
+            raise ConfigError("a third-party env has no instruction: pass instruction='...' to the wrapper")
         self.camera, self.instruction = camera, instruction
         self._fit = False
         if camera == "free" or camera.startswith("free:"):
@@ -111,8 +112,8 @@ class MujocoAdapter:
                     if len(values) not in (3, 6):
                         raise ValueError
                 except ValueError:
-                    raise ValueError(f"camera={camera!r}: write 'free', 'free:azimuth,elevation,distance' or "
-                                     "'free:azimuth,elevation,distance,x,y,z' (degrees, metres)") from None
+                    raise ConfigError(f"camera={camera!r}: write 'free', 'free:azimuth,elevation,distance' or "
+                                      "'free:azimuth,elevation,distance,x,y,z' (degrees, metres)") from None
                 self.cam_id.azimuth, self.cam_id.elevation, self.cam_id.distance = values[:3]
                 if len(values) == 6:
                     self.cam_id.lookat[:] = values[3:]
@@ -121,8 +122,8 @@ class MujocoAdapter:
             self.cam_id = cams.index(camera)
             self._fovy = float(model.cam_fovy[self.cam_id])
         else:
-            raise ValueError(f"camera {camera!r} is not in {type(env.unwrapped).__name__}'s model; cameras: {cams} "
-                             "or 'free' (or 'free:azimuth,elevation,distance')")
+            raise ConfigError(f"camera {camera!r} is not in {type(env.unwrapped).__name__}'s model; cameras: {cams} "
+                              "or 'free' (or 'free:azimuth,elevation,distance')")
         h, w = (image_size, image_size) if np.isscalar(image_size) else image_size
         self.image_shape = (h, w, 3)
         body_of_geom = model.geom_bodyid.astype(np.int32)
@@ -204,7 +205,7 @@ def make_adapter(env: gym.Env, camera: str | None, instruction: str | None,
     if is_sg_bench_env(env):
         adapter = SgBenchAdapter(env, camera)
         if image_size is not None and _hw(image_size) != tuple(adapter.image_shape[:2]):
-            raise ValueError(
+            raise ConfigError(
                 f"image_size={image_size!r}, but {env.spec.id if env.spec else type(env.unwrapped).__name__} renders "
                 f"camera {adapter.camera!r} at {adapter.image_shape[0]}x{adapter.image_shape[1]}: an sg_bench env "
                 "renders its own images; pass image_size to gym.make(...) instead and leave it out of the wrapper"
@@ -213,6 +214,6 @@ def make_adapter(env: gym.Env, camera: str | None, instruction: str | None,
             adapter.instruction = instruction
         return adapter
     if camera is None:
-        raise ValueError(f"{type(env.unwrapped).__name__} is not an sg_bench env: name the camera to read "
-                         "(camera='...', e.g. camera='free')")
+        raise ConfigError(f"{type(env.unwrapped).__name__} is not an sg_bench env: name the camera to read "
+                          "(camera='...', e.g. camera='free')")
     return MujocoAdapter(env, camera, instruction or "", _hw(image_size or DEFAULT_IMAGE_SIZE))

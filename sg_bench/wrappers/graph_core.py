@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from sg_bench.errors import ConfigError
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.perception.encoders import CropStore
 from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_entities
@@ -86,21 +87,21 @@ class SceneGraphConfig:
         if isinstance(self.image_size, list):
             object.__setattr__(self, "image_size", tuple(self.image_size))
         if not set(self.drop) <= set(DROPPABLE):
-            raise ValueError(f"drop={self.drop!r}: only {DROPPABLE} can be dropped")
+            raise ConfigError(f"drop={self.drop!r}: only {DROPPABLE} can be dropped")
         if not 0.0 < self.tau_m <= 1.0:
-            raise ValueError(f"tau_m={self.tau_m} must be in (0, 1]")
+            raise ConfigError(f"tau_m={self.tau_m} must be in (0, 1]")
         if not 1 <= self.max_nodes <= 256:
-            raise ValueError(f"max_nodes={self.max_nodes} must be in [1, 256]")
+            raise ConfigError(f"max_nodes={self.max_nodes} must be in [1, 256]")
         if not 8 <= self.crop_size <= 224:
-            raise ValueError(f"crop_size={self.crop_size} must be within [8, 224]")
+            raise ConfigError(f"crop_size={self.crop_size} must be within [8, 224]")
         if self.min_pixels < 1:
-            raise ValueError(f"min_pixels={self.min_pixels} must be at least 1")
+            raise ConfigError(f"min_pixels={self.min_pixels} must be at least 1")
         if not (self.encoder in ("crop", "custom") or (self.encoder.startswith("dinov2:") and len(self.encoder) > 7)):
-            raise ValueError(f"encoder={self.encoder!r}: use 'crop' or 'dinov2:PATH' (a local DINOv2 checkpoint)")
+            raise ConfigError(f"encoder={self.encoder!r}: use 'crop' or 'dinov2:PATH' (a local DINOv2 checkpoint)")
         if self.tracker not in TRACKERS:
-            raise ValueError(f"tracker={self.tracker!r}: choose one of {TRACKERS}")
+            raise ConfigError(f"tracker={self.tracker!r}: choose one of {TRACKERS}")
         if self.warn_after < 1:
-            raise ValueError(f"warn_after={self.warn_after} must be at least 1 step")
+            raise ConfigError(f"warn_after={self.warn_after} must be at least 1 step")
 
     def memory_graph_fields(self) -> dict[str, Any]:
         """The fields that decide the stored memory graph (all but the modes and the warning)."""
@@ -110,8 +111,8 @@ class SceneGraphConfig:
         if out["encoder"] == "crop":  # the default before the field existed: caches built then keep their key
             out.pop("encoder")
         if out.get("encoder") == "custom":
-            raise ValueError("a graph built with an encoder object has no reproducible config: the offline cache "
-                             "needs encoder='crop' or 'dinov2:PATH'")
+            raise ConfigError("a graph built with an encoder object has no reproducible config: the offline cache "
+                              "needs encoder='crop' or 'dinov2:PATH'")
         return out
 
 
@@ -123,8 +124,8 @@ def make_encoder(config: SceneGraphConfig):
         from sg_bench.wrappers.perception.encoders import DinoV2Encoder  # torch and transformers
 
         return DinoV2Encoder(config.encoder[len("dinov2:"):])
-    raise ValueError(f"encoder={config.encoder!r} names an encoder object given to the wrapper: pass it again "
-                     "(an offline graph pass needs encoder='crop' or 'dinov2:PATH')")
+    raise ConfigError(f"encoder={config.encoder!r} names an encoder object given to the wrapper: pass it again "
+                      "(an offline graph pass needs encoder='crop' or 'dinov2:PATH')")
 
 
 def derive_mode(arrays: dict[str, np.ndarray], *, memory: bool = True, drop: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
@@ -135,7 +136,7 @@ def derive_mode(arrays: dict[str, np.ndarray], *, memory: bool = True, drop: tup
     the graph does not have, such as the env's own observation, pass through unchanged)."""
     drop = tuple(drop)
     if not set(drop) <= set(DROPPABLE):
-        raise ValueError(f"drop={drop!r}: only {DROPPABLE} can be dropped")
+        raise ConfigError(f"drop={drop!r}: only {DROPPABLE} can be dropped")
     out = dict(arrays)
     gone = None if memory else arrays["sg_node_visible"] == 0
     for key in ("sg_node_mask", "sg_node_visible", "sg_node_bbox", "sg_node_centroid", "sg_node_crop",

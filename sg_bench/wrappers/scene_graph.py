@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sg_bench.errors import ConfigError
 from sg_bench.wrappers.adapters import MujocoAdapter, make_adapter
 from sg_bench.wrappers.graph_core import ROOT_BBOX, SceneGraph, SceneGraphConfig, derive_mode
 
@@ -93,7 +94,7 @@ class SceneGraphObservation(gym.Wrapper):
             tracker=tracker if isinstance(tracker, str) else "auto", image_size=image_size, warn_after=warn_after,
             encoder=encoder if isinstance(encoder, str) else "custom")
         if encoder == "custom":
-            raise ValueError("encoder='custom' marks an encoder object: pass the object itself")
+            raise ConfigError("encoder='custom' marks an encoder object: pass the object itself")
         self.adapter = make_adapter(env, camera, instruction, image_size)
         self.instruction = self.adapter.instruction
         if self.config.camera is None and hasattr(self.adapter, "camera"):
@@ -135,7 +136,7 @@ class SceneGraphObservation(gym.Wrapper):
             base = {"observation": space}
         clash = set(base) & set(graph)
         if clash:
-            raise ValueError(f"the env's observation already has keys {sorted(clash)}")
+            raise ConfigError(f"the env's observation already has keys {sorted(clash)}")
         return spaces.Dict({**base, **graph})
 
     # ------------------------------------------------------------------- API

@@ -13,6 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
+from sg_bench.errors import ConfigError
 from sg_bench.wrappers.perception.frame import CameraFrame
 
 
@@ -58,8 +59,8 @@ class GroundTruthDetector:
 
     def detect(self, frame: CameraFrame, entities: list[str], entity_objects: dict[str, list[str]]) -> list[Detection]:
         if frame.segmentation is None:
-            raise ValueError("GroundTruthDetector needs instance segmentation in the camera frame; this source has "
-                             "none: use a learned detector (GroundingDINODetector)")
+            raise ConfigError("GroundTruthDetector needs instance segmentation in the camera frame; this source has "
+                              "none: use a learned detector (GroundingDINODetector)")
         lut = self._entity_lut(frame, entities, entity_objects)
         seg = frame.segmentation
         ids, counts = np.unique(seg, return_counts=True)

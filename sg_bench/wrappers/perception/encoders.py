@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sg_bench.errors import ConfigError
 from sg_bench.wrappers.perception.geometry import crop_resize, resize
 
 
@@ -18,7 +19,7 @@ class CropStore:
 
     def __init__(self, size: int = 32):
         if not 8 <= size <= 224:
-            raise ValueError(f"crop_size={size} must be within [8, 224]")
+            raise ConfigError(f"crop_size={size} must be within [8, 224]")
         self.size = size
         self.shape = (size, size, 3)
 

@@ -18,6 +18,8 @@ import urllib.request
 from pathlib import Path
 from typing import Protocol
 
+from sg_bench.errors import ConfigError
+
 PAPER_PROMPT = 'Imagine you are a robot performing the task "{task}", what are the task-relevant objects?'
 ANSWER_FORMAT = " Answer with a JSON list of short lower-case object names only, e.g. [\"cup\", \"microwave\"]."
 
@@ -74,7 +76,7 @@ class LLMExtractor:
     def __init__(self, base_url: str, model: str, cache_dir: str | Path = "~/.cache/sg_bench/llm",
                  api_key: str | None = None, timeout: float = 30.0):
         if not base_url.startswith(("http://", "https://")):
-            raise ValueError(f"base_url={base_url!r} must start with http:// or https://")
+            raise ConfigError(f"base_url={base_url!r} must start with http:// or https://")
         self.base_url, self.model = base_url.rstrip("/"), model
         self.cache_dir = Path(cache_dir).expanduser()
         self.api_key, self.timeout = api_key, timeout
