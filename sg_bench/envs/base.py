@@ -23,6 +23,7 @@ Contract (DESIGN.md section 4, v0):
 from __future__ import annotations
 
 import inspect
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -42,6 +43,19 @@ def check_bool(name: str, value) -> bool:
         return bool(value)
     raise ConfigError(f"{name}={value!r} must be True or False (in JSON, --kwarg {name}=true or false)")
 
+
+
+@dataclass(frozen=True)
+class ObjectState:
+    """What is known of one object: world position, orientation and task-specific state (what a task's
+    ``guess_object`` returns, and what the experts' belief layer holds per object)."""
+
+    pos: np.ndarray
+    """(3,) world position of the object's body frame (the simulator's ``xpos``)."""
+    quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    """(4,) world orientation, w x y z."""
+    extras: dict = field(default_factory=dict)
+    """Task state beyond the pose, e.g. ``{"angle": 0.7}`` for a hinged door."""
 
 class MujocoTaskEnv(gym.Env):
     """Base class of every sg_bench task.

@@ -26,23 +26,11 @@ through `pos`, `quat`, `yaw` or `extra`; `get` and `known` are for deciding what
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
+from sg_bench.envs.base import ObjectState
+
 KNOWLEDGE = ("privileged", "observed", "memoryless")
-
-
-@dataclass(frozen=True)
-class ObjectState:
-    """What is known of one object: world position, orientation and task-specific state."""
-
-    pos: np.ndarray
-    """(3,) world position of the object's body frame (the simulator's ``xpos``)."""
-    quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
-    """(4,) world orientation, w x y z."""
-    extras: dict = field(default_factory=dict)
-    """Task state beyond the pose, e.g. ``{"angle": 0.7}`` for a hinged door."""
 
 
 def check_knowledge(knowledge: str) -> str:

@@ -8,7 +8,7 @@ import numpy as np
 from sg_bench.envs.assets.objects import (
     DOOR_THICKNESS, add_cup, add_microwave, add_table, microwave_handle,
 )
-from sg_bench.envs.experts.belief import ObjectState
+from sg_bench.envs.base import ObjectState
 from sg_bench.envs.spot.base import SpotEnv, add_room
 from sg_bench.errors import ConfigError
 

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 
 from sg_bench.envs.assets.objects import _free_body, _geom
-from sg_bench.envs.experts.belief import ObjectState
+from sg_bench.envs.base import ObjectState
 from sg_bench.envs.spot.base import SpotEnv, add_room
 
 ROOM = 3.0  # half width of the square room (m)

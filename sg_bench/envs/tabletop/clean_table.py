@@ -7,7 +7,7 @@ import numpy as np
 
 from sg_bench.envs.assets import add_apple, add_cabinet, add_pineapple
 from sg_bench.envs.assets.objects import add_banana
-from sg_bench.envs.experts.belief import ObjectState
+from sg_bench.envs.base import ObjectState
 from sg_bench.envs.tabletop.base import TabletopEnv
 from sg_bench.errors import ConfigError
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sg_bench.envs.assets import add_apple, add_chicken, add_giraffe, add_pineapple
-from sg_bench.envs.experts.belief import ObjectState
+from sg_bench.envs.base import ObjectState
 from sg_bench.envs.tabletop.base import TabletopEnv
 from sg_bench.errors import ConfigError
 

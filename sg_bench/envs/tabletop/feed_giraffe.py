@@ -6,7 +6,7 @@ import numpy as np
 
 from sg_bench.envs.assets import add_bookshelf, add_giraffe, add_pineapple
 from sg_bench.envs.assets.objects import bookshelf_level_heights
-from sg_bench.envs.experts.belief import ObjectState
+from sg_bench.envs.base import ObjectState
 from sg_bench.envs.tabletop.base import TabletopEnv
 from sg_bench.errors import ConfigError
 

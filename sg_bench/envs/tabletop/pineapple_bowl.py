@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sg_bench.envs.assets import add_bowl, add_pineapple
-from sg_bench.envs.experts.belief import ObjectState
+from sg_bench.envs.base import ObjectState
 from sg_bench.envs.tabletop.base import TabletopEnv
 
 
