@@ -51,11 +51,16 @@ def _tier(cfg: AgentConfig, tier: str) -> AgentConfig:
         t = replace(t, steps=20, batch_size=8, lr=1e-3, warmup_steps=2, val_episodes=1, val_every=10, log_every=5,
                     checkpoint_every=10)
     elif tier == "quick":
+        # Measured on PineappleBowl (README, "Quick tier"): the state policy learns far faster predicting the clean
+        # chunk (sample: 94 % of 50 after 8k steps; epsilon: 62 % after 12k), the camera and graph policies do not
+        # (scene_graph, sample: 48 % after 8k; epsilon: 70 % after 12k), so each keeps what worked for it.
+        lowdim = e.kind == "lowdim"
         d = replace(d, down_dims=(32, 64, 128), n_groups=8, step_embed_dim=64, num_inference_steps=10,
-                    prediction_type="sample", t_width=128, t_layers=3)
+                    prediction_type="sample" if lowdim else "epsilon", t_width=128, t_layers=3)
         e = replace(e, hidden=256, out_dim=64, d_model=64, n_heads=4, n_layers=2, crop_channels=(16, 32, 64),
                     resnet_width=16 if e.kind == "rgb" else e.resnet_width)
-        t = replace(t, steps=8_000, batch_size=64, lr=1e-3, warmup_steps=200, val_episodes=8, val_every=500,
+        t = replace(t, steps=8_000 if lowdim else 12_000, batch_size=64, lr=1e-3, warmup_steps=200, val_episodes=8,
+                    val_every=500,
                     log_every=50, checkpoint_every=1000, eval_every=2000, eval_episodes=20)
     elif tier == "paper":
         d = replace(d, down_dims=(256, 512, 1024), num_inference_steps=16, step_embed_dim=128)
