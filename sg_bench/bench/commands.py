@@ -158,7 +158,7 @@ def run_demo(args) -> int:
     from pathlib import Path
 
     from sg_bench.bench.grid import grid, resolve_methods, resolve_tasks
-    from sg_bench.bench.sweep import EXPERT_STAGES, SweepContext, cell_table, run_in_process, stages_for
+    from sg_bench.bench.sweep import EXPERT_STAGES, SweepContext, run_in_process, stages_for
 
     methods = resolve_methods(args.methods)
     needs = ("pandas", "scipy", "matplotlib", "pyarrow")

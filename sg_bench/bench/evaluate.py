@@ -29,8 +29,8 @@ import numpy as np
 from tqdm import tqdm
 
 import sg_bench  # noqa: F401  (registers the env ids)
-from sg_bench.bench.memory import OutOfViewProbe
 from sg_bench.bench.attribution import PerceptionAudit
+from sg_bench.bench.memory import OutOfViewProbe
 from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
 from sg_bench.envs.experts import KNOWLEDGE, make_expert
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
