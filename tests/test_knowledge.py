@@ -165,3 +165,46 @@ def test_observed_expert_gives_up_on_an_object_it_never_sees():
         done = terminated or truncated
     assert expert.gave_up is not None and "'bowl'" in expert.gave_up
     assert info["subtask_success"].tolist() == [True, False]  # it did pick the pineapple it saw
+
+
+def test_clean_table_expert_surveys_so_a_toy_off_the_start_view_is_stored():
+    """Seed 5 with three toys puts the apple near the table's edge away from the cabinet, outside the start view;
+    revision 1 of the expert never saw it and closed the drawer without it (2 of 4 subtasks). The survey at the
+    start shows it."""
+    env = gym.make("sg_bench/CleanTable-v0", obs_mode="state", num_toys=3)
+    env.reset(seed=5)
+    start = Belief(env.unwrapped, "observed")
+    start.update()
+    assert not start.visible["apple"]  # the case the survey exists for
+    row = measure_episode(env, make_expert(env, "observed"), seed=5)
+    assert row["success"] and row["subtask_success"] == [True, True, True, True]
+
+
+def test_memory_demand_reads_only_the_current_expert_revision():
+    """Rows of an older script are not mixed into the table, and a rerun measures the new script's seeds."""
+    from sg_bench.envs.experts import expert_revision
+    from sg_bench.envs.experts.memory_demand import row_key
+
+    assert expert_revision("sg_bench/CleanTable-v0") == 2 and expert_revision("sg_bench/PineappleBowl-v0") == 1
+    base = {"env_kwargs": {"num_toys": 3}, "knowledge": "observed", "steps": 10, "subtasks_completed": 0,
+            "subtask_names": ["a"], "objects": {}}
+    rows = [{**base, "env_id": "sg_bench/CleanTable-v0", "seed": 0, "success": False, "subtask_success": [False]},
+            {**base, "env_id": "sg_bench/CleanTable-v0", "seed": 0, "success": True, "subtask_success": [True],
+             "expert_revision": 2},
+            {**base, "env_id": "sg_bench/PineappleBowl-v0", "seed": 0, "success": True, "subtask_success": [True]}]
+    summary = {s["env_id"]: s for s in summarise(rows)}
+    assert summary["sg_bench/CleanTable-v0"]["episodes"] == 1 and summary["sg_bench/CleanTable-v0"]["success"] == 1.0
+    assert summary["sg_bench/PineappleBowl-v0"]["episodes"] == 1  # revision 1 is implicit in old rows
+    assert row_key(rows[0]) != row_key(rows[1])
+
+
+def test_a_revised_expert_is_a_new_reference_config():
+    from sg_bench.bench.evaluate import EvalConfig, expert_policy
+
+    clean = expert_policy("sg_bench/CleanTable-v0", "observed")
+    assert clean == {"expert": True, "knowledge": "observed", "revision": 2}
+    assert expert_policy("sg_bench/PineappleBowl-v0", "observed") == {"expert": True, "knowledge": "observed"}
+    old = EvalConfig("sg_bench/CleanTable-v0", {"num_toys": 3}, method="expert_observed",
+                     policy={"expert": True, "knowledge": "observed"})
+    new = EvalConfig("sg_bench/CleanTable-v0", {"num_toys": 3}, method="expert_observed", policy=clean)
+    assert old.hash != new.hash

@@ -40,7 +40,7 @@ def _command(verb: str, args: argparse.Namespace, keys: list[str]) -> str:
 
 # ------------------------------------------------------------------ evaluate
 def run_evaluate(args) -> int:
-    from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_factory, expert_method
+    from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_factory, expert_method, expert_policy
     from sg_bench.bench.results import summarize, to_frame
 
     kwargs = parse_kwargs(args.kwarg)
@@ -59,7 +59,7 @@ def run_evaluate(args) -> int:
         if args.env is None:
             raise ConfigError("--expert needs --env ID")
         cfg = EvalConfig(args.env, kwargs, method=expert_method(args.expert), tier=args.tier, obs_mode=args.obs_mode,
-                         policy={"expert": True, "knowledge": args.expert})
+                         policy=expert_policy(args.env, args.expert))
         factory = expert_factory(args.expert)
     rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed_start), config=cfg,
                     log=args.results, videos=args.videos, video_dir=args.video_dir, command=command,

@@ -32,7 +32,7 @@ import sg_bench  # noqa: F401  (registers the env ids)
 from sg_bench.bench.attribution import PerceptionAudit
 from sg_bench.bench.memory import OutOfViewProbe
 from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
-from sg_bench.envs.experts import KNOWLEDGE, make_expert
+from sg_bench.envs.experts import KNOWLEDGE, expert_revision, make_expert
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.visualize import graph_frame
@@ -54,6 +54,14 @@ def expert_method(knowledge: str) -> str:
     if knowledge not in KNOWLEDGE:
         raise ConfigError(f"knowledge={knowledge!r}: use one of {KNOWLEDGE}")
     return f"expert_{knowledge}"
+
+
+def expert_policy(env_id: str, knowledge: str) -> dict[str, Any]:
+    """The ``policy`` entry of an expert reference's `EvalConfig`: the knowledge level, and the expert's revision
+    from 2 on (so a changed script is a new config hash and its old rows are superseded)."""
+    expert_method(knowledge)
+    revision = expert_revision(env_id)
+    return {"expert": True, "knowledge": knowledge, **({"revision": revision} if revision > 1 else {})}
 
 
 def expert_factory(knowledge: str) -> Callable[[gym.Env], Any]:
@@ -247,4 +255,4 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
 
 
 __all__ = ["EVAL_SEED_BASE", "KNOWLEDGE", "EvalConfig", "VideoRecorder", "episode_row", "eval_seeds", "evaluate",
-           "expert_factory", "expert_method"]
+           "expert_factory", "expert_method", "expert_policy"]

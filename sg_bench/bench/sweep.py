@@ -24,7 +24,7 @@ from typing import Any, Protocol
 
 from tqdm import tqdm
 
-from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_factory
+from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_factory, expert_policy
 from sg_bench.bench.grid import Cell
 from sg_bench.bench.results import ResultsLog, episode_key
 from sg_bench.errors import ConfigError
@@ -92,7 +92,7 @@ class ExpertEvaluate:
     def config(self, cell: Cell, ctx: SweepContext) -> EvalConfig:
         knowledge = cell.method.removeprefix("expert_")
         return EvalConfig(cell.env_id, cell.kwargs, method=cell.method, tier=cell.tier, obs_mode=ctx.expert_obs_mode,
-                          policy={"expert": True, "knowledge": knowledge})
+                          policy=expert_policy(cell.env_id, knowledge))
 
     def done(self, cell: Cell, ctx: SweepContext) -> bool:
         return evaluation_done(self.config(cell, ctx), ctx, ctx.episodes_for(cell))

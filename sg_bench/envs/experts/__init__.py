@@ -14,19 +14,35 @@ import gymnasium as gym
 from sg_bench.envs.experts.belief import KNOWLEDGE, Belief, check_knowledge
 
 
-def make_expert(env: gym.Env, knowledge: str = "privileged"):
-    """The scripted expert of `env`'s task (any wrapper stack around an sg_bench env) at knowledge level
-    `knowledge` (one of `KNOWLEDGE`)."""
+def _expert_class(env_cls: type):
     from sg_bench.envs.experts.spot import SPOT_EXPERTS
     from sg_bench.envs.experts.tabletop import TABLETOP_EXPERTS
 
-    base = env.unwrapped
     experts = {**TABLETOP_EXPERTS, **SPOT_EXPERTS}
     for cls, expert in experts.items():
-        if isinstance(base, cls):
-            return expert(base, check_knowledge(knowledge))
-    raise ValueError(f"no scripted expert for {type(base).__name__}; experts exist for "
+        if issubclass(env_cls, cls):
+            return expert
+    raise ValueError(f"no scripted expert for {env_cls.__name__}; experts exist for "
                      f"{sorted(c.__name__ for c in experts)}")
+
+
+def make_expert(env: gym.Env, knowledge: str = "privileged"):
+    """The scripted expert of `env`'s task (any wrapper stack around an sg_bench env) at knowledge level
+    `knowledge` (one of `KNOWLEDGE`)."""
+    base = env.unwrapped
+    return _expert_class(type(base))(base, check_knowledge(knowledge))
+
+
+def expert_revision(env_id: str) -> int:
+    """The revision of the scripted expert of registered task `env_id` (its class's ``revision``).
+
+    An expert's behaviour change bumps it, so results of the old script are told apart from the new: expert
+    reference rows carry it in their config (from revision 2 on; revision 1 is implicit, so rows written before
+    revisions existed keep their config hash), and memory-demand rows carry it as ``expert_revision``."""
+    from gymnasium.envs.registration import load_env_creator
+
+    creator = load_env_creator(gym.spec(env_id).entry_point)
+    return int(_expert_class(creator).revision)
 
 
 def expert_episode(env: gym.Env, expert, seed: int):
@@ -44,4 +60,4 @@ def expert_episode(env: gym.Env, expert, seed: int):
         yield obs, info, terminated, truncated
 
 
-__all__ = ["KNOWLEDGE", "Belief", "expert_episode", "make_expert"]
+__all__ = ["KNOWLEDGE", "Belief", "expert_episode", "expert_revision", "make_expert"]

@@ -5,6 +5,9 @@ One row per (task, scenario, knowledge, seed): success, per-subtask success, and
 decisive objects (the task's ``decisive_objects()``: what must be remembered) the share of steps it was out of
 view of every observation camera and its longest out-of-view stretch. `summarise` folds the rows into one line
 per (task, scenario, knowledge); `markdown_table` writes them as the README's table.
+
+Rows carry the expert's revision (`expert_revision`; rows without one are revision 1): a changed script is
+measured afresh, and `summarise` reads only the rows of each task's current revision.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from sg_bench.envs import ALL_IDS
-from sg_bench.envs.experts import KNOWLEDGE, expert_episode, make_expert
+from sg_bench.envs.experts import KNOWLEDGE, expert_episode, expert_revision, make_expert
 
 # Scenarios measured for `--env all`: the tasks' defaults, CleanTable per toy count.
 SCENARIOS = {"sg_bench/CleanTable-v0": ({"num_toys": 1}, {"num_toys": 2}, {"num_toys": 3})}
@@ -45,7 +48,14 @@ def measure_episode(env: gym.Env, expert, seed: int) -> dict:
 
 
 def row_key(row: dict) -> tuple:
-    return row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["knowledge"], row["seed"]
+    return (row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["knowledge"], row["seed"],
+            row.get("expert_revision", 1))
+
+
+def current(rows: list[dict]) -> list[dict]:
+    """The rows measured with each task's current expert revision."""
+    revisions = {env_id: expert_revision(env_id) for env_id in {r["env_id"] for r in rows}}
+    return [r for r in rows if r.get("expert_revision", 1) == revisions[r["env_id"]]]
 
 
 def run(env_ids, kwargs: dict | None, seeds, knowledge=KNOWLEDGE, done=frozenset(), progress=None):
@@ -55,15 +65,15 @@ def run(env_ids, kwargs: dict | None, seeds, knowledge=KNOWLEDGE, done=frozenset
     for env_id in env_ids:
         for scenario in (scenarios(env_id) if kwargs is None else (kwargs,)):
             env = gym.make(env_id, obs_mode="state", **scenario)
-            key = json.dumps(scenario, sort_keys=True)
+            key, revision = json.dumps(scenario, sort_keys=True), expert_revision(env_id)
             for level in knowledge:
-                todo = [s for s in seeds if (env_id, key, level, s) not in done]
+                todo = [s for s in seeds if (env_id, key, level, s, revision) not in done]
                 if not todo:
                     continue
                 expert = make_expert(env, level)
                 for seed in (progress(todo, f"{env_id} {key} {level}") if progress else todo):
                     yield {"env_id": env_id, "env_kwargs": scenario, "knowledge": level,
-                           **measure_episode(env, expert, seed)}
+                           "expert_revision": revision, **measure_episode(env, expert, seed)}
             env.close()
 
 
@@ -71,7 +81,7 @@ def summarise(rows: list[dict]) -> list[dict]:
     """One line per (task, scenario, knowledge): episodes, success, per-subtask success, and per decisive object
     the mean out-of-view share and the longest out-of-view stretch over the episodes (steps and seconds)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
-    for row in rows:
+    for row in current(rows):
         groups[row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["knowledge"]].append(row)
     out = []
     order = {env_id: k for k, env_id in enumerate(ALL_IDS)}

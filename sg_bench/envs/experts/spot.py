@@ -37,6 +37,7 @@ def wrap(a: float) -> float:
 
 
 class SpotExpert:
+    revision = 1  # bumped when a script's behaviour changes (see `sg_bench.envs.experts.expert_revision`)
     arm_speed = 1.5  # rad/s
     kp_base, kp_yaw = 1.5, 2.0
 

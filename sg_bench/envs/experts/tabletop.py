@@ -36,6 +36,7 @@ def rot_y(angle: float) -> np.ndarray:
 
 class TabletopExpert:
     """Base of the tabletop experts. Subclasses write `script()` as a generator of actions."""
+    revision = 1  # bumped when a script's behaviour changes (see `sg_bench.envs.experts.expert_revision`)
 
     kp_lin = 5.0  # 1/s
     kp_ang = 4.0  # 1/s
@@ -256,9 +257,25 @@ class CleanTableExpert(TabletopExpert):
     """Reads from the belief: which toys lie on the table (known, not parked under it, not inside the drawer) and
     their poses (pick), the drawer's position (placing slots and the push that closes it). It stores the nearest
     toy on the table until none is left, then closes the drawer; it chooses only among toys that have been in
-    view (`Belief.noticed`), at every knowledge level but memoryless."""
+    view (`Belief.noticed`), at every knowledge level but memoryless.
 
+    It looks first, as a teleoperator would: the start view misses a toy lying near the table's edge on the side
+    away from the cabinet in about 1 episode in 10 with three toys (21 of 200 seeds), and an expert that never
+    saw that toy closed the drawer without it. So the script starts by moving the wrist camera over the middle
+    of the toy area (`survey`, about 15 steps at the start height), which shows every toy."""
+
+    revision = 2  # 2: the survey at the start (issue 12); 1 went straight to the nearest toy it had seen
     slots = (-0.09, 0.0, 0.09)  # drawer y offsets for the stored toys
+    survey_steps = 3  # held at the survey pose
+
+    def survey(self) -> Iterator[np.ndarray]:
+        """Move the wrist camera over the middle of the toy area (the side of the table away from the believed
+        drawer), at the start height, and hold it there a moment."""
+        env = self.env
+        low, high = env.toy_area(float(self.belief.pos("cabinet_drawer")[1]))
+        yield from self.move_to([self._start[0], 0.5 * (low[1] + high[1]), self._start[2]], tol=0.02)
+        for _ in range(self.survey_steps):
+            yield self._action(np.zeros(3), np.zeros(3))
 
     def on_table(self) -> list[str]:
         b = self.belief
@@ -269,6 +286,7 @@ class CleanTableExpert(TabletopExpert):
     def script(self):
         env, b = self.env, self.belief
         inner_depth = CABINET_DEPTH - 0.022
+        yield from self.survey()
         k = 0
         while remaining := self.on_table():
             tcp = env.tcp_pose()[0]

@@ -92,7 +92,7 @@ class CleanTableEnv(TabletopEnv):
         self.model.body("cabinet").pos = [CABINET_X, cy, 0.0]
         self.data.qpos[self._drawer_qpos] = DRAWER_OPEN
         placed = []
-        low, high = self._toy_area(cy)
+        low, high = self.toy_area(cy)
         for k, toy in enumerate(TOYS):
             if toy in self.active_toys:
                 xy = self._sample_xy(low, high, avoid=placed, min_dist=0.12)
@@ -106,7 +106,7 @@ class CleanTableEnv(TabletopEnv):
         side = float(rng.choice([-1.0, 1.0]))
         return side, side * self.CABINET_Y + rng.uniform(-self.CABINET_JITTER, self.CABINET_JITTER)
 
-    def _toy_area(self, cabinet_y: float) -> tuple[list, list]:
+    def toy_area(self, cabinet_y: float) -> tuple[list, list]:
         """Low and high xy corners of where toys lie: `TOY_CLEARANCE` in y from the cabinet's centre line, so the
         hand clears the open drawer's side."""
         if cabinet_y > 0:
@@ -132,7 +132,7 @@ class CleanTableEnv(TabletopEnv):
         if name in TOYS:
             used = (self.fixed_num_toys or 2) / len(TOYS)
             yaw = rng.uniform(-np.pi, np.pi)
-            pos = np.array([*rng.uniform(*self._toy_area(cy)), 0.0]) if rng.random() < used else PARKING
+            pos = np.array([*rng.uniform(*self.toy_area(cy)), 0.0]) if rng.random() < used else PARKING
             return ObjectState(pos, np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
         raise KeyError(f"{name!r} is not a CleanTable object; objects: {(*TOYS, 'cabinet', 'cabinet_drawer')}")
 
