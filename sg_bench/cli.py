@@ -122,12 +122,13 @@ def cmd_rollout(args) -> int:
 
 
 def cmd_expert_eval(args) -> int:
-    """Resumable: one JSON line per (env, seed); a rerun skips the seeds already in the file."""
+    """Resumable: one JSON line per (env, kwargs, seed, expert revision); a rerun skips the rows already in the
+    file, and a revised expert (`expert_revision`) is measured afresh."""
     import gymnasium as gym
     from tqdm import tqdm
 
     from sg_bench.envs import ALL_IDS
-    from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.experts import expert_revision, make_expert
     from sg_bench.envs.rollout import run_episode
 
     out = Path(args.out)
@@ -135,7 +136,8 @@ def cmd_expert_eval(args) -> int:
     done = set()
     if out.exists():
         for row in _read_rows(out):  # a line cut short by a killed run is redone
-            done.add((row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["seed"]))
+            done.add((row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["seed"],
+                      row.get("expert_revision", 1)))
     kwargs = parse_kwargs(args.kwarg)
     env_ids = ALL_IDS if args.env == "all" else [args.env]
     meta = {"git_commit": git_commit(), "machine": platform.node(), "python": platform.python_version()}
@@ -145,13 +147,14 @@ def cmd_expert_eval(args) -> int:
     with out.open("a") as f:
         for env_id in env_ids:
             env = gym.make(env_id, obs_mode="state", **kwargs)
-            expert = make_expert(env)
+            expert, revision = make_expert(env), expert_revision(env_id)
             key = json.dumps(kwargs, sort_keys=True)
-            todo = [s for s in range(args.seed, args.seed + args.episodes) if (env_id, key, s) not in done]
+            todo = [s for s in range(args.seed, args.seed + args.episodes) if (env_id, key, s, revision) not in done]
             for seed in tqdm(todo, desc=env_id, disable=args.quiet):
                 rec = run_episode(env, expert, seed)
                 info = rec.final_info
-                row = {"env_id": env_id, "env_kwargs": kwargs, "seed": seed, "steps": rec.steps,
+                row = {"env_id": env_id, "env_kwargs": kwargs, "expert_revision": revision, "seed": seed,
+                       "steps": rec.steps,
                        "success": bool(info["is_success"]), "subtasks_completed": int(info["subtasks_completed"]),
                        "subtask_success": [bool(x) for x in info["subtask_success"]],
                        "wall_s": round(rec.wall_s, 3), **meta}
@@ -371,7 +374,10 @@ def _read_rows(path: Path) -> list[dict]:
 
 
 def _print_expert_summary(path: Path) -> None:
-    rows = _read_rows(path)
+    """Per (env, kwargs): the rows of the current expert revision (older revisions are kept in the file)."""
+    from sg_bench.envs.experts import current_revision
+
+    rows = current_revision(_read_rows(path))
     groups: dict[tuple, list] = {}
     for row in rows:
         groups.setdefault((row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True)), []).append(row)

@@ -47,6 +47,20 @@ def test_expert_eval_resumes_without_duplicates(tmp_path):
     assert all(r["success"] and r["git_commit"] for r in rows)
 
 
+def test_expert_eval_measures_a_revised_expert_afresh(tmp_path, capsys):
+    """A row of an older script (CleanTable's expert is revision 2) does not count as done, nor in the summary."""
+    out = tmp_path / "eval.jsonl"
+    old = {"env_id": "sg_bench/CleanTable-v0", "env_kwargs": {"num_toys": 1}, "seed": 0, "steps": 800,
+           "success": False, "subtasks_completed": 0, "subtask_success": [False, False]}
+    out.write_text(json.dumps(old) + "\n")
+    assert main(["expert-eval", "--env", "sg_bench/CleanTable-v0", "--kwarg", "num_toys=1", "--episodes", "1",
+                 "--out", str(out), "--quiet"]) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r.get("expert_revision") for r in rows] == [None, 2] and rows[1]["seed"] == 0 and rows[1]["success"]
+    summary = [line for line in capsys.readouterr().out.splitlines() if "CleanTable" in line]
+    assert len(summary) == 1 and "100.0%" in summary[0] and " 1 " in summary[0]
+
+
 def test_bad_env_kwarg_is_a_clear_error(capsys):
     assert main(["rollout", "--episodes", "1", "--kwarg", "num_toys=5", "--env", "sg_bench/CleanTable-v0"]) == 2
     assert "num_toys=5" in capsys.readouterr().err

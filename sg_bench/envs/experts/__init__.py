@@ -45,6 +45,12 @@ def expert_revision(env_id: str) -> int:
     return int(_expert_class(creator).revision)
 
 
+def current_revision(rows: list[dict]) -> list[dict]:
+    """The expert rows (``env_id``, optional ``expert_revision``: 1 when absent) of each task's current revision."""
+    revisions = {env_id: expert_revision(env_id) for env_id in {r["env_id"] for r in rows}}
+    return [r for r in rows if r.get("expert_revision", 1) == revisions[r["env_id"]]]
+
+
 def expert_episode(env: gym.Env, expert, seed: int):
     """Reset `env` with `seed` and let `expert` act until the episode ends.
 
@@ -60,4 +66,4 @@ def expert_episode(env: gym.Env, expert, seed: int):
         yield obs, info, terminated, truncated
 
 
-__all__ = ["KNOWLEDGE", "Belief", "expert_episode", "expert_revision", "make_expert"]
+__all__ = ["KNOWLEDGE", "Belief", "current_revision", "expert_episode", "expert_revision", "make_expert"]

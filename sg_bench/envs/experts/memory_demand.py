@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from sg_bench.envs import ALL_IDS
-from sg_bench.envs.experts import KNOWLEDGE, expert_episode, expert_revision, make_expert
+from sg_bench.envs.experts import KNOWLEDGE, current_revision, expert_episode, expert_revision, make_expert
 
 # Scenarios measured for `--env all`: the tasks' defaults, CleanTable per toy count.
 SCENARIOS = {"sg_bench/CleanTable-v0": ({"num_toys": 1}, {"num_toys": 2}, {"num_toys": 3})}
@@ -52,12 +52,6 @@ def row_key(row: dict) -> tuple:
             row.get("expert_revision", 1))
 
 
-def current(rows: list[dict]) -> list[dict]:
-    """The rows measured with each task's current expert revision."""
-    revisions = {env_id: expert_revision(env_id) for env_id in {r["env_id"] for r in rows}}
-    return [r for r in rows if r.get("expert_revision", 1) == revisions[r["env_id"]]]
-
-
 def run(env_ids, kwargs: dict | None, seeds, knowledge=KNOWLEDGE, done=frozenset(), progress=None):
     """Yield a row for every (task, scenario, knowledge, seed) not in `done` (keys as `row_key`).
 
@@ -81,7 +75,7 @@ def summarise(rows: list[dict]) -> list[dict]:
     """One line per (task, scenario, knowledge): episodes, success, per-subtask success, and per decisive object
     the mean out-of-view share and the longest out-of-view stretch over the episodes (steps and seconds)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
-    for row in current(rows):
+    for row in current_revision(rows):
         groups[row["env_id"], json.dumps(row["env_kwargs"], sort_keys=True), row["knowledge"]].append(row)
     out = []
     order = {env_id: k for k, env_id in enumerate(ALL_IDS)}

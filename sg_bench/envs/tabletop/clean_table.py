@@ -24,11 +24,13 @@ class CleanTableEnv(TabletopEnv):
     (pineapple, apple, banana) lie on it. A toy dropped into the drawer is out of sight once the camera moves
     on, so a policy has to keep track of which toys it has already stored and must not close the drawer early.
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`).** Each stored toy leaves the view once
-    the camera moves on; 1 toy(s), 13 seeds: observed expert 100%, memoryless 15% (store_toy_1 31%, close_drawer
-    15%); 2 toy(s), 10 seeds: observed expert 100%, memoryless 10% (store_toy_1 60%, store_toy_2 20%,
-    close_drawer 10%); 3 toy(s), 10 seeds: observed expert 90%, memoryless 0% (store_toy_1 70%, store_toy_2 0%,
-    store_toy_3 0%, close_drawer 0%).
+    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds per count, expert revision 2).**
+    Each stored toy leaves the view once the camera moves on (a toy is out of view 21-22% of the steps with one
+    toy, 40-42% with two, 50-55% with three; at most 328 steps, 21.9 s, at a stretch); 1 toy: observed expert
+    100%, memoryless 36% (store_toy_1 46%, close_drawer 36%); 2 toys: observed 100%, memoryless 2% (48% / 6% /
+    2%); 3 toys: observed 100%, memoryless 0% (store_toy_1 56%, store_toy_2 12%, store_toy_3 0%, close_drawer
+    0%). The expert looks first (a survey of the toy area; see `CleanTableExpert`): revision 1 went straight to
+    the toys in the start view, which missed one toy in 21 of 200 three-toy seeds, and stored 90% of 10.
 
     **Randomizations.** The number of toys (``num_toys`` 1-3, uniform when None), which toys, their xy (x [0.28, 0.55], at least 0.3 m in y from the cabinet) and
     yaw; the cabinet side (left/right, y = +-0.32) with 4 cm of jitter. Unused toys rest on a board under the table.

@@ -20,9 +20,9 @@ class FeedAnimalsEnv(TabletopEnv):
     far side of the table. The start view shows the animal; once the gripper goes down to the fruit the animal
     is out of view, so a policy has to remember which animal it saw to choose the fruit.
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 20 seeds).** chicken out of view 68% of
-    the steps, at most 101 steps (6.7 s) at a stretch; giraffe out of view 63% of the steps, at most 86 steps
-    (5.7 s) at a stretch; observed expert 100%, memoryless 40% (pick_correct_fruit 100%, deliver 40%).
+    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds).** chicken out of view 72% of
+    the steps, at most 125 steps (8.3 s) at a stretch; giraffe out of view 67% of the steps, at most 86 steps
+    (5.7 s) at a stretch; observed expert 100%, memoryless 34% (pick_correct_fruit 100%, deliver 34%).
 
     **Randomizations.** The animal (giraffe or chicken, 50/50, or fixed with ``animal=``), its xy in
     x [0.62, 0.72], y [-0.25, 0.25] and yaw; the fruits' xy in x [0.3, 0.45], y [-0.25, 0.25], 0.14 m apart.

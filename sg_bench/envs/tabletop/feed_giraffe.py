@@ -24,9 +24,9 @@ class FeedGiraffeEnv(TabletopEnv):
     giraffe: the robot has to turn the camera to the shelf and scan it, remember the level, pick up the pineapple
     (the shelf is then out of view) and put it on that level's lip.
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 20 seeds).** giraffe out of view 90% of
-    the steps, at most 207 steps (13.8 s) at a stretch; observed expert 100%, memoryless 25% (locate 100%, pick
-    100%, place 25%).
+    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds).** giraffe out of view 89% of
+    the steps, at most 429 steps (28.6 s) at a stretch; observed expert 98%, memoryless 36% (locate 100%, pick
+    98%, place 36%; chance is 1/3).
 
     **Randomizations.** Giraffe level (uniform over 3, or fixed with ``level=``), its xy inside the covered
     part and its yaw; shelf y in [-0.1, 0.1]; pineapple xy in x [0.3, 0.42], y [-0.2, 0.2].
