@@ -123,6 +123,22 @@ def test_resume_equals_an_uninterrupted_run(store, tmp_path):
     assert losses[0] == losses[1] and len(losses[0]) == 6
 
 
+def test_a_second_trainer_on_the_same_run_is_refused(store, tmp_path):
+    """Two sweeps over one cell must not write one run folder: the second is refused, naming the first; once the
+    first is gone (released, or killed: the kernel drops its flock) the run trains."""
+    from sg_bench.data.errors import StoreError
+    from sg_bench.data.lock import WriterLock
+
+    cfg = smoke("oracle_state", steps=2, checkpoint_every=1)
+    (tmp_path / "run").mkdir()
+    holder = WriterLock(tmp_path / "run").acquire()  # another trainer, as far as the lock can tell
+    with pytest.raises(StoreError, match=r"run is being written by pid \d+"):
+        train(cfg, store, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "last.pt").exists()
+    holder.release()
+    assert train(cfg, store, tmp_path / "run", progress=False)["step"] == 2
+
+
 def test_checkpoint_refuses_another_env_or_config(store, tmp_path):
     cfg = smoke("oracle_state", steps=1, checkpoint_every=1)
     train(cfg, store, tmp_path, progress=False)

@@ -38,6 +38,7 @@ from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
 from sg_bench.agents.evaluate import evaluate  # noqa: E402
 from sg_bench.agents.presets import make_config, with_dinov2  # noqa: E402
+from sg_bench.data.lock import WriterLock  # noqa: E402
 from sg_bench.envs.rollout import VALIDATION_SEED  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
 
@@ -135,10 +136,22 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
     """Train (or resume) `cfg` on the store at `data_path` into `out`; returns a summary.
 
     `stop_after` ends this call after that many steps (the run stays resumable), for tests and time slices.
+    One trainer per run folder: a second one (two sweeps over the same cell, a stray `sg-bench train`) is refused
+    at once, naming the holder (the store's writer lock on ``out/.lock``; a killed holder's lock is taken over).
     """
-    torch.set_num_threads(threads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    lock = WriterLock(out).acquire()
+    try:
+        return _train(cfg, data_path, out, threads=threads, max_episodes=max_episodes, progress=progress,
+                      stop_after=stop_after)
+    finally:
+        lock.release()
+
+
+def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes: int | None, progress: bool,
+           stop_after: int | None) -> dict[str, Any]:
+    torch.set_num_threads(threads)
     last = out / "last.pt"
     t = cfg.train
     torch.manual_seed(t.seed)

@@ -41,12 +41,15 @@ class HeatUpTeaEnv(SpotEnv):
     before the walk to it, and the microwave and its door are out of view while the cup is fetched (v0 changed
     in place by issue 12: before, the expert walked to a cup no camera had shown).
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`).** HeatUpTea (20 seeds): microwave_door
-    out of view 60% of the steps, at most 155 steps (15.5 s) at a stretch; cup out of view 45% of the steps, at
-    most 171 steps (17.1 s) at a stretch; observed expert 100%, memoryless 0% (open_door 100%, pick_cup 30%,
-    cup_in_microwave 0%); HeatUpTeaLong (20 seeds): microwave_door out of view 54% of the steps, at most 438
-    steps (43.8 s) at a stretch; cup out of view 19% of the steps, at most 169 steps (16.9 s) at a stretch;
-    observed expert 100%, memoryless 20% (open_door 95%, pick_cup 65%, cup_in_microwave 20%).
+    **What needs memory (measured, issue 12; `sg-bench memory-demand`).** HeatUpTea (50 seeds): microwave_door
+    out of view 60% of the steps, at most 156 steps (15.6 s) at a stretch; cup out of view 45% of the steps, at
+    most 171 steps (17.1 s) at a stretch; observed expert 100%, memoryless 8% (open_door 94%, pick_cup 30%,
+    cup_in_microwave 8%); HeatUpTeaLong (50 seeds): microwave_door out of view 54% of the steps, at most 438
+    steps (43.8 s) at a stretch; cup out of view 19% of the steps, at most 172 steps (17.2 s) at a stretch;
+    observed expert 100%, memoryless 30% (open_door 92%, pick_cup 64%, cup_in_microwave 30%). Not yet what the
+    paper claims: the door is back in the front camera's view on the walk back with the cup, so its angle can be
+    read again before the nudge; what the memoryless expert loses is the cup (out of view at close range) and
+    the door beside the body during the nudge, seconds, not the opening hundreds of steps earlier (issue 12).
 
     **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.4 m, yaw within +-0.25 rad, facing the
     robot; cup table at `cup_distance` (uniform in the given range) from the microwave at a bearing of 150-210

@@ -40,9 +40,9 @@ class ThrowTrashEnv(SpotEnv):
     seen before the walk to it and is out of view while the box is picked (v0 changed in place by issue 12:
     before, the expert walked to a can no camera had shown).
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 20 seeds).** trash_can out of view 76% of
-    the steps, at most 183 steps (18.3 s) at a stretch; observed expert 98%, memoryless 35% (pick 65%, in_can
-    35%).
+    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds).** trash_can out of view 76% of
+    the steps, at most 183 steps (18.3 s) at a stretch; observed expert 98%, memoryless 36% (pick 58%, in_can
+    36%).
 
     **Randomizations.** Box xy at 1.0-1.6 m ahead, y within +-0.6 m, random yaw; trash can at 1.3-2.0 m from
     the start, at a bearing of 110-250 degrees (behind the robot), inside the 6 m x 6 m room.
