@@ -123,6 +123,32 @@ def test_resume_equals_an_uninterrupted_run(store, tmp_path):
     assert losses[0] == losses[1] and len(losses[0]) == 6
 
 
+def test_an_evaluation_cut_off_by_a_kill_is_redone_on_resume(store, tmp_path, monkeypatch):
+    """A kill during the in-training evaluation that follows a checkpoint used to leave that step without a
+    point on the learning curve; the resumed run evaluates it first, and rows past the checkpoint are dropped."""
+    import importlib
+
+    train_mod = importlib.import_module("sg_bench.agents.train")  # the package exports a `train` function too
+    calls = []
+
+    def fake_eval(agent, ema, data, threads):
+        calls.append(agent.cfg.train.steps)
+        return [{"success": True, "subtasks_completed": 2}], 0.0
+
+    monkeypatch.setattr(train_mod, "_in_training_eval", fake_eval)
+    cfg = smoke("oracle_state", steps=4, checkpoint_every=2, eval_every=2)
+    train(cfg, store, tmp_path, progress=False, stop_after=2)
+    evals = tmp_path / "evals.csv"
+    header = evals.read_text().splitlines()[0]
+    evals.write_text(header + "\n")  # killed after the step-2 checkpoint, before its evaluation row was written
+    train(cfg, store, tmp_path, progress=False)
+    steps = [int(line.split(",")[0]) for line in evals.read_text().splitlines()[1:]]
+    assert steps == [2, 4] and len(calls) == 3
+    evals.write_text(evals.read_text() + "6,9.0,9.0,1,1.000,2.000,0.0\n")  # a row past the last checkpoint
+    train(cfg, store, tmp_path, progress=False)  # already finished: nothing trained or evaluated again
+    assert [int(line.split(",")[0]) for line in evals.read_text().splitlines()[1:]] == [2, 4] and len(calls) == 3
+
+
 def test_a_second_trainer_on_the_same_run_is_refused(store, tmp_path):
     """Two sweeps over one cell must not write one run folder: the second is refused, naming the first; once the
     first is gone (released, or killed: the kernel drops its flock) the run trains."""

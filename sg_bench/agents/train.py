@@ -198,8 +198,14 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
             w.writerows(rows)
 
     evals_path = out / "evals.csv"
-    if t.eval_every and not evals_path.exists():
-        evals_path.write_text(",".join(EVAL_FIELDS) + "\n")
+    evaluated: set[int] = set()
+    if t.eval_every:
+        kept = [r for r in csv.DictReader(open(evals_path)) if int(r["step"]) <= step] if evals_path.exists() else []
+        with open(evals_path, "w", newline="") as f:  # rows after the checkpoint we resume from are redone
+            w = csv.DictWriter(f, EVAL_FIELDS, lineterminator="\n")
+            w.writeheader()
+            w.writerows(kept)
+        evaluated = {int(r["step"]) for r in kept}
     eval_cpu = 0.0  # this call's evaluation time, kept out of the training minutes
 
     def save(path: Path, resumable: bool):
@@ -221,6 +227,21 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
     running = []
     t0, c0 = time.perf_counter() - wall, time.process_time() - cpu
     start_step, start_wall = step, wall
+    def evaluate_now():
+        nonlocal eval_cpu, c0, t0
+        w_eval = time.perf_counter()
+        records, spent = _in_training_eval(agent, ema, data, threads)
+        eval_cpu += spent
+        rate = float(np.mean([r["success"] for r in records]))
+        with open(evals_path, "a") as ef:
+            ef.write(f"{step},{wall / 60:.3f},{cpu / 60:.3f},{len(records)},{rate:.3f},"
+                     f"{np.mean([r['subtasks_completed'] for r in records]):.3f},{spent / 60:.3f}\n")
+        bar.write(f"step {step}: success {rate:.0%} of {len(records)} (EMA weights)")
+        c0 += spent  # evaluation is not training time
+        t0 += time.perf_counter() - w_eval
+
+    if t.eval_every and step and step % t.eval_every == 0 and step not in evaluated:
+        evaluate_now()  # a run killed during the evaluation after its checkpoint: the evaluation is done now
     with open(csv_path, "a", newline="") as f:
         writer = csv.writer(f)
         while step < end:
@@ -251,16 +272,7 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
                     save(out / "snapshots" / f"step_{step:07d}.pt", resumable=False)
                 plot_losses(csv_path, out / "loss.png", f"{cfg.method} / {cfg.tier}")
             if t.eval_every and step % t.eval_every == 0:
-                w_eval = time.perf_counter()
-                records, spent = _in_training_eval(agent, ema, data, threads)
-                eval_cpu += spent
-                rate = float(np.mean([r["success"] for r in records]))
-                with open(evals_path, "a") as ef:
-                    ef.write(f"{step},{wall / 60:.3f},{cpu / 60:.3f},{len(records)},{rate:.3f},"
-                             f"{np.mean([r['subtasks_completed'] for r in records]):.3f},{spent / 60:.3f}\n")
-                bar.write(f"step {step}: success {rate:.0%} of {len(records)} (EMA weights)")
-                c0 += spent  # evaluation is not training time
-                t0 += time.perf_counter() - w_eval
+                evaluate_now()
             bar.update(1)
     bar.close()
     rate = (step - start_step) / max(wall - start_wall, 1e-9)
