@@ -227,6 +227,7 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
     running = []
     t0, c0 = time.perf_counter() - wall, time.process_time() - cpu
     start_step, start_wall = step, wall
+
     def evaluate_now():
         nonlocal eval_cpu, c0, t0
         w_eval = time.perf_counter()

@@ -41,7 +41,8 @@ def expert_revision(env_id: str) -> int:
     revisions existed keep their config hash), and memory-demand rows carry it as ``expert_revision``."""
     from gymnasium.envs.registration import load_env_creator
 
-    creator = load_env_creator(gym.spec(env_id).entry_point)
+    entry = gym.spec(env_id).entry_point
+    creator = entry if callable(entry) else load_env_creator(entry)
     return int(_expert_class(creator).revision)
 
 
