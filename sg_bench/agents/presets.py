@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from sg_bench.agents.config import AgentConfig, DiffusionConfig, EncoderConfig, ObsConfig
+from sg_bench.errors import ConfigError
 
 _SG = ObsConfig(obs_mode="rgbd", scene_graph=True, graph_kwargs=(("drop", ()), ("memory", True)), lowdim_keys=("proprio",))
 
@@ -76,7 +77,7 @@ def with_dinov2(cfg: AgentConfig, checkpoint: str) -> AgentConfig:
     """A graph method's config with frozen DINOv2 node features from the local ``transformers`` checkpoint folder
     `checkpoint` (computed once per dataset by the offline graph pass and cached) instead of learned crop CNNs."""
     if not cfg.obs.scene_graph:
-        raise ValueError(f"{cfg.method} reads no scene graph: DINOv2 node features apply to the graph methods only")
+        raise ConfigError(f"{cfg.method} reads no scene graph: DINOv2 node features apply to the graph methods only")
     kwargs = dict(cfg.obs.graph_kwargs) | {"encoder": f"dinov2:{checkpoint}"}
     return replace(cfg, obs=replace(cfg.obs, graph_kwargs=tuple(sorted(kwargs.items()))))
 

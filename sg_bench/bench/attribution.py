@@ -127,10 +127,10 @@ class PerceptionAudit:
         graph's update over `steps` steps, and the entity extraction's ms, once per task) for the episode row."""
         if self.wrapper is None:
             return {"failure": None if success else "policy", "perception_errors": None, "perception_stage_ms": None}
+        graph = self.wrapper.graph
         n = max(int(steps or 1), 1)
         stage_ms = {k: round(1e3 * v / n, 4) for k, v in self.stage_s.items()}
-        stage_ms["entity_extraction_once"] = round(1e3 * self.wrapper.graph.extraction_s, 4)
-        graph = self.wrapper.graph
+        stage_ms["entity_extraction_once"] = round(1e3 * graph.extraction_s, 4)
         never = [e for e in graph.undetected_entities if set(graph.entity_objects.get(e, ())) & self.in_frame]
         errors = {"never_detected": never, "identity_swaps": self.swaps,
                   "centroid_error_steps": dict(sorted(self.centroid_errors.items())),

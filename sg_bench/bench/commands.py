@@ -93,21 +93,37 @@ def add_evaluate(sub, func) -> None:
 
 
 # --------------------------------------------------------------------- sweep
+def grid_stages(cells):
+    """``cell -> stages`` for a grid: the expert stages, and the learned ones (torch and the agents, imported only
+    when the grid has a learned cell)."""
+    from sg_bench.bench.sweep import EXPERT_STAGES, stages_for
+
+    learned = None
+    if any(not c.is_expert for c in cells):
+        from sg_bench.bench.learned import LEARNED_STAGES
+
+        learned = LEARNED_STAGES
+    return lambda cell: stages_for(cell, EXPERT_STAGES, learned)
+
+
+def report_failures(outcomes) -> list:
+    """Print each cell that did not finish, with its error, to stderr; returns those outcomes."""
+    failed = [o for o in outcomes if o.status != "done"]
+    for o in failed:
+        print(f"FAILED {o.cell.name}: {o.error}", file=sys.stderr)
+    return failed
+
+
 def run_sweep(args) -> int:
     from sg_bench.bench.grid import grid, resolve_methods, resolve_tasks
-    from sg_bench.bench.sweep import EXPERT_STAGES, SweepContext, cell_table, run_in_process, stages_for
+    from sg_bench.bench.sweep import SweepContext, cell_table, run_in_process
 
     methods = resolve_methods(args.methods)
     cells = grid(resolve_tasks(args.tasks), methods, args.tier, args.seeds)
     command = _command("sweep", args, ["tier", "tasks", "methods", "seeds", "episodes", "root", "results"])
     ctx = SweepContext(root=args.root, results=args.results, episodes=args.episodes, videos=args.videos,
                        command=command, cpus_per_cell=args.cpus_per_cell)
-    learned = None
-    if any(not c.is_expert for c in cells):
-        from sg_bench.bench.learned import LEARNED_STAGES  # torch and the agents: only learned cells need them
-
-        learned = LEARNED_STAGES
-    stages = lambda cell: stages_for(cell, EXPERT_STAGES, learned)  # noqa: E731
+    stages = grid_stages(cells)
     if args.status:
         print(cell_table(cells, ctx, stages))
         return 0
@@ -119,9 +135,7 @@ def run_sweep(args) -> int:
     else:
         outcomes = run_in_process(cells, ctx, stages, progress=not args.quiet)
     print(cell_table(cells, ctx, stages))
-    failed = [o for o in outcomes if o.status != "done"]
-    for o in failed:
-        print(f"FAILED {o.cell.name}: {o.error}", file=sys.stderr)
+    failed = report_failures(outcomes)
     print(f"{len(outcomes) - len(failed)}/{len(outcomes)} cells done; rerun the same command to resume; "
           f"`sg-bench leaderboard --results {args.results}` rebuilds the page")
     return 1 if failed else 0
@@ -158,7 +172,7 @@ def run_demo(args) -> int:
     from pathlib import Path
 
     from sg_bench.bench.grid import grid, resolve_methods, resolve_tasks
-    from sg_bench.bench.sweep import EXPERT_STAGES, SweepContext, run_in_process, stages_for
+    from sg_bench.bench.sweep import SweepContext, run_in_process
 
     methods = resolve_methods(args.methods)
     needs = ("pandas", "scipy", "matplotlib", "pyarrow")
@@ -174,16 +188,7 @@ def run_demo(args) -> int:
     cells = grid(resolve_tasks(args.task), methods, args.tier, 1)
     command = _command("demo", args, ["task", "methods", "tier", "episodes", "out"])
     ctx = SweepContext(root=str(out / "sweep"), results=str(results), episodes=args.episodes, command=command)
-    learned = None
-    if any(not c.is_expert for c in cells):
-        from sg_bench.bench.learned import LEARNED_STAGES
-
-        learned = LEARNED_STAGES
-    outcomes = run_in_process(cells, ctx, lambda cell: stages_for(cell, EXPERT_STAGES, learned),
-                              progress=not args.quiet)
-    failed = [o for o in outcomes if o.status != "done"]
-    for o in failed:
-        print(f"FAILED {o.cell.name}: {o.error}", file=sys.stderr)
+    failed = report_failures(run_in_process(cells, ctx, grid_stages(cells), progress=not args.quiet))
     from sg_bench.bench.leaderboard import build, task_tables
 
     written = build([results], out / "leaderboard")

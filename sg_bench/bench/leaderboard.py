@@ -25,8 +25,8 @@ from matplotlib.patches import Patch  # noqa: E402
 from sg_bench.bench.grid import METHODS, SCENARIOS, Cell  # noqa: E402
 from sg_bench.bench.memory import MEMORY_PROBES  # noqa: E402
 from sg_bench.envs.rollout import EVAL_SEED  # noqa: E402
-from sg_bench.bench.results import (current_rows, read_rows, summarize, task_name, to_frame, wilson,  # noqa: E402
-                                     write_tables)
+from sg_bench.bench.results import (STAGES, current_rows, read_rows, summarize, task_name, to_frame,  # noqa: E402
+                                     wilson, write_tables)
 from sg_bench.errors import ConfigError  # noqa: E402
 
 # One colour per method, everywhere (Okabe-Ito; experts in grays).
@@ -205,8 +205,7 @@ def runtime_table(summary: pd.DataFrame) -> list[str]:
     for _, r in st.sort_values(["scenario", "method"], key=lambda c: c.map(str)).iterrows():
         per_ep = (r["perception_ms"] + r["policy_ms"]) * r["mean_steps"] / 1e3
         lines.append("| " + " | ".join([f"`{r['method']}`", r["scenario"], f"{r['entity_extraction_ms']:.2f}",
-                                        *[f"{r[c]:.2f}" for c in ("detect_ms", "associate_ms", "features_ms",
-                                                                  "assemble_ms", "policy_ms", "env_ms")],
+                                        *[f"{r[c]:.2f}" for c in (*(f"{s}_ms" for s in STAGES), "policy_ms", "env_ms")],
                                         f"{per_ep:.2f}"]) + " |")
     return lines
 

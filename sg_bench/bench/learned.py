@@ -16,7 +16,6 @@ read the cache.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -63,7 +62,7 @@ def agent_config(cell: Cell, ctx: SweepContext | None = None):
     cfg = make_config(cell.method, cell.tier, seed=cell.seed)
     if cfg.diffusion.n_past_actions and not cfg.encoder.frozen_from and cell.tier != "paper":
         src = final_snapshot(short_context_cell(cell), ctx or SweepContext())
-        cfg = dataclasses.replace(cfg, encoder=dataclasses.replace(cfg.encoder, frozen_from=str(src)))
+        cfg = replace(cfg, encoder=replace(cfg.encoder, frozen_from=str(src)))
     return cfg
 
 

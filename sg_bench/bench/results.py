@@ -30,7 +30,8 @@ CELL_KEYS = ("task", "scenario", "method", "tier")
 EPISODE_KEYS = ("env_id", "env_kwargs", "method", "tier", "train_seed", "config_hash", "seed")
 
 # The scene graph's per-step stages (ms per step, from the row's perception_stage_ms) and its one-off extraction.
-STAGE_COLUMNS = ("detect_ms", "associate_ms", "features_ms", "assemble_ms", "entity_extraction_ms")
+STAGES = ("detect", "associate", "features", "assemble")
+STAGE_COLUMNS = (*(f"{s}_ms" for s in STAGES), "entity_extraction_ms")
 COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s", "subtask_names",
@@ -165,7 +166,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
         raise ConfigError(f"result rows lack the columns {missing}: they were not written by sg_bench.bench.evaluate")
     def stages(r):
         ms = r.get("perception_stage_ms") or {}
-        return {f"{k}_ms": ms.get(k) for k in ("detect", "associate", "features", "assemble")} | \
+        return {f"{k}_ms": ms.get(k) for k in STAGES} | \
             {"entity_extraction_ms": ms.get("entity_extraction_once")}
     df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) for r in rows], columns=list(COLUMNS))
     for c in STAGE_COLUMNS:
