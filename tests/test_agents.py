@@ -388,10 +388,10 @@ def test_set_on_the_train_verb_is_recorded_in_the_checkpoint(store, tmp_path):
 
 def test_resnet18_width():
     """Width 64 is torchvision's ResNet-18 itself; the quick tier's narrower one keeps its topology."""
-    full, narrow = resnet18_gn(64), resnet18_gn(16)
+    (full, f_full), (narrow, f_narrow) = resnet18_gn(64), resnet18_gn(16)
     assert sum(p.numel() for p in full.parameters()) == 11_176_512  # torchvision resnet18 without its fc
     x = torch.rand(2, 3, 58, 58)
-    assert full(x).shape == (2, 512) and narrow(x).shape == (2, 128)
+    assert full(x).shape == (2, f_full) == (2, 512) and narrow(x).shape == (2, f_narrow) == (2, 128)
     convs = [m for m in narrow.modules() if isinstance(m, torch.nn.Conv2d)]
     assert len(convs) == len([m for m in full.modules() if isinstance(m, torch.nn.Conv2d)]) == 20
     assert make_config("rgb", "quick").encoder.resnet_width == 16 and make_config("rgb", "paper").encoder.resnet_width == 64
@@ -462,3 +462,39 @@ def test_graph_methods_train_and_act_on_frozen_dinov2_features(store, tmp_path):
     env.close()
     with pytest.raises(ValueError, match="graph methods only"):
         with_dinov2(make_config("rgb", "smoke"), str(ckpt))
+
+
+def test_spatial_softmax_reads_where_the_bright_spot_is():
+    """Each keypoint is the expected (x, y) of its heat map: a single hot pixel on the right of a 4x4 map puts a
+    sharpened keypoint at x = +1, whatever the map's other values."""
+    from sg_bench.agents.encoders.rgb import SpatialSoftmax
+
+    pool = SpatialSoftmax(channels=1, keypoints=1)
+    with torch.no_grad():
+        pool.conv.weight.fill_(1.0)
+        pool.conv.bias.zero_()
+        pool.log_temperature.fill_(-4.0)  # temperature e^-4: close to an argmax
+    x = torch.zeros(2, 1, 4, 4)
+    x[0, 0, 1, 3] = 1.0  # row 1, rightmost column
+    x[1, 0, 3, 0] = 1.0  # bottom-left corner
+    out = pool(x)
+    assert out.shape == (2, 2)
+    assert torch.allclose(out[0], torch.tensor([1.0, -1 / 3]), atol=1e-3)
+    assert torch.allclose(out[1], torch.tensor([-1.0, 1.0]), atol=1e-3)
+
+
+def test_rgb_keypoint_trunk_shapes_and_hash_stability():
+    """`pool`, `stages` and `keypoints` were added after runs were recorded: at their defaults they are left out of
+    the config dict (so every older run folder and recipe hash is unchanged); set, they are in it and round-trip."""
+    from sg_bench.agents.config import config_from_dict, config_to_dict, override_config
+
+    net, feats = resnet18_gn(16, stages=3, pool="spatial_softmax", keypoints=8)
+    assert net(torch.rand(2, 3, 58, 58)).shape == (2, feats) == (2, 16)
+    cfg = make_config("rgb", "quick")
+    assert "pool" not in config_to_dict(cfg)["encoder"] and "stages" not in config_to_dict(cfg)["encoder"]
+    changed = override_config(cfg, ["encoder.pool=spatial_softmax", "encoder.stages=3"])
+    d = config_to_dict(changed)
+    assert d["encoder"]["pool"] == "spatial_softmax" and d["encoder"]["stages"] == 3 and "keypoints" not in d["encoder"]
+    assert config_from_dict(d) == changed and config_from_dict(config_to_dict(cfg)) == cfg
+    with pytest.raises(ConfigError, match="pool="):
+        override_config(cfg, ["encoder.pool=max"])

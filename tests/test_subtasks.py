@@ -186,12 +186,12 @@ def test_throw_trash_predicates():
 
 
 def test_heat_up_tea_predicates():
-    from sg_bench.envs.spot.heat_up_tea import MW_WALL, OPENED, HeatUpTeaEnv
+    from sg_bench.envs.spot.heat_up_tea import MW_WALL, OPENED, WIDE_OPEN, HeatUpTeaEnv
 
     env = HeatUpTeaEnv(obs_mode="state")
     env.reset(seed=3)
     assert env._evaluate().tolist() == [False, False, False]
-    # The microwave is ahead, the cup behind the robot: only one of them is in the front view at a time.
+    # The microwave is ahead, the cup off to the right along the counter: only one of them is in the front view.
     seen = env.in_view("front")
     assert seen[env.object_id("microwave_door") - 1] and not seen[env.object_id("cup") - 1]
     # The door: opened beyond 20 degrees counts, a crack does not; it keeps the angle it is left at.
@@ -217,6 +217,9 @@ def test_heat_up_tea_predicates():
     env._set_free_pose("cup", floor)
     for _ in range(50):
         mujoco.mj_step(env.model, env.data)
+    assert env.cup_inside() and not env._evaluate()[2], "inside, but the door was never pushed wide open"
+    env.data.qpos[env.door_qpos] = WIDE_OPEN + 0.05
+    mujoco.mj_forward(env.model, env.data)
     assert env.cup_inside() and env._evaluate()[2]
     assert env.data.body("cup").xpos[2] > floor[2] - 0.005, "the cup stands on the oven floor"
     quat = env.model.jnt_qposadr[env.model.body("cup").jntadr[0]] + 3
@@ -239,5 +242,13 @@ def test_heat_up_tea_long_is_the_same_builder_further_apart():
         env.reset(seed=0)
         gaps.append(np.linalg.norm(env.data.body("cup_table").xpos[:2] - env.microwave_frame()[0]))
     assert gaps[0] < 3.5 and gaps[1] > 20
+    # Heat-up Tea keeps the cup along the counter to the microwave's right; the long variant behind the robot.
+    assert (short.layout, long.layout) == ("side", "behind")
+    from sg_bench.envs.spot.heat_up_tea import MW_DEPTH, SIDE_DEPTH
+
+    local = short.to_microwave(short.data.body("cup_table").xpos)
+    assert local[1] < -2.0 and abs(local[0] - (SIDE_DEPTH - MW_DEPTH / 2)) < 1e-6, "along the counter, to its right"
     with pytest.raises(ValueError, match="cup_distance"):
         type(short)(cup_distance=(1.0, 0.5))
+    with pytest.raises(ValueError, match="layout"):
+        type(short)(layout="upstairs")

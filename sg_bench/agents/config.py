@@ -21,6 +21,15 @@ OBS_MODES = ("rgbd", "state")
 GRAPH_ABLATION_KEYS = ("centroid", "bbox")
 
 
+RGB_POOLS = ("avg", "spatial_softmax")
+
+
+def _added(default) -> Any:
+    """A field added after results were recorded under the configs' hashes: `config_to_dict` leaves it out while it
+    holds its default, so every older run keeps its key (a run folder, a recipe hash) and reads back unchanged."""
+    return field(default=default, metadata={"added": True})
+
+
 def _check(cond: bool, msg: str) -> None:
     if not cond:
         raise ConfigError(msg)
@@ -72,6 +81,14 @@ class EncoderConfig:
     """Random crop side as a fraction of the image in training; the same-size centre crop at test."""
     resnet_width: int = 64
     """Base width of the ResNet-18 (64: torchvision's own; the quick tier's 16 scales every stage by 1/4)."""
+    pool: str = _added("avg")
+    """How the ResNet's last feature map becomes a vector: ``"avg"`` (global average pool, torchvision's) or
+    ``"spatial_softmax"`` (Diffusion Policy's and robomimic's: `keypoints` learned soft-argmax image positions)."""
+    stages: int = _added(4)
+    """ResNet stages kept (4: all of ResNet-18; 3 ends at stride 16, a 4x4 map from a 58-pixel crop where all four
+    leave 2x2, too coarse for keypoints)."""
+    keypoints: int = _added(32)
+    """Keypoints of the spatial softmax (each gives an expected x and y)."""
     # scene graph
     d_model: int = 64
     """Token width of the graph transformer."""
@@ -95,6 +112,9 @@ class EncoderConfig:
         _check(0.5 <= self.crop_fraction <= 1.0, f"crop_fraction={self.crop_fraction} must be in [0.5, 1]")
         _check(self.resnet_width >= 16 and self.resnet_width % 16 == 0,
                f"resnet_width={self.resnet_width} must be a multiple of 16 (GroupNorm of 16 channels a group)")
+        _check(self.pool in RGB_POOLS, f"pool={self.pool!r}: use one of {RGB_POOLS}")
+        _check(1 <= self.stages <= 4, f"stages={self.stages} must be in 1..4 (ResNet-18 has four)")
+        _check(self.keypoints >= 1, f"keypoints={self.keypoints} must be >= 1")
         _check(self.d_model % self.n_heads == 0, f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
         _check(self.n_layers >= 1 and len(self.crop_channels) >= 1, "need n_layers >= 1 and crop channels")
         _check(0.0 <= self.dropout < 1.0, f"dropout={self.dropout} must be in [0, 1)")
@@ -246,8 +266,15 @@ class AgentConfig:
 
 
 def config_to_dict(cfg: AgentConfig) -> dict[str, Any]:
-    """A JSON-able dict of the resolved config (tuples become lists)."""
-    return dataclasses.asdict(cfg)
+    """A JSON-able dict of the resolved config (tuples become lists), without the fields added after results were
+    recorded (`_added`) while they hold their defaults: hashes of older configs stay what they were."""
+    out = dataclasses.asdict(cfg)
+    for name in ("obs", "encoder", "diffusion", "train"):
+        section = getattr(cfg, name)
+        for f in dataclasses.fields(section):
+            if f.metadata.get("added") and getattr(section, f.name) == f.default:
+                del out[name][f.name]
+    return out
 
 
 def _tuplify(value):

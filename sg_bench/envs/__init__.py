@@ -34,7 +34,7 @@ register(id="sg_bench/HeatUpTea-v0", entry_point="sg_bench.envs.spot.heat_up_tea
          max_episode_steps=660)
 # The same task builder with the cup table much further from the microwave.
 register(id="sg_bench/HeatUpTeaLong-v0", entry_point="sg_bench.envs.spot.heat_up_tea:HeatUpTeaEnv",
-         kwargs={"cup_distance": (24.0, 28.0)}, max_episode_steps=1420)
+         kwargs={"cup_distance": (24.0, 28.0), "layout": "behind"}, max_episode_steps=1420)
 
 ALL_IDS = TABLETOP_IDS + SPOT_IDS
 

@@ -125,14 +125,15 @@ class SpotExpert:
             yield self._action(base=self._floored(v, w, np.linalg.norm(d) >= tol, abs(wrap(yaw - th)) >= yaw_tol),
                                mode=0)
 
-    def look_for(self, name: str, max_turn: float = 2 * np.pi):
-        """Turn left on the spot until `name` is in view of an observation camera (a teleoperator's look-around).
+    def look_for(self, name: str, max_turn: float = 2 * np.pi, direction: int = 1):
+        """Turn on the spot (`direction` +1: left, -1: right) until `name` is in view of an observation camera (a
+        teleoperator's look-around).
 
-        Returns the yaw turned through."""
+        Returns the yaw turned through (positive: left)."""
         env = self.env
         turned, last = 0.0, env.base.pose(env.data)[2]
-        while not self.belief.visible[name] and turned < max_turn:
-            yield self._action(base=(0.0, 0.0, self.look_speed), mode=0)
+        while not self.belief.visible[name] and abs(turned) < max_turn:
+            yield self._action(base=(0.0, 0.0, direction * self.look_speed), mode=0)
             th = env.base.pose(env.data)[2]
             turned += wrap(th - last)
             last = th
@@ -310,6 +311,7 @@ class HeatUpTeaExpert(SpotExpert):
     placed (felt, so its offset in the gripper is known at every level).
     """
 
+    revision = 2  # 2: the side layout's blind return along the counter, the door pushed wide (issue 12)
     reach = 0.8  # cup centre ahead of the base when picking
     jaw_gap = 0.005  # the fixed jaw's face this close to the cup: the finger's first touch completes the grasp
     grasp_height = 0.042  # grip site above the cup's bottom: the cup wholly between the jaws, tips 6 mm off the table
@@ -323,8 +325,13 @@ class HeatUpTeaExpert(SpotExpert):
 
     def _mw(self) -> tuple[np.ndarray, np.ndarray]:
         """The believed microwave pose (position, 3x3 rotation), from the door's: the door is what the cameras see
-        of the oven from the front (the oven's own walls' centres hide behind the door and the counter's edge)."""
+        of the oven from the front (the oven's own walls' centres hide behind the door and the counter's edge).
+        When the oven itself is in view and the door is not (its side wall, from beside the counter), from the
+        oven's."""
         r = np.zeros(9)
+        if self.belief.visible["microwave"] and not self.belief.visible["microwave_door"]:
+            mujoco.mju_quat2Mat(r, self.belief.quat("microwave"))
+            return self.belief.pos("microwave"), r.reshape(3, 3)
         mujoco.mju_quat2Mat(r, self.belief.quat("microwave_door"))
         r = r.reshape(3, 3) @ rot_z(self.door_angle())  # the door turns about the hinge's -z axis
         return self.belief.pos("microwave_door") - r @ self.env.hinge(), r
@@ -349,8 +356,9 @@ class HeatUpTeaExpert(SpotExpert):
         return float(np.arctan2(r[1, 0], r[0, 0])) + local_yaw
 
     def look_around(self):
-        """Turn left until the cup is in view, then back to face the microwave (the shorter way)."""
-        yield from self.look_for("cup")
+        """Turn towards the cup's side of the room (right in the ``side`` layout, left in ``behind``) until the cup is
+        in view, then back to face the microwave (the shorter way)."""
+        yield from self.look_for("cup", direction=-1 if self.env.layout == "side" else 1)
         yield from self.face("microwave_door")
 
     def mw_rot(self, local_yaw: float = 0.0, base: np.ndarray = FORWARD) -> np.ndarray:
@@ -434,18 +442,31 @@ class HeatUpTeaExpert(SpotExpert):
             a = self.door_angle()  # the angle the door was left at, as the belief holds it
             edge = env.hinge()[:2] + MW_WIDTH * np.array([-np.sin(a), -np.cos(a)])
             return float(edge[1] - 0.2)  # the body's left flank clears the free edge on the way in
-        yield from self.walk_to(lambda: (self.mw_pose([front - 1.1, side()]), self.mw_yaw()), max_steps=600)
+        if env.layout == "side":
+            # From the cup table: turn to face the counter where it stands, step onto the push line and walk
+            # sideways along the counter to just right of the door's free edge. The microwave and its door stay
+            # beside the body (out of every camera's view) the whole way: where they are, and how far the door was
+            # opened, come from memory of the first subtask.
+            here = env.base.pose(env.data)[:2].copy()
+            yield from self.shift_to(here, self.mw_yaw(), max_steps=60)
+            y_here = float(self.to_microwave([*env.base.pose(env.data)[:2], 0.0])[1])
+            yield from self.shift_to(self.mw_pose([front - 0.5, y_here]), self.mw_yaw())
+            yield from self.shift_to(self.mw_pose([front - 0.5, side()]), self.mw_yaw(), max_steps=150, speed=0.6)
+        else:
+            yield from self.walk_to(lambda: (self.mw_pose([front - 1.1, side()]), self.mw_yaw()), max_steps=600)
         yaw = self.mw_yaw()
         yield from self.shift_to(self.mw_pose([front - 0.5, side()]), yaw)
-        for _ in range(80):
+        for _ in range(120):
             if self.door_angle() >= self.push_to:
                 break
             x, y, th = env.base.pose(env.data)
             local = self.to_microwave([x, y, 0.0])
             if local[1] >= self.push_y:  # the door is past `push_to` with the body there (out of view, close up)
                 break
-            vy = 0.35  # strafe left, holding the distance and heading
-            yield self._action(base=(np.clip(1.5 * (front - 0.5 - local[0]), -0.3, 0.3) / MAX_SPEED, vy / MAX_SPEED,
+            # Strafe left, holding the heading; the body may give way backwards but never presses forwards: a
+            # forward push on the free edge turns the door shut against the flank's push and the legs stall.
+            vy = 0.35
+            yield self._action(base=(np.clip(1.5 * (front - 0.5 - local[0]), -0.3, 0.05) / MAX_SPEED, vy / MAX_SPEED,
                                      np.clip(2.0 * wrap(yaw - th), -1, 1)), mode=0)
         yield from self.shift_to(self.mw_pose([front - 0.8, 0.0]), yaw)  # back off, centred on the opening
 

@@ -17,8 +17,11 @@ TABLE_HEIGHT = 0.5
 MW_WIDTH, MW_DEPTH, MW_HEIGHT, MW_WALL = 0.5, 0.4, 0.52, 0.015  # tall: the arm reaches in over a top-grasped cup
 CUP_RADIUS, CUP_HEIGHT = 0.04, 0.06  # a wide, low tea cup: sits wholly between the jaws, hard to tip over
 OPENED = np.deg2rad(20)  # the door counts as opened beyond this angle
+WIDE_OPEN = np.deg2rad(80)  # ...and as pushed wide open (what placing the cup asks for) beyond this one
 MW_X, MW_Y, MW_YAW = (1.5, 1.9), (-0.4, 0.4), (-0.25, 0.25)  # microwave counter (front centre ahead of the robot)
-CUP_BEARING = np.deg2rad((150, 210))  # direction from the microwave to the cup table (towards -x)
+CUP_BEARING = np.deg2rad((150, 210))  # layout "behind": direction from the microwave to the cup table (towards -x)
+SIDE_DEPTH = -0.5  # layout "side": the cup table's centre this far in front of the microwave's front (its frame's x)
+LAYOUTS = ("side", "behind")
 CUP_JITTER = 0.06  # the cup stands within this far (m, per axis) of its table's centre
 DOOR_OPEN_TO = (35.0, 55.0)  # degrees: how far the experts' arm opens the door (uniform per demo)
 
@@ -74,16 +77,21 @@ class HeatUpTeaEnv(SpotEnv):
     }
     graspable = ("cup", "microwave_door")
 
-    def __init__(self, *, cup_distance: tuple[float, float] = (2.4, 3.2), **kwargs):
+    def __init__(self, *, cup_distance: tuple[float, float] = (2.4, 3.2), layout: str = "side", **kwargs):
         lo, hi = (float(v) for v in cup_distance)
         if not 2.0 <= lo <= hi <= 40.0:
             raise ConfigError(f"cup_distance={cup_distance!r} must be (low, high) metres with 2 <= low <= high <= 40")
-        self.cup_distance = (lo, hi)
-        # The room holds every layout: the microwave near the +x wall, the cup table up to `hi` towards -x.
-        spread = MW_Y[1] + hi * np.sin(CUP_BEARING[1] - np.pi) + 1.2
-        self.room_x = (MW_X[0] - hi - 1.2, MW_X[1] + 1.0)
-        self.room_y = (-max(2.5, spread), max(2.5, spread))
-        self.floor_half = max(10.0, -self.room_x[0] + 1.0, self.room_y[1] + 1.0)
+        if layout not in LAYOUTS:
+            raise ConfigError(f"layout={layout!r} is not supported; choose one of {LAYOUTS}")
+        self.cup_distance, self.layout = (lo, hi), layout
+        if layout == "side":  # the cup table along the counter, to the microwave's right (the robot's -y)
+            self.room_x = (-1.5, MW_X[1] + 1.0)
+            self.room_y = (-(MW_Y[1] + hi + 1.5), 2.5)
+        else:  # the microwave near the +x wall, the cup table up to `hi` towards -x
+            spread = MW_Y[1] + hi * np.sin(CUP_BEARING[1] - np.pi) + 1.2
+            self.room_x = (MW_X[0] - hi - 1.2, MW_X[1] + 1.0)
+            self.room_y = (-max(2.5, spread), max(2.5, spread))
+        self.floor_half = max(10.0, -self.room_x[0] + 1.0, -self.room_y[0] + 1.0, self.room_y[1] + 1.0)
         super().__init__(**kwargs)
 
     # ------------------------------------------------------------ build
@@ -126,7 +134,10 @@ class HeatUpTeaEnv(SpotEnv):
         yaw = rng.uniform(*MW_YAW)
         # `mw` is where the microwave's front centre is; the counter body sits at the microwave's centre.
         centre = mw + rot2(yaw) @ [MW_DEPTH / 2, 0.0]
-        dist, bearing = rng.uniform(*self.cup_distance), rng.uniform(*CUP_BEARING)
+        dist = rng.uniform(*self.cup_distance)
+        if self.layout == "side":
+            return centre, yaw, mw + rot2(yaw) @ [SIDE_DEPTH, -dist]
+        bearing = rng.uniform(*CUP_BEARING)
         return centre, yaw, mw + dist * np.array([np.cos(bearing), np.sin(bearing)])
 
     # ------------------------------------------------------------ belief hooks
@@ -196,7 +207,7 @@ class HeatUpTeaEnv(SpotEnv):
     def _evaluate(self) -> np.ndarray:
         cup = self.data.body("cup").xpos
         picked = self.holding("cup") and cup[2] > self._cup_start_z + 0.04
-        inside = self.cup_inside() and not self.holding("cup")
+        inside = self.cup_inside() and not self.holding("cup") and self.door_angle() > WIDE_OPEN
         return np.array([self.door_angle() > OPENED, picked, inside])
 
     def _state_extras(self) -> np.ndarray:
