@@ -299,16 +299,17 @@ FORWARD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 class HeatUpTeaExpert(SpotExpert):
-    """Open the door part way (`DOOR_OPEN_TO`: 35-55 degrees, random per demo), fetch the cup, push the door wide open with the
-    body, place the cup inside.
+    """Open the door part way (`DOOR_OPEN_TO`: 35-55 degrees, random per demo), fetch the cup, push the door wide open
+    with the body, place the cup inside.
 
     Positions are planned in the microwave's frame (its opening faces local -x; the robot works facing +x).
     Reads from the belief: the door's pose and angle, which also give the microwave's frame (every door and
-    placing target is planned in it: where to grasp and pull the handle, where the free edge is for the nudge,
-    when the push is done, where the cup goes in); the cup's position and yaw (walk and grasp; re-read every
-    step of the walk). It first looks round
-    (turning left) until the cup is in view, then turns back to the microwave; the cup is held while it is
-    placed (felt, so its offset in the gripper is known at every level).
+    placing target is planned in it: where to grasp and pull the handle, the push line along the counter, where
+    the free edge is, when the push is done, where the cup goes in), or the oven's own pose while only the oven
+    is in view; the cup's position and yaw (walk and grasp; re-read every step of the walk). It first looks round
+    (towards the cup's side of the room) until the cup is in view, then turns back to the microwave; the cup is
+    held while it is placed (felt, so its offset in the gripper is known at every level). In the ``side`` layout
+    it comes back from the cup sideways along the counter, facing it, to just right of the door's free edge.
     """
 
     revision = 2  # 2: the side layout's blind return along the counter, the door pushed wide (issue 12)

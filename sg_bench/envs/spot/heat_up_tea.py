@@ -32,40 +32,45 @@ def rot2(yaw: float) -> np.ndarray:
 
 
 class HeatUpTeaEnv(SpotEnv):
-    """Open the microwave, pick up the cup, nudge the door further open with the body, put the cup inside.
+    """Open the microwave, pick up the cup, nudge the door wide open with the body, put the cup inside.
 
     **Description.** A microwave stands on a counter ahead of Spot, its door closed; a tea cup stands on a small
-    table `cup_distance` metres away from the microwave, behind the robot. The robot walks to the microwave,
-    opens the door part way with the arm (pulling the handle), walks to the cup and picks it up, walks back,
-    pushes the door wider open with its body and places the cup inside. The door stays at the angle it was
-    left (hinge friction), so where the body has to push depends on how far the door was opened hundreds of
-    steps earlier, when the microwave was last in view. The demos look first, as a teleoperator would: the
-    robot turns left on the spot until the cup is in view, then back to the microwave, so the cup has been seen
-    before the walk to it, and the microwave and its door are out of view while the cup is fetched (v0 changed
-    in place by issue 12: before, the expert walked to a cup no camera had shown).
+    table `cup_distance` metres away. The robot walks to the microwave, opens the door part way with the arm
+    (pulling the handle to 35-55 degrees, random per demo), walks to the cup and picks it up, comes back, pushes
+    the door wide open with its body and places the cup inside. The door stays at the angle it was left (hinge
+    friction). The demos look first, as a teleoperator would: the robot turns on the spot until the cup is in
+    view, then back to the microwave, so no target is set from an object no camera has shown.
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`).** HeatUpTea (50 seeds): microwave_door
-    out of view 60% of the steps, at most 156 steps (15.6 s) at a stretch; cup out of view 45% of the steps, at
-    most 171 steps (17.1 s) at a stretch; observed expert 100%, memoryless 8% (open_door 94%, pick_cup 30%,
-    cup_in_microwave 8%); HeatUpTeaLong (50 seeds): microwave_door out of view 54% of the steps, at most 438
-    steps (43.8 s) at a stretch; cup out of view 19% of the steps, at most 172 steps (17.2 s) at a stretch;
-    observed expert 100%, memoryless 30% (open_door 92%, pick_cup 64%, cup_in_microwave 30%). Not yet what the
-    paper claims: the door is back in the front camera's view on the walk back with the cup, so its angle can be
-    read again before the nudge; what the memoryless expert loses is the cup (out of view at close range) and
-    the door beside the body during the nudge, seconds, not the opening hundreds of steps earlier (issue 12).
+    Two layouts (`layout`):
+
+    - ``"side"`` (Heat-up Tea): the cup table stands along the counter, 2.4-3.2 m to the microwave's right. With
+      the cup in hand the robot turns to face the counter and walks sideways along it to the door's free edge,
+      then on into the door's inner face. Both cameras look at the counter, so the microwave and its door are out
+      of view from the moment the robot turns away after opening the door until the body is beside them: where
+      the push line is, where to stop, and where the free edge is (how far the door was opened) come from memory
+      of the first subtask, about 150 steps earlier. What the cameras give back before the push is the oven's
+      right side wall, in the last 1-1.5 m of the sideways walk; the door itself only once the body is pushing it.
+    - ``"behind"`` (Heat-up Tea Long): the cup table 24-28 m behind the robot's start. The long walk back faces
+      the microwave, so the door is in view again (small, far off) before the push: this variant's memory is
+      where the microwave is over a long walk, not the door angle.
+
+    **What needs memory (measured; `sg-bench memory-demand`, issue 12).** MEMORY_LINE
 
     **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.4 m, yaw within +-0.25 rad, facing the
-    robot; cup table at `cup_distance` (uniform in the given range) from the microwave at a bearing of 150-210
-    degrees (behind the robot's start); the cup within `CUP_JITTER` (+-6 cm) of the table's centre, random yaw.
+    robot; the cup table at `cup_distance` (uniform in the given range) from the microwave's front centre, to its
+    right along the counter 0.5 m out (``side``) or at a bearing of 150-210 degrees (``behind``); the cup within
+    `CUP_JITTER` (+-6 cm) of the table's centre, random yaw; how far the expert's arm opens the door.
 
     **Subtasks.** ``open_door``: the door is open beyond 20 degrees. ``pick_cup``: the cup is held 4 cm above
-    where it stood. ``cup_in_microwave``: the cup stands inside the microwave (centre within its interior,
-    upright), released.
+    where it stood. ``cup_in_microwave``: the door is pushed open beyond 80 degrees and the cup stands inside the
+    microwave (centre within its interior, upright), released. The door's angle is part of the last subtask
+    because the instruction asks for it and because the arm can set the cup in past a door at 35-55 degrees (it
+    reaches over it): without it, the nudge would be optional.
 
     **Success.** ``cup_in_microwave`` after ``pick_cup``. The episode terminates on success.
 
-    ``cup_distance=(2.4, 3.2)`` is Heat-up Tea (expert: 358 steps on average at 10 Hz); Heat-up Tea Long is the
-    same builder with the cup 24-28 m away (936 steps; see the registration).
+    v0 was changed in place by issue 12 (the look-around; then the side layout, the blind return and the wide door
+    in `cup_in_microwave`, expert revision 2); no learned results of the old layout were recorded.
     """
 
     subtask_names = ("open_door", "pick_cup", "cup_in_microwave")
