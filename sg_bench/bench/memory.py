@@ -31,7 +31,8 @@ MEMORY_PROBES: dict[str, MemoryProbe] = {
     "FeedGiraffe": MemoryProbe("place", "the giraffe's level is seen only while scanning the shelf"),
     "CleanTable": MemoryProbe("close_drawer", "which toys are already in the drawer (out of view once stored)"),
     "ThrowTrash": MemoryProbe("in_can", "the trash can is behind the robot while it picks the box"),
-    "HeatUpTea": MemoryProbe("cup_in_microwave", "how far the door was opened, while fetching the cup"),
+    "HeatUpTea": MemoryProbe("cup_in_microwave", "where the oven is and how far its door was opened, while fetching "
+                                                 "the cup and coming back along the counter"),
     "HeatUpTeaLong": MemoryProbe("cup_in_microwave", "how far the door was opened, while fetching the far cup"),
 }
 

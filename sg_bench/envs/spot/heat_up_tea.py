@@ -18,7 +18,7 @@ MW_WIDTH, MW_DEPTH, MW_HEIGHT, MW_WALL = 0.5, 0.4, 0.52, 0.015  # tall: the arm 
 CUP_RADIUS, CUP_HEIGHT = 0.04, 0.06  # a wide, low tea cup: sits wholly between the jaws, hard to tip over
 OPENED = np.deg2rad(20)  # the door counts as opened beyond this angle
 WIDE_OPEN = np.deg2rad(80)  # ...and as pushed wide open (what placing the cup asks for) beyond this one
-MW_X, MW_Y, MW_YAW = (1.5, 1.9), (-0.4, 0.4), (-0.25, 0.25)  # microwave counter (front centre ahead of the robot)
+MW_X, MW_Y, MW_YAW = (1.5, 1.9), (-0.7, 0.7), (-0.25, 0.25)  # microwave counter (front centre ahead of the robot)
 CUP_BEARING = np.deg2rad((150, 210))  # layout "behind": direction from the microwave to the cup table (towards -x)
 SIDE_DEPTH = -0.5  # layout "side": the cup table's centre this far in front of the microwave's front (its frame's x)
 LAYOUTS = ("side", "behind")
@@ -56,8 +56,8 @@ class HeatUpTeaEnv(SpotEnv):
 
     **What needs memory (measured; `sg-bench memory-demand`, issue 12).** MEMORY_LINE
 
-    **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.4 m, yaw within +-0.25 rad, facing the
-    robot; the cup table at `cup_distance` (uniform in the given range) from the microwave's front centre, to its
+    **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.7 m (+-0.4 m before expert revision 3),
+    yaw within +-0.25 rad, facing the robot; the cup table at `cup_distance` (uniform in the given range) from the microwave's front centre, to its
     right along the counter 0.5 m out (``side``) or at a bearing of 150-210 degrees (``behind``); the cup within
     `CUP_JITTER` (+-6 cm) of the table's centre, random yaw; how far the expert's arm opens the door.
 
