@@ -27,7 +27,7 @@ register(id="sg_bench/CleanTable-v0", entry_point="sg_bench.envs.tabletop.clean_
 SPOT_IDS = ("sg_bench/ThrowTrash-v0", "sg_bench/HeatUpTea-v0", "sg_bench/HeatUpTeaLong-v0")
 
 # Spot runs at 10 Hz; about 1.35x the longest expert demo on either base (with the look-around: ThrowTrash 278,
-# HeatUpTea 470 (the side layout, expert revision 2), HeatUpTeaLong 1053 steps; leaderboard/expert_success.jsonl).
+# HeatUpTea 460 (the side layout, expert revision 3), HeatUpTeaLong 1053 steps; leaderboard/expert_success.jsonl).
 register(id="sg_bench/ThrowTrash-v0", entry_point="sg_bench.envs.spot.throw_trash:ThrowTrashEnv",
          max_episode_steps=380)
 register(id="sg_bench/HeatUpTea-v0", entry_point="sg_bench.envs.spot.heat_up_tea:HeatUpTeaEnv",

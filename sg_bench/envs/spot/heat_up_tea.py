@@ -54,12 +54,18 @@ class HeatUpTeaEnv(SpotEnv):
       the microwave, so the door is in view again (small, far off) before the push: this variant's memory is
       where the microwave is over a long walk, not the door angle.
 
-    **What needs memory (measured; `sg-bench memory-demand`, issue 12).** MEMORY_LINE
+    **What needs memory (measured; `sg-bench memory-demand`, issue 12, expert revision 3).** HeatUpTea (50
+    seeds): microwave_door out of view 63% of the steps, at most 204 steps (20.4 s) at a stretch; cup out of view
+    36% of the steps, at most 145 steps (14.5 s); observed expert 100%, memoryless 62% (open_door 98%, pick_cup 92%,
+    cup_in_microwave 62%). The memoryless expert is a closed-loop reader of the current view: it walks back to a
+    guess of where the oven is and corrects it once the oven's side wall is in view, which is why it still succeeds
+    about six times in ten (revision 2, with the oven within +-0.4 m across, 80%). HEATUPTEALONG_LINE
 
     **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.7 m (+-0.4 m before expert revision 3),
-    yaw within +-0.25 rad, facing the robot; the cup table at `cup_distance` (uniform in the given range) from the microwave's front centre, to its
-    right along the counter 0.5 m out (``side``) or at a bearing of 150-210 degrees (``behind``); the cup within
-    `CUP_JITTER` (+-6 cm) of the table's centre, random yaw; how far the expert's arm opens the door.
+    yaw within +-0.25 rad, facing the robot; the cup table at `cup_distance` (uniform in the given range) from the
+    microwave's front centre, to its right along the counter 0.5 m out (``side``) or at a bearing of 150-210
+    degrees (``behind``); the cup within `CUP_JITTER` (+-6 cm) of the table's centre, random yaw; how far the
+    expert's arm opens the door.
 
     **Subtasks.** ``open_door``: the door is open beyond 20 degrees. ``pick_cup``: the cup is held 4 cm above
     where it stood. ``cup_in_microwave``: the door is pushed open beyond 80 degrees and the cup stands inside the
