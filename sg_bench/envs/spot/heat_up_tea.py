@@ -59,7 +59,10 @@ class HeatUpTeaEnv(SpotEnv):
     36% of the steps, at most 145 steps (14.5 s); observed expert 100%, memoryless 62% (open_door 98%, pick_cup 92%,
     cup_in_microwave 62%). The memoryless expert is a closed-loop reader of the current view: it walks back to a
     guess of where the oven is and corrects it once the oven's side wall is in view, which is why it still succeeds
-    about six times in ten (revision 2, with the oven within +-0.4 m across, 80%). HEATUPTEALONG_LINE
+    about six times in ten (revision 2, with the oven within +-0.4 m across, 80%). HeatUpTeaLong (50 seeds):
+    microwave_door out of view 54% of the steps, at most 438 steps (43.8 s) at a stretch; cup out of view 19%, at
+    most 178 steps (17.8 s); observed expert 100%, memoryless 56% (open_door 88%, pick_cup 64%, cup_in_microwave
+    56%): here forgetting costs the far cup's pick as much as the door, which is back in view on the walk back.
 
     **Randomizations.** Microwave counter 1.5-1.9 m ahead, y within +-0.7 m (+-0.4 m before expert revision 3),
     yaw within +-0.25 rad, facing the robot; the cup table at `cup_distance` (uniform in the given range) from the
