@@ -447,8 +447,9 @@ class HeatUpTeaExpert(SpotExpert):
         if env.layout == "side":
             # From the cup table: turn to face the counter where it stands, step onto the push line and walk
             # sideways along the counter to just right of the door's free edge. The microwave and its door stay
-            # beside the body (out of every camera's view) the whole way: where they are, and how far the door was
-            # opened, come from memory of the first subtask.
+            # beside the body, out of both cameras' view, until the oven's side wall comes in over the last metre
+            # and the door once the body pushes it: where they are, and how far the door was opened, come from
+            # memory of the first subtask.
             here = env.base.pose(env.data)[:2].copy()
             yield from self.shift_to(here, self.mw_yaw(), max_steps=60)
             y_here = float(self.to_microwave([*env.base.pose(env.data)[:2], 0.0])[1])
