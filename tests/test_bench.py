@@ -92,6 +92,25 @@ def test_summary_reaches_and_intervals():
     assert s["seed_range"] == (EVAL_SEED_BASE, EVAL_SEED_BASE + 9)
 
 
+def test_perception_blame_is_reported_with_its_base_rate_in_successes():
+    """A fault found in failed episodes means little when successful ones have it as often: the summary counts the
+    audited successes with a fault, and the page's failure column says so."""
+    from sg_bench.bench.leaderboard import _failures
+
+    clean = {"never_detected": [], "identity_swaps": 0, "centroid_faults": []}
+    rows = _rows("scene_graph", [2, 2, 2, 0, 0, 1])
+    faults = [["giraffe"], ["giraffe"], [], ["giraffe"], [], []]
+    for r, f in zip(rows, faults):
+        r["perception_errors"] = {**clean, "centroid_faults": f}
+        r["failure"] = None if r["success"] else ("perception" if f else "policy")
+    s = summarize(to_frame(rows)).iloc[0]
+    assert (s["failed_perception"], s["failed_policy"]) == (1, 2)
+    assert (s["successes_with_fault"], s["audited_successes"]) == (2, 3)
+    assert _failures(s) == "1 / 2; faults in 2 of 3 successes too"
+    unaudited = summarize(to_frame(_rows("rgb", [2, 0]))).iloc[0]
+    assert unaudited["audited_successes"] == 0 and _failures(unaudited) == "0 / 0 (1 not audited)"
+
+
 def test_a_cell_evaluated_again_under_a_new_config_counts_only_its_newest_rows(tmp_path):
     old = _rows("scene_graph", [0] * 5)
     new = [{**r, "config_hash": "h-retrained"} for r in _rows("scene_graph", [2] * 3)]

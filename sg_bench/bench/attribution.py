@@ -138,9 +138,18 @@ class PerceptionAudit:
                   "max_centroid_error_m": {k: round(v, 4) for k, v in sorted(self.worst.items())}}
         off = [k for k, n in self.centroid_errors.items() if n > CENTROID_ERROR_SHARE * self.visible_steps[k]]
         errors["centroid_faults"] = sorted(off)
-        faulty = bool(never or self.swaps or off)
+        faulty = had_fault(errors)
         return {"failure": None if success else ("perception" if faulty else "policy"), "perception_errors": errors,
                 "perception_stage_ms": stage_ms}
 
 
-__all__ = ["CENTROID_ERROR_SHARE", "CENTROID_TOLERANCE", "COMPACT_RADIUS", "SEEN_FRACTION", "PerceptionAudit", "find_graph_wrapper"]
+def had_fault(errors: dict[str, Any] | None) -> bool | None:
+    """Whether an audited episode's `perception_errors` hold a perception fault (None: not audited). Counted on
+    successful episodes too, where it gives the base rate a failure's "perception" blame is read against."""
+    if not errors:
+        return None
+    return bool(errors["never_detected"] or errors["identity_swaps"] or errors["centroid_faults"])
+
+
+__all__ = ["CENTROID_ERROR_SHARE", "CENTROID_TOLERANCE", "COMPACT_RADIUS", "SEEN_FRACTION", "PerceptionAudit",
+           "find_graph_wrapper", "had_fault"]

@@ -169,9 +169,13 @@ def _pct(x: float) -> str:
 
 def _failures(r) -> str:
     """Failed episodes blamed on perception / on the policy (`sg_bench.bench.attribution`); rows logged before
-    the audit existed are counted as unattributed."""
+    the audit existed are counted as unattributed. Where successful episodes were audited and some had a fault
+    too, their count says how much a "perception" blame is worth (the base rate)."""
     text = f"{r['failed_perception']} / {r['failed_policy']}"
-    return text + (f" ({r['failed_unattributed']} not audited)" if r["failed_unattributed"] else "")
+    text += f" ({r['failed_unattributed']} not audited)" if r["failed_unattributed"] else ""
+    if r.get("successes_with_fault"):
+        text += f"; faults in {r['successes_with_fault']} of {r['audited_successes']} successes too"
+    return text
 
 
 def _table(summary: pd.DataFrame) -> list[str]:
@@ -245,7 +249,9 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
              "episodes that completed the subtasks in order up to that one; success is the last. Intervals are "
              "Wilson 95 %. `failed: perception / policy` splits the failed episodes of a graph policy by "
              "`sg_bench.bench.attribution` (perception: an instructed entity never detected, an identity swap against "
-             "the simulator's instance ids, or a compact object's centroid more than 5 cm off; otherwise policy); a "
+             "the simulator's instance ids, or a compact object's centroid more than 5 cm off; otherwise policy; where "
+             "successful episodes had such a fault too, the column says how many, the base rate to read the blame "
+             "against); a "
              "policy without a perception stage has only policy failures. Times are mean milliseconds per step on the machine named below; they depend on its load "
              "(compare them within one run, not against `benchmarks/`).", "",
              "## Commands that produced these results", ""]

@@ -23,6 +23,7 @@ import pandas as pd
 from scipy.stats import binomtest
 
 import sg_bench
+from sg_bench.bench.attribution import had_fault
 from sg_bench.errors import ConfigError
 
 # One cell of the benchmark grid; a row's cell plus its evaluation seed identifies an episode.
@@ -35,7 +36,8 @@ STAGE_COLUMNS = (*(f"{s}_ms" for s in STAGES), "entity_extraction_ms")
 COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s", "subtask_names",
-    "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", *STAGE_COLUMNS,
+    "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", "perception_fault",
+    *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
@@ -168,7 +170,10 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
         ms = r.get("perception_stage_ms") or {}
         return {f"{k}_ms": ms.get(k) for k in STAGES} | \
             {"entity_extraction_ms": ms.get("entity_extraction_once")}
-    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) for r in rows], columns=list(COLUMNS))
+    fault = [{"perception_fault": had_fault(r.get("perception_errors"))} for r in rows]
+    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, fault)],
+                      columns=list(COLUMNS))
+    df["perception_fault"] = df["perception_fault"].astype("boolean")
     for c in STAGE_COLUMNS:
         df[c] = df[c].astype("Float64")
     df["env_kwargs"] = [json.dumps(v, sort_keys=True) for v in df["env_kwargs"]]
@@ -216,6 +221,9 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                     "failed_perception": int((g["failure"] == "perception").sum()),
                     "failed_policy": int((g["failure"] == "policy").sum()),
                     "failed_unattributed": int((~g["success"].astype(bool) & g["failure"].isna()).sum()),
+                    "audited_successes": int((g["success"].astype(bool) & g["perception_fault"].notna()).sum()),
+                    "successes_with_fault": int((g["success"].astype(bool)
+                                                 & g["perception_fault"].fillna(False)).sum()),
                     "mean_steps": float(g["steps"].mean()), "env_ms": float(g["env_ms"].mean()),
                     "perception_ms": float(g["perception_ms"].mean()), "policy_ms": float(g["policy_ms"].mean()),
                     **{c: (float(g[c].mean()) if g[c].notna().any() else None) for c in STAGE_COLUMNS},
