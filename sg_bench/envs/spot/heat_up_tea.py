@@ -48,7 +48,7 @@ class HeatUpTeaEnv(SpotEnv):
       then on into the door's inner face. Both cameras look at the counter, so the microwave and its door are out
       of view from the moment the robot turns away after opening the door until the body is beside them: where
       the push line is, where to stop, and where the free edge is (how far the door was opened) come from memory
-      of the first subtask, about 150 steps earlier. What the cameras give back before the push is the oven's
+      of the first subtask, up to 200 steps (20 s) earlier. What the cameras give back before the push is the oven's
       right side wall, in the last 1-1.5 m of the sideways walk; the door itself only once the body is pushing it.
     - ``"behind"`` (Heat-up Tea Long): the cup table 24-28 m behind the robot's start. The long walk back faces
       the microwave, so the door is in view again (small, far off) before the push: this variant's memory is
@@ -79,7 +79,8 @@ class HeatUpTeaEnv(SpotEnv):
     **Success.** ``cup_in_microwave`` after ``pick_cup``. The episode terminates on success.
 
     v0 was changed in place by issue 12 (the look-around; then the side layout, the blind return and the wide door
-    in `cup_in_microwave`, expert revision 2); no learned results of the old layout were recorded.
+    in `cup_in_microwave`, expert revision 2; the wider oven placement, revision 3); no learned results of the old
+    layouts were recorded.
     """
 
     subtask_names = ("open_door", "pick_cup", "cup_in_microwave")
