@@ -32,7 +32,7 @@ class SpatialSoftmax(nn.Module):
         self.log_temperature = nn.Parameter(torch.zeros(()))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        n, _, h, w = x.shape
+        h, w = x.shape[-2:]
         maps = self.conv(x).flatten(2) / self.log_temperature.exp()  # (N, K, H*W)
         attention = maps.softmax(dim=-1)
         ys, xs = torch.meshgrid(torch.linspace(-1, 1, h, device=x.device), torch.linspace(-1, 1, w, device=x.device),
