@@ -50,13 +50,13 @@ def resnet18_gn(width: int = 64, stages: int = 4, pool: str = "avg", keypoints: 
     basic blocks. `stages` < 4 ends the trunk early; `pool` is ``"avg"`` (F = channels of the last stage) or
     ``"spatial_softmax"`` (F = 2 * `keypoints`).
     """
-    channels = width * 2 ** (stages - 1)
-    head = (SpatialSoftmax(channels, keypoints), 2 * keypoints) if pool == "spatial_softmax" else \
-        (nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten()), channels)
     if width == 64 and stages == 4 and pool == "avg":
         net = resnet18(weights=None, norm_layer=_group_norm)
         net.fc = nn.Identity()
         return net, 512
+    channels = width * 2 ** (stages - 1)
+    head = (SpatialSoftmax(channels, keypoints), 2 * keypoints) if pool == "spatial_softmax" else \
+        (nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten()), channels)
     layers: list[nn.Module] = [nn.Conv2d(3, width, 7, 2, 3, bias=False), _group_norm(width), nn.ReLU(inplace=True),
                                nn.MaxPool2d(3, 2, 1)]
     inplanes = width
