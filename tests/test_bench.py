@@ -4,6 +4,7 @@
 import json
 import multiprocessing as mp
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -469,10 +470,51 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert (ckpt_row["method"], ckpt_row["env_id"], ckpt_row["config_hash"]) == ("oracle_state", PB, row["config_hash"])
     assert ckpt_row["subtask_success"] == row["subtask_success"]  # same seed, same noise: the same episode
     assert ckpt_row["steps"] == row["steps"]
+    # a fresh clone: the results are committed, the store and the checkpoint are not; nothing is redone
+    shutil.rmtree(ctx.root)
+    fresh = run_cell(cell, ctx, LEARNED_STAGES)
+    assert fresh.status == "done" and fresh.ran == [] and len(ctx.log().rows()) == 1
+    assert not Path(ctx.root, "data").exists()
+
+
+def test_a_learned_cell_whose_recipe_is_logged_is_done_without_its_checkpoint(tmp_path):
+    """On a fresh clone the committed rows stand for the cell: same final-snapshot path and resolved agent
+    config, every evaluation seed, any dataset fingerprint. A missing seed, another recipe or another training
+    seed are not done, and a done cell skips collect, features and train (nothing on disk is needed)."""
+    pytest.importorskip("torch")
+    from sg_bench.agents.config import config_to_dict
+    from sg_bench.bench.learned import LEARNED_STAGES, CheckpointEvaluate, agent_config, final_snapshot, recipe_logged
+
+    ctx = _ctx(tmp_path, episodes=3)
+    cell = grid((PB,), ("oracle_state",), "quick", 1)[0]
+
+    def rows(cfg_dict, seeds, fingerprint="a" * 16, train_seed=0):
+        policy = {"checkpoint": str(final_snapshot(cell, ctx)), "agent_config": json.loads(json.dumps(cfg_dict)),
+                  "dataset_fingerprint": fingerprint}
+        return [{"env_id": PB, "env_kwargs": {}, "method": "oracle_state", "tier": "quick", "train_seed": train_seed,
+                 "config_hash": fingerprint, "seed": s, "config": {"policy": policy}} for s in seeds]
+
+    recipe, seeds = config_to_dict(agent_config(cell, ctx)), eval_seeds(3)
+    log = ctx.log()
+    for r in rows(recipe, seeds[:2]) + rows(recipe, seeds[2:], fingerprint="b" * 16):
+        log.append(r)  # three seeds, but split over two trainings: neither covers the cell
+    assert not recipe_logged(cell, ctx)
+    other = dict(recipe, train={**recipe["train"], "steps": recipe["train"]["steps"] + 1})
+    for r in rows(other, seeds) + rows(recipe, seeds, fingerprint="c" * 16, train_seed=1):
+        log.append(r)
+    assert not recipe_logged(cell, ctx)
+    for r in rows(recipe, seeds, fingerprint="d" * 16):
+        log.append(r)
+    assert recipe_logged(cell, ctx) and CheckpointEvaluate().done(cell, ctx)
+    out = run_cell(cell, ctx, LEARNED_STAGES)
+    assert out.status == "done" and out.ran == [] and out.skipped == ["collect", "features", "train", "evaluate"]
+    assert not Path(ctx.root, "data").exists()
+    assert cell_table([cell], ctx, lambda c: LEARNED_STAGES).splitlines()[1].split()[1] == "done"
 
 
 def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_path):
     pytest.importorskip("torch")
+    from sg_bench.agents.config import config_to_dict
     from sg_bench.bench.learned import Train, agent_config, final_snapshot, short_context_cell, train_dir
 
     ctx = _ctx(tmp_path)
@@ -482,6 +524,12 @@ def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_pat
     assert agent_config(ptp, ctx).encoder.frozen_from == str(final_snapshot(rgb, ctx))
     assert train_dir(ptp, ctx) != train_dir(rgb, ctx)
     with pytest.raises(ConfigError, match="sweep that cell first"):
+        Train().run(ptp, ctx)
+    policy = {"checkpoint": str(final_snapshot(rgb, ctx)), "agent_config": config_to_dict(agent_config(rgb, ctx))}
+    for seed in eval_seeds(ctx.episodes):  # rgb's results committed from another machine, without its snapshot
+        ctx.log().append({"env_id": PB, "env_kwargs": {}, "method": "rgb", "tier": "quick", "train_seed": 0,
+                          "config_hash": "x", "seed": seed, "config": {"policy": policy}})
+    with pytest.raises(ConfigError, match="not on this machine: train it again with `sg-bench train --method rgb"):
         Train().run(ptp, ctx)
     assert agent_config(grid((PB,), ("ptp",), "paper", 1)[0], ctx).encoder.frozen_from == ""
 

@@ -25,7 +25,7 @@ import torch
 from sg_bench.agents import Agent, make_config, train
 from sg_bench.agents.config import config_to_dict
 from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, store_fingerprint
-from sg_bench.bench.evaluate import EvalConfig, evaluate
+from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate
 from sg_bench.bench.grid import Cell
 from sg_bench.bench.results import config_hash
 from sg_bench.bench.sweep import SweepContext, evaluation_done
@@ -144,6 +144,12 @@ class Train:
         cfg = agent_config(cell, ctx)
         src = cfg.encoder.frozen_from
         if src and src != "init" and not Path(src).exists():
+            rgb = short_context_cell(cell)
+            if recipe_logged(rgb, ctx):  # committed results, but the checkpoint stayed on another machine
+                raise ConfigError(
+                    f"{cell.name} freezes the encoder of {rgb.name}, whose results are logged but whose final snapshot "
+                    f"({src}) is not on this machine: train it again with `sg-bench train --method rgb --tier "
+                    f"{rgb.tier} --seed {rgb.seed} --data {data_dir(rgb, ctx)} --out {train_dir(rgb, ctx)}`, then rerun")
             raise ConfigError(f"{cell.name} freezes the encoder of {short_context_cell(cell).name}, which has no "
                               f"final snapshot ({src}) yet: sweep that cell first (--methods rgb), then rerun")
         train(cfg, data_dir(cell, ctx), train_dir(cell, ctx), threads=self.threads, progress=False)
@@ -171,6 +177,28 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
                 "dataset_fingerprint": ds.get("fingerprint"), "agent_config": config_to_dict(cfg)})
 
 
+def recipe_logged(cell: Cell, ctx: SweepContext) -> bool:
+    """Whether one evaluated configuration in the results log covers every evaluation seed of `cell` with the
+    cell's recipe: the same final-snapshot path and resolved agent config, whichever collection of the demo
+    store it was trained on (a store collected again on another CPU can differ by a few steps per episode, so
+    its fingerprint does). A sweep on a fresh clone so skips the cells whose results are committed."""
+    want_ckpt, want_cfg = str(final_snapshot(cell, ctx)), _canonical(config_to_dict(agent_config(cell, ctx)))
+    seeds_by_hash: dict[str, set[int]] = {}
+    for r in ctx.log().rows():
+        policy = (r.get("config") or {}).get("policy") or {}
+        if (r.get("env_id"), r.get("env_kwargs"), r.get("method"), r.get("tier"), r.get("train_seed")) != (
+                cell.env_id, cell.kwargs, cell.method, cell.tier, cell.seed) or policy.get("checkpoint") != want_ckpt:
+            continue
+        if _canonical(policy.get("agent_config")) == want_cfg:
+            seeds_by_hash.setdefault(r.get("config_hash"), set()).add(r.get("seed"))
+    want = set(eval_seeds(ctx.episodes_for(cell)))
+    return any(want <= seeds for seeds in seeds_by_hash.values())
+
+
+def _canonical(obj) -> str:
+    return json.dumps(obj, sort_keys=True, default=str)
+
+
 @dataclass(frozen=True)
 class CheckpointEvaluate:
     name: str = "evaluate"
@@ -182,8 +210,10 @@ class CheckpointEvaluate:
         return checkpoint_eval(final_snapshot(cell, ctx), cell.env_id, cell.kwargs)
 
     def done(self, cell: Cell, ctx: SweepContext) -> bool:
+        """The final snapshot's evaluation is logged; or, where the snapshot is not on this machine (results
+        committed from another), the log holds every evaluation seed of the cell's recipe (`recipe_logged`)."""
         if not final_snapshot(cell, ctx).exists():
-            return False
+            return recipe_logged(cell, ctx)
         return evaluation_done(self.config(cell, ctx)[1], ctx, ctx.episodes_for(cell))
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
@@ -194,4 +224,4 @@ class CheckpointEvaluate:
 
 LEARNED_STAGES = (Collect(), GraphFeatures(), Train(), CheckpointEvaluate())
 
-__all__ = ["CheckpointEvaluate", "Collect", "DEMOS", "GraphFeatures", "IMAGE_SIZES", "LEARNED_STAGES", "Train", "checkpoint_eval"]
+__all__ = ["CheckpointEvaluate", "Collect", "DEMOS", "GraphFeatures", "IMAGE_SIZES", "LEARNED_STAGES", "Train", "checkpoint_eval", "recipe_logged"]

@@ -136,13 +136,20 @@ def read_state(ctx: SweepContext, cell: Cell) -> dict[str, Any] | None:
 
 def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage]) -> CellOutcome:
     """Run every stage of `stages` that applies to `cell` and is not done yet; a failing stage stops the cell
-    (its error is in the outcome and the cell's ``state.json``; later stages need its outputs)."""
+    (its error is in the outcome and the cell's ``state.json``; later stages need its outputs). A cell whose
+    last stage is done is done as a whole (its results are logged), even where earlier outputs are gone."""
     t0 = time.perf_counter()
     out = CellOutcome(cell, "done")
     todo = [s for s in stages if s.applies(cell)]
     if not todo:
         raise ConfigError(f"no stage applies to {cell.name}: pass the stages for {'expert' if cell.is_expert else 'learned'} "
                          f"cells (sg_bench.bench.learned.LEARNED_STAGES for learned methods)")
+    if todo[-1].done(cell, ctx):  # the last stage's outputs are the cell's result: nothing before it is needed
+        out.skipped = [s.name for s in todo]
+        out.seconds = round(time.perf_counter() - t0, 2)
+        _write_state(ctx, cell, {"cell": cell.name, "status": "done", "ran": [], "skipped": out.skipped,
+                                 "seconds": out.seconds})
+        return out
     for stage in todo:
         if stage.done(cell, ctx):
             out.skipped.append(stage.name)
@@ -188,7 +195,7 @@ def run_in_process(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[C
 
 
 def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell], Sequence[Stage]]) -> str:
-    """The progress view: one line per cell with its state (done: every stage's outputs are there; running /
+    """The progress view: one line per cell with its state (done: its last stage's outputs are there; running /
     stopped: a state file of a live / dead process; failed, with the error; partial: some outputs; pending), the
     stages done and the episodes logged for it."""
     rows = ctx.log().rows()
@@ -198,7 +205,7 @@ def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell]
         try:
             applicable = [s for s in stages(cell) if s.applies(cell)]
             names = [s.name for s in applicable if s.done(cell, ctx)]
-            complete = len(names) == len(applicable)
+            complete = bool(applicable) and applicable[-1].name in names
         except ValueError:
             applicable, complete = [], False
         state = read_state(ctx, cell) or {}
