@@ -180,8 +180,8 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
 def recipe_logged(cell: Cell, ctx: SweepContext) -> bool:
     """Whether one evaluated configuration in the results log covers every evaluation seed of `cell` with the
     cell's recipe: the same final-snapshot path and resolved agent config, whichever collection of the demo
-    store it was trained on (a store collected again on another CPU can differ by a few steps per episode, so
-    its fingerprint does). A sweep on a fresh clone so skips the cells whose results are committed."""
+    store it was trained on (a store collected again can have another fingerprint: the quick FeedGiraffe store
+    collected on two machines did). A sweep on a fresh clone so skips the cells whose results are committed."""
     want_ckpt, want_cfg = str(final_snapshot(cell, ctx)), _canonical(config_to_dict(agent_config(cell, ctx)))
     seeds_by_hash: dict[str, set[int]] = {}
     for r in ctx.log().rows():
