@@ -170,8 +170,12 @@ def _tree(d: Path) -> dict[str, bytes]:
 
 def test_leaderboard_rebuild_is_byte_identical_and_lists_missing_cells(tmp_path):
     log = ResultsLog(tmp_path / "results.jsonl")
-    for row in (_rows("expert_privileged", [2] * 5) + _rows("scene_graph", [2, 2, 1, 0, 0])
-                + _rows("rgb", [1, 1, 0, 2, 0], num=4, task="CleanTable", scenario="num_toys=3")):
+    sg, rgb = _rows("scene_graph", [2, 2, 1, 0, 0]), _rows("rgb", [1, 1, 0, 2, 0], num=4, task="CleanTable",
+                                                           scenario="num_toys=3")
+    for rows, fingerprint in ((sg, "fp-sg"), (rgb, "fp-rgb")):  # the demo stores they were trained on
+        for row in rows:
+            row["config"] = {"policy": {"dataset_fingerprint": fingerprint}}
+    for row in _rows("expert_privileged", [2] * 5) + sg + rgb:
         log.append(row)
     a, b = tmp_path / "a", tmp_path / "b"
     leaderboard.build([log.path], a)
@@ -186,6 +190,8 @@ def test_leaderboard_rebuild_is_byte_identical_and_lists_missing_cells(tmp_path)
     assert "- PineappleBowl: `expert_observed`, `expert_memoryless`, `rgb`," in text
     assert "- FeedGiraffe: `expert_privileged`" in text
     assert "CleanTable (num_toys=3): `expert_privileged`" in text and "**num_toys=3**" in text
+    assert "- `fp-sg`: `scene_graph`\n" in text and "- num_toys=3, `fp-rgb`: `rgb`\n" in text
+    assert list(to_frame(log.rows())["dataset_fingerprint"].dropna().unique()) == ["fp-rgb", "fp-sg"]
 
 
 # ------------------------------------------------------------------ memory

@@ -238,6 +238,19 @@ def missing_cells(summary: pd.DataFrame, tier: str) -> dict[str, list[str]]:
     return out
 
 
+def demo_stores(td: pd.DataFrame) -> list[str]:
+    """Which collection of the demo store (dataset fingerprint) each learned cell of one task was trained on:
+    a store collected again elsewhere can differ, so methods compared on different ones are said to be."""
+    td = td[td["dataset_fingerprint"].notna()]
+    if td.empty:
+        return []
+    lines = ["Demo stores the learned methods were trained on (dataset fingerprint: methods):", ""]
+    for (scen, fp), g in td.groupby(["scenario", "dataset_fingerprint"], sort=True):
+        where = "" if scen == "default" else f"{scen}, "
+        lines.append(f"- {where}`{fp}`: {', '.join(f'`{m}`' for m in _method_order(g['method'].unique()))}")
+    return [*lines, ""]
+
+
 def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str], list[str]], sources: list[str],
            superseded: dict[tuple, int] | None = None) -> str:
     """The leaderboard page (markdown) from the tidy rows and their summary."""
@@ -290,6 +303,7 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
                 if scen != "default":
                     lines += [f"**{scen}**", ""]
                 lines += [*_table(tt[tt["scenario"] == scen]), ""]
+            lines += demo_stores(df[(df["tier"] == tier) & (df["task"] == task)])
             runtime = runtime_table(tt)
             if runtime:
                 lines += ["Runtime per component (mean ms per step on the evaluation machine; the scene graph's "

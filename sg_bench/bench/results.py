@@ -39,7 +39,7 @@ COLUMNS = (
     "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", "perception_fault",
     *STAGE_COLUMNS,
     "env_id", "env_kwargs",
-    "config_hash", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
+    "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
 # Scenario: the env kwarg a task's results are reported per value of (the paper's Clean-Table toy counts).
 SCENARIO_KWARGS = {"CleanTable": "num_toys"}
@@ -170,8 +170,10 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
         ms = r.get("perception_stage_ms") or {}
         return {f"{k}_ms": ms.get(k) for k in STAGES} | \
             {"entity_extraction_ms": ms.get("entity_extraction_once")}
-    fault = [{"perception_fault": had_fault(r.get("perception_errors"))} for r in rows]
-    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, fault)],
+    extra = [{"perception_fault": had_fault(r.get("perception_errors")),
+              "dataset_fingerprint": ((r.get("config") or {}).get("policy") or {}).get("dataset_fingerprint")}
+             for r in rows]
+    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, extra)],
                       columns=list(COLUMNS))
     df["perception_fault"] = df["perception_fault"].astype("boolean")
     for c in STAGE_COLUMNS:
