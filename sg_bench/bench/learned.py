@@ -182,21 +182,17 @@ def recipe_logged(cell: Cell, ctx: SweepContext) -> bool:
     cell's recipe: the same final-snapshot path and resolved agent config, whichever collection of the demo
     store it was trained on (a store collected again can have another fingerprint: the quick FeedGiraffe store
     collected on two machines did). A sweep on a fresh clone so skips the cells whose results are committed."""
-    want_ckpt, want_cfg = str(final_snapshot(cell, ctx)), _canonical(config_to_dict(agent_config(cell, ctx)))
+    want_ckpt, want_cfg = str(final_snapshot(cell, ctx)), config_hash(config_to_dict(agent_config(cell, ctx)))
     seeds_by_hash: dict[str, set[int]] = {}
     for r in ctx.log().rows():
         policy = (r.get("config") or {}).get("policy") or {}
         if (r.get("env_id"), r.get("env_kwargs"), r.get("method"), r.get("tier"), r.get("train_seed")) != (
                 cell.env_id, cell.kwargs, cell.method, cell.tier, cell.seed) or policy.get("checkpoint") != want_ckpt:
             continue
-        if _canonical(policy.get("agent_config")) == want_cfg:
+        if config_hash(policy.get("agent_config") or {}) == want_cfg:
             seeds_by_hash.setdefault(r.get("config_hash"), set()).add(r.get("seed"))
     want = set(eval_seeds(ctx.episodes_for(cell)))
     return any(want <= seeds for seeds in seeds_by_hash.values())
-
-
-def _canonical(obj) -> str:
-    return json.dumps(obj, sort_keys=True, default=str)
 
 
 @dataclass(frozen=True)

@@ -145,11 +145,7 @@ def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage]) -> CellOutc
         raise ConfigError(f"no stage applies to {cell.name}: pass the stages for {'expert' if cell.is_expert else 'learned'} "
                          f"cells (sg_bench.bench.learned.LEARNED_STAGES for learned methods)")
     if todo[-1].done(cell, ctx):  # the last stage's outputs are the cell's result: nothing before it is needed
-        out.skipped = [s.name for s in todo]
-        out.seconds = round(time.perf_counter() - t0, 2)
-        _write_state(ctx, cell, {"cell": cell.name, "status": "done", "ran": [], "skipped": out.skipped,
-                                 "seconds": out.seconds})
-        return out
+        out.skipped, todo = [s.name for s in todo], []
     for stage in todo:
         if stage.done(cell, ctx):
             out.skipped.append(stage.name)
