@@ -22,7 +22,8 @@ from sg_bench.bench import leaderboard
 from sg_bench.bench.evaluate import EVAL_SEED_BASE, EvalConfig, eval_seeds, evaluate, expert_factory
 from sg_bench.bench.grid import EXPERT_METHODS, LEARNED_METHODS, SCENARIOS, Cell, grid, resolve_methods, resolve_tasks
 from sg_bench.bench.memory import MEMORY_PROBES, OutOfViewProbe
-from sg_bench.bench.results import ResultsLog, current_rows, summarize, to_frame, wilson
+from sg_bench.bench import results as results_mod
+from sg_bench.bench.results import ResultsLog, current_rows, episode_key, summarize, to_frame, wilson
 from sg_bench.bench.sweep import EXPERT_STAGES, ExpertEvaluate, SweepContext, cell_table, read_state, run_cell, run_in_process
 from sg_bench.cli import main
 from sg_bench.envs import ALL_IDS
@@ -50,6 +51,46 @@ def test_results_log_skips_a_cut_line_and_appends_after_it(tmp_path):
     log.append({"a": 3})
     assert log.rows() == [{"a": 1}, {"a": 3}]
     assert log.path.read_text().count("\n") == 3
+
+
+def _fresh_parse(path):
+    """What a reader with no cache sees: every whole line that is a JSON object."""
+    out = []
+    for line in path.read_bytes().splitlines(keepends=True):
+        try:
+            row = json.loads(line) if line.endswith(b"\n") else None
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict):
+            out.append(row)
+    return out
+
+
+def test_results_log_rereads_only_appends_and_notices_a_rewrite_or_replacement(tmp_path, monkeypatch):
+    log = ResultsLog(tmp_path / "r.jsonl")
+    for i in range(3):
+        log.append({"seed": i})
+    assert [r["seed"] for r in log.rows()] == [0, 1, 2]
+    decoded = []
+    real = results_mod.json.loads
+    monkeypatch.setattr(results_mod.json, "loads", lambda b: decoded.append(b) or real(b))
+    log.append({"seed": 3})
+    assert [r["seed"] for r in log.rows()] == [0, 1, 2, 3] and len(decoded) == 1  # only the appended line
+    assert log.done() == {episode_key({"seed": i}) for i in range(4)}
+    log.rows()[0]["seed"] = 99  # a caller's edit of a returned row does not reach the cache
+    assert log.rows()[0]["seed"] == 0
+    # The same size and a changed prefix (an in-place edit), a cut file, another file moved over it: all reread.
+    text = log.path.read_text()
+    log.path.write_text(text.replace('"seed": 1', '"seed": 7'))
+    assert [r["seed"] for r in log.rows()] == [0, 7, 2, 3] == [r["seed"] for r in _fresh_parse(log.path)]
+    log.path.write_text(text.splitlines(keepends=True)[0])
+    assert [r["seed"] for r in log.rows()] == [0]
+    other = tmp_path / "other.jsonl"
+    other.write_text('{"seed": 5}\n{"seed": 6}\n')
+    os.replace(other, log.path)
+    assert [r["seed"] for r in log.rows()] == [5, 6]
+    log.path.unlink()
+    assert log.rows() == [] and log.done() == set()
 
 
 def _append_many(path, k):

@@ -16,6 +16,7 @@ import os
 import platform
 import subprocess
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -87,28 +88,73 @@ def episode_key(row: dict[str, Any]) -> tuple:
     return tuple(json.dumps(row.get(k), sort_keys=True) for k in EPISODE_KEYS)
 
 
+@dataclass
+class _Parsed:
+    """What a process has read of one log: the complete rows up to `offset` (the end of the last whole line),
+    their episode keys, and the bytes just before `offset` (to tell an append from a rewrite)."""
+
+    inode: int
+    offset: int
+    tail: bytes
+    rows: list[dict[str, Any]]
+    keys: set[tuple]
+
+
+# Per process, per log path: a sweep asks every cell's done check of the same log, so each read parses only the
+# lines appended since the last one.
+_PARSED: dict[Path, _Parsed] = {}
+_TAIL = 256
+
+
 class ResultsLog:
     """Append-only JSON lines of episode rows at `path` (created with its folder on the first append)."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
 
-    def rows(self) -> list[dict[str, Any]]:
-        """The complete rows (a line cut short by a killed run is skipped: its episode is redone on resume)."""
-        if not self.path.exists():
-            return []
-        rows = []
-        for line in self.path.read_text().splitlines():
+    def _parsed(self) -> _Parsed | None:
+        """The log read so far, brought up to date: only the bytes after the last whole line read before are
+        parsed, unless the file was replaced, cut or rewritten (then all of it is). A rewrite is told from an
+        append by the inode, the size and the last bytes read; the log is append-only, so an edit elsewhere
+        that keeps all three is not looked for."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except FileNotFoundError:
+            return None
+        try:
+            st = os.fstat(fd)
+            key = self.path.resolve()
+            seen = _PARSED.get(key)
+            if (seen is None or seen.inode != st.st_ino or st.st_size < seen.offset
+                    or os.pread(fd, len(seen.tail), seen.offset - len(seen.tail)) != seen.tail):
+                seen = _Parsed(st.st_ino, 0, b"", [], set())
+            data = os.pread(fd, st.st_size - seen.offset, seen.offset)
+        finally:
+            os.close(fd)
+        end = data.rfind(b"\n") + 1  # a cut last line is left for the next read, which sees it closed
+        for line in data[:end].splitlines():
             try:
                 row = json.loads(line)
             except json.JSONDecodeError:
                 continue
             if isinstance(row, dict):
-                rows.append(row)
-        return rows
+                seen.rows.append(row)
+                seen.keys.add(episode_key(row))
+        offset = seen.offset + end
+        tail = (seen.tail + data[:end])[-_TAIL:] if end else seen.tail
+        _PARSED[key] = seen = _Parsed(seen.inode, offset, tail, seen.rows, seen.keys)
+        return seen
+
+    def rows(self) -> list[dict[str, Any]]:
+        """The complete rows (a line cut short by a killed run is skipped: its episode is redone on resume).
+        Each is a fresh top-level dict; nested values are shared with this process's cache of the log, so
+        treat them as read-only."""
+        seen = self._parsed()
+        return [dict(r) for r in seen.rows] if seen else []
 
     def done(self) -> set[tuple]:
-        return {episode_key(r) for r in self.rows()}
+        seen = self._parsed()
+        return set(seen.keys) if seen else set()
 
     def append(self, row: dict[str, Any]) -> None:
         """Write one row as one line under an exclusive lock; a cut line left by a killed run is closed first."""
