@@ -517,6 +517,8 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert (ckpt_row["method"], ckpt_row["env_id"], ckpt_row["config_hash"]) == ("oracle_state", PB, row["config_hash"])
     assert ckpt_row["subtask_success"] == row["subtask_success"]  # same seed, same noise: the same episode
     assert ckpt_row["steps"] == row["steps"]
+    assert ckpt_row["command"] == (f"sg-bench evaluate --checkpoint {final_snapshot(cell, ctx)} --episodes 1 "
+                                   f"--seed-start 0 --results {res}")  # no expert-only flags: they do not apply
     # a fresh clone: the results are committed, the store and the checkpoint are not; nothing is redone
     shutil.rmtree(ctx.root)
     fresh = run_cell(cell, ctx, LEARNED_STAGES)

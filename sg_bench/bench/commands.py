@@ -45,8 +45,9 @@ def run_evaluate(args) -> int:
 
     kwargs = parse_kwargs(args.kwarg)
     args.env = resolve_env_id(args.env) if args.env is not None else None
-    command = _command("evaluate", args, ["checkpoint", "expert", "env", "episodes", "seed_start", "kwarg", "tier",
-                                          "obs_mode", "results"])
+    expert_only = ["tier", "obs_mode"] if args.expert is not None else []  # a checkpoint carries its own
+    command = _command("evaluate", args, ["checkpoint", "expert", "env", "episodes", "seed_start", "kwarg",
+                                          *expert_only, "results"])
     if (args.checkpoint is None) == (args.expert is None):
         raise ConfigError("give exactly one of --checkpoint PATH (a trained agent) or --expert "
                           f"{'|'.join(KNOWLEDGE)} (a reference row)")
