@@ -48,9 +48,12 @@ def test_results_log_skips_a_cut_line_and_appends_after_it(tmp_path):
     with open(log.path, "a") as f:
         f.write('{"a": 2, "cut')  # a killed writer
     assert log.rows() == [{"a": 1}]
+    with open(log.path, "ab") as f:
+        f.write(b"\xe2\x82\n")  # the cut line closed with bytes that are not UTF-8
+    assert log.rows() == [{"a": 1}]
     log.append({"a": 3})
     assert log.rows() == [{"a": 1}, {"a": 3}]
-    assert log.path.read_text().count("\n") == 3
+    assert log.path.read_bytes().count(b"\n") == 3
 
 
 def _fresh_parse(path):

@@ -135,7 +135,7 @@ class ResultsLog:
         for line in data[:end].splitlines():
             try:
                 row = json.loads(line)
-            except json.JSONDecodeError:
+            except ValueError:  # not JSON, or not UTF-8 (rows are written as ASCII)
                 continue
             if isinstance(row, dict):
                 seen.rows.append(row)
