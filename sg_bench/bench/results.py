@@ -140,9 +140,9 @@ class ResultsLog:
             if isinstance(row, dict):
                 seen.rows.append(row)
                 seen.keys.add(episode_key(row))
-        offset = seen.offset + end
-        tail = (seen.tail + data[:end])[-_TAIL:] if end else seen.tail
-        _PARSED[key] = seen = _Parsed(seen.inode, offset, tail, seen.rows, seen.keys)
+        seen.offset += end
+        seen.tail = (seen.tail + data[:end])[-_TAIL:]
+        _PARSED[key] = seen
         return seen
 
     def rows(self) -> list[dict[str, Any]]:
