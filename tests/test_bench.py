@@ -20,7 +20,8 @@ import pytest
 
 from sg_bench.bench import leaderboard
 from sg_bench.bench.evaluate import EVAL_SEED_BASE, EvalConfig, eval_seeds, evaluate, expert_factory
-from sg_bench.bench.grid import EXPERT_METHODS, LEARNED_METHODS, SCENARIOS, Cell, grid, resolve_methods, resolve_tasks
+from sg_bench.bench.grid import (EXPERT_METHODS, LEARNED_METHODS, SCENARIOS, Cell, grid, resolve_methods,
+                                 resolve_scenarios, resolve_tasks)
 from sg_bench.bench.memory import MEMORY_PROBES, OutOfViewProbe
 from sg_bench.bench import results as results_mod
 from sg_bench.bench.results import ResultsLog, current_rows, episode_key, summarize, to_frame, wilson
@@ -355,6 +356,19 @@ def test_grid_covers_every_task_scenario_and_method():
         resolve_tasks("Pinapple")
     with pytest.raises(ConfigError, match="unknown method"):
         resolve_methods("scenegraph")
+
+
+def test_grid_keeps_only_the_chosen_scenarios():
+    tasks = resolve_tasks("PineappleBowl,CleanTable")
+    assert resolve_scenarios("all", tasks) is None
+    assert resolve_scenarios("num_toys2,num_toys=3", tasks) == ("num_toys=2", "num_toys=3")
+    cells = grid(tasks, ("rgb",), "quick", 1, resolve_scenarios("num_toys2", tasks))
+    assert [c.name for c in cells] == ["quick/CleanTable/num_toys2/rgb/seed0"]
+    assert [c.name for c in grid(tasks, ("rgb",), "quick", 1, ("default",))] == ["quick/PineappleBowl/default/rgb/seed0"]
+    with pytest.raises(ConfigError, match=r"unknown scenario 'num_toys4'.*num_toys=1"):
+        resolve_scenarios("num_toys4", tasks)
+    with pytest.raises(ConfigError, match="unknown scenario 'num_toys2'"):
+        resolve_scenarios("num_toys2", resolve_tasks("PineappleBowl"))
 
 
 def test_learned_methods_are_the_agents_presets():

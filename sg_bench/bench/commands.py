@@ -116,12 +116,15 @@ def report_failures(outcomes) -> list:
 
 
 def run_sweep(args) -> int:
-    from sg_bench.bench.grid import grid, resolve_methods, resolve_tasks
+    from sg_bench.bench.grid import grid, resolve_methods, resolve_scenarios, resolve_tasks
     from sg_bench.bench.sweep import SweepContext, cell_table, run_in_process
 
     methods = resolve_methods(args.methods)
-    cells = grid(resolve_tasks(args.tasks), methods, args.tier, args.seeds)
-    command = _command("sweep", args, ["tier", "tasks", "methods", "seeds", "episodes", "root", "results"])
+    tasks = resolve_tasks(args.tasks)
+    cells = grid(tasks, methods, args.tier, args.seeds, resolve_scenarios(args.scenarios, tasks))
+    keys = ["tier", "tasks"] + (["scenarios"] if args.scenarios != "all" else []) + \
+        ["methods", "seeds", "episodes", "root", "results"]
+    command = _command("sweep", args, keys)
     ctx = SweepContext(root=args.root, results=args.results, episodes=args.episodes, videos=args.videos,
                        command=command, cpus_per_cell=args.cpus_per_cell)
     stages = grid_stages(cells)
@@ -146,6 +149,8 @@ def add_sweep(sub, func) -> None:
     p = sub.add_parser("sweep", help="run the benchmark grid, resumable (in-process or on Ray)")
     p.add_argument("--tier", default="quick", choices=("smoke", "quick", "paper"))
     p.add_argument("--tasks", default="all", help="all, tabletop, spot or comma-separated names")
+    p.add_argument("--scenarios", default="all",
+                   help="all or comma-separated scenario labels of those tasks (num_toys=2 or num_toys2, default)")
     p.add_argument("--methods", default="all", help="all, experts, learned or comma-separated method names")
     p.add_argument("--seeds", type=positive_int, default=1, help="training seeds per learned cell")
     p.add_argument("--episodes", type=positive_int, default=None, help="evaluation episodes per cell (default: tier's)")

@@ -86,8 +86,29 @@ def resolve_methods(spec: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(out))
 
 
-def grid(tasks: tuple[str, ...], methods: tuple[str, ...], tier: str, seeds: int) -> list[Cell]:
-    """Every cell; expert cells once (seed 0: they do not train), learned cells for seeds 0..seeds-1."""
+def resolve_scenarios(spec: str, tasks: tuple[str, ...]) -> tuple[str, ...] | None:
+    """``all`` (None: no filter) or comma-separated scenario labels of the chosen tasks: ``num_toys=2`` or
+    ``num_toys2`` (the cell-name form), ``default``."""
+    if spec.strip() == "all":
+        return None
+    known = {scenario_of(e, k): None for e in tasks for k in SCENARIOS[e]}
+    by_name = {label.replace("=", ""): label for label in known}
+    out: list[str] = []
+    for part in (p.strip() for p in spec.split(",") if p.strip()):
+        label = part if part in known else by_name.get(part)
+        if label is None:
+            raise ConfigError(f"unknown scenario {part!r} for tasks {[task_name(e) for e in tasks]}: "
+                              f"use all or some of {list(known)}")
+        out.append(label)
+    if not out:
+        raise ConfigError("scenarios is empty: use all or comma-separated labels such as num_toys=2")
+    return tuple(dict.fromkeys(out))
+
+
+def grid(tasks: tuple[str, ...], methods: tuple[str, ...], tier: str, seeds: int,
+         scenarios: tuple[str, ...] | None = None) -> list[Cell]:
+    """Every cell; expert cells once (seed 0: they do not train), learned cells for seeds 0..seeds-1.
+    ``scenarios`` (labels from `resolve_scenarios`) keeps only those scenarios; None keeps all."""
     if tier not in TIERS:
         raise ConfigError(f"tier={tier!r}: use one of {TIERS}")
     if seeds < 1:
@@ -95,6 +116,8 @@ def grid(tasks: tuple[str, ...], methods: tuple[str, ...], tier: str, seeds: int
     cells = []
     for env_id in tasks:
         for kwargs in SCENARIOS[env_id]:
+            if scenarios is not None and scenario_of(env_id, kwargs) not in scenarios:
+                continue
             for method in methods:
                 for seed in ([0] if method in EXPERT_METHODS else range(seeds)):
                     cells.append(Cell(env_id, method, tier, seed, tuple(sorted(kwargs.items()))))
@@ -102,4 +125,4 @@ def grid(tasks: tuple[str, ...], methods: tuple[str, ...], tier: str, seeds: int
 
 
 __all__ = ["ABLATIONS", "Cell", "EXPERT_METHODS", "LEARNED_METHODS", "METHODS", "SCENARIOS", "TIERS", "grid",
-           "resolve_methods", "resolve_tasks"]
+           "resolve_methods", "resolve_scenarios", "resolve_tasks"]
