@@ -84,7 +84,8 @@ class Collect:
 
     def done(self, cell: Cell, ctx: SweepContext) -> bool:
         path = data_dir(cell, ctx)
-        return path.exists() and EpisodeStore(path).summary()["episodes"] >= demos_for(cell)
+        # The count of complete episodes only: `summary()` walks every file of the store (seconds per call).
+        return path.exists() and len(EpisodeStore(path).episodes()) >= demos_for(cell)
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         collect(cell.env_id, demos_for(cell), data_dir(cell, ctx), seed=0, workers=1, env_kwargs=cell.kwargs,
