@@ -292,6 +292,22 @@ def test_every_task_has_a_memory_probe_on_its_subtasks():
 
 
 # --------------------------------------------------------------- evaluate
+def test_video_text_fits_the_frame_width():
+    """A state policy's frame is the overview alone (256 px): the title shrinks to fit instead of running off."""
+    import cv2
+
+    from sg_bench.bench.evaluate import _put_text, _text_scale
+
+    title = "CleanTable oracle_state seed 100000  t=800"
+    scale = _text_scale([title, "[ ] store_toy_1"], 256, 256)
+    assert cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, scale, 3)[0][0] <= 256 - 12
+    assert _text_scale([title], 256, 1024) == 256 / 400  # a wide frame keeps the height's scale
+    img = _put_text(np.zeros((256, 256, 3), np.uint8), [(title, (255, 255, 255))])
+    ink = (img[:60] > 0).any(axis=(0, 2)).nonzero()[0]
+    assert ink.min() < 12 and 200 < ink.max() < 250  # drawn, from the left margin to inside the right one
+    assert _put_text(np.zeros((8, 8, 3), np.uint8), []).shape == (8, 8, 3)
+
+
 def test_evaluate_expert_rows_resume_and_video(tmp_path):
     log = tmp_path / "r.jsonl"
     rows = evaluate(expert_factory("privileged"), PB, 2, method="expert_privileged", log=log, videos=1,

@@ -135,9 +135,17 @@ def episode_row(cfg: EvalConfig, rec: EpisodeRecord, command: str | None, prov: 
     }
 
 
+def _text_scale(texts: list[str], height: int, width: int) -> float:
+    """The font scale for the frame's height, shrunk so the widest line fits its width (a state policy's frame is
+    the overview alone), down to a legible minimum."""
+    scale = max(height / 400, 0.35)
+    widest = max((cv2.getTextSize(t, cv2.FONT_HERSHEY_SIMPLEX, scale, 3)[0][0] for t in texts), default=0)
+    return max(min(scale, scale * (width - 12) / max(widest, 1)), 0.3)
+
+
 def _put_text(img: np.ndarray, lines: list[tuple[str, tuple[int, int, int]]]) -> np.ndarray:
     img = np.ascontiguousarray(img)
-    scale = max(img.shape[0] / 400, 0.35)
+    scale = _text_scale([text for text, _ in lines], *img.shape[:2])
     y = int(14 * scale / 0.5)
     for text, color in lines:
         cv2.putText(img, text, (6, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
