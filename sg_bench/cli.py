@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import subprocess
 import sys
 from pathlib import Path
 
@@ -39,6 +38,7 @@ from sg_bench.bench.commands import (add_demo, add_evaluate, add_leaderboard, ad
                                      run_leaderboard, run_sweep)
 from sg_bench.envs import resolve_env_id
 from sg_bench.errors import ConfigError, SgBenchError, UnknownEnvError
+from sg_bench.provenance import git_commit, provenance
 
 DEFAULT_ENV = "sg_bench/PineappleBowl-v0"
 
@@ -53,14 +53,6 @@ def env_id(text: str) -> str:
 
 def env_id_or_all(text: str) -> str:
     return text if text == "all" else env_id(text)
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def cmd_list(args) -> int:
@@ -506,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    provenance()  # read once, now: rows written later record the code this process loaded
     if args.command is None:  # the main job on its embedded default
         args = parser.parse_args(["demo", *([] if argv is None else argv)])
     try:

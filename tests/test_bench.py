@@ -327,6 +327,26 @@ def test_evaluate_expert_rows_resume_and_video(tmp_path):
     assert [r["steps"] for r in again] == [r["steps"] for r in rows]
 
 
+def test_rows_record_the_commit_the_process_started_with(tmp_path, monkeypatch):
+    """A sweep runs for hours while HEAD moves on: its rows record the commit read at the process's start."""
+    from sg_bench import provenance as prov
+
+    head = {"rev-parse": "a" * 40 + "\n", "status": ""}
+    monkeypatch.setattr(prov, "_git", lambda *args: head[args[0]])
+    prov._read.cache_clear()
+    try:
+        assert prov.provenance()["git_commit"] == "a" * 40 and prov.provenance()["git_dirty"] is False
+        head.update({"rev-parse": "b" * 40 + "\n", "status": " M sg_bench/cli.py\n"})  # a commit during the run
+        (row,) = evaluate(expert_factory("privileged"), PB, 1, method="expert_privileged", log=tmp_path / "r.jsonl",
+                          command="test")
+        assert (row["git_commit"], row["git_dirty"]) == ("a" * 40, False)
+        assert prov.git_commit() == "a" * 40
+        prov.provenance()["git_commit"] = "edited"
+        assert prov.git_commit() == "a" * 40  # each call hands out a fresh dict
+    finally:
+        prov._read.cache_clear()
+
+
 def test_evaluation_seeds_are_fixed_and_disjoint_from_training():
     assert eval_seeds(3) == (EVAL_SEED_BASE, EVAL_SEED_BASE + 1, EVAL_SEED_BASE + 2)
     assert min(eval_seeds(50)) > 3 * 400 + 20  # above any seed collection tries for 400 demos

@@ -13,8 +13,6 @@ import fcntl
 import hashlib
 import json
 import os
-import platform
-import subprocess
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,9 +21,9 @@ from typing import Any
 import pandas as pd
 from scipy.stats import binomtest
 
-import sg_bench
 from sg_bench.bench.attribution import had_fault
 from sg_bench.errors import ConfigError
+from sg_bench.provenance import provenance
 
 # One cell of the benchmark grid; a row's cell plus its evaluation seed identifies an episode.
 CELL_KEYS = ("task", "scenario", "method", "tier")
@@ -63,24 +61,6 @@ def scenario_of(env_id: str, env_kwargs: dict) -> str:
 def config_hash(config: dict[str, Any]) -> str:
     """12 hex digits of the SHA-256 of the config as canonical JSON (sorted keys)."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:12]
-
-
-def _git(*args: str) -> str | None:
-    try:
-        return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
-                              cwd=Path(sg_bench.__file__).resolve().parent).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
-def provenance() -> dict[str, Any]:
-    """Where results come from: git commit (and whether tracked files differ from it), machine, versions."""
-    commit = _git("rev-parse", "HEAD")
-    status = _git("status", "--porcelain", "--untracked-files=no")
-    return {"git_commit": commit.strip() if commit else "unknown",
-            "git_dirty": bool(status.strip()) if status is not None else None,
-            "machine": platform.node(), "python": platform.python_version(),
-            "sg_bench_version": sg_bench.__version__}
 
 
 def episode_key(row: dict[str, Any]) -> tuple:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from sg_bench.locomotion import env as loco
 from sg_bench.locomotion.checkpoints import checkpoint_path, checkpoint_steps, latest_checkpoint, vecnormalize_path
 from sg_bench.locomotion.env import SpotLocomotionEnv
 from sg_bench.locomotion.export import check_output, export
+from sg_bench.provenance import git_commit
 
 DEFAULTS = {"n_envs": 32, "n_steps": 128, "batch_size": 2048, "n_epochs": 5, "learning_rate": 5e-4, "gamma": 0.99,
                 "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.005, "vf_coef": 0.5, "max_grad_norm": 1.0,
@@ -191,12 +191,7 @@ def train(total_steps: int, run_dir: str | Path, *, checkpoint_every: int = 500_
 def log_stage(run_dir: Path, model, cfg: dict, seed: int, episode_seconds: float, resumed_from) -> None:
     """Append this start's settings to ``stages.jsonl``: a resumed run trains on the env as the code defines it
     now, so each stage records the MDP it trained (reward scales, command and arm draws, physics mix)."""
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent, check=False).stdout.strip() or None
-    except OSError:
-        commit = None
-    row = {"timesteps": int(model.num_timesteps), "time": time.time(), "git_commit": commit,
+    row = {"timesteps": int(model.num_timesteps), "time": time.time(), "git_commit": git_commit(),
            "machine": platform.node(), "resumed_from": None if resumed_from is None else str(resumed_from),
            "config": {**cfg, "seed": seed, "episode_seconds": episode_seconds},
            "env": {"reward_scales": loco.REWARD_SCALES, "termination_penalty": loco.TERMINATION_PENALTY,
