@@ -16,7 +16,7 @@ import sg_bench
 def _git(*args: str) -> str | None:
     try:
         return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
-                              cwd=Path(sg_bench.__file__).resolve().parent).stdout
+                              cwd=Path(__file__).resolve().parent).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
 
