@@ -318,6 +318,8 @@ def test_evaluate_expert_rows_resume_and_video(tmp_path):
         assert r["task"] == "PineappleBowl" and r["scenario"] == "default" and r["tier"] == "quick"
         assert r["env_ms"] > 0 and r["policy_ms"] > 0 and len(r["config_hash"]) == 12 and len(r["git_commit"]) == 40
         assert r["memory_object"] == "bowl" and 0 < r["out_of_view_steps"] < r["steps"]
+        assert r["grasped"] == ["pineapple"] and r["episode_info"] == {}
+        assert r["closest_m"]["pineapple"] < 0.03 < r["closest_m"]["bowl"]
     frames = imageio.mimread(rows[0]["video"])
     assert len(frames) == rows[0]["steps"] + 1 and frames[0].shape[0] >= 256
     assert "video" not in rows[1]
@@ -637,22 +639,31 @@ def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_pat
 
 
 # ------------------------------------------------------------ attribution
-def _audited_expert_episode(env, seed=0):
+def _audited_expert_episode(env, seed=0, grasps=None):
     from sg_bench.bench.attribution import PerceptionAudit
     from sg_bench.envs.experts import make_expert
     from sg_bench.envs.rollout import run_episode
 
     audit = PerceptionAudit(env)
-    rec = run_episode(env, make_expert(env), seed, on_step=[audit.on_step], on_reset=[audit.on_reset])
+    hooks = [audit] + ([grasps] if grasps is not None else [])
+    rec = run_episode(env, make_expert(env), seed, on_step=[h.on_step for h in hooks],
+                      on_reset=[h.on_reset for h in hooks])
     return rec, audit
 
 
 def test_perception_audit_finds_no_fault_in_ground_truth_perception_and_blames_a_shifted_centroid():
     from sg_bench.wrappers import SceneGraphObservation
 
+    from sg_bench.bench.attribution import GraspProbe
+    from sg_bench.envs.tabletop.feed_animals import DIET
+
     env = SceneGraphObservation(gym.make("sg_bench/FeedAnimals-v0", image_size=64))
-    rec, audit = _audited_expert_episode(env)
+    grasps = GraspProbe(env)
+    rec, audit = _audited_expert_episode(env, grasps=grasps)
     res = audit.result(rec.success)
+    held = grasps.result()  # the expert takes the animal's fruit and only that
+    animal = held["episode_info"]["animal"]
+    assert held["grasped"] == [DIET[animal]] and held["closest_m"][DIET[animal]] < 0.03
     errors = res["perception_errors"]
     assert rec.success and res["failure"] is None
     # the animal that is not on the table is named by the instruction but never in view: absent, not missed
@@ -674,6 +685,35 @@ def test_perception_audit_finds_no_fault_in_ground_truth_perception_and_blames_a
     rec, audit = _audited_expert_episode(ShiftedCentroids(gym.make("sg_bench/FeedAnimals-v0", image_size=64)))
     res = audit.result(False)
     assert res["failure"] == "perception" and "apple" in res["perception_errors"]["centroid_faults"]
+
+
+def test_grasp_probe_of_a_still_spot_holds_nothing_and_measures_from_the_grip_site():
+    """A policy that never moves holds nothing; the probe's distances are from the grip site, between the jaws."""
+    from sg_bench.bench.attribution import GraspProbe
+    from sg_bench.envs.rollout import run_episode
+
+    env = gym.make("sg_bench/ThrowTrash-v0", obs_mode="state", max_episode_steps=3)
+    base, grasps = env.unwrapped, GraspProbe(env)
+
+    class Still:
+        def reset(self):
+            pass
+
+        def act(self, obs, info):
+            return np.zeros(env.action_space.shape, np.float32)
+
+    rec = run_episode(env, Still(), 0, on_step=[grasps.on_step], on_reset=[grasps.on_reset])
+    res = grasps.result()
+    wrist = base.data.body("spot/arm_link_wr1").xpos
+    assert rec.steps == 3 and res["grasped"] == [] and set(res["closest_m"]) == set(base.object_names.values())
+    assert 0.1 < np.linalg.norm(base.grip_position() - wrist) < 0.3
+    box = np.linalg.norm(base.data.body("box").xipos - base.grip_position())
+    assert 0.3 < res["closest_m"]["box"] <= box  # the box starts out of reach; the closest is at most the last
+    rows = _rows("oracle_state", [0, 0, 2])
+    for r, held in zip(rows, [[], ["box"], ["box"]]):
+        r["grasped"] = held
+    s = summarize(to_frame(rows)).iloc[0]
+    assert (s["failed_nothing_held"], s["failed_grasp_logged"]) == (1, 2)
 
 
 def test_a_policy_without_perception_has_only_policy_failures():

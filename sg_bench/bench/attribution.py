@@ -19,6 +19,12 @@ paper's runtime breakdown) for the row's ``perception_stage_ms``.
 A failed episode is blamed on ``"perception"`` when any of these happened (the row keeps which, and how often),
 otherwise on ``"policy"``; a successful one gets ``None``. A policy with no perception stage (``rgb``, ``ptp``,
 ``oracle_state``, the experts) has nothing to audit: its failures are ``"policy"``.
+
+`GraspProbe`, a hook for every policy, says what a failure did with the task objects: which objects the gripper
+held, in the order first held (``grasped``), how close its grip point came to each object's centre of mass
+(``closest_m``), and the episode's draw (``episode_info``: FeedAnimals' animal, CleanTable's toy count). An empty
+``grasped`` on a failed episode means the policy never took hold of anything; FeedAnimals' first grasp against
+its animal says whether it chose the right fruit.
 """
 
 from __future__ import annotations
@@ -143,6 +149,44 @@ class PerceptionAudit:
                 "perception_stage_ms": stage_ms}
 
 
+class GraspProbe:
+    """`run_episode` hooks (``on_reset``, ``on_step``) recording what the gripper held and how near it came to each
+    task object; `result()` gives the row's ``grasped``, ``closest_m`` and ``episode_info``."""
+
+    def __init__(self, env):
+        self.base = env.unwrapped
+
+    def on_reset(self, obs, info) -> None:
+        base = self.base
+        self.names = list(base.object_names.values())
+        self.bodies = np.array([base.model.body(n).id for n in self.names])
+        self.closest = np.full(len(self.names), np.inf)
+        self.grasped: list[str] = []
+        self.info = {k: _plain(v) for k, v in sorted(base._episode_info().items())}
+        self._observe()
+
+    def on_step(self, step) -> None:
+        self._observe()
+
+    def _observe(self) -> None:
+        base = self.base
+        dist = np.linalg.norm(base.data.xipos[self.bodies] - base.grip_position(), axis=1)
+        self.closest = np.minimum(self.closest, dist)
+        for name in self.names:
+            if name not in self.grasped and base.holding(name):
+                self.grasped.append(name)
+
+    def result(self) -> dict[str, Any]:
+        return {"grasped": list(self.grasped),
+                "closest_m": {n: round(float(d), 4) for n, d in zip(self.names, self.closest)},
+                "episode_info": self.info}
+
+
+def _plain(value):
+    """A JSON-safe copy of an episode-info value (numpy scalars and arrays to Python numbers and lists)."""
+    return value.tolist() if isinstance(value, np.ndarray | np.generic) else value
+
+
 def had_fault(errors: dict[str, Any] | None) -> bool | None:
     """Whether an audited episode's `perception_errors` hold a perception fault (None: not audited). Counted on
     successful episodes too, where it gives the base rate a failure's "perception" blame is read against."""
@@ -151,5 +195,5 @@ def had_fault(errors: dict[str, Any] | None) -> bool | None:
     return bool(errors["never_detected"] or errors["identity_swaps"] or errors["centroid_faults"])
 
 
-__all__ = ["CENTROID_ERROR_SHARE", "CENTROID_TOLERANCE", "COMPACT_RADIUS", "SEEN_FRACTION", "PerceptionAudit",
+__all__ = ["CENTROID_ERROR_SHARE", "CENTROID_TOLERANCE", "COMPACT_RADIUS", "SEEN_FRACTION", "GraspProbe", "PerceptionAudit",
            "find_graph_wrapper", "had_fault"]

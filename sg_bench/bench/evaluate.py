@@ -29,7 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 import sg_bench  # noqa: F401  (registers the env ids)
-from sg_bench.bench.attribution import PerceptionAudit
+from sg_bench.bench.attribution import GraspProbe, PerceptionAudit
 from sg_bench.bench.memory import OutOfViewProbe
 from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
 from sg_bench.envs.experts import KNOWLEDGE, expert_revision, make_expert
@@ -237,9 +237,10 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
     try:
         policy = policy_factory(env)
         seeded = "seed" in inspect.signature(policy.reset).parameters
-        probe, audit = OutOfViewProbe(env, cfg.task), PerceptionAudit(env)
+        probe, audit, grasps = OutOfViewProbe(env, cfg.task), PerceptionAudit(env), GraspProbe(env)
         for k, seed in tqdm(todo, desc=f"{cfg.task} {cfg.scenario} {cfg.method}", disable=not progress):
-            on_reset, on_step = [probe.on_reset, audit.on_reset], [probe.on_step, audit.on_step]
+            on_reset = [probe.on_reset, audit.on_reset, grasps.on_reset]
+            on_step = [probe.on_step, audit.on_step, grasps.on_step]
             if seeded:
                 on_reset.insert(0, lambda obs, info, s=seed: policy.reset(seed=s))
             video = None
@@ -250,6 +251,7 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
             rec = run_episode(env, policy, seed, on_step=on_step, on_reset=on_reset)
             rec.extras.update(probe.result())
             rec.extras.update(audit.result(rec.success, rec.steps))
+            rec.extras.update(grasps.result())
             row = episode_row(cfg, rec, command, prov)
             if video is not None:
                 name = f"{cfg.task}_{cfg.scenario}_{cfg.method}_{cfg.tier}_seed{seed}.mp4".replace("=", "")

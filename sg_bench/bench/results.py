@@ -36,7 +36,7 @@ COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s", "subtask_names",
     "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", "perception_fault",
-    *STAGE_COLUMNS,
+    "grasped", "episode_info", *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
@@ -205,6 +205,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     for c in STAGE_COLUMNS:
         df[c] = df[c].astype("Float64")
     df["env_kwargs"] = [json.dumps(v, sort_keys=True) for v in df["env_kwargs"]]
+    df["episode_info"] = [json.dumps(v, sort_keys=True) if v is not None else None for v in df["episode_info"]]
     df["train_seed"] = df["train_seed"].astype("Int64")
     df["out_of_view_steps"] = df["out_of_view_steps"].astype("Float64")
     return df.sort_values([*CELL_KEYS, "train_seed", "seed"], kind="stable").reset_index(drop=True)
@@ -217,7 +218,7 @@ def write_tables(df: pd.DataFrame, out_dir: str | Path, stem: str = "results") -
     parquet, csv = out_dir / f"{stem}.parquet", out_dir / f"{stem}.csv"
     df.to_parquet(parquet, index=False)
     flat = df.copy()
-    for col in ("subtask_names", "subtask_success"):
+    for col in ("subtask_names", "subtask_success", "grasped"):
         flat[col] = [json.dumps(list(v)) if v is not None else "" for v in flat[col]]
     flat.to_csv(csv, index=False, lineterminator="\n")
     return [parquet, csv]
@@ -249,6 +250,10 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                     "failed_perception": int((g["failure"] == "perception").sum()),
                     "failed_policy": int((g["failure"] == "policy").sum()),
                     "failed_unattributed": int((~g["success"].astype(bool) & g["failure"].isna()).sum()),
+                    "failed_nothing_held": int(sum(1 for ok, h in zip(g["success"], g["grasped"])
+                                                   if not ok and h is not None and len(h) == 0)),
+                    "failed_grasp_logged": int(sum(1 for ok, h in zip(g["success"], g["grasped"])
+                                                   if not ok and h is not None)),
                     "audited_successes": int((g["success"].astype(bool) & g["perception_fault"].notna()).sum()),
                     "successes_with_fault": int((g["success"].astype(bool)
                                                  & g["perception_fault"].fillna(False)).sum()),

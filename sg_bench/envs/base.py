@@ -206,6 +206,14 @@ class MujocoTaskEnv(gym.Env):
         """Extra per-episode facts for info (e.g. which animal was drawn)."""
         return {}
 
+    def holding(self, name: str) -> bool:
+        """Whether the task object `name` is in the robot's gripper."""
+        raise NotImplementedError
+
+    def grip_position(self) -> np.ndarray:
+        """(3,) world position of the gripper's grip point (between the jaws)."""
+        raise NotImplementedError
+
     # ------------------------------------------------------------ scene setup
     def _add_object(self, body_name: str) -> int:
         """Declare a task object; returns its id (used in segmentation and scene_state)."""

@@ -86,9 +86,7 @@ class Belief:
                 self.longest_out[name] = max(self.longest_out[name], self._stretch[name])
 
     def _felt(self, name: str) -> bool:
-        env = self.env
-        held = env.holding if hasattr(env, "holding") else env.is_grasped
-        return bool(held(name))
+        return bool(self.env.holding(name))
 
     def _true(self, name: str) -> ObjectState:
         body = self.env.data.body(name)

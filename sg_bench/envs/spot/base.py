@@ -123,6 +123,7 @@ class SpotEnv(MujocoTaskEnv):
         self.gripper_qpos = m.jnt_qposadr[m.joint("spot/arm_f1x").id]
         self.arm_range = m.jnt_range[[m.joint("spot/" + j).id for j in ARM_JOINTS]]
         self.grasp = AssistedGrasp(m, list(self.graspable)) if self.grasp_mode == "assisted" else None
+        self._grip_site = m.site("spot/grip").id
         self.manipulating = False
         self.gripper_closing = True
 
@@ -180,6 +181,9 @@ class SpotEnv(MujocoTaskEnv):
         m = self.model
         return jaws_touching(m, self.data, m.body(name).id, m.body("spot/arm_link_wr1").id,
                              m.body("spot/arm_link_fngr").id)
+
+    def grip_position(self) -> np.ndarray:
+        return self.data.site_xpos[self._grip_site].copy()
 
     def _proprio(self) -> np.ndarray:
         d = self.data

@@ -118,6 +118,9 @@ class TabletopEnv(MujocoTaskEnv):
         sid = self.controller.tcp_site
         return self.data.site_xpos[sid].copy(), self.data.site_xmat[sid].reshape(3, 3).copy()
 
+    def grip_position(self) -> np.ndarray:
+        return self.data.site_xpos[self.controller.tcp_site].copy()
+
     def gripper_width(self) -> float:
         return self.controller.gripper_width(self.data)
 
@@ -131,7 +134,7 @@ class TabletopEnv(MujocoTaskEnv):
         ])
 
     # ------------------------------------------------------------- helpers
-    def is_grasped(self, body: str) -> bool:
+    def holding(self, body: str) -> bool:
         """Both fingers touch the object's geoms (and the gripper is not fully open)."""
         left, right = self.model.body("panda/left_finger").id, self.model.body("panda/right_finger").id
         bid = self.model.body(body).id
@@ -144,7 +147,7 @@ class TabletopEnv(MujocoTaskEnv):
         return len(touch) == 2
 
     def is_lifted(self, body: str, height: float = 0.05) -> bool:
-        return bool(self.is_grasped(body) and self.data.body(body).xpos[2] > height)
+        return bool(self.holding(body) and self.data.body(body).xpos[2] > height)
 
     def _sample_xy(self, low, high, avoid=(), min_dist: float = 0.0, tries: int = 100) -> np.ndarray:
         """Uniform xy in the box [low, high] at least `min_dist` from every point in `avoid`."""

@@ -147,7 +147,7 @@ class CleanTableEnv(TabletopEnv):
     def in_drawer(self, toy: str) -> bool:
         """The toy's centre lies inside the drawer box and the gripper does not hold it."""
         return self.drawer_holds(self.data.body(toy).xipos, self.data.body("cabinet_drawer").xpos) and \
-            not self.is_grasped(toy)
+            not self.holding(toy)
 
     def _evaluate(self) -> np.ndarray:
         stored = sum(self.in_drawer(t) for t in self.active_toys)

@@ -95,7 +95,7 @@ class FeedAnimalsEnv(TabletopEnv):
 
     def delivered(self, fruit: str) -> bool:
         p, a = self.data.body(fruit).xipos, self.data.body(self.animal).xpos
-        return bool(np.linalg.norm(p[:2] - a[:2]) < self.deliver_radius and p[2] < 0.06 and not self.is_grasped(fruit))
+        return bool(np.linalg.norm(p[:2] - a[:2]) < self.deliver_radius and p[2] < 0.06 and not self.holding(fruit))
 
     def _evaluate(self) -> np.ndarray:
         fruit = self.target_fruit

@@ -130,7 +130,7 @@ class FeedGiraffeEnv(TabletopEnv):
 
     def _evaluate(self) -> np.ndarray:
         located = bool(self.in_view("wrist")[self.object_id("giraffe") - 1])
-        placed = self.shelf_level_of("pineapple") == self.level and not self.is_grasped("pineapple")
+        placed = self.shelf_level_of("pineapple") == self.level and not self.holding("pineapple")
         return np.array([located, self.is_lifted("pineapple"), placed])
 
     def _state_extras(self) -> np.ndarray:

@@ -65,7 +65,7 @@ class PineappleBowlEnv(TabletopEnv):
 
     def in_bowl(self, body: str) -> bool:
         p, c = self.data.body(body).xipos, self.data.body("bowl").xpos
-        return bool(np.linalg.norm(p[:2] - c[:2]) < self.bowl_radius - 0.01 and p[2] < 0.08 and not self.is_grasped(body))
+        return bool(np.linalg.norm(p[:2] - c[:2]) < self.bowl_radius - 0.01 and p[2] < 0.08 and not self.holding(body))
 
     def _evaluate(self) -> np.ndarray:
         return np.array([self.is_lifted("pineapple"), self.in_bowl("pineapple")])
