@@ -1,0 +1,44 @@
+"""Tabulate which fruit FeedAnimals episodes went for, from results rows that carry GraspProbe fields.
+
+Per episode: the animal, the fruit it eats, the grip point's closest approach to each fruit, the fruit it came
+nearest (the one it went for), what it held, and the subtasks done. Usage: python which_fruit.py ROWS.jsonl ...
+"""
+
+import json
+import sys
+
+from sg_bench.envs.tabletop.feed_animals import DIET
+
+REACH = 0.05  # metres: the grip point this near a fruit's centre of mass counts as reaching it
+
+
+def main(paths):
+    for path in paths:
+        rows = [json.loads(line) for line in open(path) if line.strip()]
+        rows = [r for r in rows if r.get("closest_m") is not None]
+        print(f"## {path}: {len(rows)} episodes")
+        print("seed    animal   eats       pineapple_m apple_m  nearest    held                 done")
+        nearest_right = reached_right = reached_wrong = held_right = held_wrong = 0
+        for r in sorted(rows, key=lambda r: r["seed"]):
+            animal = r["episode_info"]["animal"]
+            target = DIET[animal]
+            other = next(f for f in DIET.values() if f != target)
+            c = r["closest_m"]
+            nearest = min(DIET.values(), key=lambda f: c[f])
+            nearest_right += nearest == target
+            reached_right += c[target] < REACH
+            reached_wrong += c[other] < REACH
+            held_right += target in r["grasped"]
+            held_wrong += other in r["grasped"]
+            print(f"{r['seed']}  {animal:8s} {target:10s} {c['pineapple']:11.3f} {c['apple']:7.3f}  {nearest:10s} "
+                  f"{','.join(r['grasped']) or '-':20s} {r['subtasks_completed']}/{r['num_subtasks']}")
+        n = max(len(rows), 1)
+        print(f"nearest fruit is the right one: {nearest_right}/{len(rows)} ({100 * nearest_right / n:.0f} %)")
+        print(f"grip point within {100 * REACH:.0f} cm of the right fruit: {reached_right}/{len(rows)}; "
+              f"of the wrong one: {reached_wrong}/{len(rows)}")
+        print(f"held the right fruit: {held_right}/{len(rows)}; held the wrong one: {held_wrong}/{len(rows)}")
+        print(f"success: {sum(r['success'] for r in rows)}/{len(rows)}\n")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
