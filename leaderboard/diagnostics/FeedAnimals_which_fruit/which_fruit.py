@@ -18,7 +18,9 @@ def main(paths):
         rows = [r for r in rows if r.get("closest_m") is not None]
         print(f"## {path}: {len(rows)} episodes")
         print("seed    animal   eats       pineapple_m apple_m  nearest    held                 done")
+        far = []
         nearest_right = reached_right = reached_wrong = held_right = held_wrong = 0
+        by_animal = {a: {f: 0 for f in DIET.values()} for a in DIET}
         for r in sorted(rows, key=lambda r: r["seed"]):
             animal = r["episode_info"]["animal"]
             target = DIET[animal]
@@ -26,6 +28,9 @@ def main(paths):
             c = r["closest_m"]
             nearest = min(DIET.values(), key=lambda f: c[f])
             nearest_right += nearest == target
+            by_animal[animal][nearest] += 1
+            if min(c[f] for f in DIET.values()) >= REACH:
+                far.append(min(c[f] for f in DIET.values()))
             reached_right += c[target] < REACH
             reached_wrong += c[other] < REACH
             held_right += target in r["grasped"]
@@ -34,8 +39,14 @@ def main(paths):
                   f"{','.join(r['grasped']) or '-':20s} {r['subtasks_completed']}/{r['num_subtasks']}")
         n = max(len(rows), 1)
         print(f"nearest fruit is the right one: {nearest_right}/{len(rows)} ({100 * nearest_right / n:.0f} %)")
+        for animal, counts in by_animal.items():
+            print(f"{animal} episodes ({sum(counts.values())}), nearest fruit: "
+                  + ", ".join(f"{f} {k}" for f, k in counts.items()))
         print(f"grip point within {100 * REACH:.0f} cm of the right fruit: {reached_right}/{len(rows)}; "
               f"of the wrong one: {reached_wrong}/{len(rows)}")
+        if far:
+            print(f"never within {100 * REACH:.0f} cm of either fruit: {len(far)}/{len(rows)} "
+                  f"(closest {100 * min(far):.0f}-{100 * max(far):.0f} cm)")
         print(f"held the right fruit: {held_right}/{len(rows)}; held the wrong one: {held_wrong}/{len(rows)}")
         print(f"success: {sum(r['success'] for r in rows)}/{len(rows)}\n")
 
