@@ -574,6 +574,21 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert ckpt_row["steps"] == row["steps"]
     assert ckpt_row["command"] == (f"sg-bench evaluate --checkpoint {final_snapshot(cell, ctx)} --episodes 1 "
                                    f"--seed-start 0 --results {res}")  # no expert-only flags: they do not apply
+    # the same weights executing a longer part of each window: another config, recorded; only inference fields
+    ckpt, longer = str(final_snapshot(cell, ctx)), tmp_path / "longer.jsonl"
+    assert main(["evaluate", "--checkpoint", ckpt, "--episodes", "1", "--set", "diffusion.n_action_steps=3",
+                 "--results", str(longer), "--quiet"]) == 0
+    (long_row,) = ResultsLog(longer).rows()
+    assert long_row["config"]["policy"]["agent_config"]["diffusion"]["n_action_steps"] == 3
+    assert row["config"]["policy"]["agent_config"]["diffusion"]["n_action_steps"] != 3
+    assert long_row["config_hash"] != row["config_hash"] and "--set diffusion.n_action_steps=3" in long_row["command"]
+    capsys.readouterr()
+    assert main(["evaluate", "--checkpoint", ckpt, "--set", "diffusion.down_dims=[8,16]", "--results",
+                 str(longer)]) == 2
+    assert "only the inference-time fields" in capsys.readouterr().err
+    assert main(["evaluate", "--checkpoint", ckpt, "--set", "diffusion.n_action_steps=3"]) == 2
+    assert "would stand for the cell" in capsys.readouterr().err
+    assert len(ResultsLog(longer).rows()) == 1  # the refused runs wrote nothing
     # a fresh clone: the results are committed, the store and the checkpoint are not; nothing is redone
     shutil.rmtree(ctx.root)
     fresh = run_cell(cell, ctx, LEARNED_STAGES)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from pathlib import Path
 
 from sg_bench.argtypes import non_negative_int, parse_kwargs, positive_int
 from sg_bench.envs import resolve_env_id
@@ -47,14 +48,20 @@ def run_evaluate(args) -> int:
     args.env = resolve_env_id(args.env) if args.env is not None else None
     expert_only = ["tier", "obs_mode"] if args.expert is not None else []  # a checkpoint carries its own
     command = _command("evaluate", args, ["checkpoint", "expert", "env", "episodes", "seed_start", "kwarg",
-                                          *expert_only, "results"])
+                                          *expert_only, "set", "results"])
     if (args.checkpoint is None) == (args.expert is None):
         raise ConfigError("give exactly one of --checkpoint PATH (a trained agent) or --expert "
                           f"{'|'.join(KNOWLEDGE)} (a reference row)")
+    if args.set and args.checkpoint is None:
+        raise ConfigError("--set changes a trained agent's sampling; it needs --checkpoint")
+    if args.set and Path(args.results).resolve() == Path(RESULTS).resolve():
+        raise ConfigError(f"--set evaluates a checkpoint other than its cell's recipe; its rows would stand for "
+                          f"the cell in {RESULTS}. Write them elsewhere: --results diagnostics/NAME.jsonl")
     if args.checkpoint is not None:
         from sg_bench.bench.learned import checkpoint_eval  # torch and the agents: only this path needs them
 
-        agent, cfg = checkpoint_eval(args.checkpoint, args.env, kwargs if args.kwarg else None)
+        agent, cfg = checkpoint_eval(args.checkpoint, args.env, kwargs if args.kwarg else None,
+                                     inference=args.set)
         factory = lambda env: agent  # noqa: E731
     else:
         if args.env is None:
@@ -86,6 +93,9 @@ def add_evaluate(sub, func) -> None:
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE", help="env kwarg, e.g. num_toys=2")
     p.add_argument("--tier", default="quick", help="tier label of expert rows (a checkpoint carries its own)")
     p.add_argument("--obs-mode", choices=("state", "rgbd"), default="state", help="expert env observations")
+    p.add_argument("--set", action="append", default=[], metavar="diffusion.FIELD=VALUE",
+                   help="a checkpoint's inference-time field, e.g. --set diffusion.n_action_steps=15 (rows go to a "
+                        "--results file other than the leaderboard's)")
     p.add_argument("--results", default=RESULTS, help=f"results log to append to (default {RESULTS})")
     p.add_argument("--videos", type=non_negative_int, default=0, help="write videos of the first N episodes")
     p.add_argument("--video-dir", default="outputs/videos")

@@ -157,11 +157,14 @@ class Train:
 
 
 def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dict | None = None,
-                    threads: int = 1) -> tuple[Agent, EvalConfig]:
+                    threads: int = 1, inference: list[str] | tuple[str, ...] = ()) -> tuple[Agent, EvalConfig]:
     """The agent a checkpoint holds and the evaluation config of its env stack (method, tier and graph mode from
-    its resolved config; env, kwargs and image size from its training dataset unless given)."""
+    its resolved config; env, kwargs and image size from its training dataset unless given). `inference`
+    overrides inference-time fields (`DiffusionAgent.with_inference`); the rows' agent config records them."""
     torch.set_num_threads(threads)
     agent = Agent.from_checkpoint(path)
+    if inference:
+        agent.with_inference(inference)
     cfg, ds = agent.cfg, dict(agent.dataset or {})
     trained_on = ds.get("env_id")
     if env_id is not None and trained_on is not None and env_id != trained_on:

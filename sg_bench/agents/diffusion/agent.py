@@ -5,7 +5,8 @@ schedule and regress the noise (or the clean window, ``prediction_type="sample"`
 config. At test `select_action` queues the last ``n_obs_steps`` observations, predicts a window and executes
 ``n_action_steps`` of it, starting at the current step. PTP's window also holds the ``n_past_actions`` executed
 before the current step; it samples ``n_candidates`` windows and runs the one whose predicted past is closest to
-the actions actually executed (`select_candidate`).
+the actions actually executed (`select_candidate`). `with_inference` changes only how a trained agent samples and
+executes (``n_action_steps``, ``num_inference_steps``), for evaluating one checkpoint several ways.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from diffusers.training_utils import EMAModel
 from torch import nn
 
 from sg_bench.agents.checkpoint import CheckpointError, config_of, read_checkpoint
-from sg_bench.agents.config import AgentConfig
+from sg_bench.agents.config import AgentConfig, override_config
+from sg_bench.errors import ConfigError
 from sg_bench.agents.diffusion.normalizer import Normalizer
 from sg_bench.agents.diffusion.transformer import TransformerDenoiser
 from sg_bench.agents.diffusion.unet import ConditionalUnet1D
@@ -28,6 +30,10 @@ from sg_bench.agents.encoders import build_encoder, image_keys
 from sg_bench.agents.encoders.scene_graph import graph_keys
 
 FROZEN_FEATURES = "frozen_features"
+
+
+INFERENCE_FIELDS = ("diffusion.n_action_steps", "diffusion.num_inference_steps")
+"""Config fields that change sampling and execution only, not the trained weights (`DiffusionAgent.with_inference`)."""
 
 
 def make_schedulers(cfg: AgentConfig) -> tuple[DDPMScheduler, DDIMScheduler]:
@@ -123,6 +129,19 @@ class DiffusionAgent(nn.Module):
         agent.dataset = payload["dataset"]
         agent.checkpoint_step = payload.get("step")
         return agent.eval()
+
+    def with_inference(self, items: list[str] | tuple[str, ...]) -> "DiffusionAgent":
+        """This agent with inference-time fields overridden (``diffusion.n_action_steps=15``: the same weights,
+        executing more of each predicted window; ``diffusion.num_inference_steps``); its `cfg` records them. Any
+        other field changes what was trained and is a `ConfigError`."""
+        bad = [i for i in items if i.partition("=")[0] not in INFERENCE_FIELDS]
+        if bad:
+            raise ConfigError(f"{bad}: only the inference-time fields {list(INFERENCE_FIELDS)} can change at "
+                              "evaluation; the others need training again (sg-bench train --set)")
+        self.cfg = override_config(self.cfg, items)
+        self.noise_scheduler, self.sampler = make_schedulers(self.cfg)
+        self.reset()
+        return self
 
     # ------------------------------------------------------------------ core
     def encode(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
