@@ -268,7 +268,7 @@ def cmd_collect(args) -> int:
     workers = args.workers or os.cpu_count() or 1
     summary = collect(args.env, episodes, args.out, seed=args.seed, workers=workers,
                       env_kwargs=parse_kwargs(args.kwarg), image_size=args.size, overwrite=args.overwrite,
-                      progress=not args.quiet, git_commit=git_commit())
+                      progress=not args.quiet, git_commit=git_commit(), action_noise=args.action_noise)
     if summary["took_over_lock"]:
         old = summary["took_over_lock"]
         print(f"took over the lock left by pid {old.get('pid')} on {old.get('host')} (no longer running)")
@@ -426,6 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=positive_int, default=128, help="camera image size")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store at --out")
+    p.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
+                   help="tabletop: execute the expert's actions with correlated noise of this std (normalised "
+                        "units) and record its corrections (DART-style demos); 0: clean")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_collect)
 

@@ -18,6 +18,7 @@ from sg_bench.data.collect import collect, dataset_meta, rerender
 from sg_bench.data.dataset import EpisodeWindows
 from sg_bench.data.lock import wait_for_workers
 from sg_bench.data.store import EpisodeStore, StoreError
+from sg_bench.errors import ConfigError
 
 ENV = "sg_bench/PineappleBowl-v0"
 
@@ -238,6 +239,43 @@ def test_mismatched_or_existing_store_is_refused(dataset, tmp_path):
     other.mkdir()
     with pytest.raises(StoreError, match="not an sg_bench episode store"):
         EpisodeStore(other)
+
+
+def test_noisy_execution_records_the_experts_corrections(tmp_path):
+    """DART-style demos: the env runs the expert's action plus correlated noise on the twist (never the gripper),
+    the demo's label is the expert's own action; the noise is seeded by the episode; noisy and clean collections
+    never share a store; Spot experts are refused."""
+    from sg_bench.data.collect import record_episode
+    from sg_bench.envs.experts import make_expert
+
+    path = tmp_path / "noisy"
+    summary = collect(ENV, 2, path, obs_mode="state", action_noise=0.1, progress=False)
+    assert summary["episodes"] == 2
+    store = EpisodeStore(path)
+    assert store.meta["action_noise"] == 0.1
+    assert "action_noise" not in dataset_meta(ENV, {}, 128, "state")  # clean stores keep their old metadata
+    for name in store.episodes():
+        label, run = store.read_array(name, "action"), store.read_array(name, "executed_action")
+        assert label.shape == run.shape and np.all(np.abs(label) <= 1) and np.all(np.abs(run) <= 1)
+        assert np.abs(run[:, :6] - label[:, :6]).mean() > 0.02  # the twist was noised
+        assert np.array_equal(run[:, 6], label[:, 6])  # the gripper never
+    env = gym.make(ENV, obs_mode="state")
+    expert = make_expert(env)
+    first, _, _ = record_episode(env, expert, 5, 0.1)
+    again, _, _ = record_episode(env, expert, 5, 0.1)
+    clean, _, _ = record_episode(env, expert, 5)
+    assert np.array_equal(first["executed_action"], again["executed_action"])  # seeded by the episode
+    assert "executed_action" not in clean and len(clean["action"]) != len(first["action"])
+    with pytest.raises(StoreError, match="action_noise=0.1, not 0"):
+        collect(ENV, 3, path, obs_mode="state", progress=False)
+    clean_store = tmp_path / "clean"
+    collect(ENV, 1, clean_store, obs_mode="state", progress=False)
+    with pytest.raises(StoreError, match="action_noise=None, not 0.1"):
+        collect(ENV, 2, clean_store, obs_mode="state", action_noise=0.1, progress=False)
+    assert len(EpisodeStore(clean_store).episodes()) == 1
+    assert len(EpisodeStore(path).episodes()) == 2, "the refused runs wrote nothing"
+    with pytest.raises(ConfigError, match="tabletop experts"):
+        collect("sg_bench/ThrowTrash-v0", 1, tmp_path / "spot", obs_mode="state", action_noise=0.1, progress=False)
 
 
 def test_corrupt_store_is_rejected_with_the_fix(dataset, tmp_path):

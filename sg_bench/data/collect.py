@@ -4,6 +4,13 @@ Seeds are ``seed, seed + 1, ...``; each is collected once (success or failure) a
 store already holds, so a killed collection loses only the episodes in flight. Collection stops once the store
 holds `episodes` successful demos. Workers are spawned processes (an EGL context does not survive fork), each
 with its own env, writing its episodes straight into the store.
+
+``action_noise=sigma`` (tabletop experts) collects DART-style demos (Laskey et al., 2017): the env executes the
+expert's action plus temporally correlated Gaussian noise on the motion dims (`NoisyExecution`), and the demo's
+``action`` is the expert's own action in the state the noise led to; the executed one is kept as
+``executed_action``. The tabletop experts servo from the current pose every step, so the demos show them
+correcting the kind of drift a learned policy makes. The store's metadata records sigma, so a noisy and a clean
+collection never mix in one store.
 """
 
 from __future__ import annotations
@@ -28,13 +35,41 @@ from tqdm import tqdm
 
 import sg_bench  # registers the ids (also in spawned workers)
 from sg_bench.data.lock import WriterLock, hold_worker_lock, wait_for_workers
-from sg_bench.data.store import EpisodeStore
+from sg_bench.data.store import EpisodeStore, StoreError
 from sg_bench.envs import TABLETOP_IDS
 from sg_bench.envs.experts import make_expert
 from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.robots.spot import smoothed_mode
+from sg_bench.errors import ConfigError
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+MOTION_DIMS = 6
+"""The tabletop action's twist (linear and angular velocity); the seventh dim, the gripper, is never noised."""
+NOISE_CORRELATION = 0.9
+"""Per-step correlation of `NoisyExecution`'s AR(1) noise (about ten control steps of drift, not jitter)."""
+
+
+class NoisyExecution:
+    """A policy running `expert` with AR(1) Gaussian noise on the action's motion dims (the tabletop twist, not
+    the gripper): ``n_t = rho n_{t-1} + sqrt(1 - rho^2) sigma eps_t``, executed action ``clip(a + n, -1, 1)``.
+    ``clean`` is the expert's action of the last step, the demo's label. Seeded per episode."""
+
+    def __init__(self, expert, sigma: float, motion_dims: int, seed: int):
+        self.expert, self.sigma, self.dims = expert, float(sigma), int(motion_dims)
+        self.rng = np.random.default_rng([int(seed), 0xDA27])
+        self.clean: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.expert.reset()
+        self.noise = np.zeros(self.dims)
+
+    def act(self, obs, info) -> np.ndarray:
+        self.clean = np.asarray(self.expert.act(obs, info), dtype=np.float32)
+        rho = NOISE_CORRELATION
+        self.noise = rho * self.noise + np.sqrt(1 - rho**2) * self.sigma * self.rng.standard_normal(self.dims)
+        out = self.clean.copy()
+        out[: self.dims] = np.clip(out[: self.dims] + self.noise, -1.0, 1.0)
+        return out
 
 
 def default_episodes(env_id: str) -> int:
@@ -42,10 +77,15 @@ def default_episodes(env_id: str) -> int:
     return 300 if env_id in TABLETOP_IDS else 400
 
 
-def dataset_meta(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd") -> dict[str, Any]:
-    """What must match for episodes to belong to one dataset."""
-    return {"env_id": env_id, "env_version": env_id.rsplit("-", 1)[-1], "env_kwargs": env_kwargs,
+def dataset_meta(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd",
+                 action_noise: float = 0.0) -> dict[str, Any]:
+    """What must match for episodes to belong to one dataset (``action_noise`` only when there is some, so the
+    stores collected before it existed keep their metadata)."""
+    meta = {"env_id": env_id, "env_version": env_id.rsplit("-", 1)[-1], "env_kwargs": env_kwargs,
             "image_size": int(image_size), "obs_mode": obs_mode}
+    if action_noise:
+        meta["action_noise"] = float(action_noise)
+    return meta
 
 
 def make_env(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd") -> gym.Env:
@@ -55,9 +95,12 @@ def make_env(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rg
     return gym.make(env_id, obs_mode=obs_mode, **kwargs)
 
 
-def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarray], dict[str, Any], bool]:
-    """Run the expert for one episode; returns per-step arrays, episode attrs and success."""
+def record_episode(env: gym.Env, expert, seed: int,
+                   action_noise: float = 0.0) -> tuple[dict[str, np.ndarray], dict[str, Any], bool]:
+    """Run the expert for one episode (its actions executed with `NoisyExecution` noise when `action_noise`);
+    returns per-step arrays, episode attrs and success."""
     base = env.unwrapped
+    noisy = NoisyExecution(expert, action_noise, MOTION_DIMS, seed) if action_noise else None
     model, data = base.model, base.data
     state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
     steps: dict[str, list] = {}
@@ -76,11 +119,15 @@ def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarra
         push("sim_state", state.copy())
 
     def after(step):
-        push("action", np.asarray(step.action, dtype=np.float32))
+        if noisy is not None:
+            push("action", noisy.clean)
+            push("executed_action", np.asarray(step.action, dtype=np.float32))
+        else:
+            push("action", np.asarray(step.action, dtype=np.float32))
         push("reward", np.float32(step.reward))
         push("subtask_success", step.info["subtask_success"])
 
-    rec = run_episode(env, expert, seed, on_step=after, before_step=before)
+    rec = run_episode(env, noisy or expert, seed, on_step=after, before_step=before)
     info, truncated = rec.final_info, rec.truncated
     arrays = {k: np.stack(v) for k, v in steps.items()}
     if hasattr(expert, "modes"):  # Spot: the raw mode the expert commanded and the supplement's smoothed target
@@ -95,6 +142,7 @@ def record_episode(env: gym.Env, expert, seed: int) -> tuple[dict[str, np.ndarra
         "episode_info": {k: (v.item() if isinstance(v, np.generic) else v) for k, v in extra.items()},
         "object_names": {str(k): v for k, v in base.object_names.items()},
         "expert": type(expert).__name__, "wall_s": round(rec.wall_s, 3),
+        **({"action_noise": float(action_noise)} if action_noise else {}),
     }
     return arrays, attrs, bool(info["is_success"])
 
@@ -139,14 +187,14 @@ class _Worker:
     """One env, its expert and a handle on the store (the parent holds the lock), built from `config`."""
 
     def __init__(self, config: tuple):
-        env_id, env_kwargs, image_size, obs_mode, path = config
+        env_id, env_kwargs, image_size, obs_mode, self.action_noise, path = config
         self.config = config
         self.env = make_env(env_id, env_kwargs, image_size, obs_mode)
         self.expert = make_expert(self.env)
         self.store = EpisodeStore(path, mode="a", lock=False)
 
     def collect(self, seed: int) -> tuple[int, bool, int]:
-        arrays, attrs, success = record_episode(self.env, self.expert, seed)
+        arrays, attrs, success = record_episode(self.env, self.expert, seed, self.action_noise)
         self.store.write_episode(seed, arrays, attrs, success)
         return seed, success, attrs["steps"]
 
@@ -162,10 +210,18 @@ def _collect_one(seed: int, config: tuple) -> tuple[int, bool, int]:
     return worker.collect(seed)
 
 
-def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd") -> None:
-    """Build the env (and its expert) once with the given settings, so a bad id, kwarg or size fails here with
-    its own message, before any store is touched or worker started."""
+def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd",
+                    action_noise: float = 0.0) -> None:
+    """Build the env (and its expert) once with the given settings, so a bad id, kwarg, size or noise fails here
+    with its own message, before any store is touched or worker started."""
     gym.spec(env_id)
+    if action_noise and env_id not in TABLETOP_IDS:
+        raise ConfigError(f"action_noise={action_noise}: noisy execution is for the tabletop experts, which servo "
+                          f"from the current pose every step; {env_id} is not one ({sorted(TABLETOP_IDS)})")
+    if not 0.0 <= action_noise <= 1.0 or not np.isfinite(action_noise):
+        raise ConfigError(f"action_noise={action_noise}: give a standard deviation in [0, 1] of the normalised "
+                          "action (FeedAnimals' expert: 0.1 drifts up to 3-5 cm off its clean path and still succeeds, "
+                          "0.2 makes it fail)")
     env = make_env(env_id, env_kwargs, image_size, obs_mode)
     try:
         make_expert(env)
@@ -175,7 +231,8 @@ def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: st
 
 def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, workers: int = 1,
             env_kwargs: dict | None = None, image_size: int = 128, obs_mode: str = "rgbd", overwrite: bool = False,
-            max_seeds: int | None = None, progress: bool = True, git_commit: str = "unknown") -> dict[str, Any]:
+            max_seeds: int | None = None, progress: bool = True, git_commit: str = "unknown",
+            action_noise: float = 0.0) -> dict[str, Any]:
     """Collect until the store at `out` holds `episodes` successful demos (or `max_seeds` seeds were tried).
 
     Order: a live writer of `out` is refused at once (with its pid); the env config is validated (nothing
@@ -189,9 +246,13 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
         raise ValueError(f"workers={workers}: use at least 1 process")
     env_kwargs = dict(env_kwargs or {})
     WriterLock(out).refuse_if_held()  # a running collector is named before the seconds of building an env
-    validate_config(env_id, env_kwargs, image_size, obs_mode)
-    meta = dataset_meta(env_id, env_kwargs, image_size, obs_mode)
+    validate_config(env_id, env_kwargs, image_size, obs_mode, action_noise)
+    meta = dataset_meta(env_id, env_kwargs, image_size, obs_mode, action_noise)
     with EpisodeStore(out, meta=meta, mode="w" if overwrite else "a", overwrite=overwrite) as store:
+        had = float(store.meta.get("action_noise", 0.0))
+        if had != float(action_noise):  # a clean request on a noisy store: the store only compares asked keys
+            raise StoreError(f"{out} was collected with action_noise={had}, not {action_noise}; collect into "
+                             "another --out, or pass --overwrite to replace it")
         wait_for_workers(out)
         if "package_version" not in store.meta:
             extra = {"package_version": sg_bench.__version__, "git_commit": git_commit, "machine": platform.node(),
@@ -199,7 +260,8 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
             store.root.attrs.update(extra)
             store.meta.update(extra)
         stale = store.remove_in_flight()
-        counts = _run(store, env_id, episodes, seed, workers, (env_id, env_kwargs, image_size, obs_mode, str(out)),
+        config = (env_id, env_kwargs, image_size, obs_mode, action_noise, str(out))
+        counts = _run(store, env_id, episodes, seed, workers, config,
                       max_seeds if max_seeds is not None else 3 * episodes + 20, progress)
         took_over = store.lock.took_over
     summary = EpisodeStore(out).summary()
