@@ -195,5 +195,5 @@ def had_fault(errors: dict[str, Any] | None) -> bool | None:
     return bool(errors["never_detected"] or errors["identity_swaps"] or errors["centroid_faults"])
 
 
-__all__ = ["CENTROID_ERROR_SHARE", "CENTROID_TOLERANCE", "COMPACT_RADIUS", "SEEN_FRACTION", "GraspProbe", "PerceptionAudit",
-           "find_graph_wrapper", "had_fault"]
+__all__ = ["CENTROID_ERROR_SHARE", "CENTROID_TOLERANCE", "COMPACT_RADIUS", "SEEN_FRACTION", "GraspProbe",
+           "PerceptionAudit", "find_graph_wrapper", "had_fault"]

@@ -22,12 +22,12 @@ from torch import nn
 
 from sg_bench.agents.checkpoint import CheckpointError, config_of, read_checkpoint
 from sg_bench.agents.config import AgentConfig, override_config
-from sg_bench.errors import ConfigError
 from sg_bench.agents.diffusion.normalizer import Normalizer
 from sg_bench.agents.diffusion.transformer import TransformerDenoiser
 from sg_bench.agents.diffusion.unet import ConditionalUnet1D
 from sg_bench.agents.encoders import build_encoder, image_keys
 from sg_bench.agents.encoders.scene_graph import graph_keys
+from sg_bench.errors import ConfigError
 
 FROZEN_FEATURES = "frozen_features"
 
