@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -259,6 +260,12 @@ def test_noisy_execution_records_the_experts_corrections(tmp_path):
         assert label.shape == run.shape and np.all(np.abs(label) <= 1) and np.all(np.abs(run) <= 1)
         assert np.abs(run[:, :6] - label[:, :6]).mean() > 0.02  # the twist was noised
         assert np.array_equal(run[:, 6], label[:, 6])  # the gripper never
+    if importlib.util.find_spec("torch") is not None:  # the agents replay what was executed, not the labels
+        from sg_bench.agents.dataset import replay_env, replay_episode
+
+        name = store.episodes()[0]
+        replayed = replay_episode(store, name, ("proprio",), replay_env(store))  # raises if it left the path
+        assert np.allclose(replayed["proprio"], store.read_array(name, "proprio"), atol=1e-4)
     env = gym.make(ENV, obs_mode="state")
     expert = make_expert(env)
     first, _, _ = record_episode(env, expert, 5, 0.1)

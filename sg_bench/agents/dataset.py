@@ -65,10 +65,12 @@ def replay_env(store: EpisodeStore) -> gym.Env:
 
 
 def replay_episode(store: EpisodeStore, name: str, keys: tuple[str, ...], env: gym.Env) -> dict[str, np.ndarray]:
-    """Rebuild observation `keys` (T, ...) of a stored episode by stepping `env` (`replay_env`) with its actions."""
+    """Rebuild observation `keys` (T, ...) of a stored episode by stepping `env` (`replay_env`) with the actions
+    it executed: ``executed_action`` in a noisy-execution store (`sg-bench collect --action-noise`, whose
+    ``action`` is the expert's label), else ``action``."""
     group = store.open_episode(name)
     seed = int(group.attrs["seed"])
-    actions = store.read_array(name, "action")
+    actions = store.read_array(name, "executed_action" if "executed_action" in group.array_keys() else "action")
     proprio = store.read_array(name, "proprio")
     obs, _ = env.reset(seed=seed)
     out: dict[str, list] = {k: [] for k in keys}
