@@ -281,6 +281,10 @@ def test_noisy_execution_records_the_experts_corrections(tmp_path):
         collect(ENV, 2, clean_store, obs_mode="state", action_noise=0.1, progress=False)
     assert len(EpisodeStore(clean_store).episodes()) == 1
     assert len(EpisodeStore(path).episodes()) == 2, "the refused runs wrote nothing"
+    for bad in (float("nan"), -0.1, 2.0):
+        with pytest.raises(ConfigError, match="standard deviation in"):
+            collect(ENV, 1, tmp_path / "bad", obs_mode="state", action_noise=bad, progress=False)
+    assert not (tmp_path / "bad").exists()
     with pytest.raises(ConfigError, match="tabletop experts"):
         collect("sg_bench/ThrowTrash-v0", 1, tmp_path / "spot", obs_mode="state", action_noise=0.1, progress=False)
 

@@ -220,8 +220,8 @@ def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: st
                           f"from the current pose every step; {env_id} is not one ({sorted(TABLETOP_IDS)})")
     if not 0.0 <= action_noise <= 1.0 or not np.isfinite(action_noise):
         raise ConfigError(f"action_noise={action_noise}: give a standard deviation in [0, 1] of the normalised "
-                          "action (FeedAnimals' expert: 0.1 drifts up to 3-5 cm off its clean path and still succeeds, "
-                          "0.2 makes it fail)")
+                          "action (FeedAnimals' expert still succeeds at 0.1, about 3 cm off its clean path, and "
+                          "fails at 0.2; benchmarks/expert_noise.py)")
     env = make_env(env_id, env_kwargs, image_size, obs_mode)
     try:
         make_expert(env)
