@@ -631,6 +631,35 @@ def test_a_learned_cell_whose_recipe_is_logged_is_done_without_its_checkpoint(tm
     assert cell_table([cell], ctx, lambda c: LEARNED_STAGES).splitlines()[1].split()[1] == "done"
 
 
+def test_the_progress_view_says_how_far_a_running_learned_stage_has_got(tmp_path):
+    """A running cell's line names its stage and how far it is (demos collected; steps trained, minutes and the
+    latest in-training evaluation), skipping a half-written last CSV line; a dead process's cell is stopped."""
+    pytest.importorskip("torch")
+    from sg_bench.bench.learned import LEARNED_STAGES, train_dir
+
+    ctx = _ctx(tmp_path)
+    cell = grid((PB,), ("oracle_state",), "quick", 1)[0]
+    state = ctx.cell_dir(cell) / "state.json"
+    state.parent.mkdir(parents=True)
+
+    def line(stage, pid=os.getpid()):
+        state.write_text(json.dumps({"cell": cell.name, "status": "running", "stage": stage, "pid": pid}))
+        return cell_table([cell], ctx, lambda c: LEARNED_STAGES).splitlines()[1]
+
+    assert line("collect").endswith("now: collect 0/200 demos") and line("collect").split()[1] == "running"
+    assert line("train").endswith("now: train step 0/8000")
+    out = train_dir(cell, ctx)
+    out.mkdir(parents=True)
+    (out / "loss.csv").write_text("step,minutes,cpu_minutes,loss,lr,val_loss\n50,0.4,0.4,1.0,1e-4,\n"
+                                  "600,5.2,5.0,0.1,1e-3,0.09\n650,5.6")
+    (out / "evals.csv").write_text("step,minutes,cpu_minutes,episodes,success_rate,mean_subtasks,eval_cpu_minutes\n"
+                                   "500,4.9,4.7,20,0.25,0.5,0.3\n")
+    assert line("train").endswith("now: train step 600/8000, 5 min; in-training success 25% at step 500")
+    dead = line("train", pid=2 ** 22 + 1)
+    assert dead.split()[1] == "stopped" and dead.endswith("now: train step 600/8000, 5 min; in-training success 25% "
+                                                          "at step 500")
+
+
 def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_path):
     pytest.importorskip("torch")
     from sg_bench.agents.config import config_to_dict

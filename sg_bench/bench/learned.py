@@ -75,6 +75,21 @@ def final_snapshot(cell: Cell, ctx: SweepContext) -> Path:
     return train_dir(cell, ctx) / "snapshots" / f"step_{agent_config(cell, ctx).train.steps:07d}.pt"
 
 
+def _last_row(path: Path) -> dict[str, str] | None:
+    """The last complete row of a CSV with a header (None: no file or no row yet)."""
+    if not path.exists():
+        return None
+    lines = path.read_text().splitlines()
+    if len(lines) < 2:
+        return None
+    header = lines[0].split(",")
+    for line in reversed(lines[1:]):
+        values = line.split(",")
+        if len(values) == len(header):
+            return dict(zip(header, values))
+    return None
+
+
 @dataclass(frozen=True)
 class Collect:
     name: str = "collect"
@@ -86,6 +101,11 @@ class Collect:
         path = data_dir(cell, ctx)
         # The count of complete episodes only: `summary()` walks every file of the store (seconds per call).
         return path.exists() and len(EpisodeStore(path).episodes()) >= demos_for(cell)
+
+    def progress(self, cell: Cell, ctx: SweepContext) -> str:
+        path = data_dir(cell, ctx)
+        n = len(EpisodeStore(path).episodes()) if (path / "zarr.json").exists() else 0
+        return f"{n}/{demos_for(cell)} demos"
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         collect(cell.env_id, demos_for(cell), data_dir(cell, ctx), seed=0, workers=1, env_kwargs=cell.kwargs,
@@ -140,6 +160,18 @@ class Train:
 
     def done(self, cell: Cell, ctx: SweepContext) -> bool:
         return final_snapshot(cell, ctx).exists()
+
+    def progress(self, cell: Cell, ctx: SweepContext) -> str:
+        """Steps done of the recipe's, minutes so far, and the latest in-training evaluation (from the run's
+        ``loss.csv`` and ``evals.csv``; a half-written last line is skipped)."""
+        out, steps = train_dir(cell, ctx), agent_config(cell, ctx).train.steps
+        loss, evals = _last_row(out / "loss.csv"), _last_row(out / "evals.csv")
+        text = f"step {int(loss['step']) if loss else 0}/{steps}"
+        if loss:
+            text += f", {float(loss['minutes']):.0f} min"
+        if evals:
+            text += f"; in-training success {float(evals['success_rate']):.0%} at step {int(evals['step'])}"
+        return text
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         cfg = agent_config(cell, ctx)

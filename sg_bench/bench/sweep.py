@@ -71,6 +71,8 @@ class Stage(Protocol):
 
     def run(self, cell: Cell, ctx: SweepContext) -> None: ...
 
+    # Optional: ``progress(cell, ctx) -> str | None``, how far a running stage has got (the progress view's "now").
+
 
 def evaluation_done(cfg: EvalConfig, ctx: SweepContext, episodes: int) -> bool:
     """Whether the results log holds every evaluation seed of `cfg`."""
@@ -216,9 +218,26 @@ def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell]
             status = "failed"
         else:
             status = "partial" if (n or names) else "pending"
-        lines.append(f"{cell.name:58s} {status:9s} {','.join(names) or '-':34s} {n}/{ctx.episodes_for(cell)}"
-                     + (f"  {state['error']}" if status == "failed" and state.get("error") else ""))
+        line = f"{cell.name:58s} {status:9s} {','.join(names) or '-':34s} {n}/{ctx.episodes_for(cell)}"
+        if status == "failed" and state.get("error"):
+            line += f"  {state['error']}"
+        elif status in ("running", "stopped"):
+            line += _stage_progress(applicable, state.get("stage"), cell, ctx)
+        lines.append(line)
     return "\n".join(lines)
+
+
+def _stage_progress(stages: Sequence[Stage], name: str | None, cell: Cell, ctx: SweepContext) -> str:
+    """``  now: <stage> <how far>`` for the stage a running (or stopped) cell is in, where the stage can say."""
+    stage = next((s for s in stages if s.name == name), None)
+    if stage is None:
+        return ""
+    how = getattr(stage, "progress", None)
+    try:
+        detail = how(cell, ctx) if how else None
+    except (OSError, ValueError):  # outputs being written as we read: say only the stage
+        detail = None
+    return f"  now: {name}" + (f" {detail}" if detail else "")
 
 
 def _alive(pid) -> bool:
