@@ -157,6 +157,25 @@ def test_perception_blame_is_reported_with_its_base_rate_in_successes():
     assert unaudited["audited_successes"] == 0 and _failures(unaudited) == "0 / 0 (1 not audited)"
 
 
+def test_episodes_the_env_truncated_for_unstable_physics_are_counted():
+    """The row records the env's ``sim_unstable``; the summary counts such episodes and the failure column names
+    them; rows from before the env reported it count as stable."""
+    from sg_bench.bench.evaluate import episode_row
+    from sg_bench.bench.leaderboard import _failures
+    from sg_bench.envs.rollout import EpisodeRecord
+
+    rec = EpisodeRecord(seed=1, steps=3, success=False, subtasks_completed=0, subtask_names=("pick", "place"),
+                        subtask_success=(False, False), terminated=False, truncated=True, env_s=0.1,
+                        perception_s=0.0, policy_s=0.0, reset_s=0.0, wall_s=0.1, final_info={"sim_unstable": True})
+    cfg = EvalConfig(env_id=PB, method="rgb", obs_mode="state")
+    assert episode_row(cfg, rec, None, {})["sim_unstable"] is True
+    rows = _rows("rgb", [0, 0, 2, 1])
+    rows[0]["sim_unstable"], rows[1]["sim_unstable"] = True, False  # the other two: older rows, no column
+    s = summarize(to_frame(rows)).iloc[0]
+    assert s["failed_sim_unstable"] == 1
+    assert _failures(s) == "0 / 0 (3 not audited); physics unstable in 1"
+
+
 def test_a_cell_evaluated_again_under_a_new_config_counts_only_its_newest_rows(tmp_path):
     old = _rows("scene_graph", [0] * 5)
     new = [{**r, "config_hash": "h-retrained"} for r in _rows("scene_graph", [2] * 3)]

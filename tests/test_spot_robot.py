@@ -12,7 +12,8 @@ from gymnasium.utils.env_checker import check_env
 from sg_bench.envs.assets.objects import _free_body, _geom
 from sg_bench.envs.robots.spot import BASE_LIMITS, LEG_STANCE, MAX_SPEED, MAX_YAW_RATE, MODE_THRESHOLD, smoothed_mode
 from sg_bench.envs.robots.spot_legs import ACTION_DIM, OBS_DIM, SHIPPED_POLICY
-from sg_bench.envs.spot.base import SpotEnv
+from sg_bench.envs.spot import base as spot_base
+from sg_bench.envs.spot.base import ARM_MAX_SPEED, SpotEnv
 from sg_bench.errors import ConfigError, CorruptFileError, MissingFileError
 
 
@@ -271,3 +272,52 @@ def test_manipulation_mode_holds_the_base_against_a_push():
     for _ in range(10):
         env.step(action(env, mode=1.0))
     assert abs(env.base.pose(env.data)[1]) < 0.25 * pushed
+
+
+def test_arm_targets_move_at_most_the_arm_speed():
+    """A target across the range is approached at `ARM_MAX_SPEED` per joint; a near one is taken at once."""
+    env = SpotPlayground(obs_mode="state")
+    env.reset(seed=0)
+    start = env.data.ctrl[env.arm_act].copy()
+    target = start.copy()
+    target[1], target[3] = -1.0, start[3] + 0.1
+    step = ARM_MAX_SPEED / env.control_hz
+    env.step(action(env, arm=target, mode=1.0))
+    moved = env.data.ctrl[env.arm_act] - start
+    np.testing.assert_allclose(moved, [0, np.sign(target[1] - start[1]) * step, 0, 0.1, 0, 0], atol=1e-6)  # float32
+    for _ in range(int(np.ceil(abs(target[1] - start[1]) / step)) - 1):
+        env.step(action(env, arm=target, mode=1.0))
+    np.testing.assert_allclose(env.data.ctrl[env.arm_act], target, atol=1e-6)
+
+
+def _random_episode(env, seed: int, steps: int = 150) -> list[tuple[bool, bool, float]]:
+    """(truncated, sim_unstable, time) after each step of uniform random actions."""
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(steps):
+        _, _, _, truncated, info = env.step(rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32))
+        out.append((truncated, bool(info.get("sim_unstable")), env.data.time))
+        if truncated:
+            break
+    return out
+
+
+def test_random_actions_keep_the_physics_stable_and_an_instability_truncates(monkeypatch):
+    """Uniform random in-range actions: the arm's speed limit keeps MuJoCo from resetting a diverging simulation.
+    Without it (the limit lifted) the wrist is slammed into the body: the env then puts back the state of before
+    the step, warns, and truncates with ``info["sim_unstable"]`` rather than running on from MuJoCo's reset."""
+    env = SpotPlayground(obs_mode="state")
+    for seed in (0, 1):
+        steps = _random_episode(env, seed)
+        assert len(steps) == 150 and not any(t or u for t, u, _ in steps)
+        np.testing.assert_allclose([s[2] for s in steps], 0.1 * np.arange(1, 151), atol=1e-6)  # never reset
+    monkeypatch.setattr(spot_base, "ARM_MAX_SPEED", 1e9)
+    with pytest.warns(RuntimeWarning, match="physics went unstable"):
+        unstable = [_random_episode(env, seed) for seed in (0, 1, 2)]
+    ended = [ep for ep in unstable if ep[-1][1]]
+    assert ended, "without the speed limit, random actions drive the simulation unstable"
+    for ep in ended:
+        truncated, flag, time = ep[-1]
+        assert truncated and flag and time == pytest.approx(0.1 * (len(ep) - 1), abs=1e-6)  # the state before
+        assert not any(u for _, u, _ in ep[:-1])

@@ -177,6 +177,8 @@ def _failures(r) -> str:
         text += f"; faults in {r['successes_with_fault']} of {r['audited_successes']} successes too"
     if r.get("failed_grasp_logged"):
         text += f"; nothing held in {r['failed_nothing_held']} of {r['failed_grasp_logged']}"
+    if r.get("failed_sim_unstable"):
+        text += f"; physics unstable in {r['failed_sim_unstable']}"
     return text
 
 
@@ -267,7 +269,8 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
              "the simulator's instance ids, or a compact object's centroid more than 5 cm off; otherwise policy; where "
              "successful episodes had such a fault too, the column says how many, the base rate to read the blame "
              "against; `nothing held in` counts the failed episodes whose gripper never took hold of a task object, "
-             "from rows that record it); a "
+             "from rows that record it; `physics unstable in` counts episodes the env truncated because MuJoCo "
+             "reset a diverging simulation); a "
              "policy without a perception stage has only policy failures. Times are mean milliseconds per step on the machine named below; they depend on its load "
              "(compare them within one run, not against `benchmarks/`).", "",
              "## Commands that produced these results", ""]

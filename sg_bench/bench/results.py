@@ -34,8 +34,8 @@ STAGES = ("detect", "associate", "features", "assemble")
 STAGE_COLUMNS = (*(f"{s}_ms" for s in STAGES), "entity_extraction_ms")
 COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
-    "steps", "truncated", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s", "subtask_names",
-    "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", "perception_fault",
+    "steps", "truncated", "sim_unstable", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s",
+    "subtask_names", "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", "perception_fault",
     "grasped", "episode_info", *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
@@ -202,6 +202,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, extra)],
                       columns=list(COLUMNS))
     df["perception_fault"] = df["perception_fault"].astype("boolean")
+    df["sim_unstable"] = df["sim_unstable"].astype("boolean")  # None: a row from before the env reported it
     for c in STAGE_COLUMNS:
         df[c] = df[c].astype("Float64")
     df["env_kwargs"] = [json.dumps(v, sort_keys=True) for v in df["env_kwargs"]]
@@ -254,6 +255,7 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                                                    if not ok and h is not None and len(h) == 0)),
                     "failed_grasp_logged": int(sum(1 for ok, h in zip(g["success"], g["grasped"])
                                                    if not ok and h is not None)),
+                    "failed_sim_unstable": int(g["sim_unstable"].fillna(False).sum()),
                     "audited_successes": int((g["success"].astype(bool) & g["perception_fault"].notna()).sum()),
                     "successes_with_fault": int((g["success"].astype(bool)
                                                  & g["perception_fault"].fillna(False)).sum()),

@@ -23,6 +23,7 @@ Contract (DESIGN.md section 4, v0):
 from __future__ import annotations
 
 import inspect
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,6 +36,10 @@ from sg_bench.envs.rendering import CameraRenderer, camera_extrinsics, camera_in
 from sg_bench.errors import ConfigError, UnknownKwargError
 
 OBS_MODES = ("rgbd", "state")
+STEP_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+"""What `step` saves before simulating, to put back when the physics goes unstable (`_unstable_step`)."""
+INSTABILITY = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+"""MuJoCo's warnings for a non-finite or huge qpos / qvel / qacc, each followed by its reset of the whole state."""
 
 
 def check_bool(name: str, value) -> bool:
@@ -124,6 +129,7 @@ class MujocoTaskEnv(gym.Env):
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.n_substeps = int(round(1.0 / (self.control_hz * self.model.opt.timestep)))
+        self._pre_step_state = np.empty(mujoco.mj_stateSize(self.model, STEP_STATE))
         self._setup()
 
         self._object_body_ids = np.array([self.model.body(n).id for n in self._object_bodies], dtype=int)
@@ -289,12 +295,19 @@ class MujocoTaskEnv(gym.Env):
 
     def step(self, action):
         action = self._check_action(action)
+        m, d = self.model, self.data
+        mujoco.mj_getState(m, d, self._pre_step_state, STEP_STATE)
+        for w in INSTABILITY:
+            d.warning[w].number = 0
         self._apply_action(action)
         self._simulate()
+        unstable = [w for w in INSTABILITY if d.warning[w].number]
+        if unstable:
+            return self._unstable_step(unstable[0], int(d.warning[unstable[0]].lastinfo))
         # mj_step leaves positions, camera poses and contacts from before its last integration; recompute them
         # so observations, ground truth and re-rendering from a stored state all see the same qpos.
-        mujoco.mj_forward(self.model, self.data)
-        if not np.all(np.isfinite(self.data.qpos)):
+        mujoco.mj_forward(m, d)
+        if not np.all(np.isfinite(d.qpos)):
             raise RuntimeError("the simulation diverged (non-finite qpos); please report the seed and actions")
         before = self.subtasks_completed
         self._update_subtasks()
@@ -303,6 +316,23 @@ class MujocoTaskEnv(gym.Env):
         info = self._info()
         terminated = bool(info["is_success"] and self.terminate_on_success)
         return obs, reward, terminated, False, info
+
+    def _unstable_step(self, warning: mujoco.mjtWarning, dof: int):
+        """MuJoCo found a non-finite or huge position, velocity or acceleration and reset the whole state to the
+        model's defaults (its auto-reset). Going on would run the episode from that teleported state, so the state
+        of before the step is put back and the episode is truncated with ``info["sim_unstable"]`` (subtasks are
+        not updated)."""
+        m, d = self.model, self.data
+        mujoco.mj_setState(m, d, self._pre_step_state, STEP_STATE)
+        mujoco.mj_forward(m, d)
+        joint = m.joint(int(m.dof_jntid[dof])).name if 0 <= dof < m.nv else "?"
+        quantity = warning.name[len("mjWARN_BAD"):].lower()
+        warnings.warn(f"{type(self).__name__}: the physics went unstable (bad {quantity} at DOF {dof}, joint "
+                      f"{joint!r}) and MuJoCo reset it; the episode is truncated at the state before that step "
+                      "(info['sim_unstable'])", RuntimeWarning, stacklevel=3)
+        info = self._info()
+        info["sim_unstable"] = True
+        return self._get_obs(), 0.0, False, True, info
 
     def _check_action(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)

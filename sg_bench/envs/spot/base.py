@@ -6,7 +6,9 @@ extrinsics are given in that frame.
 Action (11,):
     0-2   base velocity command (vx, vy, wz) in the body frame, in [-1, 1] x `BASE_LIMITS` (0.8 m/s, 0.8 m/s,
           1.0 rad/s); the planar part is scaled down to at most `MAX_SPEED` (0.8 m/s) in norm, keeping its direction
-    3-8   arm joint position targets (rad, within the joint ranges: sh0, sh1, el0, el1, wr0, wr1)
+    3-8   arm joint position targets (rad, within the joint ranges: sh0, sh1, el0, el1, wr0, wr1); the arm's
+          servo targets move toward them at most `ARM_MAX_SPEED` (3 rad/s) per joint, as the real arm's
+          trajectory generator does (a jump across the range would slam the arm into the body)
     9     gripper: -1 open ... +1 closed
     10    mode: > 0.5 manipulation (base held still, arm and gripper follow the action), otherwise
           locomotion (arm and gripper frozen at their last targets, base follows the command)
@@ -33,6 +35,10 @@ from sg_bench.envs.robots.spot_legs import SHIPPED_POLICY, LocomotionPolicy
 from sg_bench.errors import ConfigError
 
 GRASP_MODES = ("assisted", "physical")
+ARM_MAX_SPEED = 3.0
+"""rad/s: how fast the arm's servo targets may move (the experts move them at most 1.5 rad/s). Without it an
+in-range action that jumps the targets across the range drove the wrist into the body hard enough for MuJoCo to
+find a huge acceleration and reset the state: in 3 of 3 ThrowTrash episodes of uniform random actions."""
 ROBOT_VISUALS = ("collision", "visual")
 
 
@@ -157,14 +163,16 @@ class SpotEnv(MujocoTaskEnv):
         return spaces.Box(low, high, dtype=np.float32)
 
     def _action_doc(self) -> str:
-        return "11 values: base vx, vy, wz in [-1, 1], 6 arm joint targets (rad), gripper in [-1, 1], mode"
+        return ("11 values: base vx, vy, wz in [-1, 1], 6 arm joint targets (rad; followed at most 3 rad/s), "
+                "gripper in [-1, 1], mode")
 
     def _apply_action(self, action: np.ndarray) -> None:
         d = self.data
         self.manipulating = bool(action[10] > MODE_THRESHOLD)
         if self.manipulating:
             self.base.hold(d)
-            d.ctrl[self.arm_act] = action[3:9]
+            now, step = d.ctrl[self.arm_act], ARM_MAX_SPEED / self.control_hz
+            d.ctrl[self.arm_act] = now + np.clip(action[3:9] - now, -step, step)
             self.gripper_closing = bool(action[9] > 0.0)
             d.ctrl[self.gripper_act] = GRIPPER_OPEN + (GRIPPER_CLOSED - GRIPPER_OPEN) * (action[9] + 1.0) / 2.0
         else:  # arm and gripper keep their last targets
