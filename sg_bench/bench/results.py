@@ -35,8 +35,8 @@ STAGE_COLUMNS = (*(f"{s}_ms" for s in STAGES), "entity_extraction_ms")
 COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "sim_unstable", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s",
-    "subtask_names", "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure", "perception_fault",
-    "grasped", "episode_info", *STAGE_COLUMNS,
+    "subtask_names", "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure",
+    "perception_fault", "grasped", "episode_info", *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )

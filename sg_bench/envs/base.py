@@ -16,7 +16,8 @@ Contract (DESIGN.md section 4, v0):
   (3x3), ``{cam}_extrinsics`` (4x4 world-from-camera, OpenCV axes); ``proprio`` (float32). With
   ``obs_mode="state"`` nothing is rendered: ``proprio`` and ``state`` (privileged: object poses + extras).
 - info on every step: ``is_success``, ``subtask_names``, ``subtask_success`` (latched bool array),
-  ``subtasks_completed`` (how many subtasks are done in order).
+  ``subtasks_completed`` (how many subtasks are done in order); ``sim_unstable`` (True) on the step the
+  physics diverged, which truncates the episode at the state before it (`MujocoTaskEnv._unstable_step`).
 - ``scene_state()``: ground truth for experts, tests and oracle graphs.
 """
 
