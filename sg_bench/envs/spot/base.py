@@ -38,7 +38,8 @@ GRASP_MODES = ("assisted", "physical")
 ARM_MAX_SPEED = 3.0
 """rad/s: how fast the arm's servo targets may move (the experts move them at most 1.5 rad/s). Without it an
 in-range action that jumps the targets across the range drove the wrist into the body hard enough for MuJoCo to
-find a huge acceleration and reset the state: in 3 of 3 ThrowTrash episodes of uniform random actions."""
+find a huge acceleration and reset the state: in 9 of 10 ThrowTrash and 8 of 10 HeatUpTea episodes of uniform
+random actions, none with the limit (`python benchmarks/physics_stability.py`)."""
 ROBOT_VISUALS = ("collision", "visual")
 
 
