@@ -138,6 +138,24 @@ def test_summary_reaches_and_intervals():
     assert s["seed_range"] == (EVAL_SEED_BASE, EVAL_SEED_BASE + 9)
 
 
+def test_a_cell_pooling_training_seeds_shows_each_seeds_success():
+    """Two training runs of one cell pool into one row (100 episodes, one interval); the seeds column keeps each
+    run's own count, since the pooled interval says nothing of the spread between runs."""
+    from sg_bench.bench.leaderboard import _table
+    a, b = _rows("scene_graph", [2] * 1 + [0] * 9), _rows("scene_graph", [2] * 6 + [0] * 4)
+    for r in a:
+        r["train_seed"] = 0
+    for r in b:
+        r["train_seed"] = 1
+    s = summarize(to_frame(a + b))
+    assert s.iloc[0]["seed_success"] == [[0, 1, 10], [1, 6, 10]]
+    assert (s.iloc[0]["episodes"], s.iloc[0]["successes"]) == (20, 7)
+    line = _table(s)[2]
+    assert line.split(" | ")[-2] == "0: 1/10, 1: 6/10"
+    one = summarize(to_frame(a))
+    assert _table(one)[2].split(" | ")[-2] == "0"
+
+
 def test_perception_blame_is_reported_with_its_base_rate_in_successes():
     """A fault found in failed episodes means little when successful ones have it as often: the summary counts the
     audited successes with a fault, and the page's failure column says so."""

@@ -167,6 +167,15 @@ def _pct(x: float) -> str:
     return f"{100 * x:.0f} %"
 
 
+def _seeds(r) -> str:
+    """The training seeds pooled in a cell; with more than one, each seed's own success (k / n) beside it, since
+    the pooled interval does not hold the spread between training runs."""
+    per = r.get("seed_success")
+    if per is None or len(per) < 2:
+        return ", ".join(map(str, r["train_seeds"])) or "-"
+    return ", ".join(f"{s}: {k}/{n}" for s, k, n in per)
+
+
 def _failures(r) -> str:
     """Failed episodes blamed on perception / on the policy (`sg_bench.bench.attribution`); rows logged before
     the audit existed are counted as unattributed. Where successful episodes were audited and some had a fault
@@ -191,7 +200,7 @@ def _table(summary: pd.DataFrame) -> list[str]:
     by_method = {r["method"]: r for _, r in summary.iterrows()}
     for method in _method_order(summary["method"]):
         r = by_method[method]
-        seeds = ", ".join(map(str, r["train_seeds"])) or "-"
+        seeds = _seeds(r)
         lo, hi = r["seed_range"]
         cells = [f"`{method}`", str(int(r["episodes"])),
                  f"{_pct(r['success_rate'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]",
@@ -334,7 +343,8 @@ def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path
     summary = summarize(df)
     written = {"tables": write_tables(df, out_dir)}
     flat = summary.copy()
-    for col in ("subtask_names", "reached", "reached_ci", "train_seeds", "seed_range", "commits", "commands"):
+    for col in ("subtask_names", "reached", "reached_ci", "train_seeds", "seed_success", "seed_range", "commits",
+                "commands"):
         flat[col] = [json.dumps(list(v)) for v in flat[col]]
     flat.to_csv(out_dir / "summary.csv", index=False, lineterminator="\n", float_format="%.6f")
     written["tables"].append(out_dir / "summary.csv")

@@ -263,6 +263,8 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                     "perception_ms": float(g["perception_ms"].mean()), "policy_ms": float(g["policy_ms"].mean()),
                     **{c: (float(g[c].mean()) if g[c].notna().any() else None) for c in STAGE_COLUMNS},
                     "train_seeds": sorted({int(s) for s in g["train_seed"].dropna()}),
+                    "seed_success": [[int(s), int(h["success"].sum()), len(h)]
+                                     for s, h in g.dropna(subset=["train_seed"]).groupby("train_seed", sort=True)],
                     "seed_range": (int(g["seed"].min()), int(g["seed"].max())),
                     "commits": sorted(set(g["git_commit"])), "commands": sorted(set(g["command"].dropna()))})
     return pd.DataFrame(out)
