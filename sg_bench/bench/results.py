@@ -241,6 +241,8 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
     for cell, g in df.groupby(list(CELL_KEYS), sort=True):
         n, k = len(g), int(g["success"].sum())
         lo, hi = wilson(k, n)
+        per_seed = [[int(s), int(h["success"].sum()), len(h)]  # [training seed, successes, episodes]
+                    for s, h in g.dropna(subset=["train_seed"]).groupby("train_seed", sort=True)]
         num = int(g["num_subtasks"].max())
         done = g["subtasks_completed"].to_numpy()
         reached = [float((done >= j).mean()) for j in range(1, num + 1)]
@@ -262,9 +264,7 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                     "mean_steps": float(g["steps"].mean()), "env_ms": float(g["env_ms"].mean()),
                     "perception_ms": float(g["perception_ms"].mean()), "policy_ms": float(g["policy_ms"].mean()),
                     **{c: (float(g[c].mean()) if g[c].notna().any() else None) for c in STAGE_COLUMNS},
-                    "train_seeds": sorted({int(s) for s in g["train_seed"].dropna()}),
-                    "seed_success": [[int(s), int(h["success"].sum()), len(h)]
-                                     for s, h in g.dropna(subset=["train_seed"]).groupby("train_seed", sort=True)],
+                    "train_seeds": [s for s, _, _ in per_seed], "seed_success": per_seed,
                     "seed_range": (int(g["seed"].min()), int(g["seed"].max())),
                     "commits": sorted(set(g["git_commit"])), "commands": sorted(set(g["command"].dropna()))})
     return pd.DataFrame(out)

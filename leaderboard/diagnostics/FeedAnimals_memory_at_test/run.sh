@@ -7,4 +7,4 @@ D=leaderboard/diagnostics/FeedAnimals_memory_at_test
 python $D/memory_off.py runs/sweep/quick/FeedAnimals/default/scene_graph/seed1/train-976ac991be/snapshots/step_0012000.pt \
   $D/memory_off.jsonl 50
 python leaderboard/diagnostics/FeedAnimals_which_fruit/which_fruit.py $D/memory_off.jsonl > $D/which_fruit_memory_off.txt
-# paired.txt: the paired table below, computed from leaderboard/results.jsonl and memory_off.jsonl (exact McNemar).
+python $D/paired.py leaderboard/results.jsonl $D/memory_off.jsonl > $D/paired.txt

@@ -11,3 +11,8 @@ sg-bench evaluate --checkpoint runs/diag/FA_400/train/snapshots/step_0012000.pt 
   --episodes 20 --results $D/400_demos_checkpoint.jsonl --quiet
 python $D/which_fruit.py $D/leaderboard_checkpoint.jsonl $D/400_demos_checkpoint.jsonl | tee $D/which_fruit.txt
 echo DONE
+# The addenda's per-cell tables, from the leaderboard's own rows (no new evaluation):
+for c in visible_objects sg_no_3d sg_no_location rgb; do
+  python $D/which_fruit.py --cell $c leaderboard/results.jsonl > $D/${c}_cell.txt
+done
+python $D/which_fruit.py --cell scene_graph:1 leaderboard/results.jsonl > $D/scene_graph_seed1_cell.txt

@@ -1,7 +1,10 @@
 """Tabulate which fruit FeedAnimals episodes went for, from results rows that carry GraspProbe fields.
 
 Per episode: the animal, the fruit it eats, the grip point's closest approach to each fruit, the fruit it came
-nearest (the one it went for), what it held, and the subtasks done. Usage: python which_fruit.py ROWS.jsonl ...
+nearest (the one it went for), what it held, and the subtasks done.
+
+    python which_fruit.py ROWS.jsonl ...                    every row of each file
+    python which_fruit.py --cell METHOD[:TRAIN_SEED] RESULTS.jsonl   one quick FeedAnimals cell of a results log
 """
 
 import json
@@ -12,11 +15,26 @@ from sg_bench.envs.tabletop.feed_animals import DIET
 REACH = 0.05  # metres: the grip point this near a fruit's centre of mass counts as reaching it
 
 
-def main(paths):
-    for path in paths:
+def _cell(rows, spec):
+    """The rows of the quick FeedAnimals cell `spec` ("METHOD" or "METHOD:TRAIN_SEED"), and its section title."""
+    method, _, seed = spec.partition(":")
+    rows = [r for r in rows if r.get("task") == "FeedAnimals" and r.get("tier") == "quick" and r["method"] == method
+            and (not seed or r.get("train_seed") == int(seed))]
+    return rows, f"the leaderboard cell quick FeedAnimals {method}" + (f", training seed {seed}" if seed else "")
+
+
+def main(argv):
+    spec = None
+    if argv[:1] == ["--cell"]:
+        spec, argv = argv[1], argv[2:]
+    for path in argv:
         rows = [json.loads(line) for line in open(path) if line.strip()]
+        title = path
+        if spec:
+            rows, title = _cell(rows, spec)
+            title += f" (its {len(rows)} rows of {path})"
         rows = [r for r in rows if r.get("closest_m") is not None]
-        print(f"## {path}: {len(rows)} episodes")
+        print(f"## {title}: {len(rows)} episodes")
         print("seed    animal   eats       pineapple_m apple_m  nearest    held                 done")
         far = []
         nearest_right = reached_right = reached_wrong = held_right = held_wrong = 0
