@@ -12,7 +12,10 @@ sg-bench evaluate --checkpoint runs/diag/FA_400/train/snapshots/step_0012000.pt 
 python $D/which_fruit.py $D/leaderboard_checkpoint.jsonl $D/400_demos_checkpoint.jsonl | tee $D/which_fruit.txt
 echo DONE
 # The addenda's per-cell tables, from the leaderboard's own rows (no new evaluation):
-for c in visible_objects sg_no_3d sg_no_location rgb; do
-  python $D/which_fruit.py --cell $c leaderboard/results.jsonl > $D/${c}_cell.txt
+# (cells with a second training seed are named METHOD:0 / METHOD:1, their files *_cell.txt / *_seed1_cell.txt)
+for c in visible_objects:0 sg_no_3d:0 sg_no_location rgb ptp; do
+  python $D/which_fruit.py --cell $c leaderboard/results.jsonl > $D/${c%:0}_cell.txt
 done
-python $D/which_fruit.py --cell scene_graph:1 leaderboard/results.jsonl > $D/scene_graph_seed1_cell.txt
+for c in scene_graph visible_objects sg_no_3d; do
+  python $D/which_fruit.py --cell $c:1 leaderboard/results.jsonl > $D/${c}_seed1_cell.txt
+done
