@@ -502,6 +502,23 @@ def test_a_failing_stage_fails_its_cell_and_says_why(tmp_path):
         run_cell(grid((PB,), ("rgb",), "quick", 1)[0], ctx, EXPERT_STAGES)
 
 
+def test_a_cell_folder_refuses_a_second_results_log(tmp_path):
+    ctx = _ctx(tmp_path)
+    cells = grid((PB,), ("expert_privileged",), "quick", 1)
+    assert [o.status for o in run_in_process(cells, ctx, lambda c: EXPERT_STAGES, progress=False)] == ["done"]
+    before = read_state(ctx, cells[0])
+    assert before["results"] == str((tmp_path / "r.jsonl").resolve())
+    rerun = SweepContext(root=ctx.root, results=str(tmp_path / "diag.jsonl"), episodes=2, command="test")
+    with pytest.raises(ConfigError, match=r"belong to another results log; nothing was run(.|\n)*--root runs/diag/NAME"):
+        run_in_process(cells, rerun, lambda c: EXPERT_STAGES, progress=False)
+    out = run_cell(cells[0], rerun, EXPERT_STAGES)  # a direct caller (a Ray task) gets a failed outcome
+    assert out.status == "failed" and "r.jsonl" in out.error and "diag.jsonl" in out.error
+    assert read_state(ctx, cells[0]) == before and not (tmp_path / "diag.jsonl").exists()
+    own = SweepContext(root=str(tmp_path / "diag"), results=rerun.results, episodes=2, command="test")
+    assert [o.status for o in run_in_process(cells, own, lambda c: EXPERT_STAGES, progress=False)] == ["done"]
+    assert len(own.log().rows()) == 2 and len(ctx.log().rows()) == 2
+
+
 def test_sweep_killed_mid_cell_resumes_without_duplicates(tmp_path):
     res, root = tmp_path / "r.jsonl", tmp_path / "runs"
     cmd = [sys.executable, "-m", "sg_bench.cli", "sweep", "--tasks", "PineappleBowl,FeedAnimals", "--methods",

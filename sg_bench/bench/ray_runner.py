@@ -15,7 +15,7 @@ import ray
 from tqdm import tqdm
 
 from sg_bench.bench.grid import Cell
-from sg_bench.bench.sweep import CellOutcome, Stage, SweepContext, run_cell
+from sg_bench.bench.sweep import CellOutcome, Stage, SweepContext, check_results_owner, run_cell
 
 
 def connect(address: str | None, num_cpus: int | None = None) -> None:
@@ -35,6 +35,7 @@ def run_on_ray(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell]
     `connect`). A cell whose worker died more than `max_retries` times is reported failed."""
     if not ray.is_initialized():
         raise RuntimeError("Ray is not initialised: call sg_bench.bench.ray_runner.connect(address) first")
+    check_results_owner(cells, ctx)
     task = ray.remote(num_cpus=ctx.cpus_per_cell, max_retries=max_retries, retry_exceptions=False)(run_cell)
     refs = {task.remote(cell, ctx, list(stages(cell))): i for i, cell in enumerate(cells)}
     outcomes: list[CellOutcome | None] = [None] * len(cells)

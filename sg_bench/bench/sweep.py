@@ -124,6 +124,7 @@ def _write_state(ctx: SweepContext, cell: Cell, state: dict[str, Any]) -> None:
     path = ctx.cell_dir(cell) / "state.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
+    state = {**state, "results": _results_id(ctx)}  # the log this folder's rows go to (`results_conflict`)
     tmp.write_text(json.dumps(state, sort_keys=True, indent=1))
     os.replace(tmp, path)
 
@@ -136,12 +137,41 @@ def read_state(ctx: SweepContext, cell: Cell) -> dict[str, Any] | None:
         return None
 
 
+def _results_id(ctx: SweepContext) -> str:
+    return str(Path(ctx.results).resolve())
+
+
+def results_conflict(cell: Cell, ctx: SweepContext) -> str | None:
+    """Why `cell`'s folder under ``ctx.root`` must not be used with ``ctx.results``, or None where it may.
+
+    A cell folder belongs to the results log its rows went to (recorded in its ``state.json``). A rerun of the
+    cell into another log (a diagnostic) would otherwise retrain or re-evaluate in the folder whose checkpoints
+    and in-training curve the committed rows describe, and replace them."""
+    owner = (read_state(ctx, cell) or {}).get("results")
+    if owner is None or owner == _results_id(ctx):
+        return None
+    return (f"{ctx.cell_dir(cell)} holds the run whose results went to {owner}, not to {_results_id(ctx)}: a rerun "
+            f"into another results log needs its own run folders (pass --root runs/diag/NAME), so the committed "
+            f"cell's checkpoints and curve stay as they are; if that log was moved, delete {ctx.cell_dir(cell)}/state.json")
+
+
+def check_results_owner(cells: Sequence[Cell], ctx: SweepContext) -> None:
+    """Raise `ConfigError` naming every cell whose folder belongs to another results log (`results_conflict`)."""
+    problems = [p for p in (results_conflict(c, ctx) for c in cells) if p]
+    if problems:
+        raise ConfigError(f"{len(problems)} cell folder(s) belong to another results log; nothing was run:\n"
+                          + "\n".join(problems))
+
+
 def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage]) -> CellOutcome:
     """Run every stage of `stages` that applies to `cell` and is not done yet; a failing stage stops the cell
     (its error is in the outcome and the cell's ``state.json``; later stages need its outputs). A cell whose
     last stage is done is done as a whole (its results are logged), even where earlier outputs are gone."""
     t0 = time.perf_counter()
     out = CellOutcome(cell, "done")
+    if conflict := results_conflict(cell, ctx):  # the folder's state is left as it is
+        out.status, out.error = "failed", conflict
+        return out
     todo = [s for s in stages if s.applies(cell)]
     if not todo:
         raise ConfigError(f"no stage applies to {cell.name}: pass the stages for {'expert' if cell.is_expert else 'learned'} "
@@ -183,7 +213,8 @@ def stages_for(cell: Cell, expert: Sequence[Stage], learned: Sequence[Stage] | N
 
 def run_in_process(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell], Sequence[Stage]],
                    progress: bool = True) -> list[CellOutcome]:
-    """Each cell in turn, in this process."""
+    """Each cell in turn, in this process (none runs where a cell's folder belongs to another results log)."""
+    check_results_owner(cells, ctx)
     outcomes = []
     bar = tqdm(cells, desc="sweep", unit="cell", disable=not progress)
     for cell in bar:
@@ -257,4 +288,5 @@ def outcome_dict(o: CellOutcome) -> dict[str, Any]:
 
 
 __all__ = ["CellOutcome", "EVAL_EPISODES", "EXPERT_STAGES", "ExpertEvaluate", "Stage", "SweepContext", "cell_table",
-           "evaluation_done", "read_state", "run_cell", "run_in_process", "stages_for"]
+           "check_results_owner", "evaluation_done", "read_state", "results_conflict", "run_cell", "run_in_process",
+           "stages_for"]
