@@ -13,9 +13,9 @@ python $D/which_fruit.py $D/leaderboard_checkpoint.jsonl $D/400_demos_checkpoint
 echo DONE
 # The addenda's per-cell tables, from the leaderboard's own rows (no new evaluation):
 # (cells with a second training seed are named METHOD:0 / METHOD:1, their files *_cell.txt / *_seed1_cell.txt)
-for c in visible_objects:0 sg_no_3d:0 sg_no_location rgb ptp; do
+for c in visible_objects:0 sg_no_3d:0 sg_no_location:0 rgb ptp; do
   python $D/which_fruit.py --cell $c leaderboard/results.jsonl > $D/${c%:0}_cell.txt
 done
-for c in scene_graph visible_objects sg_no_3d; do
+for c in scene_graph visible_objects sg_no_3d sg_no_location; do
   python $D/which_fruit.py --cell $c:1 leaderboard/results.jsonl > $D/${c}_seed1_cell.txt
 done
