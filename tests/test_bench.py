@@ -514,6 +514,8 @@ def test_a_cell_folder_refuses_a_second_results_log(tmp_path):
     out = run_cell(cells[0], rerun, EXPERT_STAGES)  # a direct caller (a Ray task) gets a failed outcome
     assert out.status == "failed" and "r.jsonl" in out.error and "diag.jsonl" in out.error
     assert read_state(ctx, cells[0]) == before and not (tmp_path / "diag.jsonl").exists()
+    line = cell_table(cells, rerun, lambda c: EXPERT_STAGES).splitlines()[1]
+    assert line.split()[1] == "foreign" and "--root runs/diag/NAME" in line
     own = SweepContext(root=str(tmp_path / "diag"), results=rerun.results, episodes=2, command="test")
     assert [o.status for o in run_in_process(cells, own, lambda c: EXPERT_STAGES, progress=False)] == ["done"]
     assert len(own.log().rows()) == 2 and len(ctx.log().rows()) == 2

@@ -225,8 +225,9 @@ def run_in_process(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[C
 
 def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell], Sequence[Stage]]) -> str:
     """The progress view: one line per cell with its state (done: its last stage's outputs are there; running /
-    stopped: a state file of a live / dead process; failed, with the error; partial: some outputs; pending), the
-    stages done and the episodes logged for it."""
+    stopped: a state file of a live / dead process; failed, with the error; partial: some outputs; pending;
+    foreign: the folder belongs to another results log, with the reason), the stages done and the episodes logged
+    for it."""
     rows = ctx.log().rows()
     lines = [f"{'cell':58s} {'state':9s} {'stages done':34s} episodes"]
     for cell in cells:
@@ -249,8 +250,10 @@ def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell]
             status = "failed"
         else:
             status = "partial" if (n or names) else "pending"
+        if conflict := results_conflict(cell, ctx):  # a sweep with these paths would refuse the cell
+            status, state = "foreign", {"error": conflict}
         line = f"{cell.name:58s} {status:9s} {','.join(names) or '-':34s} {n}/{ctx.episodes_for(cell)}"
-        if status == "failed" and state.get("error"):
+        if status in ("failed", "foreign") and state.get("error"):
             line += f"  {state['error']}"
         elif status in ("running", "stopped"):
             line += _stage_progress(applicable, state.get("stage"), cell, ctx)
