@@ -4,7 +4,9 @@
         [--tier quick] [--scenario default] [--train-seed 0]
 
 A cell is (task, scenario, method, tier, training seed): the options pick one where a log holds several (the
-script refuses a selection that spans more than one, rather than pair episodes of different cells). Prints, for each log: episodes, commits, store fingerprints, success with its Wilson 95 % interval, how many
+script refuses a selection that spans more than one, rather than pair episodes of different cells).
+
+Prints, for each log: episodes, commits, store fingerprints, success with its Wilson 95 % interval, how many
 episodes reached each subtask, physics instabilities; then how many evaluation seeds have the same steps and
 subtasks in both (the rerun's cell is the same when the store, the training and the evaluation are).
 """
