@@ -577,18 +577,19 @@ class KillWorkerOnce:
         return Path(self.marker).exists()
 
     def run(self, cell, ctx):
-        Path(self.marker).write_text(str(os.getpid()))
+        Path(self.marker).write_text(json.dumps({"pid": os.getpid(), "root": ctx.root, "results": ctx.results}))
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-def test_ray_worker_killed_mid_cell_is_retried_and_finishes(tmp_path):
+def test_ray_worker_killed_mid_cell_is_retried_and_finishes(tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     from ray import cloudpickle
 
     from sg_bench.bench.ray_runner import connect, run_on_ray
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ctx = _ctx(tmp_path, episodes=4)
+    monkeypatch.chdir(tmp_path)  # relative paths, as the CLI's defaults are: workers must get them resolved
+    ctx = SweepContext(root="runs", results="r.jsonl", episodes=4, command="test")
     marker = tmp_path / "killed"
     stages = (FirstTwoEpisodes(), KillWorkerOnce(str(marker)), ExpertEvaluate())
     cells = grid((PB,), ("expert_privileged",), "quick", 1)
@@ -602,7 +603,9 @@ def test_ray_worker_killed_mid_cell_is_retried_and_finishes(tmp_path):
     assert out[0].skipped == ["first_two", "kill_once"] and out[0].ran == ["evaluate"]  # the retry resumed
     seeds = [r["seed"] for r in ctx.log().rows()]
     assert sorted(seeds) == list(eval_seeds(4))  # no episode lost or repeated
-    assert int(marker.read_text()) != os.getpid()
+    seen = json.loads(marker.read_text())
+    assert seen["pid"] != os.getpid()
+    assert (seen["root"], seen["results"]) == (str(tmp_path.resolve() / "runs"), str(tmp_path.resolve() / "r.jsonl"))
 
 
 @pytest.mark.slow

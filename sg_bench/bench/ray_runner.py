@@ -5,11 +5,18 @@ memory, node lost) is retried up to `max_retries` times, and since every stage d
 continues where the dead worker stopped. Workers write their results to the shared results log as each episode
 ends (one locked line per row), so nothing waits for the driver. Exceptions raised by a stage are not retried:
 `run_cell` turns them into a failed `CellOutcome`.
+
+The driver resolves the sweep's root and results log to absolute paths before it submits a task, so every
+worker writes to, and checks a cell folder's owner (`check_results_owner`) against, the same paths whatever its
+working directory. On a multi-node cluster both must therefore lie on a filesystem that every node mounts at
+the same path.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import ray
 from tqdm import tqdm
@@ -35,6 +42,7 @@ def run_on_ray(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell]
     `connect`). A cell whose worker died more than `max_retries` times is reported failed."""
     if not ray.is_initialized():
         raise RuntimeError("Ray is not initialised: call sg_bench.bench.ray_runner.connect(address) first")
+    ctx = dataclasses.replace(ctx, root=str(Path(ctx.root).resolve()), results=str(Path(ctx.results).resolve()))
     check_results_owner(cells, ctx)
     task = ray.remote(num_cpus=ctx.cpus_per_cell, max_retries=max_retries, retry_exceptions=False)(run_cell)
     refs = {task.remote(cell, ctx, list(stages(cell))): i for i, cell in enumerate(cells)}
