@@ -609,6 +609,24 @@ def test_ray_worker_killed_mid_cell_is_retried_and_finishes(tmp_path, monkeypatc
 
 
 @pytest.mark.slow
+def test_a_cell_collects_and_builds_graphs_on_the_cpus_it_reserves(tmp_path, monkeypatch):
+    from sg_bench.bench import learned
+
+    seen = []
+    monkeypatch.setattr(learned, "collect", lambda *a, workers, **k: seen.append(("collect", workers)))
+    monkeypatch.setattr(learned, "build_graph_cache", lambda path, cfg, workers: seen.append(("graphs", workers))
+                        or {"episodes": 0})
+    monkeypatch.setattr(learned, "EpisodeStore", lambda path: type("S", (), {"episodes": lambda self: []})())
+    monkeypatch.setattr(learned, "store_fingerprint", lambda store, names: "fp")
+    cell = grid((PB,), ("scene_graph",), "smoke", 1)[0]
+    for cpus, workers in ((2.0, 2), (3.5, 3), (0.5, 1)):
+        ctx = SweepContext(root=str(tmp_path / f"r{cpus}"), results=str(tmp_path / "r.jsonl"), cpus_per_cell=cpus)
+        learned.data_dir(cell, ctx).mkdir(parents=True)
+        learned.Collect().run(cell, ctx)
+        learned.GraphFeatures().run(cell, ctx)
+        assert seen[-2:] == [("collect", workers), ("graphs", workers)]
+
+
 def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys):
     """collect -> features -> train -> evaluate for one smoke-tier cell, then the same checkpoint through
     `sg-bench evaluate --checkpoint` (rows labelled by the checkpoint's own method, tier and training seed)."""

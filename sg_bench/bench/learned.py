@@ -108,7 +108,9 @@ class Collect:
         return f"{n}/{demos_for(cell)} demos"
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
-        collect(cell.env_id, demos_for(cell), data_dir(cell, ctx), seed=0, workers=1, env_kwargs=cell.kwargs,
+        # Seeds are tried in order and each is rolled out the same on any worker: the worker count changes speed only.
+        collect(cell.env_id, demos_for(cell), data_dir(cell, ctx), seed=0, workers=ctx.workers(),
+                env_kwargs=cell.kwargs,
                 image_size=IMAGE_SIZES[cell.tier], progress=False)
 
 
@@ -142,7 +144,8 @@ class GraphFeatures:
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         cfg, path = agent_config(cell, ctx), data_dir(cell, ctx)
         if self.kind(cell) == "graph":  # the offline graph pass; every graph mode is derived from it at load
-            episodes = build_graph_cache(path, SceneGraphConfig(**graph_wrapper_kwargs(cfg)))["episodes"]
+            graph = SceneGraphConfig(**graph_wrapper_kwargs(cfg))
+            episodes = build_graph_cache(path, graph, workers=ctx.workers())["episodes"]
         else:
             episodes = len(TrainingData(path, cfg).names)
         store = EpisodeStore(path)

@@ -50,7 +50,11 @@ class SweepContext:
     expert_obs_mode: str = "state"
     """Expert references run without rendering (their actions do not read camera images)."""
     cpus_per_cell: float = 1.0
-    """Ray: CPUs reserved per cell."""
+    """CPUs a cell may use: Ray reserves them per cell; collection and the graph pass run this many processes."""
+
+    def workers(self) -> int:
+        """Processes of a cell's collection and graph pass (at least one)."""
+        return max(1, int(self.cpus_per_cell))
 
     def episodes_for(self, cell: Cell) -> int:
         return self.episodes or EVAL_EPISODES[cell.tier]
