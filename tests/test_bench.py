@@ -608,7 +608,6 @@ def test_ray_worker_killed_mid_cell_is_retried_and_finishes(tmp_path, monkeypatc
     assert (seen["root"], seen["results"]) == (str(tmp_path.resolve() / "runs"), str(tmp_path.resolve() / "r.jsonl"))
 
 
-@pytest.mark.slow
 def test_a_cell_collects_and_builds_graphs_on_the_cpus_it_reserves(tmp_path, monkeypatch):
     from sg_bench.bench import learned
 
@@ -627,6 +626,7 @@ def test_a_cell_collects_and_builds_graphs_on_the_cpus_it_reserves(tmp_path, mon
         assert seen[-2:] == [("collect", workers), ("graphs", workers)]
 
 
+@pytest.mark.slow
 def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys):
     """collect -> features -> train -> evaluate for one smoke-tier cell, then the same checkpoint through
     `sg-bench evaluate --checkpoint` (rows labelled by the checkpoint's own method, tier and training seed)."""

@@ -110,8 +110,7 @@ class Collect:
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         # Seeds are tried in order and each is rolled out the same on any worker: the worker count changes speed only.
         collect(cell.env_id, demos_for(cell), data_dir(cell, ctx), seed=0, workers=ctx.workers(),
-                env_kwargs=cell.kwargs,
-                image_size=IMAGE_SIZES[cell.tier], progress=False)
+                env_kwargs=cell.kwargs, image_size=IMAGE_SIZES[cell.tier], progress=False)
 
 
 @dataclass(frozen=True)
