@@ -268,7 +268,7 @@ def cmd_collect(args) -> int:
     workers = args.workers or os.cpu_count() or 1
     summary = collect(args.env, episodes, args.out, seed=args.seed, workers=workers,
                       env_kwargs=parse_kwargs(args.kwarg), image_size=args.size, overwrite=args.overwrite,
-                      progress=not args.quiet, git_commit=git_commit(), action_noise=args.action_noise)
+                      progress=not args.quiet, action_noise=args.action_noise)
     if summary["took_over_lock"]:
         old = summary["took_over_lock"]
         print(f"took over the lock left by pid {old.get('pid')} on {old.get('host')} (no longer running)")

@@ -20,6 +20,7 @@ from sg_bench.data.dataset import EpisodeWindows
 from sg_bench.data.lock import wait_for_workers
 from sg_bench.data.store import EpisodeStore, StoreError
 from sg_bench.errors import ConfigError
+from sg_bench.provenance import git_commit
 
 ENV = "sg_bench/PineappleBowl-v0"
 
@@ -212,6 +213,7 @@ def test_an_empty_store_takes_new_settings(tmp_path):
     summary = collect(ENV, 1, out, image_size=32, obs_mode="state", progress=False)
     store = EpisodeStore(out)
     assert summary["episodes"] == 1 and store.meta["image_size"] == 32
+    assert store.meta["git_commit"] == git_commit()  # no commit named (the sweep's stores): the process's own
     with pytest.raises(StoreError, match="image_size=32, not 64"):  # once it holds a demo, settings are fixed
         collect(ENV, 2, out, image_size=64, obs_mode="state", progress=False)
 

@@ -41,6 +41,7 @@ from sg_bench.envs.experts import make_expert
 from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.robots.spot import smoothed_mode
 from sg_bench.errors import ConfigError
+from sg_bench.provenance import git_commit as provenance_commit
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 MOTION_DIMS = 6
@@ -231,14 +232,15 @@ def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: st
 
 def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, workers: int = 1,
             env_kwargs: dict | None = None, image_size: int = 128, obs_mode: str = "rgbd", overwrite: bool = False,
-            max_seeds: int | None = None, progress: bool = True, git_commit: str = "unknown",
+            max_seeds: int | None = None, progress: bool = True, git_commit: str | None = None,
             action_noise: float = 0.0) -> dict[str, Any]:
     """Collect until the store at `out` holds `episodes` successful demos (or `max_seeds` seeds were tried).
 
     Order: a live writer of `out` is refused at once (with its pid); the env config is validated (nothing
     written if it is bad); the store's writer lock is taken; workers of a killed earlier run are waited for; then
     half-written episodes are removed and the missing seeds collected. Returns the store's summary plus this
-    run's counts (``took_over_lock``: the record of a killed holder whose stale lock was taken over).
+    run's counts (``took_over_lock``: the record of a killed holder whose stale lock was taken over). The store
+    records `git_commit` (by default the commit this process runs, as `sg_bench.provenance` read it).
     """
     if episodes < 1:
         raise ValueError(f"episodes={episodes}: ask for at least 1 successful demo")
@@ -255,7 +257,8 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
                              "another --out, or pass --overwrite to replace it")
         wait_for_workers(out)
         if "package_version" not in store.meta:
-            extra = {"package_version": sg_bench.__version__, "git_commit": git_commit, "machine": platform.node(),
+            extra = {"package_version": sg_bench.__version__, "git_commit": git_commit or provenance_commit(),
+                     "machine": platform.node(),
                      "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
             store.root.attrs.update(extra)
             store.meta.update(extra)
