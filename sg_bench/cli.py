@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 from pathlib import Path
 
@@ -38,7 +37,7 @@ from sg_bench.bench.commands import (add_demo, add_evaluate, add_leaderboard, ad
                                      run_leaderboard, run_sweep)
 from sg_bench.envs import resolve_env_id
 from sg_bench.errors import ConfigError, SgBenchError, UnknownEnvError
-from sg_bench.provenance import git_commit, provenance
+from sg_bench.provenance import provenance
 
 DEFAULT_ENV = "sg_bench/PineappleBowl-v0"
 
@@ -132,7 +131,7 @@ def cmd_expert_eval(args) -> int:
                       row.get("expert_revision", 1)))
     kwargs = parse_kwargs(args.kwarg)
     env_ids = ALL_IDS if args.env == "all" else [args.env]
-    meta = {"git_commit": git_commit(), "machine": platform.node(), "python": platform.python_version()}
+    meta = provenance()  # commit, dirty flag, machine, versions: as every results row records them
     if out.exists() and out.stat().st_size and not out.read_bytes().endswith(b"\n"):
         with out.open("a") as f:
             f.write("\n")  # close a line cut short by a killed run, so new rows start on their own line
@@ -174,7 +173,7 @@ def cmd_memory_demand(args) -> int:
     env_ids = ALL_IDS if args.env == "all" else [args.env]
     kwargs = parse_kwargs(args.kwarg) if args.kwarg else None
     levels = KNOWLEDGE if args.knowledge == "all" else (args.knowledge,)
-    meta = {"git_commit": git_commit(), "machine": platform.node(), "python": platform.python_version()}
+    meta = provenance()  # commit, dirty flag, machine, versions: as every results row records them
     progress = None if args.quiet else (lambda todo, desc: tqdm(todo, desc=desc))
     with out.open("a") as f:
         for row in run(env_ids, kwargs, range(args.seed, args.seed + args.episodes), levels, done, progress):

@@ -45,6 +45,8 @@ def test_expert_eval_resumes_without_duplicates(tmp_path):
     rows = [json.loads(line) for line in lines if line.endswith("}")]
     assert sorted(r["seed"] for r in rows) == [0, 1, 2]
     assert all(r["success"] and r["git_commit"] for r in rows)
+    from sg_bench.provenance import provenance
+    assert all({k: r[k] for k in provenance()} == provenance() for r in rows), "each row records the run's provenance"
 
 
 def test_expert_eval_measures_a_revised_expert_afresh(tmp_path, capsys):

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import ctypes
 import os
-import platform
 import signal
 import sys
 import threading
@@ -41,7 +40,7 @@ from sg_bench.envs.experts import make_expert
 from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.robots.spot import smoothed_mode
 from sg_bench.errors import ConfigError
-from sg_bench.provenance import git_commit as provenance_commit
+from sg_bench.provenance import provenance
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 MOTION_DIMS = 6
@@ -257,8 +256,9 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
                              "another --out, or pass --overwrite to replace it")
         wait_for_workers(out)
         if "package_version" not in store.meta:
-            extra = {"package_version": sg_bench.__version__, "git_commit": git_commit or provenance_commit(),
-                     "machine": platform.node(),
+            prov = provenance()
+            extra = {"package_version": sg_bench.__version__, "git_commit": git_commit or prov["git_commit"],
+                     "machine": prov["machine"],
                      "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
             store.root.attrs.update(extra)
             store.meta.update(extra)
