@@ -7,9 +7,10 @@ object's centroid-error steps by whether its node's mask touched the image borde
 Picks the logged rows of one cell (newest config hash; ``--failure`` keeps only rows blamed on it), rebuilds each
 row's policy from its checkpoint (`sg_bench.bench.learned.checkpoint_eval`) and env stack, replays the row's seed
 with the same `PerceptionAudit` the evaluation ran, and checks first that the replay reproduces the row
-(``max_centroid_error_m`` and ``centroid_error_steps``; a replay that does not is reported, not used). For every
-visible node of a compact object it then records the centroid error against the object's centre of mass, whether
-the node's mask touches the image border, the mask's pixels, and whether the gripper held the object.
+(``max_centroid_error_m`` and ``centroid_error_steps``; a replay that does not is reported, not used). The audit's
+per-node records (``record_nodes=True``: every visible node of a compact object on every step) give the centroid
+error against the object's centre of mass, whether the node's mask touches the image border, the mask's pixels,
+and whether the gripper held the object.
 
 It answers what the leaderboard's ``failed: perception`` column cannot: whether an episode's centroid fault is a
 partial view at the frame's edge (the visible surface of an object cut by the border has its centroid off the
@@ -25,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sg_bench.bench.attribution import CENTROID_TOLERANCE, PerceptionAudit
+from sg_bench.bench.attribution import CENTROID_TOLERANCE, NodeRecord, PerceptionAudit
 from sg_bench.bench.learned import checkpoint_eval
 from sg_bench.bench.results import ResultsLog
 from sg_bench.envs.rollout import run_episode
@@ -44,54 +45,17 @@ def cell_rows(results: str, task: str, scenario: str, method: str, failure: str 
     return rows
 
 
-class NodeLog:
-    """`run_episode` hooks: after the reset and after every step, for every visible node of a compact object,
-    (object, error in m, mask touches the border, mask pixels, held)."""
-
-    def __init__(self, audit: PerceptionAudit):
-        self.audit, self.base, self.records = audit, audit.base, []
-
-    def on_reset(self, obs, info) -> None:
-        self.log(obs)
-
-    def on_step(self, step) -> None:
-        self.log(step.next_obs)
-
-    def log(self, obs: dict) -> None:
-        wrapper = self.audit.wrapper
-        seg = obs.get(f"{wrapper.config.camera}_segmentation")
-        if seg is None:
-            return
-        for node in wrapper.nodes:
-            if not node.visible or node.mask is None or node.mask.shape != seg.shape:
-                continue
-            ids = seg[node.mask]
-            ids = ids[ids > 0]
-            if not ids.size:
-                continue
-            oid = int(np.bincount(ids).argmax())
-            body = self.audit._compact.get(oid)
-            if body is None:
-                continue
-            name = self.base.object_names[oid]
-            mask = node.mask
-            border = bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
-            err = float(np.linalg.norm(node.centroid - self.base.data.xipos[body]))
-            self.records.append((name, err, border, int(mask.sum()), bool(self.base.holding(name))))
-
-
-def replay(row: dict) -> tuple[dict, list[tuple]]:
-    """Replay `row`'s episode; returns its audited ``perception_errors`` and the per-node records."""
+def replay(row: dict) -> tuple[dict, list[NodeRecord]]:
+    """Replay `row`'s episode; returns its audited ``perception_errors`` and the audit's per-node records."""
     policy_cfg = row["config"]["policy"]
     agent, cfg = checkpoint_eval(policy_cfg["checkpoint"], row["env_id"], row["env_kwargs"])
     env = cfg.make_env()
     try:
-        audit = PerceptionAudit(env)
-        nodes = NodeLog(audit)
+        audit = PerceptionAudit(env, record_nodes=True)
         seed = int(row["seed"])
-        on_reset = [lambda obs, info: agent.reset(seed=seed), audit.on_reset, nodes.on_reset]
-        rec = run_episode(env, agent, seed, on_reset=on_reset, on_step=[audit.on_step, nodes.on_step])
-        return audit.result(rec.success, rec.steps)["perception_errors"], nodes.records
+        on_reset = [lambda obs, info: agent.reset(seed=seed), audit.on_reset]
+        rec = run_episode(env, agent, seed, on_reset=on_reset, on_step=[audit.on_step])
+        return audit.result(rec.success, rec.steps)["perception_errors"], audit.node_records
     finally:
         env.close()
 
@@ -123,18 +87,19 @@ def main() -> None:
               f"(faults {logged['centroid_faults']}, error steps {logged['centroid_error_steps']})")
         if not same:
             continue
-        for name in sorted({r[0] for r in records}):
-            mine = [r for r in records if r[0] == name]
-            bad = [r for r in mine if r[1] > CENTROID_TOLERANCE]
+        for name in sorted({r.object for r in records}):
+            mine = [r for r in records if r.object == name]
+            bad = [r for r in mine if r.error_m > CENTROID_TOLERANCE]
+            border, held = sum(r.at_border for r in bad), sum(r.held for r in bad)
             t = totals[name]
             t[0] += len(mine)
             t[1] += len(bad)
-            t[2] += sum(r[2] for r in bad)
-            t[3] += sum(r[4] for r in bad)
-            px = f"{np.median([r[3] for r in bad]):.0f}" if bad else "-"
+            t[2] += border
+            t[3] += held
+            px = f"{np.median([r.pixels for r in bad]):.0f}" if bad else "-"
             print(f"  {name:10s} visible {len(mine):4d}  error {len(bad):3d}  of them at the border "
-                  f"{sum(r[2] for r in bad):3d}, held {sum(r[4] for r in bad):3d}; median mask px error / all "
-                  f"{px} / {np.median([r[3] for r in mine]):.0f}")
+                  f"{border:3d}, held {held:3d}; median mask px error / all "
+                  f"{px} / {np.median([r.pixels for r in mine]):.0f}")
     print("total over the reproduced episodes:")
     for name, (vis, bad, border, held) in sorted(totals.items()):
         share = f"{border / bad:.0%}" if bad else "-"

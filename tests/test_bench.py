@@ -760,12 +760,12 @@ def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_pat
 
 
 # ------------------------------------------------------------ attribution
-def _audited_expert_episode(env, seed=0, grasps=None):
+def _audited_expert_episode(env, seed=0, grasps=None, record_nodes=False):
     from sg_bench.bench.attribution import PerceptionAudit
     from sg_bench.envs.experts import make_expert
     from sg_bench.envs.rollout import run_episode
 
-    audit = PerceptionAudit(env)
+    audit = PerceptionAudit(env, record_nodes=record_nodes)
     hooks = [audit] + ([grasps] if grasps is not None else [])
     rec = run_episode(env, make_expert(env), seed, on_step=[h.on_step for h in hooks],
                       on_reset=[h.on_reset for h in hooks])
@@ -780,7 +780,7 @@ def test_perception_audit_finds_no_fault_in_ground_truth_perception_and_blames_a
 
     env = SceneGraphObservation(gym.make("sg_bench/FeedAnimals-v0", image_size=64))
     grasps = GraspProbe(env)
-    rec, audit = _audited_expert_episode(env, grasps=grasps)
+    rec, audit = _audited_expert_episode(env, grasps=grasps, record_nodes=True)
     res = audit.result(rec.success)
     held = grasps.result()  # the expert takes the animal's fruit and only that
     animal = held["episode_info"]["animal"]
@@ -792,6 +792,15 @@ def test_perception_audit_finds_no_fault_in_ground_truth_perception_and_blames_a
     assert all(n <= 0.1 * errors["visible_steps"][k] for k, n in errors["centroid_error_steps"].items())
     assert errors["visible_steps"]["apple"] > 10 and 0 < errors["max_centroid_error_m"]["apple"] < 0.05
     assert audit.result(False)["failure"] == "policy"
+    # the per-node records are the evidence behind the counts: one per visible step of each compact object
+    records = audit.node_records
+    for name, worst in errors["max_centroid_error_m"].items():
+        mine = [r for r in records if r.object == name]
+        assert len(mine) == errors["visible_steps"][name] and round(max(r.error_m for r in mine), 4) == worst
+        assert sum(r.error_m > 0.05 for r in mine) == errors["centroid_error_steps"].get(name, 0)
+    assert any(r.held for r in records if r.object == DIET[animal]) and not any(r.held for r in records if r.object
+                                                                                 != DIET[animal])
+    assert all(r.pixels > 0 for r in records) and 0 < sum(r.at_border for r in records) < len(records)
     stage = audit.result(True, rec.steps)["perception_stage_ms"]
     assert set(stage) == {"detect", "associate", "features", "assemble", "entity_extraction_once"}
     assert all(v > 0 for v in stage.values()) and stage["features"] < 50

@@ -13,6 +13,10 @@ After the reset and after every step it checks the scene graph against the simul
   `CENTROID_ERROR_SHARE` of the steps the object was visible (a few steps of a partial view at the image edge
   happen with exact depth too: 3 of 49 for FeedAnimals' chicken in an expert episode).
 
+With ``record_nodes=True`` the audit also keeps a `NodeRecord` for every visible node of a compact object on every
+step (``node_records``: the error, whether the node's mask touches the image border, its pixels, whether the gripper
+held the object): the per-step evidence behind the counts, for diagnostics such as ``benchmarks/centroid_audit.py``.
+
 The audit also sums the time of each stage of the graph's update (detect, associate, features, assemble: the
 paper's runtime breakdown) for the row's ``perception_stage_ms``.
 
@@ -29,7 +33,7 @@ its animal says whether it chose the right fruit.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -42,6 +46,17 @@ CENTROID_ERROR_SHARE = 0.1
 """Share of an object's visible steps with a centroid error that makes it a perception fault."""
 SEEN_FRACTION = 0.005
 """Share of a frame's pixels an object must cover for a detector to be expected to find it."""
+
+
+class NodeRecord(NamedTuple):
+    """One visible node of a compact object on one step (`PerceptionAudit` with ``record_nodes=True``)."""
+
+    object: str
+    error_m: float
+    at_border: bool
+    """The node's mask touches the image border: a partial view of an object cut by the frame's edge."""
+    pixels: int
+    held: bool
 
 
 def find_graph_wrapper(env):
@@ -59,9 +74,11 @@ class PerceptionAudit:
     """Hooks that audit the scene graph of every step against the simulator; `result(success)` gives the row's
     ``failure`` (None / "perception" / "policy") and ``perception_errors``."""
 
-    def __init__(self, env):
+    def __init__(self, env, record_nodes: bool = False):
         self.wrapper = find_graph_wrapper(env)
         self.base = env.unwrapped
+        self.record_nodes = record_nodes
+        self.node_records: list[NodeRecord] = []
 
     # -------------------------------------------------------------- hooks
     def on_reset(self, obs, info) -> None:
@@ -72,6 +89,7 @@ class PerceptionAudit:
         self.visible_steps: dict[str, int] = {}
         self.worst: dict[str, float] = {}
         self.in_frame: set[str] = set()
+        self.node_records = []
         if self.wrapper is None:
             return
         self._compact = self._compact_objects()
@@ -127,6 +145,11 @@ class PerceptionAudit:
                 self.worst[name] = max(self.worst.get(name, 0.0), err)
                 if err > CENTROID_TOLERANCE:
                     self.centroid_errors[name] = self.centroid_errors.get(name, 0) + 1
+                if self.record_nodes:
+                    m = node.mask
+                    border = bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any())
+                    self.node_records.append(NodeRecord(name, err, border, int(m.sum()),
+                                                        bool(self.base.holding(name))))
 
     def result(self, success: bool, steps: int | None = None) -> dict[str, Any]:
         """``failure``, ``perception_errors`` and ``perception_stage_ms`` (mean ms per step of each stage of the
