@@ -67,6 +67,40 @@ def test_out_of_view_centroid_is_kept_exactly():
     np.testing.assert_array_equal(obs["sg_node_centroid"][cube], before)
 
 
+def test_edge_hold_keeps_the_centroid_of_a_whole_view_through_a_small_view_cut_by_the_frame():
+    def centroids(edge_hold, start=None, moves=(-0.48, 0.48)):
+        fake = FakeCameraEnv(start)
+        env = SceneGraphObservation(fake, edge_hold=edge_hold)
+        obs, _ = env.reset(seed=0)
+        out = [obs["sg_node_centroid"][node_of(env, "cube")].copy()]
+        for dx in moves:  # the view x in [-0.98, 0.02]: the cube (x in +-0.05) cut by the right edge; back
+            obs, *_ = env.step(np.array([dx]))
+            cube = node_of(env, "cube")
+            assert obs["sg_node_visible"][cube] == 1
+            out.append(obs["sg_node_centroid"][cube].copy())
+        return out
+
+    whole, cut, back = centroids(0.0)  # the default: every view moves the centroid, the cut one off the centre
+    assert abs(whole[0]) < 0.005 and cut[0] < -0.01 and abs(back[0]) < 0.005
+    whole, cut, back = centroids(0.05)  # a 24-pixel sliver, under 5 % of the frame: the whole view's is kept
+    np.testing.assert_array_equal(cut, whole)
+    np.testing.assert_array_equal(back, whole)
+    assert centroids(0.005)[1][0] < -0.01  # the sliver covers more than 0.5 % of the frame: it updates
+    # a cube first seen cut (x in [0.43, 0.53] against the view's 0.5) takes the cut centroid, then the whole one
+    first, then = centroids(0.05, {"cube": (0.48, 0.0, 0.05, 0.1), "plate": (0.8, 0.2, 0.1, 0.02)}, (0.48,))
+    assert 0.43 < first[0] < 0.47 and abs(first[1]) < 0.005 and abs(then[0] - 0.48) < 0.005
+    env = SceneGraphObservation(FakeCameraEnv(), edge_hold=0.05)  # a cut view far from the old centroid: moved
+    env.reset(seed=0)
+    env.unwrapped.objects["cube"] = (0.0, 0.47, 0.05, 0.1)  # cut by the top edge, 0.47 m from where it was seen
+    obs, *_ = env.step(np.array([0.0]))
+    assert 0.42 < obs["sg_node_centroid"][node_of(env, "cube")][1] < 0.47
+    with pytest.raises(ValueError, match=r"edge_hold=1.0 is a share of the frame's pixels: use one in \[0, 1\)"):
+        SceneGraphObservation(FakeCameraEnv(), edge_hold=1.0)
+    fields = SceneGraphObservation(FakeCameraEnv()).config.memory_graph_fields()
+    assert "edge_hold" not in fields  # the caches built before the option keep their keys
+    assert SceneGraphObservation(FakeCameraEnv(), edge_hold=0.05).config.memory_graph_fields()["edge_hold"] == 0.05
+
+
 def test_visible_objects_mode_forgets_what_is_out_of_view():
     env = SceneGraphObservation(FakeCameraEnv(), memory=False)
     obs, _ = env.reset(seed=0)

@@ -36,6 +36,10 @@ from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust
 from sg_bench.wrappers.perception.tracking import InstanceTracker, Node, ReprojectionTracker, mask_overlap
 
 DROPPABLE = ("centroid", "bbox")
+EDGE_HOLD_SHIFT_M = 0.10
+"""`SceneGraphConfig.edge_hold` keeps a node's centroid through a small cut view only when that view's centroid lies
+within this many metres of it: an edge's bias is at most about an object's size, a larger shift is the object moving
+(a held object seen in part)."""
 STAGES = ("detect", "associate", "features", "assemble")
 """The timed stages of `SceneGraph.update` (``SceneGraph.step_s``)."""
 TRACKERS = ("auto", "instance", "reprojection")
@@ -81,6 +85,15 @@ class SceneGraphConfig:
     """Rendered size for third-party envs (default 128); an sg_bench env renders its own images."""
     warn_after: int = 50
     """Warn when an entity named by the instruction has not been detected in this many steps of an episode."""
+    edge_hold: float = 0.0
+    """A node's mask that touches the image border and covers less than this share of the frame does not move the
+    node's centroid when an earlier view gave it one from an uncut (or larger) mask and the cut view's centroid
+    lies within `EDGE_HOLD_SHIFT_M` of it: the visible part of an object cut by the frame's edge has its surface
+    centroid off the object's centre (``benchmarks/centroid_audit.py``: most centroid faults of the quick tier's
+    graph policies), and memory would keep that error. A cut view of a large mask (an object near the camera), one
+    that moved further (a held object) and a node that has only cut views still update.
+    0 (the default, and the committed tiers' recipe): every view updates (``benchmarks/edge_hold.py`` measures
+    the trade)."""
 
     def __post_init__(self):
         object.__setattr__(self, "drop", tuple(self.drop))
@@ -102,14 +115,18 @@ class SceneGraphConfig:
             raise ConfigError(f"tracker={self.tracker!r}: choose one of {TRACKERS}")
         if self.warn_after < 1:
             raise ConfigError(f"warn_after={self.warn_after} must be at least 1 step")
+        if not 0.0 <= self.edge_hold < 1.0:
+            raise ConfigError(f"edge_hold={self.edge_hold} is a share of the frame's pixels: use one in [0, 1) "
+                              f"(0: every view updates the centroid)")
 
     def memory_graph_fields(self) -> dict[str, Any]:
         """The fields that decide the stored memory graph (all but the modes and the warning)."""
         out = asdict(self)
         for derived in ("memory", "drop", "warn_after"):
             out.pop(derived)
-        if out["encoder"] == "crop":  # the default before the field existed: caches built then keep their key
-            out.pop("encoder")
+        for late, default in (("encoder", "crop"), ("edge_hold", 0.0)):
+            if out[late] == default:  # the default before the field existed: caches built then keep their key
+                out.pop(late)
         if out.get("encoder") == "custom":
             raise ConfigError("a graph built with an encoder object has no reproducible config: the offline cache "
                               "needs encoder='crop' or 'dinov2:PATH'")
@@ -252,10 +269,15 @@ class SceneGraph:
         appearances = self.encoder.encode(frame.rgb, bboxes, [seen[i].mask for i in visible]) if visible else []
         for i, window, bbox, app in zip(visible, windows, bboxes, appearances):
             node, det = self.nodes[i], seen[i]
+            height, width = det.mask.shape
+            partial = ((window[0] == 0 or window[2] == 0 or window[1] == height or window[3] == width)
+                       and det.mask.sum() < self.config.edge_hold * det.mask.size)
             centroid = robust_centroid(frame.depth, det.mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
                                        window=window)
-            if centroid is not None:
-                node.centroid = centroid
+            held = (partial and node.centroid_trusted and centroid is not None
+                    and float(np.linalg.norm(centroid - node.centroid)) < EDGE_HOLD_SHIFT_M)
+            if centroid is not None and not held:  # a small view cut by the edge, near the old centroid, keeps it
+                node.centroid, node.centroid_trusted = centroid, not partial
             node.bbox, node.appearance, node.mask = bbox, app, det.mask
             node.last_seen, node.visible = self.t, True
         self._detected.update(d.entity for d in detections)

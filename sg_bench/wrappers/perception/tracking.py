@@ -34,6 +34,8 @@ class Node:
     """Mask in the frame it was last seen in."""
     last_seen: int = -1
     visible: bool = False
+    centroid_trusted: bool = False
+    """The centroid came from a view that `SceneGraphConfig.edge_hold` trusts (not a small mask cut by the edge)."""
 
 
 class Tracker(Protocol):
