@@ -608,7 +608,7 @@ def test_ray_worker_killed_mid_cell_is_retried_and_finishes(tmp_path, monkeypatc
     assert (seen["root"], seen["results"]) == (str(tmp_path.resolve() / "runs"), str(tmp_path.resolve() / "r.jsonl"))
 
 
-def test_a_cell_collects_and_builds_graphs_on_the_cpus_it_reserves(tmp_path, monkeypatch):
+def test_a_cell_collects_builds_graphs_trains_and_evaluates_on_the_cpus_it_reserves(tmp_path, monkeypatch):
     from sg_bench.bench import learned
 
     seen = []
@@ -617,13 +617,17 @@ def test_a_cell_collects_and_builds_graphs_on_the_cpus_it_reserves(tmp_path, mon
                         or {"episodes": 0})
     monkeypatch.setattr(learned, "EpisodeStore", lambda path: type("S", (), {"episodes": lambda self: []})())
     monkeypatch.setattr(learned, "store_fingerprint", lambda store, names: "fp")
+    monkeypatch.setattr(learned, "train", lambda *a, threads, **k: seen.append(("train", threads)))
+    monkeypatch.setattr(learned, "checkpoint_eval", lambda *a, threads: seen.append(("evaluate", threads)))
     cell = grid((PB,), ("scene_graph",), "smoke", 1)[0]
     for cpus, workers in ((2.0, 2), (3.5, 3), (0.5, 1)):
         ctx = SweepContext(root=str(tmp_path / f"r{cpus}"), results=str(tmp_path / "r.jsonl"), cpus_per_cell=cpus)
         learned.data_dir(cell, ctx).mkdir(parents=True)
         learned.Collect().run(cell, ctx)
         learned.GraphFeatures().run(cell, ctx)
-        assert seen[-2:] == [("collect", workers), ("graphs", workers)]
+        learned.Train().run(cell, ctx)
+        learned.CheckpointEvaluate().config(cell, ctx)
+        assert seen[-4:] == [("collect", workers), ("graphs", workers), ("train", workers), ("evaluate", workers)]
 
 
 @pytest.mark.slow

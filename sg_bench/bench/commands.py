@@ -173,7 +173,7 @@ def add_sweep(sub, func) -> None:
     p.add_argument("--ray-cpus", type=positive_int, default=None, help="CPUs of a local Ray cluster")
     p.add_argument("--cpus-per-cell", type=float, default=1.0,
                    help="CPUs per cell: Ray reserves them; a cell collects demos and builds graph features on "
-                        "this many processes (training and evaluation use one thread)")
+                        "this many processes and trains and evaluates on this many torch threads")
     p.add_argument("--max-retries", type=non_negative_int, default=2, help="Ray retries of a cell whose worker died")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=func)

@@ -154,8 +154,9 @@ class GraphFeatures:
 
 @dataclass(frozen=True)
 class Train:
+    """Trains on ``ctx.workers()`` torch threads (``--cpus-per-cell``; 1 by default, so two cells share two cores)."""
+
     name: str = "train"
-    threads: int = 1
 
     def applies(self, cell: Cell) -> bool:
         return not cell.is_expert
@@ -187,7 +188,7 @@ class Train:
                     f"{rgb.tier} --seed {rgb.seed} --data {data_dir(rgb, ctx)} --out {train_dir(rgb, ctx)}`, then rerun")
             raise ConfigError(f"{cell.name} freezes the encoder of {short_context_cell(cell).name}, which has no "
                               f"final snapshot ({src}) yet: sweep that cell first (--methods rgb), then rerun")
-        train(cfg, data_dir(cell, ctx), train_dir(cell, ctx), threads=self.threads, progress=False)
+        train(cfg, data_dir(cell, ctx), train_dir(cell, ctx), threads=ctx.workers(), progress=False)
 
 
 def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dict | None = None,
@@ -241,7 +242,7 @@ class CheckpointEvaluate:
         return not cell.is_expert
 
     def config(self, cell: Cell, ctx: SweepContext) -> tuple[Agent, EvalConfig]:
-        return checkpoint_eval(final_snapshot(cell, ctx), cell.env_id, cell.kwargs)
+        return checkpoint_eval(final_snapshot(cell, ctx), cell.env_id, cell.kwargs, threads=ctx.workers())
 
     def done(self, cell: Cell, ctx: SweepContext) -> bool:
         """The final snapshot's evaluation is logged; or, where the snapshot is not on this machine (results

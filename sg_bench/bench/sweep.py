@@ -50,10 +50,12 @@ class SweepContext:
     expert_obs_mode: str = "state"
     """Expert references run without rendering (their actions do not read camera images)."""
     cpus_per_cell: float = 1.0
-    """CPUs a cell may use: Ray reserves them per cell; collection and the graph pass run this many processes."""
+    """CPUs a cell may use: Ray reserves them per cell; collection and the graph pass run this many processes,
+    training and evaluation this many torch threads."""
 
     def workers(self) -> int:
-        """Processes of a cell's collection and graph pass (at least one)."""
+        """Processes of a cell's collection and graph pass, torch threads of its training and evaluation (at least
+        one)."""
         return max(1, int(self.cpus_per_cell))
 
     def episodes_for(self, cell: Cell) -> int:
