@@ -270,14 +270,14 @@ class SceneGraph:
         for i, window, bbox, app in zip(visible, windows, bboxes, appearances):
             node, det = self.nodes[i], seen[i]
             height, width = det.mask.shape
-            partial = ((window[0] == 0 or window[2] == 0 or window[1] == height or window[3] == width)
-                       and det.mask.sum() < self.config.edge_hold * det.mask.size)
+            small_cut = ((window[0] == 0 or window[2] == 0 or window[1] == height or window[3] == width)
+                         and det.mask.sum() < self.config.edge_hold * det.mask.size)
             centroid = robust_centroid(frame.depth, det.mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
                                        window=window)
-            held = (partial and node.centroid_trusted and centroid is not None
+            keep = (small_cut and node.centroid_trusted and centroid is not None
                     and float(np.linalg.norm(centroid - node.centroid)) < EDGE_HOLD_SHIFT_M)
-            if centroid is not None and not held:  # a small view cut by the edge, near the old centroid, keeps it
-                node.centroid, node.centroid_trusted = centroid, not partial
+            if centroid is not None and not keep:  # a small view cut by the edge, near the old centroid, keeps it
+                node.centroid, node.centroid_trusted = centroid, not small_cut
             node.bbox, node.appearance, node.mask = bbox, app, det.mask
             node.last_seen, node.visible = self.t, True
         self._detected.update(d.entity for d in detections)
