@@ -37,6 +37,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from sg_bench.wrappers.perception.geometry import touches_border
+
 CENTROID_TOLERANCE = 0.05
 """Metres between a compact object's graph centroid and its true centre that count as a perception error."""
 COMPACT_RADIUS = 0.10
@@ -146,9 +148,7 @@ class PerceptionAudit:
                 if err > CENTROID_TOLERANCE:
                     self.centroid_errors[name] = self.centroid_errors.get(name, 0) + 1
                 if self.record_nodes:
-                    m = node.mask
-                    border = bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any())
-                    self.node_records.append(NodeRecord(name, err, border, int(m.sum()),
+                    self.node_records.append(NodeRecord(name, err, touches_border(node.mask), int(node.mask.sum()),
                                                         bool(self.base.holding(name))))
 
     def result(self, success: bool, steps: int | None = None) -> dict[str, Any]:

@@ -32,7 +32,7 @@ from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetecto
 from sg_bench.wrappers.perception.encoders import CropStore
 from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_entities
 from sg_bench.wrappers.perception.frame import CameraFrame
-from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid
+from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid, touches_border
 from sg_bench.wrappers.perception.tracking import InstanceTracker, Node, ReprojectionTracker, mask_overlap
 
 DROPPABLE = ("centroid", "bbox")
@@ -269,8 +269,7 @@ class SceneGraph:
         appearances = self.encoder.encode(frame.rgb, bboxes, [seen[i].mask for i in visible]) if visible else []
         for i, window, bbox, app in zip(visible, windows, bboxes, appearances):
             node, det = self.nodes[i], seen[i]
-            height, width = det.mask.shape
-            small_cut = ((window[0] == 0 or window[2] == 0 or window[1] == height or window[3] == width)
+            small_cut = (self.config.edge_hold > 0 and touches_border(det.mask, window)
                          and det.mask.sum() < self.config.edge_hold * det.mask.size)
             centroid = robust_centroid(frame.depth, det.mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
                                        window=window)

@@ -17,6 +17,12 @@ def mask_window(mask: np.ndarray) -> tuple[int, int, int, int]:
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
+def touches_border(mask: np.ndarray, window: tuple[int, int, int, int] | None = None) -> bool:
+    """Whether a non-empty (H, W) mask reaches the image's border (an object cut by the frame's edge)."""
+    r0, r1, c0, c1 = window or mask_window(mask)
+    return r0 == 0 or c0 == 0 or r1 == mask.shape[0] or c1 == mask.shape[1]
+
+
 def mask_bbox(mask: np.ndarray, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """Normalised box ``[x_min, x_max, y_min, y_max]`` in [0, 1] of a non-empty (H, W) mask.
 
