@@ -366,6 +366,38 @@ def test_evaluate_expert_rows_resume_and_video(tmp_path):
     assert [r["steps"] for r in again] == [r["steps"] for r in rows]
 
 
+def test_evaluate_on_worker_processes_logs_the_serial_rows(tmp_path):
+    """workers=2: spawned processes, each with its own env and expert, append their rows as episodes end; the
+    rows are the serial run's but for the timing columns, none is lost or repeated, the video is the first
+    episode's, a rerun runs nothing. A factory that does not pickle is refused before anything runs, and an
+    error in a worker reaches the caller with its message."""
+    from functools import partial
+
+    from sg_bench.envs.experts import make_expert
+
+    def untimed(r):
+        return {k: v for k, v in r.items() if not k.endswith(("_ms", "_s")) and k != "video"}
+
+    serial = evaluate(expert_factory("observed"), PB, 3, method="expert_observed", command="test")
+    log = tmp_path / "r.jsonl"
+    rows = evaluate(expert_factory("observed"), PB, 3, method="expert_observed", log=log, command="test",
+                    workers=2, videos=1, video_dir=tmp_path / "v")
+    assert [untimed(r) for r in rows] == [untimed(r) for r in serial]
+    assert sorted(r["seed"] for r in ResultsLog(log).rows()) == list(eval_seeds(3))  # each once, in the log
+    assert Path(rows[0]["video"]).exists() and "video" not in rows[1] and "video" not in rows[2]
+    lines = log.read_text()
+    assert len(evaluate(expert_factory("observed"), PB, 3, method="expert_observed", log=log, workers=2)) == 3
+    assert log.read_text() == lines  # nothing rerun
+    other = tmp_path / "other.jsonl"
+    with pytest.raises(ConfigError, match="pickles"):
+        evaluate(lambda env: make_expert(env), PB, 2, log=other, workers=2)
+    with pytest.raises(ValueError, match="omniscient"):
+        evaluate(partial(make_expert, knowledge="omniscient"), PB, 2, log=other, workers=2)
+    assert not other.exists()
+    with pytest.raises(ConfigError, match="workers=0"):
+        evaluate(expert_factory("observed"), PB, 2, workers=0)
+
+
 def test_rows_record_the_commit_the_process_started_with(tmp_path, monkeypatch):
     """A sweep runs for hours while HEAD moves on: its rows record the commit read at the process's start."""
     from sg_bench import provenance as prov
@@ -618,7 +650,10 @@ def test_a_cell_collects_builds_graphs_trains_and_evaluates_on_the_cpus_it_reser
     monkeypatch.setattr(learned, "EpisodeStore", lambda path: type("S", (), {"episodes": lambda self: []})())
     monkeypatch.setattr(learned, "store_fingerprint", lambda store, names: "fp")
     monkeypatch.setattr(learned, "train", lambda *a, threads, **k: seen.append(("train", threads)))
-    monkeypatch.setattr(learned, "checkpoint_eval", lambda *a, threads: seen.append(("evaluate", threads)))
+    monkeypatch.setattr(learned, "checkpoint_eval", lambda *a, threads: seen.append(("load", threads))
+                        or ("agent", "cfg"))
+    monkeypatch.setattr(learned, "evaluate", lambda factory, *a, workers, **k: seen.append(
+        ("evaluate", workers, factory if isinstance(factory, learned.CheckpointPolicy) else factory(None))))
     cell = grid((PB,), ("scene_graph",), "smoke", 1)[0]
     for cpus, workers in ((2.0, 2), (3.5, 3), (0.5, 1)):
         ctx = SweepContext(root=str(tmp_path / f"r{cpus}"), results=str(tmp_path / "r.jsonl"), cpus_per_cell=cpus)
@@ -626,8 +661,11 @@ def test_a_cell_collects_builds_graphs_trains_and_evaluates_on_the_cpus_it_reser
         learned.Collect().run(cell, ctx)
         learned.GraphFeatures().run(cell, ctx)
         learned.Train().run(cell, ctx)
-        learned.CheckpointEvaluate().config(cell, ctx)
-        assert seen[-4:] == [("collect", workers), ("graphs", workers), ("train", workers), ("evaluate", workers)]
+        learned.CheckpointEvaluate().run(cell, ctx)
+        # episodes on `workers` processes of one thread each, each loading the final snapshot; one: in-process
+        policy = learned.CheckpointPolicy(str(learned.final_snapshot(cell, ctx))) if workers > 1 else "agent"
+        assert seen[-5:] == [("collect", workers), ("graphs", workers), ("train", workers), ("load", workers),
+                             ("evaluate", workers, policy)]
 
 
 @pytest.mark.slow
@@ -655,6 +693,14 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert ckpt_row["steps"] == row["steps"]
     assert ckpt_row["command"] == (f"sg-bench evaluate --checkpoint {final_snapshot(cell, ctx)} --episodes 1 "
                                    f"--seed-start 0 --results {res}")  # no expert-only flags: they do not apply
+    # on two processes, each loading the checkpoint (CheckpointPolicy pickles): the same episode and config
+    par = tmp_path / "workers.jsonl"
+    assert main(["evaluate", "--checkpoint", str(final_snapshot(cell, ctx)), "--episodes", "2", "--workers", "2",
+                 "--results", str(par), "--quiet"]) == 0
+    par_rows = sorted(ResultsLog(par).rows(), key=lambda r: r["seed"])
+    assert [r["seed"] for r in par_rows] == list(eval_seeds(2)) and par_rows[0]["config_hash"] == row["config_hash"]
+    assert (par_rows[0]["subtask_success"], par_rows[0]["steps"]) == (row["subtask_success"], row["steps"])
+    assert "--workers" not in par_rows[0]["command"]  # the rows do not depend on it
     # the same weights executing a longer part of each window: another config, recorded; only inference fields
     ckpt, longer = str(final_snapshot(cell, ctx)), tmp_path / "longer.jsonl"
     assert main(["evaluate", "--checkpoint", ckpt, "--episodes", "1", "--set", "diffusion.n_action_steps=3",

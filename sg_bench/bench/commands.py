@@ -58,11 +58,12 @@ def run_evaluate(args) -> int:
         raise ConfigError(f"--set evaluates a checkpoint other than its cell's recipe; its rows would stand for "
                           f"the cell in {RESULTS}. Write them elsewhere: --results diagnostics/NAME.jsonl")
     if args.checkpoint is not None:
-        from sg_bench.bench.learned import checkpoint_eval  # torch and the agents: only this path needs them
+        from sg_bench.bench.learned import CheckpointPolicy, checkpoint_eval  # torch, the agents: only here
 
         agent, cfg = checkpoint_eval(args.checkpoint, args.env, kwargs if args.kwarg else None,
                                      inference=args.set)
-        factory = lambda env: agent  # noqa: E731
+        factory = (CheckpointPolicy(args.checkpoint, tuple(args.set)) if args.workers > 1
+                   else lambda env: agent)  # noqa: E731
     else:
         if args.env is None:
             raise ConfigError("--expert needs --env ID")
@@ -71,7 +72,7 @@ def run_evaluate(args) -> int:
         factory = expert_factory(args.expert)
     rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed_start), config=cfg,
                     log=args.results, videos=args.videos, video_dir=args.video_dir, command=command,
-                    progress=not args.quiet)
+                    progress=not args.quiet, workers=args.workers)
     s = summarize(to_frame(rows)).iloc[0]
     reached = ", ".join(f"{n} {100 * r:.0f} %" for n, r in zip(s["subtask_names"], s["reached"]))
     print(f"{s['task']} ({s['scenario']}) {s['method']} [{s['tier']}]: success {100 * s['success_rate']:.0f} % "
@@ -99,6 +100,8 @@ def add_evaluate(sub, func) -> None:
     p.add_argument("--results", default=RESULTS, help=f"results log to append to (default {RESULTS})")
     p.add_argument("--videos", type=non_negative_int, default=0, help="write videos of the first N episodes")
     p.add_argument("--video-dir", default="outputs/videos")
+    p.add_argument("--workers", type=positive_int, default=1,
+                   help="episodes on N processes, one torch thread each (the rows are the same but for timings)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=func)
 

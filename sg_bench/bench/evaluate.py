@@ -17,8 +17,13 @@ from __future__ import annotations
 
 import inspect
 import json
+import os
+import pickle
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
+from functools import partial
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +42,7 @@ from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.visualize import graph_frame
 from sg_bench.errors import ConfigError
+from sg_bench.processes import die_with_parent
 
 EVAL_SEED_BASE = EVAL_SEED
 VIDEO_MIN_HEIGHT = 256
@@ -67,7 +73,7 @@ def expert_policy(env_id: str, knowledge: str) -> dict[str, Any]:
 def expert_factory(knowledge: str) -> Callable[[gym.Env], Any]:
     """``env -> expert`` at a knowledge level (`sg_bench.envs.experts.KNOWLEDGE`)."""
     expert_method(knowledge)
-    return lambda env: make_expert(env, knowledge=knowledge)
+    return partial(make_expert, knowledge=knowledge)  # a partial pickles: `evaluate(workers=N)` can send it
 
 
 @dataclass(frozen=True)
@@ -197,15 +203,84 @@ class VideoRecorder:
         return path
 
 
+class _Episodes:
+    """One env and its policy with the per-episode probes: runs evaluation episodes, logs and returns their rows
+    (in the calling process, or in each worker of `evaluate(workers=N)`)."""
+
+    def __init__(self, policy_factory: Callable[[gym.Env], Any], cfg: EvalConfig, log: ResultsLog | None,
+                 videos: int, video_dir: str | Path | None, command: str | None, prov: dict[str, Any]):
+        self.cfg, self.log, self.videos, self.video_dir, self.command, self.prov = (
+            cfg, log, videos, video_dir, command, prov)
+        self.env = cfg.make_env(render=videos > 0)
+        try:
+            self.policy = policy_factory(self.env)
+            self.seeded = "seed" in inspect.signature(self.policy.reset).parameters
+            self.probe, self.audit, self.grasps = OutOfViewProbe(self.env, cfg.task), PerceptionAudit(self.env), \
+                GraspProbe(self.env)
+        except BaseException:
+            self.env.close()
+            raise
+
+    def run(self, k: int, seed: int) -> dict[str, Any]:
+        """Episode `seed`, the `k`-th of the evaluation (the first `videos` are recorded)."""
+        cfg, policy = self.cfg, self.policy
+        on_reset = [self.probe.on_reset, self.audit.on_reset, self.grasps.on_reset]
+        on_step = [self.probe.on_step, self.audit.on_step, self.grasps.on_step]
+        if self.seeded:
+            on_reset.insert(0, lambda obs, info: policy.reset(seed=seed))
+        video = None
+        if k < self.videos:
+            video = VideoRecorder(self.env, f"{cfg.task} {cfg.method} seed {seed}")
+            on_reset.append(video.on_reset)
+            on_step.append(video.on_step)
+        rec = run_episode(self.env, policy, seed, on_step=on_step, on_reset=on_reset)
+        rec.extras.update(self.probe.result())
+        rec.extras.update(self.audit.result(rec.success, rec.steps))
+        rec.extras.update(self.grasps.result())
+        row = episode_row(cfg, rec, self.command, self.prov)
+        if video is not None:
+            name = f"{cfg.task}_{cfg.scenario}_{cfg.method}_{cfg.tier}_seed{seed}.mp4".replace("=", "")
+            row["video"] = str(video.write(Path(self.video_dir) / name))
+        if self.log is not None:
+            self.log.append(row)
+        return row
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(parent_pid: int, setup: tuple) -> None:
+    """Pool initializer: only what cannot fail for a bad config (the env and policy are built by the first task,
+    so their errors reach the parent with their message instead of breaking the pool)."""
+    die_with_parent(parent_pid)
+    _WORKER["setup"] = setup
+
+
+def _run_one(k: int, seed: int) -> dict[str, Any]:
+    episodes = _WORKER.get("episodes")
+    if episodes is None:
+        _WORKER["episodes"] = episodes = _Episodes(*_WORKER["setup"])
+    return episodes.run(k, seed)
+
+
 def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: int, seeds: tuple[int, ...] | None = None,
              *, config: EvalConfig | None = None, log: ResultsLog | str | Path | None = None, videos: int = 0,
              video_dir: str | Path | None = None, command: str | None = None, progress: bool = False,
-             **config_kwargs) -> list[dict[str, Any]]:
+             workers: int = 1, **config_kwargs) -> list[dict[str, Any]]:
     """Evaluate ``policy_factory(env)`` on `episodes` seeds of `env_id`; returns the rows of every episode asked
     for (logged before, or run now and appended to `log`).
 
     `config` (or `config_kwargs` for `EvalConfig`: env_kwargs, method, tier, obs_mode, graph_kwargs, ...) says
     how to build the env and what the rows are labelled. `seeds` defaults to ``eval_seeds(episodes)``.
+
+    ``workers=N`` runs the episodes on N spawned processes, each with its own env and its own
+    ``policy_factory(env)`` (so the factory must pickle: `expert_factory`, or
+    `sg_bench.bench.learned.CheckpointPolicy` for a checkpoint) and each appending its rows to `log` as they end.
+    An episode's row does not depend on the process that ran it (its seed fixes the env and the policy's noise),
+    only its timing columns do; a torch policy should run one thread per worker.
     """
     cfg = config or EvalConfig(env_id, **config_kwargs)
     if config is not None and (config_kwargs or config.env_id != env_id):
@@ -219,6 +294,8 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
                          f"demos are collected; use eval_seeds(n) (seeds {EVAL_SEED_BASE} + k)")
     if videos and video_dir is None:
         raise ConfigError("videos > 0 needs video_dir")
+    if workers < 1:
+        raise ConfigError(f"workers={workers}: use at least 1 process")
     log = ResultsLog(log) if log is not None and not isinstance(log, ResultsLog) else log
     prov = provenance()
     logged = {episode_key(r): r for r in log.rows()} if log is not None else {}
@@ -234,34 +311,35 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
             todo.append((k, seed))
     if not todo:
         return rows
-    env = cfg.make_env(render=videos > 0)
+    bar = tqdm(total=len(todo), desc=f"{cfg.task} {cfg.scenario} {cfg.method}", disable=not progress)
+    setup = (policy_factory, cfg, log, videos, video_dir, command, prov)
     try:
-        policy = policy_factory(env)
-        seeded = "seed" in inspect.signature(policy.reset).parameters
-        probe, audit, grasps = OutOfViewProbe(env, cfg.task), PerceptionAudit(env), GraspProbe(env)
-        for k, seed in tqdm(todo, desc=f"{cfg.task} {cfg.scenario} {cfg.method}", disable=not progress):
-            on_reset = [probe.on_reset, audit.on_reset, grasps.on_reset]
-            on_step = [probe.on_step, audit.on_step, grasps.on_step]
-            if seeded:
-                on_reset.insert(0, lambda obs, info, s=seed: policy.reset(seed=s))
-            video = None
-            if k < videos:
-                video = VideoRecorder(env, f"{cfg.task} {cfg.method} seed {seed}")
-                on_reset.append(video.on_reset)
-                on_step.append(video.on_step)
-            rec = run_episode(env, policy, seed, on_step=on_step, on_reset=on_reset)
-            rec.extras.update(probe.result())
-            rec.extras.update(audit.result(rec.success, rec.steps))
-            rec.extras.update(grasps.result())
-            row = episode_row(cfg, rec, command, prov)
-            if video is not None:
-                name = f"{cfg.task}_{cfg.scenario}_{cfg.method}_{cfg.tier}_seed{seed}.mp4".replace("=", "")
-                row["video"] = str(video.write(Path(video_dir) / name))
-            if log is not None:
-                log.append(row)
-            rows.append(row)
+        if workers == 1 or len(todo) == 1:
+            runner = _Episodes(*setup)
+            try:
+                for k, seed in todo:
+                    rows.append(runner.run(k, seed))
+                    bar.update(1)
+            finally:
+                runner.close()
+        else:
+            try:
+                pickle.dumps(setup)
+            except Exception as e:
+                raise ConfigError(f"workers={workers} needs a policy factory that pickles ({e}); pass "
+                                  "expert_factory(level) or CheckpointPolicy(path), or use workers=1") from e
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
+                                     initializer=_init_worker, initargs=(os.getpid(), setup)) as pool:
+                futures = [pool.submit(_run_one, k, seed) for k, seed in todo]
+                try:
+                    for fut in as_completed(futures):
+                        rows.append(fut.result())
+                        bar.update(1)
+                finally:  # an error: episodes running finish and stay logged, queued ones are dropped
+                    for fut in futures:
+                        fut.cancel()
     finally:
-        env.close()
+        bar.close()
     return sorted(rows, key=lambda r: r["seed"])
 
 

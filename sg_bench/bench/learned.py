@@ -216,6 +216,19 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
                 "dataset_fingerprint": ds.get("fingerprint"), "agent_config": config_to_dict(cfg)})
 
 
+@dataclass(frozen=True)
+class CheckpointPolicy:
+    """``env -> agent`` of a checkpoint, as `evaluate(workers=N)` needs it: it pickles, and each worker process
+    loads its own copy on `threads` torch threads (with the same inference overrides as `checkpoint_eval`)."""
+
+    path: str
+    inference: tuple[str, ...] = ()
+    threads: int = 1
+
+    def __call__(self, env) -> Agent:
+        return checkpoint_eval(self.path, threads=self.threads, inference=self.inference)[0]
+
+
 def recipe_logged(cell: Cell, ctx: SweepContext) -> bool:
     """Whether one evaluated configuration in the results log covers every evaluation seed of `cell` with the
     cell's recipe: the same final-snapshot path and resolved agent config, whichever collection of the demo
@@ -252,11 +265,15 @@ class CheckpointEvaluate:
         return evaluation_done(self.config(cell, ctx)[1], ctx, ctx.episodes_for(cell))
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
+        """On ``ctx.workers()`` processes of one torch thread each when the cell has more than one CPU (the env
+        steps on one core, so processes beat threads); the rows are the same either way but for their timings."""
         agent, cfg = self.config(cell, ctx)
-        evaluate(lambda env: agent, cell.env_id, ctx.episodes_for(cell), config=cfg, log=ctx.log(),
-                 videos=ctx.videos, video_dir=ctx.cell_dir(cell) / "videos", command=ctx.command)
+        workers = ctx.workers()
+        factory = CheckpointPolicy(str(final_snapshot(cell, ctx))) if workers > 1 else lambda env: agent
+        evaluate(factory, cell.env_id, ctx.episodes_for(cell), config=cfg, log=ctx.log(), videos=ctx.videos,
+                 video_dir=ctx.cell_dir(cell) / "videos", command=ctx.command, workers=workers)
 
 
 LEARNED_STAGES = (Collect(), GraphFeatures(), Train(), CheckpointEvaluate())
 
-__all__ = ["CheckpointEvaluate", "Collect", "DEMOS", "GraphFeatures", "IMAGE_SIZES", "LEARNED_STAGES", "Train", "checkpoint_eval", "recipe_logged"]
+__all__ = ["CheckpointEvaluate", "CheckpointPolicy", "Collect", "DEMOS", "GraphFeatures", "IMAGE_SIZES", "LEARNED_STAGES", "Train", "checkpoint_eval", "recipe_logged"]

@@ -15,12 +15,7 @@ collection never mix in one store.
 
 from __future__ import annotations
 
-import ctypes
 import os
-import signal
-import sys
-import threading
-import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from datetime import datetime, timezone
 from multiprocessing import get_context
@@ -40,6 +35,7 @@ from sg_bench.envs.experts import make_expert
 from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.robots.spot import smoothed_mode
 from sg_bench.errors import ConfigError
+from sg_bench.processes import die_with_parent
 from sg_bench.provenance import provenance
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -148,38 +144,10 @@ def record_episode(env: gym.Env, expert, seed: int,
 
 
 _WORKER: dict[str, Any] = {}
-WATCHDOG_PERIOD_S = 0.2
-PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """Make this worker die when the collector that spawned it dies, however it dies (``kill -9`` included).
-
-    Two mechanisms: on Linux, ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` has the kernel kill us the moment the parent
-    exits; everywhere, a daemon thread polls ``os.getppid()`` (which changes when the parent is gone) and
-    exits within `WATCHDOG_PERIOD_S`. The check right after ``prctl`` closes the race of a parent that died
-    before it was set. A worker killed mid-episode leaves only a temporary folder, which the next run removes.
-    """
-    if sys.platform.startswith("linux"):
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
-            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
-    if os.getppid() != parent_pid:
-        os._exit(1)
-
-    def watch():
-        while True:
-            time.sleep(WATCHDOG_PERIOD_S)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="sg-bench-parent-watchdog", daemon=True).start()
-
-
 def _init_process(parent_pid: int, path: str) -> None:
     """Pool initializer: only what cannot fail for a bad config (the env is built by the first task, so its
     errors reach the parent with their message instead of breaking the pool)."""
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     _WORKER["worker_lock"] = hold_worker_lock(path)
 
 

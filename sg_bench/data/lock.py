@@ -7,7 +7,7 @@ reports the old holder. A second live writer is refused at once with the holder'
 
 Collection workers hold a shared flock on ``DATASET/.workers.lock`` for their whole life. A collector, once it
 holds the writer lock, waits for an exclusive lock on that file before it touches the episodes, so workers
-orphaned by a killed collector (they die with it, see `sg_bench.data.collect`) can never write beside a new run.
+orphaned by a killed collector (they die with it, see `sg_bench.processes`) can never write beside a new run.
 
 Linux and macOS (``fcntl``); on NFS, flock needs a server with lock support.
 """
