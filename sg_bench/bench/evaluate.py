@@ -7,6 +7,8 @@ diffusion agent's sampling noise), so an evaluation is reproducible. Each
 episode goes through `sg_bench.envs.rollout.run_episode` with the task's memory probe attached, and its row
 (see `sg_bench.bench.results`) is appended to the results log as soon as it ends, so a killed evaluation loses
 at most the episode in flight and a rerun skips the seeds already logged.
+With ``workers=N`` the episodes run on N spawned processes (each its own env and policy, each appending its
+own rows under the log's lock), which die with the process that spawned them.
 
 The first `videos` episodes are also written as mp4: the overview camera, the policy's first camera beside it
 (with the scene-graph overlay of `sg_bench.wrappers.visualize` when the env is graph-wrapped) and the subtask
