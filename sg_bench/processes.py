@@ -1,4 +1,5 @@
-"""Worker processes that cannot outlive the run that spawned them (collection, scene-graph and evaluation pools)."""
+"""Worker processes that cannot outlive the run that spawned them (collection, scene-graph and evaluation pools),
+and the spawned pool the evaluations share (`run_on_workers`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,10 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from typing import Any
 
 WATCHDOG_PERIOD_S = 0.2
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
@@ -38,4 +43,41 @@ def die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="sg-bench-parent-watchdog", daemon=True).start()
 
 
-__all__ = ["WATCHDOG_PERIOD_S", "die_with_parent"]
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(parent_pid: int, factory: Callable[..., Any], args: tuple) -> None:
+    """Pool initializer: only what cannot fail for a bad config (the runner is built by the first task, so its
+    errors reach the parent with their message instead of breaking the pool)."""
+    die_with_parent(parent_pid)
+    _WORKER["make"] = (factory, args)
+
+
+def _call(item: tuple) -> Any:
+    runner = _WORKER.get("runner")
+    if runner is None:
+        factory, args = _WORKER["make"]
+        _WORKER["runner"] = runner = factory(*args)
+    return runner.run(*item)
+
+
+def run_on_workers(factory: Callable[..., Any], args: tuple, items: Sequence[tuple], workers: int) -> Iterator[Any]:
+    """Yield ``runner.run(*item)`` for every item, in the order they finish, on `workers` spawned processes.
+
+    Each process builds its own ``runner = factory(*args)`` at its first item (an env and a policy, say) and keeps
+    it for the next ones; it dies with this process (`die_with_parent`). `factory` and `args` must pickle. The
+    first item that raises stops the iteration with its exception: items already running finish, queued ones are
+    dropped. Spawned, not forked: a forked MuJoCo / EGL / torch state is not safe to reuse.
+    """
+    with ProcessPoolExecutor(max(1, min(workers, len(items))), mp_context=get_context("spawn"),
+                             initializer=_init_worker, initargs=(os.getpid(), factory, args)) as pool:
+        futures = [pool.submit(_call, tuple(item)) for item in items]
+        try:
+            for fut in as_completed(futures):
+                yield fut.result()
+        finally:
+            for fut in futures:
+                fut.cancel()
+
+
+__all__ = ["WATCHDOG_PERIOD_S", "die_with_parent", "run_on_workers"]

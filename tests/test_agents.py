@@ -131,7 +131,7 @@ def test_an_evaluation_cut_off_by_a_kill_is_redone_on_resume(store, tmp_path, mo
     train_mod = importlib.import_module("sg_bench.agents.train")  # the package exports a `train` function too
     calls = []
 
-    def fake_eval(agent, ema, data, threads):
+    def fake_eval(agent, ema, data, threads, snapshot=None):
         calls.append(agent.cfg.train.steps)
         return [{"success": True, "subtasks_completed": 2}], 0.0
 
@@ -147,6 +147,42 @@ def test_an_evaluation_cut_off_by_a_kill_is_redone_on_resume(store, tmp_path, mo
     evals.write_text(evals.read_text() + "6,9.0,9.0,1,1.000,2.000,0.0\n")  # a row past the last checkpoint
     train(cfg, store, tmp_path, progress=False)  # already finished: nothing trained or evaluated again
     assert [int(line.split(",")[0]) for line in evals.read_text().splitlines()[1:]] == [2, 4] and len(calls) == 3
+
+
+def test_evaluation_on_two_processes_gives_the_in_process_records(store, tmp_path):
+    """workers=2: each spawned process loads the checkpoint and runs its seeds; the records are the in-process
+    ones (the seed fixes the scene and the noise) but for their timings, in seed order."""
+    from sg_bench.agents.evaluate import evaluate
+
+    cfg = smoke("oracle_state", steps=2, checkpoint_every=2)
+    train(cfg, store, tmp_path, progress=False)
+    snap = tmp_path / "snapshots" / "step_0000002.pt"
+    agent = Agent.from_checkpoint(snap)
+    timing = {"wall_s", "policy_ms", "env_ms", "perception_ms"}
+    serial = evaluate(agent, ENV, 3, progress=False)
+    parallel = evaluate(agent, ENV, 3, progress=False, workers=2, checkpoint=snap)
+    assert [r["seed"] for r in parallel] == [r["seed"] for r in serial] == [100000, 100001, 100002]
+    assert [{k: v for k, v in r.items() if k not in timing} for r in parallel] == \
+        [{k: v for k, v in r.items() if k not in timing} for r in serial]
+    assert all(r["steps"] > 0 and r["checkpoint_step"] == 2 for r in parallel)
+    with pytest.raises(ConfigError, match="needs the agent's checkpoint file"):
+        evaluate(agent, ENV, 2, progress=False, workers=2)
+    with pytest.raises(ConfigError, match="workers=0"):
+        evaluate(agent, ENV, 2, progress=False, workers=0)
+
+
+def test_in_training_evaluation_on_worker_processes(store, tmp_path):
+    """threads=2: the in-training evaluation runs on two processes from the step's EMA snapshot, counts their CPU
+    time, and leaves training's weights and RNG streams as a run without evaluations has them."""
+    cfg = smoke("oracle_state", steps=4, checkpoint_every=2, eval_every=2, eval_episodes=2)
+    train(cfg, store, tmp_path / "eval", progress=False, threads=2)
+    train(replace(cfg, train=replace(cfg.train, eval_every=0)), store, tmp_path / "plain", progress=False, threads=2)
+    rows = (tmp_path / "eval" / "evals.csv").read_text().splitlines()[1:]
+    assert [r.split(",")[0] for r in rows] == ["2", "4"]
+    assert all(r.split(",")[3] == "2" and float(r.split(",")[6]) > 0 for r in rows)  # workers' CPU counted
+    x, y = (read_checkpoint(tmp_path / d / "last.pt") for d in ("eval", "plain"))
+    for k in x["model"]:
+        assert torch.equal(x["model"][k], y["model"][k]), k
 
 
 def test_a_second_trainer_on_the_same_run_is_refused(store, tmp_path):

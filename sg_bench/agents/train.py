@@ -36,7 +36,7 @@ from sg_bench.agents.config import AgentConfig, config_to_dict, override_config 
 from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
-from sg_bench.agents.evaluate import evaluate  # noqa: E402
+from sg_bench.agents.evaluate import children_cpu_s, evaluate  # noqa: E402
 from sg_bench.agents.presets import make_config, with_dinov2  # noqa: E402
 from sg_bench.data.lock import WriterLock  # noqa: E402
 from sg_bench.envs.rollout import VALIDATION_SEED  # noqa: E402
@@ -93,9 +93,17 @@ def _val_loss(agent: DiffusionAgent, data: TrainingData, rows: np.ndarray) -> fl
     return sum(losses) / len(rows)
 
 
-def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: int) -> tuple[list[dict], float]:
-    """Evaluate the EMA weights without disturbing training's RNG streams; returns (records, CPU seconds)."""
-    c0 = time.process_time()
+def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: int,
+                      snapshot: Path | None = None) -> tuple[list[dict], float]:
+    """Evaluate the EMA weights without disturbing training's RNG streams; returns (records, CPU seconds).
+
+    With `snapshot` (the EMA weights of this step on disk) and ``threads > 1`` the episodes run on `threads`
+    worker processes, each loading the snapshot; the CPU seconds then count the workers' too."""
+    c0, k0 = time.process_time(), children_cpu_s()
+    if snapshot is not None and threads > 1:
+        records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, VALIDATION_SEED, env_kwargs=data.env_kwargs,
+                           image_size=data.image_size, progress=False, workers=threads, checkpoint=snapshot)
+        return records, time.process_time() - c0 + children_cpu_s() - k0
     torch_state, noise = torch.get_rng_state(), agent.generator.get_state()
     ema.store(agent.parameters())
     ema.copy_to(agent.parameters())
@@ -136,6 +144,8 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: i
     """Train (or resume) `cfg` on the store at `data_path` into `out`; returns a summary.
 
     `stop_after` ends this call after that many steps (the run stays resumable), for tests and time slices.
+    `threads` torch threads train; the in-training evaluations run on `threads` processes (one thread each) when
+    it is above one, the in-process loop on one core being the env's.
     One trainer per run folder: a second one (two sweeps over the same cell, a stray `sg-bench train`) is refused
     at once, naming the holder (the store's writer lock on ``out/.lock``; a killed holder's lock is taken over).
     """
@@ -231,7 +241,12 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
     def evaluate_now():
         nonlocal eval_cpu, c0, t0
         w_eval = time.perf_counter()
-        records, spent = _in_training_eval(agent, ema, data, threads)
+        snapshot = None
+        if threads > 1:  # on `threads` processes, each loading this step's EMA snapshot
+            snapshot = out / "snapshots" / f"step_{step:07d}.pt"
+            if not snapshot.exists():
+                save(snapshot, resumable=False)
+        records, spent = _in_training_eval(agent, ema, data, threads, snapshot)
         eval_cpu += spent
         rate = float(np.mean([r["success"] for r in records]))
         with open(evals_path, "a") as ef:

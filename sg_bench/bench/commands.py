@@ -58,12 +58,11 @@ def run_evaluate(args) -> int:
         raise ConfigError(f"--set evaluates a checkpoint other than its cell's recipe; its rows would stand for "
                           f"the cell in {RESULTS}. Write them elsewhere: --results diagnostics/NAME.jsonl")
     if args.checkpoint is not None:
-        from sg_bench.bench.learned import CheckpointPolicy, checkpoint_eval  # torch, the agents: only here
+        from sg_bench.bench.learned import checkpoint_eval, checkpoint_factory  # torch, the agents: only here
 
         agent, cfg = checkpoint_eval(args.checkpoint, args.env, kwargs if args.kwarg else None,
                                      inference=args.set)
-        factory = (CheckpointPolicy(args.checkpoint, tuple(args.set)) if args.workers > 1
-                   else lambda env: agent)  # noqa: E731
+        factory = checkpoint_factory(args.checkpoint, agent, args.workers, tuple(args.set))
     else:
         if args.env is None:
             raise ConfigError("--expert needs --env ID")

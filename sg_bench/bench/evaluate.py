@@ -19,13 +19,10 @@ from __future__ import annotations
 
 import inspect
 import json
-import os
 import pickle
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from functools import partial
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +41,7 @@ from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.visualize import graph_frame
 from sg_bench.errors import ConfigError
-from sg_bench.processes import die_with_parent
+from sg_bench.processes import run_on_workers
 
 EVAL_SEED_BASE = EVAL_SEED
 VIDEO_MIN_HEIGHT = 256
@@ -251,23 +248,6 @@ class _Episodes:
         self.env.close()
 
 
-_WORKER: dict[str, Any] = {}
-
-
-def _init_worker(parent_pid: int, setup: tuple) -> None:
-    """Pool initializer: only what cannot fail for a bad config (the env and policy are built by the first task,
-    so their errors reach the parent with their message instead of breaking the pool)."""
-    die_with_parent(parent_pid)
-    _WORKER["setup"] = setup
-
-
-def _run_one(k: int, seed: int) -> dict[str, Any]:
-    episodes = _WORKER.get("episodes")
-    if episodes is None:
-        _WORKER["episodes"] = episodes = _Episodes(*_WORKER["setup"])
-    return episodes.run(k, seed)
-
-
 def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: int, seeds: tuple[int, ...] | None = None,
              *, config: EvalConfig | None = None, log: ResultsLog | str | Path | None = None, videos: int = 0,
              video_dir: str | Path | None = None, command: str | None = None, progress: bool = False,
@@ -330,16 +310,10 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
             except Exception as e:
                 raise ConfigError(f"workers={workers} needs a policy factory that pickles ({e}); pass "
                                   "expert_factory(level) or CheckpointPolicy(path), or use workers=1") from e
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
-                                     initializer=_init_worker, initargs=(os.getpid(), setup)) as pool:
-                futures = [pool.submit(_run_one, k, seed) for k, seed in todo]
-                try:
-                    for fut in as_completed(futures):
-                        rows.append(fut.result())
-                        bar.update(1)
-                finally:  # an error: episodes running finish and stay logged, queued ones are dropped
-                    for fut in futures:
-                        fut.cancel()
+            # an error: episodes running finish and stay logged, queued ones are dropped
+            for row in run_on_workers(_Episodes, setup, todo, workers):
+                rows.append(row)
+                bar.update(1)
     finally:
         bar.close()
     return sorted(rows, key=lambda r: r["seed"])

@@ -229,6 +229,14 @@ class CheckpointPolicy:
         return checkpoint_eval(self.path, threads=self.threads, inference=self.inference)[0]
 
 
+def checkpoint_factory(path: str | Path, agent: Agent, workers: int, inference: tuple[str, ...] = ()):
+    """`evaluate`'s policy factory for the checkpoint at `path`: `agent` (already loaded from it) in this process,
+    or a `CheckpointPolicy` that each of `workers > 1` processes loads for itself."""
+    if workers > 1:
+        return CheckpointPolicy(str(path), tuple(inference))
+    return lambda env: agent
+
+
 def recipe_logged(cell: Cell, ctx: SweepContext) -> bool:
     """Whether one evaluated configuration in the results log covers every evaluation seed of `cell` with the
     cell's recipe: the same final-snapshot path and resolved agent config, whichever collection of the demo
@@ -269,11 +277,12 @@ class CheckpointEvaluate:
         steps on one core, so processes beat threads); the rows are the same either way but for their timings."""
         agent, cfg = self.config(cell, ctx)
         workers = ctx.workers()
-        factory = CheckpointPolicy(str(final_snapshot(cell, ctx))) if workers > 1 else lambda env: agent
+        factory = checkpoint_factory(final_snapshot(cell, ctx), agent, workers)
         evaluate(factory, cell.env_id, ctx.episodes_for(cell), config=cfg, log=ctx.log(), videos=ctx.videos,
                  video_dir=ctx.cell_dir(cell) / "videos", command=ctx.command, workers=workers)
 
 
 LEARNED_STAGES = (Collect(), GraphFeatures(), Train(), CheckpointEvaluate())
 
-__all__ = ["CheckpointEvaluate", "CheckpointPolicy", "Collect", "DEMOS", "GraphFeatures", "IMAGE_SIZES", "LEARNED_STAGES", "Train", "checkpoint_eval", "recipe_logged"]
+__all__ = ["CheckpointEvaluate", "CheckpointPolicy", "Collect", "DEMOS", "GraphFeatures", "IMAGE_SIZES", "LEARNED_STAGES", "Train", "checkpoint_eval",
+           "checkpoint_factory", "recipe_logged"]

@@ -29,9 +29,7 @@ import hashlib
 import json
 import os
 import zipfile
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +39,7 @@ from tqdm import tqdm
 from sg_bench.data.collect import make_env
 from sg_bench.data.errors import StoreError
 from sg_bench.data.store import EPISODES, TMP_PREFIX, EpisodeStore
+from sg_bench.processes import run_on_workers
 from sg_bench.wrappers.adapters import make_adapter
 from sg_bench.wrappers.graph_core import SceneGraph, SceneGraphConfig, derive_mode
 from sg_bench.wrappers.perception.frame import CameraFrame
@@ -262,22 +261,18 @@ def graph_episode(store_path: str | os.PathLike, episode_name: str, config: Scen
     return derive_mode(cache.get(episode_name), memory=config.memory, drop=config.drop)
 
 
-_WORKER: dict[str, _Cache] = {}
+class _Builder(_Cache):
+    """A worker's cache: `run(name)` builds and caches one episode's graphs (`run_on_workers`)."""
 
-
-def _init_worker(store_path: str, config: SceneGraphConfig, split: str) -> None:
-    _WORKER["cache"] = _Cache(store_path, config, split)
-
-
-def _build_one(name: str) -> str:
-    _WORKER["cache"].build(name)
-    return name
+    def run(self, name: str) -> str:
+        self.build(name)
+        return name
 
 
 def build_graph_cache(store_path: str | os.PathLike, config: SceneGraphConfig, workers: int = 1,
                       split: str = EPISODES, progress: bool = False) -> dict[str, Any]:
     """Build the graphs of every episode of `split` not yet cached for `config` (resumable: a complete, current
-    cache file is kept). Workers are spawned processes, each with its own perception stack.
+    cache file is kept). Workers are spawned processes, each with its own perception stack, which die with this one.
 
     Returns ``{"path", "episodes", "built", "cached", "removed_tmp"}`` (temporary files of writers that are gone).
     """
@@ -294,10 +289,8 @@ def build_graph_cache(store_path: str | os.PathLike, config: SceneGraphConfig, w
             cache.build(name)
             bar.update(1)
     else:
-        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"), initializer=_init_worker,
-                                 initargs=(str(cache.store.path), config, split)) as pool:
-            for _ in pool.map(_build_one, todo):
-                bar.update(1)
+        for _ in run_on_workers(_Builder, (str(cache.store.path), config, split), [(n,) for n in todo], workers):
+            bar.update(1)
     bar.close()
     return {"path": str(cache.folder), "episodes": len(names), "built": len(todo), "cached": len(names) - len(todo),
             "removed_tmp": removed}
