@@ -133,7 +133,7 @@ def test_an_evaluation_cut_off_by_a_kill_is_redone_on_resume(store, tmp_path, mo
 
     def fake_eval(agent, ema, data, threads, snapshot=None):
         calls.append(agent.cfg.train.steps)
-        return [{"success": True, "subtasks_completed": 2}], 0.0
+        return [{"success": True, "subtasks_completed": 2}], 0.0, 0.0
 
     monkeypatch.setattr(train_mod, "_in_training_eval", fake_eval)
     cfg = smoke("oracle_state", steps=4, checkpoint_every=2, eval_every=2)
@@ -174,12 +174,15 @@ def test_evaluation_on_two_processes_gives_the_in_process_records(store, tmp_pat
 def test_in_training_evaluation_on_worker_processes(store, tmp_path):
     """threads=2: the in-training evaluation runs on two processes from the step's EMA snapshot, counts their CPU
     time, and leaves training's weights and RNG streams as a run without evaluations has them."""
-    cfg = smoke("oracle_state", steps=4, checkpoint_every=2, eval_every=2, eval_episodes=2)
+    cfg = smoke("oracle_state", steps=4, checkpoint_every=2, eval_every=2, eval_episodes=2, log_every=1)
     train(cfg, store, tmp_path / "eval", progress=False, threads=2)
     train(replace(cfg, train=replace(cfg.train, eval_every=0)), store, tmp_path / "plain", progress=False, threads=2)
     rows = (tmp_path / "eval" / "evals.csv").read_text().splitlines()[1:]
     assert [r.split(",")[0] for r in rows] == ["2", "4"]
     assert all(r.split(",")[3] == "2" and float(r.split(",")[6]) > 0 for r in rows)  # workers' CPU counted
+    # ... in the evaluation's column only: training's CPU clock skips this process's share, not the workers'
+    cpu = [float(r.split(",")[2]) for r in (tmp_path / "eval" / "loss.csv").read_text().splitlines()[1:]]
+    assert cpu == sorted(cpu) and cpu[0] >= 0 and cpu[-1] > 0
     x, y = (read_checkpoint(tmp_path / d / "last.pt") for d in ("eval", "plain"))
     for k in x["model"]:
         assert torch.equal(x["model"][k], y["model"][k]), k

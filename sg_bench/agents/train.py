@@ -95,15 +95,18 @@ def _val_loss(agent: DiffusionAgent, data: TrainingData, rows: np.ndarray) -> fl
 
 def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: int,
                       snapshot: Path | None = None) -> tuple[list[dict], float]:
-    """Evaluate the EMA weights without disturbing training's RNG streams; returns (records, CPU seconds).
+    """Evaluate the EMA weights without disturbing training's RNG streams; returns (records, CPU seconds of this
+    process, CPU seconds in all).
 
     With `snapshot` (the EMA weights of this step on disk) and ``threads > 1`` the episodes run on `threads`
-    worker processes, each loading the snapshot; the CPU seconds then count the workers' too."""
+    worker processes, each loading the snapshot; the CPU seconds in all then count the workers' too (this
+    process's own are what training's process-time clock must skip)."""
     c0, k0 = time.process_time(), children_cpu_s()
     if snapshot is not None and threads > 1:
         records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, VALIDATION_SEED, env_kwargs=data.env_kwargs,
                            image_size=data.image_size, progress=False, workers=threads, checkpoint=snapshot)
-        return records, time.process_time() - c0 + children_cpu_s() - k0
+        own = time.process_time() - c0
+        return records, own, own + children_cpu_s() - k0
     torch_state, noise = torch.get_rng_state(), agent.generator.get_state()
     ema.store(agent.parameters())
     ema.copy_to(agent.parameters())
@@ -116,7 +119,8 @@ def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: i
         agent.generator.set_state(noise)
         torch.set_rng_state(torch_state)
         agent.train()
-    return records, time.process_time() - c0
+    own = time.process_time() - c0
+    return records, own, own
 
 
 def plot_losses(csv_path: Path, png_path: Path, title: str = "", ax=None):
@@ -246,14 +250,14 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
             snapshot = out / "snapshots" / f"step_{step:07d}.pt"
             if not snapshot.exists():
                 save(snapshot, resumable=False)
-        records, spent = _in_training_eval(agent, ema, data, threads, snapshot)
+        records, own, spent = _in_training_eval(agent, ema, data, threads, snapshot)
         eval_cpu += spent
         rate = float(np.mean([r["success"] for r in records]))
         with open(evals_path, "a") as ef:
             ef.write(f"{step},{wall / 60:.3f},{cpu / 60:.3f},{len(records)},{rate:.3f},"
                      f"{np.mean([r['subtasks_completed'] for r in records]):.3f},{spent / 60:.3f}\n")
         bar.write(f"step {step}: success {rate:.0%} of {len(records)} (EMA weights)")
-        c0 += spent  # evaluation is not training time
+        c0 += own  # evaluation is not training time (the workers' CPU never entered this process's clock)
         t0 += time.perf_counter() - w_eval
 
     if t.eval_every and step and step % t.eval_every == 0 and step not in evaluated:
