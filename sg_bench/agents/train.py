@@ -94,7 +94,7 @@ def _val_loss(agent: DiffusionAgent, data: TrainingData, rows: np.ndarray) -> fl
 
 
 def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: int,
-                      snapshot: Path | None = None) -> tuple[list[dict], float]:
+                      snapshot: Path | None = None) -> tuple[list[dict], float, float]:
     """Evaluate the EMA weights without disturbing training's RNG streams; returns (records, CPU seconds of this
     process, CPU seconds in all).
 
