@@ -1,5 +1,5 @@
 """Worker processes that cannot outlive the run that spawned them (collection, scene-graph and evaluation pools),
-and the spawned pool the evaluations share (`run_on_workers`)."""
+and the spawned pool the graph pass and the evaluations share (`run_on_workers`)."""
 
 from __future__ import annotations
 
