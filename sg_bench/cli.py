@@ -479,6 +479,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--steps", type=positive_int, default=None, help="total training steps (default: the tier's)")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: two jobs share two cores)")
+    p.add_argument("--eval-workers", type=positive_int, default=None, metavar="N",
+                   help="run the in-training evaluations on N processes (default: --threads); they give the "
+                        "in-process records, so --threads 1 --eval-workers 2 keeps one-thread weights on two cores")
     p.add_argument("--max-episodes", type=positive_int, default=None, help="use only the first N demos")
     p.add_argument("--frozen-from", default=None, help="ptp: the short-context (rgb) checkpoint whose encoder it freezes")
     p.add_argument("--dinov2", default=None, metavar="CHECKPOINT",

@@ -131,7 +131,7 @@ def test_an_evaluation_cut_off_by_a_kill_is_redone_on_resume(store, tmp_path, mo
     train_mod = importlib.import_module("sg_bench.agents.train")  # the package exports a `train` function too
     calls = []
 
-    def fake_eval(agent, ema, data, threads, snapshot=None):
+    def fake_eval(agent, ema, data, threads, snapshot=None, workers=1):
         calls.append(agent.cfg.train.steps)
         return [{"success": True, "subtasks_completed": 2}], 0.0, 0.0
 
@@ -144,7 +144,7 @@ def test_an_evaluation_cut_off_by_a_kill_is_redone_on_resume(store, tmp_path, mo
     train(cfg, store, tmp_path, progress=False)
     steps = [int(line.split(",")[0]) for line in evals.read_text().splitlines()[1:]]
     assert steps == [2, 4] and len(calls) == 3
-    evals.write_text(evals.read_text() + "6,9.0,9.0,1,1.000,2.000,0.0\n")  # a row past the last checkpoint
+    evals.write_text(evals.read_text() + "6,9.0,9.0,1,1.000,2.000,0.0,0.0\n")  # a row past the last checkpoint
     train(cfg, store, tmp_path, progress=False)  # already finished: nothing trained or evaluated again
     assert [int(line.split(",")[0]) for line in evals.read_text().splitlines()[1:]] == [2, 4] and len(calls) == 3
 
@@ -183,9 +183,19 @@ def test_in_training_evaluation_on_worker_processes(store, tmp_path):
     # ... in the evaluation's column only: training's CPU clock skips this process's share, not the workers'
     cpu = [float(r.split(",")[2]) for r in (tmp_path / "eval" / "loss.csv").read_text().splitlines()[1:]]
     assert cpu == sorted(cpu) and cpu[0] >= 0 and cpu[-1] > 0
+    assert all(float(r.split(",")[7]) > 0 for r in rows)  # eval_wall_minutes: the evaluation's own wall time
     x, y = (read_checkpoint(tmp_path / d / "last.pt") for d in ("eval", "plain"))
     for k in x["model"]:
         assert torch.equal(x["model"][k], y["model"][k]), k
+    # one torch thread (the weights a run on one thread gets) and the evaluations on two processes
+    one = replace(cfg, train=replace(cfg.train, steps=2))
+    train(one, store, tmp_path / "one", progress=False, threads=1, eval_workers=2)
+    row = (tmp_path / "one" / "evals.csv").read_text().splitlines()[1].split(",")
+    assert row[0] == "2" and row[3] == "2" and float(row[6]) > 0
+    assert read_checkpoint(tmp_path / "one" / "snapshots" / "step_0000002.pt")["weights"] == "ema"
+    with pytest.raises(ConfigError, match="eval_workers=0"):
+        train(one, store, tmp_path / "zero", progress=False, eval_workers=0)
+    assert not (tmp_path / "zero").exists()
 
 
 def test_a_second_trainer_on_the_same_run_is_refused(store, tmp_path):
@@ -401,6 +411,9 @@ def test_train_verb_runs_resumes_and_names_what_ptp_needs(store, tmp_path, capsy
     assert "another config" in capsys.readouterr().err
     assert main(["train", "--method", "ptp", "--data", str(store), "--tier", "quick", "--out", str(tmp_path / "p")]) == 2
     assert "--frozen-from" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse's refusal: exit 2 with the reason
+        main([*args, "--eval-workers", "0"])
+    assert "--eval-workers: must be at least 1, got 0" in capsys.readouterr().err
 
 
 def test_set_overrides_a_preset_field_and_refuses_unknown_ones():

@@ -43,7 +43,8 @@ from sg_bench.envs.rollout import VALIDATION_SEED  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
 
 CSV_FIELDS = ("step", "minutes", "cpu_minutes", "loss", "lr", "val_loss")
-EVAL_FIELDS = ("step", "minutes", "cpu_minutes", "episodes", "success_rate", "mean_subtasks", "eval_cpu_minutes")
+EVAL_FIELDS = ("step", "minutes", "cpu_minutes", "episodes", "success_rate", "mean_subtasks", "eval_cpu_minutes",
+               "eval_wall_minutes")
 VAL_WINDOWS = 256
 
 
@@ -94,17 +95,17 @@ def _val_loss(agent: DiffusionAgent, data: TrainingData, rows: np.ndarray) -> fl
 
 
 def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: int,
-                      snapshot: Path | None = None) -> tuple[list[dict], float, float]:
+                      snapshot: Path | None = None, workers: int = 1) -> tuple[list[dict], float, float]:
     """Evaluate the EMA weights without disturbing training's RNG streams; returns (records, CPU seconds of this
     process, CPU seconds in all).
 
-    With `snapshot` (the EMA weights of this step on disk) and ``threads > 1`` the episodes run on `threads`
-    worker processes, each loading the snapshot; the CPU seconds in all then count the workers' too (this
-    process's own are what training's process-time clock must skip)."""
+    With `snapshot` (the EMA weights of this step on disk) and ``workers > 1`` the episodes run on `workers`
+    processes, each loading the snapshot; the CPU seconds in all then count the workers' too (this process's
+    own are what training's process-time clock must skip). Otherwise they run here on `threads` torch threads."""
     c0, k0 = time.process_time(), children_cpu_s()
-    if snapshot is not None and threads > 1:
+    if snapshot is not None and workers > 1:
         records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, VALIDATION_SEED, env_kwargs=data.env_kwargs,
-                           image_size=data.image_size, progress=False, workers=threads, checkpoint=snapshot)
+                           image_size=data.image_size, progress=False, workers=workers, checkpoint=snapshot)
         own = time.process_time() - c0
         return records, own, own + children_cpu_s() - k0
     torch_state, noise = torch.get_rng_state(), agent.generator.get_state()
@@ -143,28 +144,32 @@ def plot_losses(csv_path: Path, png_path: Path, title: str = "", ax=None):
     return ax
 
 
-def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, max_episodes: int | None = None,
-          progress: bool = True, stop_after: int | None = None) -> dict[str, Any]:
+def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, eval_workers: int | None = None,
+          max_episodes: int | None = None, progress: bool = True, stop_after: int | None = None) -> dict[str, Any]:
     """Train (or resume) `cfg` on the store at `data_path` into `out`; returns a summary.
 
     `stop_after` ends this call after that many steps (the run stays resumable), for tests and time slices.
-    `threads` torch threads train; the in-training evaluations run on `threads` processes (one thread each) when
-    it is above one, the in-process loop on one core being the env's.
+    `threads` torch threads train; the in-training evaluations run on `eval_workers` processes (one thread each;
+    default: `threads`) when that is above one, the in-process loop on one core being the env's. The processes
+    give the in-process records (timings aside), so a run trained on one thread, whose weights depend on the
+    thread count, can still evaluate on every core: ``threads=1, eval_workers=2``.
     One trainer per run folder: a second one (two sweeps over the same cell, a stray `sg-bench train`) is refused
     at once, naming the holder (the store's writer lock on ``out/.lock``; a killed holder's lock is taken over).
     """
+    if eval_workers is not None and eval_workers < 1:
+        raise ConfigError(f"eval_workers={eval_workers}: give 1 (in this process) or more worker processes")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     lock = WriterLock(out).acquire()
     try:
         return _train(cfg, data_path, out, threads=threads, max_episodes=max_episodes, progress=progress,
-                      stop_after=stop_after)
+                      stop_after=stop_after, eval_workers=threads if eval_workers is None else eval_workers)
     finally:
         lock.release()
 
 
 def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes: int | None, progress: bool,
-           stop_after: int | None) -> dict[str, Any]:
+           stop_after: int | None, eval_workers: int) -> dict[str, Any]:
     torch.set_num_threads(threads)
     last = out / "last.pt"
     t = cfg.train
@@ -246,16 +251,17 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
         nonlocal eval_cpu, c0, t0
         w_eval = time.perf_counter()
         snapshot = None
-        if threads > 1:  # on `threads` processes, each loading this step's EMA snapshot
+        if eval_workers > 1:  # on `eval_workers` processes, each loading this step's EMA snapshot
             snapshot = out / "snapshots" / f"step_{step:07d}.pt"
             if not snapshot.exists():
                 save(snapshot, resumable=False)
-        records, own, spent = _in_training_eval(agent, ema, data, threads, snapshot)
+        records, own, spent = _in_training_eval(agent, ema, data, threads, snapshot, eval_workers)
         eval_cpu += spent
         rate = float(np.mean([r["success"] for r in records]))
         with open(evals_path, "a") as ef:
             ef.write(f"{step},{wall / 60:.3f},{cpu / 60:.3f},{len(records)},{rate:.3f},"
-                     f"{np.mean([r['subtasks_completed'] for r in records]):.3f},{spent / 60:.3f}\n")
+                     f"{np.mean([r['subtasks_completed'] for r in records]):.3f},{spent / 60:.3f},"
+                     f"{(time.perf_counter() - w_eval) / 60:.3f}\n")
         bar.write(f"step {step}: success {rate:.0%} of {len(records)} (EMA weights)")
         c0 += own  # evaluation is not training time (the workers' CPU never entered this process's clock)
         t0 += time.perf_counter() - w_eval
@@ -320,8 +326,8 @@ def train_command(args) -> int:
     elif cfg.encoder.frozen_from == "" and cfg.diffusion.n_past_actions and args.tier != "paper":
         raise ConfigError(f"{args.method} at tier {args.tier} freezes a short-context encoder: train the rgb method "
                           "first and pass its checkpoint with --frozen-from RUN/last.pt")
-    summary = train(cfg, args.data, args.out, threads=args.threads, max_episodes=args.max_episodes,
-                    progress=not args.quiet)
+    summary = train(cfg, args.data, args.out, threads=args.threads, eval_workers=getattr(args, "eval_workers", None),
+                    max_episodes=args.max_episodes, progress=not args.quiet)
     print(f"{args.out}: {cfg.method}/{cfg.tier} at step {summary['step']} of {cfg.train.steps}, "
           f"{summary['minutes']:.1f} training minutes, {summary['steps_per_s']:.2f} steps/s in this call; "
           f"dataset {summary['path']} ({summary['train_episodes']} train / {summary['val_episodes']} held-out "
