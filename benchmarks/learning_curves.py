@@ -10,8 +10,9 @@ in-training evaluations use fewer episodes than the leaderboard's 50, so the fin
 figure differ by sampling.
 
 Run folders are working files (``runs/`` is not committed) while ``curves.csv`` is: rows of a run that is no
-longer on disk are kept from the existing ``curves.csv`` (a run on disk replaces its old rows), so the curves
-grow over sessions like the results log. Each row carries its run's recipe hash (the resolved config without
+longer on disk are kept from the existing ``curves.csv`` (a run on disk replaces its old rows of the steps it has
+evaluated, so a run trained again, part of the way so far, keeps its committed later points), so the curves grow
+over sessions like the results log. Each row carries its run's recipe hash (the resolved config without
 PTP's frozen-encoder path), and ``current`` is recomputed against today's presets for every row.
 """
 
@@ -64,7 +65,7 @@ def runs(root: Path, tier: str):
 def merged(found: list[dict], committed: Path, tier: str) -> tuple[list[dict], list[dict]]:
     """(rows of `tier`: the runs on disk plus the committed rows of runs no longer on disk, `current` recomputed;
     the committed rows of other tiers, unchanged)."""
-    on_disk = {tuple(str(r[k]) for k in RUN_KEY) for r in found}
+    on_disk = {(*(str(r[k]) for k in RUN_KEY), str(r["step"])) for r in found}
     kept, other = [], []
     if committed.exists():
         with committed.open() as f:
@@ -72,7 +73,7 @@ def merged(found: list[dict], committed: Path, tier: str) -> tuple[list[dict], l
                 if row["tier"] != tier:
                     other.append(row)
                     continue
-                if tuple(row[k] for k in RUN_KEY) in on_disk or not row.get("recipe"):
+                if (*(row[k] for k in RUN_KEY), row["step"]) in on_disk or not row.get("recipe"):
                     continue
                 kept.append({**row, "seed": int(row["seed"]), "step": int(row["step"]),
                              "cpu_minutes": float(row["cpu_minutes"]), "episodes": int(row["episodes"]),
