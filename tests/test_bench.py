@@ -790,8 +790,7 @@ def test_the_progress_view_says_how_far_a_running_learned_stage_has_got(tmp_path
 def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_path, monkeypatch):
     pytest.importorskip("torch")
     from sg_bench.agents.config import config_to_dict
-    from sg_bench.bench.learned import (Train, agent_config, final_snapshot, logged_threads, short_context_cell,
-                                        train_dir)
+    from sg_bench.bench.learned import Train, agent_config, final_snapshot, short_context_cell, train_dir
 
     ctx = _ctx(tmp_path)
     ptp = grid((PB,), ("ptp",), "quick", 1)[0]
@@ -804,9 +803,8 @@ def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_pat
     policy = {"checkpoint": str(final_snapshot(rgb, ctx)), "agent_config": config_to_dict(agent_config(rgb, ctx))}
     for seed in eval_seeds(ctx.episodes):  # rgb's results committed from another machine, without its snapshot
         ctx.log().append({"env_id": PB, "env_kwargs": {}, "method": "rgb", "tier": "quick", "train_seed": 0,
-                          "config_hash": "x", "seed": seed, "config": {"policy": policy},
-                          "command": "sg-bench sweep --tier quick --methods rgb --cpus-per-cell 3"})
-    # ... so the sweep trains rgb's run again, on the threads its rows record, then PTP on the encoder it made
+                          "config_hash": "x", "seed": seed, "config": {"policy": policy}})
+    # ... so the sweep trains rgb's run again (its recipe, its store, its folder), then PTP on the encoder it made
     import sg_bench.bench.learned as learned
 
     calls = []
@@ -819,11 +817,7 @@ def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_pat
 
     monkeypatch.setattr(learned, "train", fake_train)
     Train().run(ptp, replace(ctx, cpus_per_cell=2))
-    assert calls == [("rgb", str(train_dir(rgb, ctx)), 3, 2), ("ptp", str(train_dir(ptp, ctx)), 2, None)]
-    other = replace(rgb, seed=1)  # rows of a sweep that gave no --cpus-per-cell: one thread
-    snap = {"policy": {"checkpoint": str(final_snapshot(other, ctx))}}
-    ctx.log().append({"method": "rgb", "seed": 100000, "config": snap, "command": "sg-bench sweep --methods rgb"})
-    assert logged_threads(other, ctx) == 1 and logged_threads(rgb, ctx) == 3
+    assert calls == [("rgb", str(train_dir(rgb, ctx)), 2, None), ("ptp", str(train_dir(ptp, ctx)), 2, None)]
     assert agent_config(grid((PB,), ("ptp",), "paper", 1)[0], ctx).encoder.frozen_from == ""
 
 

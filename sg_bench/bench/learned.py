@@ -17,7 +17,6 @@ read the cache.
 from __future__ import annotations
 
 import json
-import shlex
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -185,32 +184,14 @@ class Train:
             if not recipe_logged(rgb, ctx):
                 raise ConfigError(f"{cell.name} freezes the encoder of {rgb.name}, which has no final snapshot "
                                   f"({src}) yet: sweep that cell first (--methods rgb), then rerun")
-            # Its results are logged but its run stayed on another machine (runs/ is not committed): train the
-            # run again (resumable, as any) on the torch threads its rows were trained on, so that the encoder
-            # PTP freezes is the one those rows measured; its results are not evaluated again.
-            threads = logged_threads(rgb, ctx)
-            print(f"{cell.name}: training {rgb.name}'s run again on {threads} thread(s) for its encoder "
-                  f"({train_dir(rgb, ctx)}; its results are logged)", flush=True)
-            train(agent_config(rgb, ctx), data_dir(rgb, ctx), train_dir(rgb, ctx), threads=threads,
-                  eval_workers=ctx.workers(), progress=False)
+            # Its results are logged but its run stayed on another machine (runs/ is not committed): train that
+            # run again (resumable, as any) with its recipe on its store; its results are not evaluated again.
+            # Bit for bit the logged weights only on the torch threads they were trained on (rows do not record them).
+            print(f"{cell.name}: training {rgb.name}'s run again for its encoder ({train_dir(rgb, ctx)}; its "
+                  "results are logged)", flush=True)
+            train(agent_config(rgb, ctx), data_dir(rgb, ctx), train_dir(rgb, ctx), threads=ctx.workers(),
+                  progress=False)
         train(cfg, data_dir(cell, ctx), train_dir(cell, ctx), threads=ctx.workers(), progress=False)
-
-
-def logged_threads(cell: Cell, ctx: SweepContext) -> int:
-    """The torch threads the logged rows of `cell`'s final snapshot were trained on: the ``--cpus-per-cell`` of the
-    sweep command they record (1 where it gives none). A run's weights depend on its thread count."""
-    want = str(final_snapshot(cell, ctx))
-    for r in ctx.log().rows():
-        if ((r.get("config") or {}).get("policy") or {}).get("checkpoint") != want or r.get("method") != cell.method:
-            continue
-        words = shlex.split(r.get("command") or "")
-        for i, w in enumerate(words):
-            value = words[i + 1] if w == "--cpus-per-cell" and i + 1 < len(words) else \
-                w.partition("=")[2] if w.startswith("--cpus-per-cell=") else None
-            if value:
-                return max(1, int(float(value)))
-        return 1
-    return 1
 
 
 def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dict | None = None,
