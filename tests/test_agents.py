@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import os
 import subprocess
 import sys
@@ -121,6 +122,12 @@ def test_resume_equals_an_uninterrupted_run(store, tmp_path):
     losses = [[r.split(",")[3] for r in (tmp_path / d / "loss.csv").read_text().splitlines()[1:]]
               for d in ("straight", "resumed")]
     assert losses[0] == losses[1] and len(losses[0]) == 6
+    # sessions.csv: one row per call that trained (a finished run called again trains nothing, logs nothing)
+    train(cfg, store, tmp_path / "resumed", progress=False)
+    with open(tmp_path / "resumed" / "sessions.csv") as f:
+        sessions = list(csv.DictReader(f))
+    assert [(r["from_step"], r["threads"], r["eval_workers"]) for r in sessions] == [("0", "1", "1"), ("3", "1", "1")]
+    assert sessions[0]["torch"] == torch.__version__ and len(sessions[0]["git_commit"]) in (40, len("unknown"))
 
 
 def test_an_evaluation_cut_off_by_a_kill_is_redone_on_resume(store, tmp_path, monkeypatch):

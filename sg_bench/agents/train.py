@@ -15,6 +15,7 @@ seeded generators whose states are checkpointed, so an interrupted and resumed r
 from __future__ import annotations
 
 import csv
+import datetime
 import json
 import time
 from dataclasses import replace
@@ -41,11 +42,27 @@ from sg_bench.agents.presets import make_config, with_dinov2  # noqa: E402
 from sg_bench.data.lock import WriterLock  # noqa: E402
 from sg_bench.envs.rollout import VALIDATION_SEED  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
+from sg_bench.provenance import provenance  # noqa: E402
 
 CSV_FIELDS = ("step", "minutes", "cpu_minutes", "loss", "lr", "val_loss")
+# One row per call that trains: a run's weights depend on the torch threads (and build) of each stretch of steps.
+SESSION_FIELDS = ("from_step", "threads", "eval_workers", "torch", "git_commit", "git_dirty", "machine", "started")
 EVAL_FIELDS = ("step", "minutes", "cpu_minutes", "episodes", "success_rate", "mean_subtasks", "eval_cpu_minutes",
                "eval_wall_minutes")
 VAL_WINDOWS = 256
+
+
+def _log_session(path: Path, step: int, threads: int, eval_workers: int) -> None:
+    """Append this call's row to the run's ``sessions.csv`` (the header first in a new file)."""
+    prov = provenance()
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, SESSION_FIELDS, lineterminator="\n")
+        if new:
+            w.writeheader()
+        w.writerow({"from_step": step, "threads": threads, "eval_workers": eval_workers, "torch": torch.__version__,
+                    "git_commit": prov["git_commit"], "git_dirty": prov["git_dirty"], "machine": prov["machine"],
+                    "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")})
 
 
 def build_agent(cfg: AgentConfig, data: TrainingData) -> DiffusionAgent:
@@ -201,6 +218,8 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
         agent.generator.set_state(payload["rng"]["noise"])
         batch_gen.set_state(payload["rng"]["batch"])
     (out / "config.json").write_text(json.dumps({"config": config_to_dict(cfg), "dataset": info}, indent=1, default=str))
+    if step < t.steps:
+        _log_session(out / "sessions.csv", step, threads, eval_workers)
     index = data.window_index("train")
     val_index = data.window_index("val")
     val_rows = val_index[np.linspace(0, len(val_index) - 1, min(VAL_WINDOWS, len(val_index))).astype(int)] \
