@@ -194,6 +194,10 @@ def test_in_training_evaluation_on_worker_processes(store, tmp_path):
     x, y = (read_checkpoint(tmp_path / d / "last.pt") for d in ("eval", "plain"))
     for k in x["model"]:
         assert torch.equal(x["model"][k], y["model"][k]), k
+    train(cfg, store, tmp_path / "skip", progress=False, threads=2, evaluations=False)  # the same run, no evaluations
+    assert not (tmp_path / "skip" / "evals.csv").exists()
+    z = read_checkpoint(tmp_path / "skip" / "last.pt")
+    assert all(torch.equal(x["model"][k], z["model"][k]) for k in x["model"])
     # one torch thread (the weights a run on one thread gets) and the evaluations on two processes
     one = replace(cfg, train=replace(cfg.train, steps=2))
     train(one, store, tmp_path / "one", progress=False, threads=1, eval_workers=2)

@@ -809,15 +809,15 @@ def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_pat
 
     calls = []
 
-    def fake_train(cfg, data, out, *, threads, eval_workers=None, progress):
-        calls.append((cfg.method, str(out), threads, eval_workers))
+    def fake_train(cfg, data, out, *, threads, evaluations=True, progress):
+        calls.append((cfg.method, str(out), threads, evaluations))
         if cfg.method == "rgb":
             final_snapshot(rgb, ctx).parent.mkdir(parents=True)
             final_snapshot(rgb, ctx).write_bytes(b"")
 
     monkeypatch.setattr(learned, "train", fake_train)
     Train().run(ptp, replace(ctx, cpus_per_cell=2))
-    assert calls == [("rgb", str(train_dir(rgb, ctx)), 2, None), ("ptp", str(train_dir(ptp, ctx)), 2, None)]
+    assert calls == [("rgb", str(train_dir(rgb, ctx)), 2, False), ("ptp", str(train_dir(ptp, ctx)), 2, True)]
     assert agent_config(grid((PB,), ("ptp",), "paper", 1)[0], ctx).encoder.frozen_from == ""
 
 

@@ -162,14 +162,16 @@ def plot_losses(csv_path: Path, png_path: Path, title: str = "", ax=None):
 
 
 def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, eval_workers: int | None = None,
-          max_episodes: int | None = None, progress: bool = True, stop_after: int | None = None) -> dict[str, Any]:
+          evaluations: bool = True, max_episodes: int | None = None, progress: bool = True,
+          stop_after: int | None = None) -> dict[str, Any]:
     """Train (or resume) `cfg` on the store at `data_path` into `out`; returns a summary.
 
     `stop_after` ends this call after that many steps (the run stays resumable), for tests and time slices.
     `threads` torch threads train; the in-training evaluations run on `eval_workers` processes (one thread each;
     default: `threads`) when that is above one, the in-process loop on one core being the env's. The processes
     give the in-process records (timings aside), so a run trained on one thread, whose weights depend on the
-    thread count, can still evaluate on every core: ``threads=1, eval_workers=2``.
+    thread count, can still evaluate on every core: ``threads=1, eval_workers=2``. ``evaluations=False`` skips
+    them (the weights are the same; ``evals.csv`` is left as it is): for a run trained again only for its weights.
     One trainer per run folder: a second one (two sweeps over the same cell, a stray `sg-bench train`) is refused
     at once, naming the holder (the store's writer lock on ``out/.lock``; a killed holder's lock is taken over).
     """
@@ -180,13 +182,14 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, eval_workers: i
     lock = WriterLock(out).acquire()
     try:
         return _train(cfg, data_path, out, threads=threads, max_episodes=max_episodes, progress=progress,
-                      stop_after=stop_after, eval_workers=threads if eval_workers is None else eval_workers)
+                      stop_after=stop_after, eval_workers=threads if eval_workers is None else eval_workers,
+                      evaluations=evaluations)
     finally:
         lock.release()
 
 
 def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes: int | None, progress: bool,
-           stop_after: int | None, eval_workers: int) -> dict[str, Any]:
+           stop_after: int | None, eval_workers: int, evaluations: bool) -> dict[str, Any]:
     torch.set_num_threads(threads)
     last = out / "last.pt"
     t = cfg.train
@@ -237,7 +240,8 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
 
     evals_path = out / "evals.csv"
     evaluated: set[int] = set()
-    if t.eval_every:
+    eval_every = t.eval_every if evaluations else 0
+    if eval_every:
         kept = [r for r in csv.DictReader(open(evals_path)) if int(r["step"]) <= step] if evals_path.exists() else []
         with open(evals_path, "w", newline="") as f:  # rows after the checkpoint we resume from are redone
             w = csv.DictWriter(f, EVAL_FIELDS, lineterminator="\n")
@@ -285,7 +289,7 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
         c0 += own  # evaluation is not training time (the workers' CPU never entered this process's clock)
         t0 += time.perf_counter() - w_eval
 
-    if t.eval_every and step and step % t.eval_every == 0 and step not in evaluated:
+    if eval_every and step and step % eval_every == 0 and step not in evaluated:
         evaluate_now()  # a run killed during the evaluation after its checkpoint: the evaluation is done now
     with open(csv_path, "a", newline="") as f:
         writer = csv.writer(f)
@@ -316,7 +320,7 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
                 if step % t.checkpoint_every == 0 or step == t.steps:
                     save(out / "snapshots" / f"step_{step:07d}.pt", resumable=False)
                 plot_losses(csv_path, out / "loss.png", f"{cfg.method} / {cfg.tier}")
-            if t.eval_every and step % t.eval_every == 0:
+            if eval_every and step % eval_every == 0:
                 evaluate_now()
             bar.update(1)
     bar.close()
@@ -346,7 +350,8 @@ def train_command(args) -> int:
         raise ConfigError(f"{args.method} at tier {args.tier} freezes a short-context encoder: train the rgb method "
                           "first and pass its checkpoint with --frozen-from RUN/last.pt")
     summary = train(cfg, args.data, args.out, threads=args.threads, eval_workers=getattr(args, "eval_workers", None),
-                    max_episodes=args.max_episodes, progress=not args.quiet)
+                    evaluations=not getattr(args, "no_evaluations", False), max_episodes=args.max_episodes,
+                    progress=not args.quiet)
     print(f"{args.out}: {cfg.method}/{cfg.tier} at step {summary['step']} of {cfg.train.steps}, "
           f"{summary['minutes']:.1f} training minutes, {summary['steps_per_s']:.2f} steps/s in this call; "
           f"dataset {summary['path']} ({summary['train_episodes']} train / {summary['val_episodes']} held-out "

@@ -185,12 +185,13 @@ class Train:
                 raise ConfigError(f"{cell.name} freezes the encoder of {rgb.name}, which has no final snapshot "
                                   f"({src}) yet: sweep that cell first (--methods rgb), then rerun")
             # Its results are logged but its run stayed on another machine (runs/ is not committed): train that
-            # run again (resumable, as any) with its recipe on its store; its results are not evaluated again.
-            # Bit for bit the logged weights only on the torch threads they were trained on (rows do not record them).
+            # run again (resumable, as any) with its recipe on its store, for its weights only: neither its in-training
+            # nor its final evaluation again (its committed curve stays the logged run's). Bit for bit the logged
+            # weights only on the torch threads and build they were trained on (rows do not record them).
             print(f"{cell.name}: training {rgb.name}'s run again for its encoder ({train_dir(rgb, ctx)}; its "
                   "results are logged)", flush=True)
             train(agent_config(rgb, ctx), data_dir(rgb, ctx), train_dir(rgb, ctx), threads=ctx.workers(),
-                  progress=False)
+                  evaluations=False, progress=False)
         train(cfg, data_dir(cell, ctx), train_dir(cell, ctx), threads=ctx.workers(), progress=False)
 
 
