@@ -483,7 +483,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the in-training evaluations on N processes (default: --threads); they give the "
                         "in-process records, so --threads 1 --eval-workers 2 keeps one-thread weights on two cores")
     p.add_argument("--no-evaluations", action="store_true",
-                   help="skip the in-training evaluations (the same weights; for a run trained again for its weights only)")
+                   help="skip the in-training evaluations (the same weights): for a run trained again for its "
+                        "weights only")
     p.add_argument("--max-episodes", type=positive_int, default=None, help="use only the first N demos")
     p.add_argument("--frozen-from", default=None, help="ptp: the short-context (rgb) checkpoint whose encoder it freezes")
     p.add_argument("--dinov2", default=None, metavar="CHECKPOINT",
