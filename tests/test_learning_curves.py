@@ -60,7 +60,7 @@ def test_curves_survive_deleted_runs_and_a_rerun_replaces_its_rows(tmp_path):
     _run(second, "oracle_state", "train-aaaa", [(2000, 0.5), (4000, 0.9), (6000, 1.0)])
     rows, _ = lc.merged(list(lc.runs(second, "quick")), out, "quick")
     assert [r["step"] for r in rows if r["method"] == "oracle_state"] == [2000, 4000, 6000]
-    # ... and the same run trained again on another machine, two evaluations so far: the later points are kept
+    # ... and the same run trained again on another machine, one evaluation so far: the later point is kept
     third = tmp_path / "third"
     _run(third, "oracle_state", "train-aaaa", [(2000, 0.5)])
     rows, _ = lc.merged(list(lc.runs(third, "quick")), out, "quick")
