@@ -804,20 +804,27 @@ def test_a_quick_ptp_cell_freezes_its_rgb_cells_encoder_and_waits_for_it(tmp_pat
     for seed in eval_seeds(ctx.episodes):  # rgb's results committed from another machine, without its snapshot
         ctx.log().append({"env_id": PB, "env_kwargs": {}, "method": "rgb", "tier": "quick", "train_seed": 0,
                           "config_hash": "x", "seed": seed, "config": {"policy": policy}})
-    # ... so the sweep trains rgb's run again (its recipe, its store, its folder), then PTP on the encoder it made
+    # ... so the sweep trains rgb's run again (its recipe, its store, its folder), then PTP on the encoder it made;
+    # meanwhile the progress view shows that run's steps, not PTP's
     import sg_bench.bench.learned as learned
+
+    train_dir(rgb, ctx).mkdir(parents=True)
+    (train_dir(rgb, ctx) / "loss.csv").write_text("step,minutes,cpu_minutes,loss,lr,val_loss\n700,6.2,6.0,0.1,1e-3,\n")
+    steps = agent_config(rgb, ctx).train.steps
+    assert Train().progress(ptp, ctx) == f"rgb run again for its encoder, step 700/{steps}, 6 min"
 
     calls = []
 
     def fake_train(cfg, data, out, *, threads, evaluations=True, progress):
         calls.append((cfg.method, str(out), threads, evaluations))
         if cfg.method == "rgb":
-            final_snapshot(rgb, ctx).parent.mkdir(parents=True)
+            final_snapshot(rgb, ctx).parent.mkdir(parents=True, exist_ok=True)
             final_snapshot(rgb, ctx).write_bytes(b"")
 
     monkeypatch.setattr(learned, "train", fake_train)
     Train().run(ptp, replace(ctx, cpus_per_cell=2))
     assert calls == [("rgb", str(train_dir(rgb, ctx)), 2, False), ("ptp", str(train_dir(ptp, ctx)), 2, True)]
+    assert Train().progress(ptp, ctx) == f"step 0/{agent_config(ptp, ctx).train.steps}"
     assert agent_config(grid((PB,), ("ptp",), "paper", 1)[0], ctx).encoder.frozen_from == ""
 
 

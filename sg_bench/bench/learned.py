@@ -152,6 +152,17 @@ class GraphFeatures:
             {"fingerprint": store_fingerprint(store, store.episodes()), "kind": self.kind(cell), "episodes": episodes}))
 
 
+def _train_progress(cell: Cell, ctx: SweepContext) -> str:
+    out, steps = train_dir(cell, ctx), agent_config(cell, ctx).train.steps
+    loss, evals = _last_row(out / "loss.csv"), _last_row(out / "evals.csv")
+    text = f"step {int(loss['step']) if loss else 0}/{steps}"
+    if loss:
+        text += f", {float(loss['minutes']):.0f} min"
+    if evals:
+        text += f"; in-training success {float(evals['success_rate']):.0%} at step {int(evals['step'])}"
+    return text
+
+
 @dataclass(frozen=True)
 class Train:
     """Trains on ``ctx.workers()`` torch threads (``--cpus-per-cell``; 1 by default, so two cells share two cores)."""
@@ -166,15 +177,13 @@ class Train:
 
     def progress(self, cell: Cell, ctx: SweepContext) -> str:
         """Steps done of the recipe's, minutes so far, and the latest in-training evaluation (from the run's
-        ``loss.csv`` and ``evals.csv``; a half-written last line is skipped)."""
-        out, steps = train_dir(cell, ctx), agent_config(cell, ctx).train.steps
-        loss, evals = _last_row(out / "loss.csv"), _last_row(out / "evals.csv")
-        text = f"step {int(loss['step']) if loss else 0}/{steps}"
-        if loss:
-            text += f", {float(loss['minutes']):.0f} min"
-        if evals:
-            text += f"; in-training success {float(evals['success_rate']):.0%} at step {int(evals['step'])}"
-        return text
+        ``loss.csv`` and ``evals.csv``; a half-written last line is skipped). While a PTP cell trains its rgb run
+        again for the encoder (see `run`), that run's."""
+        src = agent_config(cell, ctx).encoder.frozen_from
+        if src and src != "init" and not Path(src).exists():
+            rgb = short_context_cell(cell)
+            return f"{rgb.method} run again for its encoder, {_train_progress(rgb, ctx)}"
+        return _train_progress(cell, ctx)
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         cfg = agent_config(cell, ctx)
