@@ -152,6 +152,12 @@ class GraphFeatures:
             {"fingerprint": store_fingerprint(store, store.episodes()), "kind": self.kind(cell), "episodes": episodes}))
 
 
+def _frozen_encoder_missing(cfg) -> bool:
+    """A PTP recipe whose frozen encoder (an rgb run's final snapshot) is not on this machine."""
+    src = cfg.encoder.frozen_from
+    return bool(src) and src != "init" and not Path(src).exists()
+
+
 def _train_progress(cell: Cell, ctx: SweepContext) -> str:
     out, steps = train_dir(cell, ctx), agent_config(cell, ctx).train.steps
     loss, evals = _last_row(out / "loss.csv"), _last_row(out / "evals.csv")
@@ -179,20 +185,18 @@ class Train:
         """Steps done of the recipe's, minutes so far, and the latest in-training evaluation (from the run's
         ``loss.csv`` and ``evals.csv``; a half-written last line is skipped). While a PTP cell trains its rgb run
         again for the encoder (see `run`), that run's."""
-        src = agent_config(cell, ctx).encoder.frozen_from
-        if src and src != "init" and not Path(src).exists():
+        if _frozen_encoder_missing(agent_config(cell, ctx)):
             rgb = short_context_cell(cell)
             return f"{rgb.method} run again for its encoder, {_train_progress(rgb, ctx)}"
         return _train_progress(cell, ctx)
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         cfg = agent_config(cell, ctx)
-        src = cfg.encoder.frozen_from
-        if src and src != "init" and not Path(src).exists():
+        if _frozen_encoder_missing(cfg):
             rgb = short_context_cell(cell)
             if not recipe_logged(rgb, ctx):
                 raise ConfigError(f"{cell.name} freezes the encoder of {rgb.name}, which has no final snapshot "
-                                  f"({src}) yet: sweep that cell first (--methods rgb), then rerun")
+                                  f"({cfg.encoder.frozen_from}) yet: sweep that cell first (--methods rgb), then rerun")
             # Its results are logged but its run stayed on another machine (runs/ is not committed): train that
             # run again (resumable, as any) with its recipe on its store, for its weights only: neither its in-training
             # nor its final evaluation again (its committed curve stays the logged run's). Bit for bit the logged
