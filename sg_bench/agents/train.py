@@ -92,7 +92,8 @@ def cache_frozen_features(agent: DiffusionAgent, data: TrainingData) -> None:
 def dataset_info(data: TrainingData) -> dict[str, Any]:
     return {"path": str(data.path), "fingerprint": data.fingerprint, "env_id": data.env_id,
             "env_kwargs": data.env_kwargs, "image_size": data.image_size, "episodes": len(data.names),
-            "train_episodes": len(data.train_eps), "val_episodes": len(data.val_eps)}
+            "train_episodes": len(data.train_eps), "val_episodes": len(data.val_eps),
+            "train_windows": len(data.window_index("train"))}
 
 
 def _val_loss(agent: DiffusionAgent, data: TrainingData, rows: np.ndarray) -> float:

@@ -1,0 +1,160 @@
+"""How long each scenario's cheapest learner (``oracle_state``) needs: its in-training success against steps, epochs
+and CPU minutes, on a longer budget than the quick tier's.
+
+    python benchmarks/learnability.py run --scenario ThrowTrash --steps 40000 [--root runs/learnability]
+    python benchmarks/learnability.py report [--root runs/learnability] [--out leaderboard/diagnostics/learnability]
+
+``run`` collects the scenario's quick-tier demos (the same 200 successful demos from seed 0 as the sweep's store,
+in ``obs_mode="state"``: the privileged state policy needs no camera, so collection skips rendering) and trains the
+quick ``oracle_state`` recipe with ``train.steps`` raised to ``--steps`` (the cosine schedule stretches with it) and
+an in-training evaluation on 20 validation seeds every ``--steps / 10`` steps. Both stages resume where they stopped.
+
+``report`` reads every run's ``evals.csv`` and ``config.json`` and writes ``curves.csv`` (one row per evaluation, with
+epochs = samples seen / training windows), ``summary.csv`` (per scenario: best in-training success, where it was
+reached, the last point) and ``learnability.png`` (success against CPU minutes, one panel per scenario).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+SCENARIOS = {
+    "PineappleBowl": ("sg_bench/PineappleBowl-v0", {}),
+    "FeedGiraffe": ("sg_bench/FeedGiraffe-v0", {}),
+    "FeedAnimals": ("sg_bench/FeedAnimals-v0", {}),
+    "CleanTable1": ("sg_bench/CleanTable-v0", {"num_toys": 1}),
+    "CleanTable2": ("sg_bench/CleanTable-v0", {"num_toys": 2}),
+    "CleanTable3": ("sg_bench/CleanTable-v0", {"num_toys": 3}),
+    "ThrowTrash": ("sg_bench/ThrowTrash-v0", {}),
+    "HeatUpTea": ("sg_bench/HeatUpTea-v0", {}),
+    "HeatUpTeaLong": ("sg_bench/HeatUpTeaLong-v0", {}),
+}
+DEMOS = 200
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short=10", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run(args) -> int:
+    from sg_bench.agents import make_config, train
+    from sg_bench.data.collect import collect
+
+    env_id, kwargs = SCENARIOS[args.scenario]
+    root = Path(args.root) / args.scenario
+    store = root / "data"
+    collect(env_id, DEMOS, store, seed=0, workers=args.workers, env_kwargs=kwargs, obs_mode="state",
+            progress=not args.quiet)
+    every = max(args.steps // 10, 1)
+    cfg = make_config("oracle_state", "quick", steps=args.steps, eval_every=every, checkpoint_every=every,
+                      seed=args.seed)
+    out = root / f"oracle_state_steps{args.steps}_seed{args.seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "command.json").write_text(json.dumps({"argv": sys.argv, "commit": _commit(),
+                                                   "machine": platform.node(), "processor": platform.processor()}))
+    summary = train(cfg, store, out, threads=args.threads, eval_workers=args.eval_workers, progress=not args.quiet)
+    print(json.dumps(summary, default=str))
+    return 0
+
+
+def _windows(config: dict) -> int | None:
+    return (config.get("dataset") or {}).get("train_windows")
+
+
+def report(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    root, out = Path(args.root), Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for evals in sorted(root.glob("*/oracle_state_*/evals.csv")):
+        scenario, run_name = evals.parent.parent.name, evals.parent.name
+        config = json.loads((evals.parent / "config.json").read_text())
+        batch = config["config"]["train"]["batch_size"]
+        windows = _windows(config)
+        for r in csv.DictReader(open(evals)):
+            step = int(r["step"])
+            rows.append({"scenario": scenario, "run": run_name, "step": step,
+                         "epochs": f"{step * batch / windows:.1f}" if windows else "",
+                         "cpu_minutes": r["cpu_minutes"], "episodes": r["episodes"],
+                         "success_rate": r["success_rate"], "mean_subtasks": r["mean_subtasks"]})
+    if not rows:
+        print(f"no evals.csv under {root}/*/oracle_state_*/: run `learnability.py run` first", file=sys.stderr)
+        return 1
+    fields = list(rows[0])
+    with open(out / "curves.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fields, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    scenarios = [s for s in SCENARIOS if any(r["scenario"] == s for r in rows)]
+    summary = []
+    for s in scenarios:
+        mine = [r for r in rows if r["scenario"] == s]
+        best = max(mine, key=lambda r: (float(r["success_rate"]), -int(r["step"])))
+        last = max(mine, key=lambda r: int(r["step"]))
+        summary.append({"scenario": s, "best_success": best["success_rate"], "best_step": best["step"],
+                        "best_epochs": best["epochs"], "best_cpu_minutes": best["cpu_minutes"],
+                        "last_step": last["step"], "last_success": last["success_rate"],
+                        "last_mean_subtasks": last["mean_subtasks"], "last_cpu_minutes": last["cpu_minutes"]})
+    with open(out / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, list(summary[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(summary)
+    cols = min(3, len(scenarios))
+    nrows = (len(scenarios) + cols - 1) // cols
+    fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 3 * nrows), squeeze=False, sharey=True)
+    for ax, s in zip(axes.flat, scenarios):
+        for run_name in sorted({r["run"] for r in rows if r["scenario"] == s}):
+            mine = sorted((r for r in rows if r["scenario"] == s and r["run"] == run_name), key=lambda r: r["step"])
+            ax.plot([float(r["cpu_minutes"]) for r in mine], [float(r["success_rate"]) for r in mine], "o-",
+                    label=run_name.replace("oracle_state_", ""))
+        ax.axhline(0.8, color="grey", lw=0.8, ls="--")
+        ax.set_title(s)
+        ax.set_xlabel("training CPU minutes")
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(scenarios):]:
+        ax.axis("off")
+    axes[0][0].set_ylabel("in-training success (20 seeds)")
+    fig.tight_layout()
+    fig.savefig(out / "learnability.png", dpi=110)
+    print(f"wrote {out / 'curves.csv'}, {out / 'summary.csv'}, {out / 'learnability.png'}")
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--scenario", required=True, choices=sorted(SCENARIOS))
+    r.add_argument("--steps", type=int, default=40_000)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--root", default="runs/learnability")
+    r.add_argument("--threads", type=int, default=1)
+    r.add_argument("--workers", type=int, default=1, help="collection processes")
+    r.add_argument("--eval-workers", type=int, default=1)
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=run)
+    q = sub.add_parser("report")
+    q.add_argument("--root", default="runs/learnability")
+    q.add_argument("--out", default="leaderboard/diagnostics/learnability")
+    q.set_defaults(func=report)
+    args = p.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
