@@ -222,6 +222,8 @@ def cmd_view(args) -> int:
                                        memory=not args.no_memory, image_size=args.size)
     except ValueError as exc:
         raise ConfigError(f"SceneGraphObservation on {args.env}: {exc}") from exc
+    if not env.graph.has_entities:
+        raise ConfigError(env.graph.no_entity_message(env.adapter.vocabulary))
     if ours:
         policy, bounds = make_expert(env), {}
     else:
@@ -285,7 +287,7 @@ def cmd_inspect(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from sg_bench.data.store import EpisodeStore
+    from sg_bench.data.store import EpisodeStore, StoreError
 
     with EpisodeStore(args.dataset, mode="a" if args.quarantine else "r") as store:
         s = store.summary()
@@ -297,6 +299,14 @@ def cmd_inspect(args) -> int:
               f"{s['bytes'] / max(s['steps'], 1) / 1024:.1f} KiB/step"
               + (f", {s['in_flight']} half-written" if s["in_flight"] else "")
               + (f", {s['quarantined']} quarantined" if s["quarantined"] else ""))
+        try:
+            print(f"  fingerprint {store.fingerprint()} (metadata, episodes and every chunk's checksum; the "
+                  "leaderboard names stores by it)")
+        except StoreError:
+            print("  fingerprint: none while an episode's metadata is damaged (listed below)")
+        for split in ("episodes", "failures"):
+            if store.strays(split):
+                print(f"  skipped in {split}/ (not episodes, never read or counted): {store.strays(split)}")
         with tqdm(total=s["episodes"] + s["failures"], desc="verify", unit="episode", leave=False,
                   disable=not args.verify) as bar:
             damage = store.verify(read_data=args.verify, progress=lambda done, total: bar.update(1))
@@ -322,7 +332,7 @@ def cmd_inspect(args) -> int:
                       "`sg-bench collect` with the same arguments to collect their seeds again")
         names = [n for n in store.episodes() if ("episodes", n) not in damaged]
         if args.strip and names:
-            key = next((k for k in store.open_episode(names[0]).array_keys() if k.endswith("_rgb")), None)
+            key = next((k for k in store.array_keys(names[0]) if k.endswith("_rgb")), None)
             if key:
                 rows = []
                 for name in names[: args.episodes]:

@@ -171,3 +171,32 @@ def test_render_shows_the_overview(env_id):
     frame = env.render()
     assert frame.shape == (48, 48, 3) and frame.std() > 5
     env.close()
+
+
+@pytest.mark.parametrize("bad", [["0.1"] * 7, [True] * 7, [1 + 2j] * 7, [object()] * 7])
+def test_non_numeric_actions_are_refused_with_the_fix(bad):
+    env = gym.make("sg_bench/PineappleBowl-v0", obs_mode="state")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="dtype .*give an array of 7 real numbers"):
+        env.step(bad)
+    env.close()
+
+
+@pytest.mark.parametrize("seed", [True, 1.5, "3", -1])
+def test_a_seed_that_is_not_a_non_negative_int_is_refused(seed):
+    env = gym.make("sg_bench/PineappleBowl-v0", obs_mode="state")
+    with pytest.raises(ValueError, match="seed=.*non-negative int"):
+        env.reset(seed=seed)
+    env.close()
+
+
+def test_out_of_range_actions_are_clipped_as_documented():
+    env = gym.make("sg_bench/PineappleBowl-v0", obs_mode="state")
+    assert "clipped" in env.unwrapped._action_doc()
+    a, b = gym.make("sg_bench/PineappleBowl-v0", obs_mode="state"), env
+    a.reset(seed=0), b.reset(seed=0)
+    big = np.full(7, 5.0)
+    oa, *_ = a.step(np.clip(big, -1, 1))
+    ob, *_ = b.step(big)
+    np.testing.assert_array_equal(oa["state"], ob["state"])
+    a.close(), b.close()

@@ -500,3 +500,18 @@ def test_dm_control_suite_envs_through_shimmy(env_id, instruction, camera, names
         assert env.observation_space.contains(obs)
     assert seen == {n: n for n in names}, "each body is its own entity, and each gets a node"
     env.close()
+
+
+def test_an_instruction_that_names_no_object_warns_with_the_objects(capsys, tmp_path):
+    from sg_bench.cli import main
+
+    with pytest.warns(UserWarning, match="names none of the objects.*fingertip.*give an instruction"):
+        env = SceneGraphObservation(gym.make("Reacher-v5"), instruction="pick up the banana", camera="free",
+                                    image_size=32)
+    assert env.entities == [] and not env.graph.has_entities
+    env.close()
+    with pytest.warns(UserWarning, match="names none"):
+        assert main(["view", "Reacher-v5", "--instruction", "pick up the banana", "--size", "32",
+                     "--out", str(tmp_path / "v.png")]) != 0
+    assert "names none of the objects" in capsys.readouterr().err
+    assert not (tmp_path / "v.png").exists()

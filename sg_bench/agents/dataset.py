@@ -36,10 +36,8 @@ REPLAY_ATOL = 1e-4
 
 
 def store_fingerprint(store: EpisodeStore, names: list[str]) -> str:
-    """A hash of the dataset's metadata and its episodes (name, seed, steps): what a checkpoint was trained on."""
-    meta = {k: store.meta.get(k) for k in ("env_id", "env_version", "env_kwargs", "image_size", "obs_mode", "format")}
-    eps = [(n, int(store.open_episode(n).attrs["steps"])) for n in names]
-    return hashlib.sha256(json.dumps([meta, eps], sort_keys=True, default=str).encode()).hexdigest()[:16]
+    """What a checkpoint was trained on: `EpisodeStore.fingerprint` (metadata, episodes and their chunk checksums)."""
+    return store.fingerprint(names)
 
 
 def graph_wrapper_kwargs(cfg: AgentConfig) -> dict:

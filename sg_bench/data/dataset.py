@@ -40,13 +40,12 @@ class EpisodeWindows:
             raise StoreError(f"{path} holds no episodes in {split!r}")
         self.split, self.obs_keys, self.action_key = split, tuple(obs_keys), action_key
         self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
-        self._groups = [self.store.open_episode(n, split) for n in self.names]
-        self.lengths = np.array([int(g.attrs["steps"]) for g in self._groups])
+        self.lengths = np.array([self.store.episode_length(n, split) for n in self.names])
+        written = {n: self.store.array_keys(n, split) for n in self.names}
         for key in (*self.obs_keys, action_key):
-            lacking = [n for n, g in zip(self.names, self._groups) if key not in g]
+            lacking = [n for n in self.names if key not in written[n]]
             if len(lacking) == len(self.names):
-                raise StoreError(f"{path}: no episode has an array {key!r}; arrays: "
-                                 f"{sorted(self._groups[0].array_keys())}")
+                raise StoreError(f"{path}: no episode has an array {key!r}; arrays: {written[self.names[0]]}")
             if lacking:
                 raise StoreError(f"{path}: episode(s) {lacking} in {split!r} have no array {key!r} (the others do): "
                                  f"they are damaged; move them aside with `sg-bench inspect {path} --verify "
@@ -54,13 +53,17 @@ class EpisodeWindows:
         self._cache: dict[tuple[int, str], np.ndarray] = {}
         self.cache_bytes, self._cached_bytes = cache_bytes, 0
         self._lowdim = {k for k in (*self.obs_keys, action_key)
-                        if np.prod(self._groups[0][k].shape[1:]) * self._groups[0][k].dtype.itemsize <= LOWDIM_MAX_BYTES_PER_STEP}
+                        if self._step_bytes(self.names[0], k) <= LOWDIM_MAX_BYTES_PER_STEP}
         pad_before, pad_after = n_obs_steps - 1, n_action_steps - 1
         index = []
         for e, t in enumerate(self.lengths):
             for s in range(-pad_before, t - horizon + pad_after + 1):
                 index.append((e, s))
         self.index = np.array(index, dtype=np.int64).reshape(-1, 2)
+
+    def _step_bytes(self, name: str, key: str) -> int:
+        layout = self.store.array_layout(name, key, self.split)
+        return int(np.prod(layout["shape"][1:], dtype=np.int64)) * layout["dtype"].itemsize
 
     def __len__(self) -> int:
         return len(self.index)
@@ -73,8 +76,7 @@ class EpisodeWindows:
         cached = self._cache.get((e, key))
         if cached is not None:
             return cached[steps]
-        arr = self._groups[e][key]
-        nbytes = int(np.prod(arr.shape, dtype=np.int64)) * arr.dtype.itemsize
+        nbytes = self._step_bytes(self.names[e], key) * int(self.lengths[e])
         if self._cached_bytes + nbytes <= self.cache_bytes:
             self._cache[(e, key)] = full = self.store.read_array(self.names[e], key, self.split)
             self._cached_bytes += nbytes

@@ -224,7 +224,7 @@ class _Cache:
     def meta(self, name: str) -> dict[str, Any]:
         """What a cache file of episode `name` must record to be served: format, key, episode, its steps and
         the fingerprint of the stored episode (seed, steps, array checksums)."""
-        steps = int(self.store.open_episode(name, self.split).attrs["steps"])
+        steps = self.store.episode_length(name, self.split)
         return {"format": FORMAT, "key": self.folder.name, "episode": f"{self.split}/{name}", "steps": steps,
                 "source": _fingerprint(self.store, name, self.split)}
 

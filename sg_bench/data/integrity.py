@@ -40,6 +40,11 @@ class Damage:
         return f"{where}: {self.reason}"
 
 
+def crc32c(data: bytes) -> int:
+    """CRC32C of `data` (the store's checksum for metadata files and records)."""
+    return google_crc32c.value(data)
+
+
 def block_checksums(value: np.ndarray, rows_per_chunk: int) -> list[int]:
     """CRC32C of each block of `rows_per_chunk` rows of `value` (the last block may be shorter)."""
     value = np.ascontiguousarray(value)

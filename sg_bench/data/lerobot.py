@@ -246,7 +246,7 @@ def _features(task: _Task, state_dim: int, action_dim: int, sizes: dict[str, tup
 
 def _frames(store: EpisodeStore, name: str, episode: int, start: int, task: _Task) -> dict[str, np.ndarray]:
     """The per-frame columns of one episode (every feature but the videos)."""
-    steps = int(store.open_episode(name).attrs["steps"])
+    steps = store.episode_length(name)
     cols = {"observation.state": store.read_array(name, "proprio").astype(np.float32),
             "action": store.read_array(name, "action").astype(np.float32),
             "next.reward": store.read_array(name, "reward").astype(np.float32),

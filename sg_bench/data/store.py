@@ -15,21 +15,29 @@ Each episode group holds, per step t = 0..T-1 (the observation *before* action t
 ``subtask_success`` (T, S) bool (after the step); ``object_pos``/``object_quat`` (T, K, ...), ``in_view`` (T, C, K);
 ``sim_state`` (T, n) = MuJoCo's full physics state, so observations can be re-rendered at another size; for
 Spot ``mode_raw`` (T,) and ``mode_smoothed`` (T,) (the supplement's sigmoid-smoothed mode target); and
-attrs: seed, success, steps, subtask names and final success, episode info, expert, wall time, and
-``checksums`` (per array, the CRC32C of each time chunk's decoded bytes, see `sg_bench.data.integrity`).
+attrs: seed, success, steps, subtask names and final success, episode info, expert, wall time,
+``checksums`` (per array, the CRC32C of each time chunk's decoded bytes, see `sg_bench.data.integrity`),
+``arrays`` (per array, its layout as written: dtype, shape, chunks and the CRC32C of its ``zarr.json``, which holds
+the codec) and ``attrs_crc32c`` (the CRC32C of every other attribute, so the record itself cannot change unseen).
 
 Integrity: chunks are zstd frames with zstd's checksum on, every chunk is written (also all-fill-value ones),
-and `read_array` (the one way data leaves the store) checks that the chunks it needs exist and match their
-CRC32C before it returns anything; a mismatch raises `DamagedEpisodeError` naming the episode and array.
+and `read_array` (the one way data leaves the store) checks that the episode's attributes match their checksum,
+that the array's metadata is the one written (dtype, shape, chunking, codec), that the chunks it needs exist and
+that they match their CRC32C before it returns anything; a mismatch raises `DamagedEpisodeError` naming the episode
+and array. `episode_length` is the one checked source of an episode's length. Names in ``episodes/`` and
+``failures/`` that are not episode folders (``ep_`` and digits) are skipped with a warning (`strays` lists them).
 `verify` checks a whole store; `quarantine` moves a damaged episode aside so `collect` redoes its seed.
 Writers (mode ``"a"``/``"w"``) hold the store's writer lock (`sg_bench.data.lock`); readers take no lock.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
 import shutil
+import warnings
 import weakref
 from datetime import datetime, timezone
 from pathlib import Path
@@ -46,14 +54,25 @@ from sg_bench.data.lock import LOCK_FILES, WriterLock
 
 __all__ = ["EpisodeStore", "StoreError", "DamagedEpisodeError", "Damage", "episode_name", "FORMAT"]
 
-FORMAT = "sg_bench.episodes/2"  # 2: per-chunk CRC32C in every episode's attrs, zstd checksums, all chunks written
+FORMAT = "sg_bench.episodes/3"  # 3: each array's layout and the attributes themselves are checksummed too
+OLD_FORMATS = {"sg_bench.episodes/1": "format 1 stores carry no checksums",
+               "sg_bench.episodes/2": "format 2 stores do not checksum their metadata (dtype, shape, attributes)"}
 EPISODES, FAILURES, QUARANTINE = "episodes", "failures", "quarantine"
 TMP_PREFIX = ".tmp-"
+EPISODE_NAME = re.compile(r"ep_\d{6,}(\.\d+)?")
+ATTRS_CHECKSUM = "attrs_crc32c"
+_warned_strays: set[tuple[str, str, tuple[str, ...]]] = set()
 COMPRESSOR = ZstdCodec(level=0, checksum=True)  # level 0 = zstd's default (3), what zarr picks when not told
 
 
 def episode_name(seed: int) -> str:
     return f"ep_{seed:06d}"
+
+
+def attrs_checksum(attrs: dict[str, Any]) -> int:
+    """CRC32C of an episode's attributes (all but the checksum itself), in canonical JSON."""
+    body = {k: v for k, v in attrs.items() if k != ATTRS_CHECKSUM}
+    return integrity.crc32c(json.dumps(body, sort_keys=True, separators=(",", ":"), default=str).encode())
 
 
 def _chunks(shape: tuple[int, ...], dtype) -> tuple[int, ...]:
@@ -126,9 +145,9 @@ class EpisodeStore:
             raise StoreError(f"{self.path}: the store's root metadata is unreadable ({exc}); it is corrupt") from exc
         mismatch = None
         if attrs.get("format") != FORMAT:
+            old = OLD_FORMATS.get(attrs.get("format"))
             mismatch = (f"{self.path} has format {attrs.get('format')!r}, this sg_bench reads {FORMAT!r}"
-                        + (" (format 1 stores carry no checksums)" if attrs.get("format") == "sg_bench.episodes/1" else "")
-                        + "; collect it again with --overwrite")
+                        + (f" ({old})" if old else "") + "; collect it again with --overwrite")
         for key, value in (meta or {}).items():
             if mismatch is None and json.dumps(attrs.get(key), sort_keys=True) != json.dumps(value, sort_keys=True):
                 mismatch = (f"{self.path} was collected with {key}={attrs.get(key)!r}, not {value!r}; collect into "
@@ -166,14 +185,42 @@ class EpisodeStore:
 
     # -------------------------------------------------------------- listing
     def episodes(self, split: str = EPISODES) -> list[str]:
+        """The complete episodes of `split`, by name. Other folders there (`strays`) are skipped, with a warning
+        the first time a store shows them."""
         folder = self.path / split
         if not folder.is_dir():
             return []
-        return sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith(TMP_PREFIX))
+        names = sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith(TMP_PREFIX))
+        strays = tuple(n for n in names if not EPISODE_NAME.fullmatch(n))
+        if strays and (str(self.path), split, strays) not in _warned_strays:
+            _warned_strays.add((str(self.path), split, strays))
+            warnings.warn(f"{folder} holds folder(s) that are not episodes: {list(strays)}; they are skipped (move "
+                          "them out of the store to silence this)", stacklevel=2)
+        return [n for n in names if n not in strays]
+
+    def strays(self, split: str = EPISODES) -> list[str]:
+        """Folders in `split` that are not episodes (not ``ep_`` and digits, not in flight): never read, never
+        counted."""
+        folder = self.path / split
+        if not folder.is_dir():
+            return []
+        return sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith(TMP_PREFIX)
+                      and not EPISODE_NAME.fullmatch(p.name))
 
     def seeds_done(self) -> set[int]:
         """Seeds with a complete episode (success or failure); quarantined episodes' seeds are not done."""
-        return {int(n.split("_")[1]) for split in (EPISODES, FAILURES) for n in self.episodes(split)}
+        return {int(n.split("_")[1].split(".")[0]) for split in (EPISODES, FAILURES) for n in self.episodes(split)}
+
+    def fingerprint(self, names: list[str] | None = None, split: str = EPISODES) -> str:
+        """A hash of the dataset's metadata and of episodes `names` of `split` (default: all): name, steps and
+        every chunk's checksum, so two stores with the same fingerprint serve the same data."""
+        meta = {k: self.meta.get(k) for k in ("env_id", "env_version", "env_kwargs", "image_size", "obs_mode",
+                                               "format")}
+        eps = []
+        for n in self.episodes(split) if names is None else names:
+            attrs = dict(self.open_episode(n, split).attrs)
+            eps.append((n, int(attrs["steps"]), attrs.get("checksums")))
+        return hashlib.sha256(json.dumps([meta, eps], sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     def quarantined(self) -> list[str]:
         """``split/name`` of every episode moved aside by `quarantine`."""
@@ -207,7 +254,7 @@ class EpisodeStore:
             raise StoreError(f"{final} already exists: seed {seed} was collected before")
         tmp = self.path / split / f"{TMP_PREFIX}{name}-{os.getpid()}"
         group = zarr.open_group(str(tmp), mode="w")
-        checksums = {}
+        checksums, layout = {}, {}
         for key, value in arrays.items():
             value = np.ascontiguousarray(value)
             chunks = _chunks(value.shape, value.dtype)
@@ -215,8 +262,15 @@ class EpisodeStore:
                                      compressors=COMPRESSOR, config={"write_empty_chunks": True})
             arr[...] = value
             checksums[key] = integrity.block_checksums(value, chunks[0])
-        group.attrs.update({"seed": int(seed), "success": bool(success), **attrs,
-                            "checksum_algorithm": integrity.ALGORITHM, "checksums": checksums})
+            layout[key] = {"dtype": str(value.dtype), "shape": list(value.shape), "chunks": list(chunks),
+                           "metadata_crc32c": integrity.crc32c((tmp / key / "zarr.json").read_bytes())}
+        record = {"seed": int(seed), "success": bool(success), **attrs,
+                  "checksum_algorithm": integrity.ALGORITHM, "checksums": checksums, "arrays": layout}
+        lengths = {k: v["shape"][0] for k, v in layout.items()}
+        if "steps" in record and any(n != record["steps"] for n in lengths.values()):
+            raise StoreError(f"episode {name}: steps={record['steps']} but the arrays have {lengths} steps")
+        record[ATTRS_CHECKSUM] = attrs_checksum(record)
+        group.attrs.update(record)
         os.rename(tmp, final)
         self._forget(split, name)
         return final
@@ -253,11 +307,24 @@ class EpisodeStore:
         path = self.path / split / name
         try:
             group = zarr.open_group(str(path), mode="r")
-            _ = dict(group.attrs)["steps"]
+            attrs = dict(group.attrs)
+            _ = attrs["steps"]
         except Exception as exc:  # noqa: BLE001
-            raise StoreError(f"{path}: episode metadata is unreadable or incomplete ({exc}); the store is corrupt: "
-                             + _fix(self.path)) from exc
+            if not path.is_dir():
+                raise StoreError(f"{path} is not an episode of this store; episodes: {self.episodes(split)[:10]}") \
+                    from None
+            raise self._damaged(split, name, "", f"episode metadata is unreadable or incomplete ({exc})") from exc
+        if attrs.get(ATTRS_CHECKSUM) != attrs_checksum(attrs):
+            raise self._damaged(split, name, "", "the episode's attributes (its zarr.json) changed since it was "
+                                "written (steps, checksums or array records differ from their checksum)")
         return group
+
+    def episode_length(self, name: str, split: str = EPISODES) -> int:
+        """The episode's number of steps, from its checked attributes: every reader takes the length from here."""
+        group = self._open.get((split, name))
+        if group is None:
+            group = self._open[(split, name)] = self.open_episode(name, split)
+        return int(group.attrs["steps"])
 
     def read_array(self, name: str, key: str, split: str = EPISODES, sel=slice(None)) -> np.ndarray:
         """Array `key` of episode `split/name`, verified; `sel` indexes it (its first element selects steps).
@@ -278,15 +345,46 @@ class EpisodeStore:
         cached = self._arrays.get((split, name, key))
         if cached is not None and cached[0] is group:
             return cached[1]
+        record = group.attrs.get("arrays", {}).get(key)
+        folder = self.path / split / name / key
+        if record is None:
+            keys = sorted(group.attrs.get("arrays", {}))
+            raise StoreError(f"{self.path / split / name}: no array {key!r} was written in this episode (it holds "
+                             f"{keys})")
+        if not folder.is_dir():
+            raise self._damaged(split, name, key, f"the array's folder {key}/ is missing")
+        meta_file = folder / "zarr.json"
+        if not meta_file.is_file():
+            raise self._damaged(split, name, key, f"the array's metadata file {key}/zarr.json is missing")
+        if integrity.crc32c(meta_file.read_bytes()) != record["metadata_crc32c"]:
+            raise self._damaged(split, name, key, f"the array's metadata ({key}/zarr.json) changed since it was "
+                                f"written (written as {record['dtype']} {tuple(record['shape'])}, chunks "
+                                f"{tuple(record['chunks'])})")
         try:
             arr = group[key]
-            self._arrays[(split, name, key)] = (group, arr)
-            return arr
-        except KeyError:
-            keys = sorted(group.attrs.get("checksums", {})) or sorted(group.array_keys())
-            raise self._damaged(split, name, key, f"no array {key!r} (the episode holds {keys})") from None
         except Exception as exc:  # noqa: BLE001 - an unreadable array zarr.json
             raise self._damaged(split, name, key, f"array metadata unreadable ({exc})") from exc
+        if (str(arr.dtype), list(arr.shape), list(arr.chunks)) != (record["dtype"], record["shape"], record["chunks"]):
+            raise self._damaged(split, name, key, f"the array reads as {arr.dtype} {arr.shape} chunks {arr.chunks}, "
+                                f"written as {record['dtype']} {tuple(record['shape'])} chunks "
+                                f"{tuple(record['chunks'])}")
+        self._arrays[(split, name, key)] = (group, arr)
+        return arr
+
+    def array_layout(self, name: str, key: str, split: str = EPISODES) -> dict[str, Any]:
+        """Array `key`'s checked layout (``dtype``, ``shape``, ``chunks``) as written, without reading its data."""
+        group = self._open.get((split, name))
+        if group is None:
+            group = self._open[(split, name)] = self.open_episode(name, split)
+        arr = self._array(group, name, key, split)
+        return {"dtype": arr.dtype, "shape": tuple(arr.shape), "chunks": tuple(arr.chunks)}
+
+    def array_keys(self, name: str, split: str = EPISODES) -> list[str]:
+        """The arrays written in the episode (from its checked record)."""
+        group = self._open.get((split, name))
+        if group is None:
+            group = self._open[(split, name)] = self.open_episode(name, split)
+        return sorted(group.attrs["arrays"])
 
     def _read(self, group, name: str, key: str, split: str, sel=slice(None)) -> np.ndarray:
         arr = self._array(group, name, key, split)
@@ -336,16 +434,17 @@ class EpisodeStore:
         """
         try:
             group = self.open_episode(name, split)
-        except StoreError as exc:
-            return [Damage(split, name, "", f"episode metadata unreadable ({exc.__cause__})")]
+        except DamagedEpisodeError as exc:
+            return [exc.damage]
         expected = group.attrs.get("checksums")
         if not isinstance(expected, dict) or not expected:
             return [Damage(split, name, "", "no checksums recorded (the episode's attrs were rewritten)")]
         found = []
         steps = int(group.attrs["steps"])
         try:
-            extra = sorted(set(group.array_keys()) - set(expected))
-        except Exception:  # noqa: BLE001 - an unreadable member; the loop below names it
+            on_disk = {p.name for p in (self.path / split / name).iterdir() if p.is_dir()}
+            extra = sorted(on_disk - set(expected))
+        except OSError:  # an unreadable folder; the loop below names what it lacks
             extra = []
         found += [Damage(split, name, k, "array has no recorded checksum (added after the episode was written)")
                   for k in extra]

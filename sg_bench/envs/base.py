@@ -285,6 +285,8 @@ class MujocoTaskEnv(gym.Env):
         return len(self._proprio())
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ConfigError(f"seed={seed!r}: give a non-negative int (or None for a random one)")
         super().reset(seed=seed)
         mujoco.mj_resetData(self.model, self.data)
         self._initialize_episode()
@@ -336,7 +338,13 @@ class MujocoTaskEnv(gym.Env):
         return self._get_obs(), 0.0, False, True, info
 
     def _check_action(self, action) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
+        """The action as float64, clipped to ``action_space`` (values outside it are clipped, as the action's
+        description says); non-numeric, boolean or complex actions, a wrong shape and NaN/inf are refused."""
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "iuf":
+            raise ConfigError(f"action has dtype {raw.dtype} ({np.ravel(raw)[:4].tolist()}...): give an array of "
+                              f"{self.action_space.shape[0]} real numbers ({self._action_doc()})")
+        a = raw.astype(np.float64)
         if a.shape != self.action_space.shape:
             raise ConfigError(
                 f"action has shape {a.shape}, expected {self.action_space.shape} ({self._action_doc()})"

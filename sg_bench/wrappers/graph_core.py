@@ -199,6 +199,8 @@ class SceneGraph:
         words = self.extractor.extract(instruction, vocabulary)
         self.entity_objects: dict[str, list[str]] = resolve_entities(words, vocabulary)
         self.entities: list[str] = [w for w in words if self.entity_objects[w]] or list(words)
+        if not any(self.entity_objects.values()):
+            warnings.warn(self.no_entity_message(vocabulary), stacklevel=3)
         self.extraction_s = time.perf_counter() - t0
         """Seconds entity extraction took (once per task, at construction)."""
         self.step_s: dict[str, float] = dict.fromkeys(STAGES, 0.0)
@@ -206,6 +208,18 @@ class SceneGraph:
         (appearance and centroids of the nodes seen), assemble (the output arrays)."""
         self.appearance_key = "crop" if self.encoder.kind == "crop" else "embedding"
         self.reset()
+
+    def no_entity_message(self, vocabulary: dict[str, tuple[str, ...]]) -> str:
+        """What to say when the instruction names none of the env's objects (the graph will hold no node)."""
+        names = sorted(vocabulary)
+        shown = ", ".join(names[:30]) + (f" and {len(names) - 30} more" if len(names) > 30 else "")
+        return (f"the instruction {self.instruction!r} names none of the objects of {self.source} ({shown}); the "
+                "scene graph will hold no node: give an instruction that names one of them")
+
+    @property
+    def has_entities(self) -> bool:
+        """Whether some entity of the instruction resolves to an object of the env."""
+        return any(self.entity_objects.values())
 
     # ------------------------------------------------------------------ arrays
     def array_specs(self) -> dict[str, tuple[tuple[int, ...], np.dtype, float, float]]:

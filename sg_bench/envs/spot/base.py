@@ -165,7 +165,7 @@ class SpotEnv(MujocoTaskEnv):
 
     def _action_doc(self) -> str:
         return ("11 values: base vx, vy, wz in [-1, 1], 6 arm joint targets (rad; followed at most 3 rad/s), "
-                "gripper in [-1, 1], mode")
+                "gripper in [-1, 1], mode in [-0.5, 1.5]; values outside the ranges are clipped")
 
     def _apply_action(self, action: np.ndarray) -> None:
         d = self.data

@@ -83,7 +83,8 @@ class TabletopEnv(MujocoTaskEnv):
         return spaces.Box(-1.0, 1.0, (7,), np.float32)
 
     def _action_doc(self) -> str:
-        return "7 values in [-1, 1]: tcp linear velocity xyz, tcp angular velocity xyz (base frame), gripper"
+        return ("7 values in [-1, 1] (values outside are clipped): tcp linear velocity xyz, tcp angular velocity xyz "
+                "(base frame), gripper")
 
     # --------------------------------------------------------------- robot
     def solve_ik(self, pos, rot, q0=HOME_QPOS, iters: int = 200) -> np.ndarray:
