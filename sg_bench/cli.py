@@ -38,6 +38,7 @@ from sg_bench.bench.commands import (add_demo, add_evaluate, add_leaderboard, ad
 from sg_bench.envs import resolve_env_id
 from sg_bench.errors import ConfigError, SgBenchError, UnknownEnvError
 from sg_bench.provenance import provenance
+from sg_bench.tiers import TIER_NAMES
 
 DEFAULT_ENV = "sg_bench/PineappleBowl-v0"
 
@@ -484,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", required=True, help="rgb, visible_objects, scene_graph, sg_no_3d, sg_no_location, "
                    "ptp or oracle_state")
     p.add_argument("--data", required=True, help="the episode store (from `sg-bench collect`)")
-    p.add_argument("--tier", default="quick", choices=("smoke", "quick", "paper"))
+    p.add_argument("--tier", default="quick", choices=TIER_NAMES)
     p.add_argument("--out", required=True, help="run directory; a rerun continues from OUT/last.pt")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--steps", type=positive_int, default=None, help="total training steps (default: the tier's)")

@@ -10,10 +10,10 @@
 from sg_bench.agents.config import AgentConfig, DiffusionConfig, EncoderConfig, ObsConfig, TrainConfig
 from sg_bench.agents.diffusion import DiffusionAgent
 from sg_bench.agents.evaluate import EVAL_SEED, evaluate
-from sg_bench.agents.presets import METHODS, TIER_NAMES, TIERS, make_config
+from sg_bench.agents.presets import METHODS, PRESETS, TIER_NAMES, make_config
 from sg_bench.agents.train import train
 
 Agent = DiffusionAgent
 
 __all__ = ["Agent", "AgentConfig", "DiffusionAgent", "DiffusionConfig", "EVAL_SEED", "EncoderConfig", "METHODS",
-           "ObsConfig", "TIERS", "TIER_NAMES", "TrainConfig", "evaluate", "make_config", "train"]
+           "ObsConfig", "PRESETS", "TIER_NAMES", "TrainConfig", "evaluate", "make_config", "train"]

@@ -1,13 +1,8 @@
-"""The methods of the paper as presets of the one agent, at three tiers (`make_config(method, tier)`).
+"""The methods of the paper as presets of the one agent, at every tier (`make_config(method, tier)`).
 
 A method fixes what the agent observes and how it encodes it (and, for PTP, the transformer head, the long history
-and the past actions); a tier fixes sizes and training. Ablations are ``dataclasses.replace`` of the scene-graph
-preset, never copies. Tiers:
-
-- ``smoke``: tiny nets and tens of steps, for tests and CI.
-- ``quick``: one method on one task within about an hour of one CPU core, train and evaluate (sized by the gate
-  of issue 13; see the README's "Agents" section for what it measures and how it differs from the paper).
-- ``paper``: the paper's sizes (U-Net [256, 512, 1024], DDIM 16, 200 epochs of the demos, batch 64), GPU work.
+and the past actions); a tier (`sg_bench.tiers`) fixes sizes and training. Ablations are ``dataclasses.replace`` of
+the scene-graph preset, never copies.
 """
 
 from __future__ import annotations
@@ -16,6 +11,7 @@ from dataclasses import replace
 
 from sg_bench.agents.config import AgentConfig, DiffusionConfig, EncoderConfig, ObsConfig
 from sg_bench.errors import ConfigError
+from sg_bench.tiers import TIER_NAMES, get_tier
 
 _SG = ObsConfig(obs_mode="rgbd", scene_graph=True, graph_kwargs=(("drop", ()), ("memory", True)), lowdim_keys=("proprio",))
 
@@ -37,40 +33,22 @@ METHODS["ptp"] = replace(METHODS["rgb"], method="ptp",
                          diffusion=DiffusionConfig(backbone="transformer", n_obs_steps=10, n_past_actions=10,
                                                    n_candidates=10))
 
-TIER_NAMES = ("smoke", "quick", "paper")
-
-
-def _tier(cfg: AgentConfig, tier: str) -> AgentConfig:
+def _tier(cfg: AgentConfig, tier_name: str) -> AgentConfig:
+    """`cfg` with the sizes and training of tier `tier_name` (`sg_bench.tiers`, the only source of those numbers)."""
+    tier = get_tier(tier_name)
     d, e, t = cfg.diffusion, cfg.encoder, cfg.train
-    ptp = d.backbone == "transformer"
-    if tier == "smoke":
-        d = replace(d, down_dims=(16, 32), n_groups=4, step_embed_dim=16, num_inference_steps=4, horizon=8,
-                    n_action_steps=4, t_width=32, t_layers=1, t_heads=2,
-                    **({"n_obs_steps": 3, "n_past_actions": 3, "n_candidates": 3} if ptp else {}))
-        e = replace(e, hidden=32, out_dim=16, d_model=16, n_heads=2, n_layers=1, crop_channels=(8, 16),
-                    resnet_width=16 if e.kind == "rgb" else e.resnet_width, frozen_from="init" if ptp else "")
-        t = replace(t, steps=20, batch_size=8, lr=1e-3, warmup_steps=2, val_episodes=1, val_every=10, log_every=5,
-                    checkpoint_every=10)
-    elif tier == "quick":
-        # Measured on PineappleBowl (README, "Quick tier"): the state policy learns far faster predicting the clean
-        # chunk (sample: 94 % of 50 after 8k steps; epsilon: 62 % after 12k), the camera and graph policies do not
-        # (scene_graph, sample: 48 % after 8k; epsilon: 70 % after 12k), so each keeps what worked for it.
-        lowdim = e.kind == "lowdim"
-        d = replace(d, down_dims=(32, 64, 128), n_groups=8, step_embed_dim=64, num_inference_steps=10,
-                    prediction_type="sample" if lowdim else "epsilon", t_width=128, t_layers=3)
-        e = replace(e, hidden=256, out_dim=64, d_model=64, n_heads=4, n_layers=2, crop_channels=(16, 32, 64),
-                    resnet_width=16 if e.kind == "rgb" else e.resnet_width)
-        t = replace(t, steps=8_000 if lowdim else 12_000, batch_size=64, lr=1e-3, warmup_steps=200, val_episodes=8,
-                    val_every=500,
-                    log_every=50, checkpoint_every=1000, eval_every=2000, eval_episodes=20)
-    elif tier == "paper":
-        d = replace(d, down_dims=(256, 512, 1024), num_inference_steps=16, step_embed_dim=128)
-        e = replace(e, hidden=512, out_dim=256, d_model=256, n_heads=8, n_layers=4)
-        t = replace(t, steps=200 * 300 * 110 // 64, batch_size=64, lr=1e-4, warmup_steps=500, val_episodes=10,
-                    val_every=2000, checkpoint_every=5000)
-    else:
-        raise ValueError(f"tier={tier!r}: use one of {TIER_NAMES}")
-    return replace(cfg, tier=tier, diffusion=d, encoder=e, train=t)
+    ptp, lowdim = d.backbone == "transformer", e.kind == "lowdim"
+    d = replace(d, **dict(tier.diffusion), **(dict(tier.ptp_diffusion) if ptp else {}))
+    prediction = tier.prediction_type_lowdim if lowdim else tier.prediction_type
+    if prediction is not None:
+        d = replace(d, prediction_type=prediction)
+    e = replace(e, **dict(tier.encoder))
+    if e.kind == "rgb" and tier.rgb_resnet_width is not None:
+        e = replace(e, resnet_width=tier.rgb_resnet_width)
+    if tier_name == "smoke" and ptp:  # no rgb run to freeze in seconds: PTP's encoder starts from its init
+        e = replace(e, frozen_from="init")
+    t = replace(t, **dict(tier.train), steps=tier.steps_for(lowdim))
+    return replace(cfg, tier=tier_name, diffusion=d, encoder=e, train=t)
 
 
 def with_dinov2(cfg: AgentConfig, checkpoint: str) -> AgentConfig:
@@ -94,4 +72,5 @@ def make_config(method: str, tier: str = "quick", **train_overrides) -> AgentCon
     return cfg
 
 
-TIERS = {tier: {m: make_config(m, tier) for m in METHODS} for tier in TIER_NAMES}
+PRESETS = {tier: {m: make_config(m, tier) for m in METHODS} for tier in TIER_NAMES}
+"""Every method's resolved config at every tier."""

@@ -18,6 +18,7 @@ from sg_bench.argtypes import non_negative_int, parse_kwargs, positive_int
 from sg_bench.envs import resolve_env_id
 from sg_bench.envs.experts import KNOWLEDGE
 from sg_bench.errors import ConfigError
+from sg_bench.tiers import TIER_NAMES
 
 RESULTS = "leaderboard/results.jsonl"
 
@@ -159,7 +160,7 @@ def run_sweep(args) -> int:
 
 def add_sweep(sub, func) -> None:
     p = sub.add_parser("sweep", help="run the benchmark grid, resumable (in-process or on Ray)")
-    p.add_argument("--tier", default="quick", choices=("smoke", "quick", "paper"))
+    p.add_argument("--tier", default="quick", choices=TIER_NAMES)
     p.add_argument("--tasks", default="all", help="all, tabletop, spot or comma-separated names")
     p.add_argument("--scenarios", default="all",
                    help="all or comma-separated scenario labels of those tasks (num_toys=2 or num_toys2, default)")
@@ -226,7 +227,7 @@ def add_demo(sub, func) -> None:
                                     "methods, evaluate them and the experts, plot)")
     p.add_argument("--task", default="PineappleBowl")
     p.add_argument("--methods", default=DEMO_METHODS, help="comma-separated methods (experts and learned)")
-    p.add_argument("--tier", default="smoke", choices=("smoke", "quick", "paper"))
+    p.add_argument("--tier", default="smoke", choices=TIER_NAMES)
     p.add_argument("--episodes", type=positive_int, default=10, help="evaluation episodes per method")
     p.add_argument("--out", default="outputs/demo")
     p.add_argument("--quiet", action="store_true")

@@ -6,21 +6,18 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from sg_bench.bench.results import scenario_of, task_name
-from sg_bench.envs import ALL_IDS, SPOT_IDS, TABLETOP_IDS
+from sg_bench.bench.results import scenario_of
+from sg_bench.envs import ALL_IDS, SPOT_IDS, TABLETOP_IDS, scenarios, task_name
 from sg_bench.errors import ConfigError
+from sg_bench.tiers import get_tier
 
-# Clean-Table is reported per toy count (the paper's three scenarios); every other task has one scenario.
-SCENARIOS: dict[str, tuple[dict[str, Any], ...]] = {
-    env_id: ({"num_toys": 1}, {"num_toys": 2}, {"num_toys": 3}) if task_name(env_id) == "CleanTable" else ({},)
-    for env_id in ALL_IDS
-}
+# Every task's scenarios, as `sg_bench.envs` declares them beside the registrations.
+SCENARIOS: dict[str, tuple[dict[str, Any], ...]] = {env_id: scenarios(env_id) for env_id in ALL_IDS}
 EXPERT_METHODS = ("expert_privileged", "expert_observed", "expert_memoryless")
 # The learned methods (presets of `sg_bench.agents.presets.METHODS`): baselines, ours, then our ablations.
 LEARNED_METHODS = ("rgb", "visible_objects", "ptp", "scene_graph", "sg_no_3d", "sg_no_location", "oracle_state")
 ABLATIONS = {"sg_no_3d": "scene_graph", "sg_no_location": "scene_graph"}
 METHODS = EXPERT_METHODS + LEARNED_METHODS
-TIERS = ("smoke", "quick", "paper")
 
 
 @dataclass(frozen=True, order=True)
@@ -109,8 +106,7 @@ def grid(tasks: tuple[str, ...], methods: tuple[str, ...], tier: str, seeds: int
          scenarios: tuple[str, ...] | None = None) -> list[Cell]:
     """Every cell; expert cells once (seed 0: they do not train), learned cells for seeds 0..seeds-1.
     ``scenarios`` (labels from `resolve_scenarios`) keeps only those scenarios; None keeps all."""
-    if tier not in TIERS:
-        raise ConfigError(f"tier={tier!r}: use one of {TIERS}")
+    get_tier(tier)
     if seeds < 1:
         raise ConfigError(f"seeds={seeds} must be >= 1")
     cells = []
@@ -124,5 +120,5 @@ def grid(tasks: tuple[str, ...], methods: tuple[str, ...], tier: str, seeds: int
     return cells
 
 
-__all__ = ["ABLATIONS", "Cell", "EXPERT_METHODS", "LEARNED_METHODS", "METHODS", "SCENARIOS", "TIERS", "grid",
+__all__ = ["ABLATIONS", "Cell", "EXPERT_METHODS", "LEARNED_METHODS", "METHODS", "SCENARIOS", "grid",
            "resolve_methods", "resolve_scenarios", "resolve_tasks"]

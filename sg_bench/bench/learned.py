@@ -33,13 +33,8 @@ from sg_bench.data.collect import collect, default_episodes
 from sg_bench.data.graph_cache import SceneGraphConfig, build_graph_cache
 from sg_bench.data.store import EpisodeStore
 from sg_bench.errors import ConfigError
+from sg_bench.tiers import get_tier
 
-# Successful demos per task and scenario, and the camera size they are rendered at, by tier. The quick tier is
-# the recipe that passed issue 13's gate on PineappleBowl (200 demos at 64 px); the paper tier uses the paper's
-# demo counts (`default_episodes`) at 128 px.
-DEMOS = {"smoke": 4, "quick": 200, "paper": None}
-IMAGE_SIZES = {"smoke": 64, "quick": 64, "paper": 128}
-IMAGE_SIZE = IMAGE_SIZES["paper"]
 
 
 def data_dir(cell: Cell, ctx: SweepContext) -> Path:
@@ -47,7 +42,7 @@ def data_dir(cell: Cell, ctx: SweepContext) -> Path:
 
 
 def demos_for(cell: Cell) -> int:
-    from_tier = DEMOS[cell.tier]
+    from_tier = get_tier(cell.tier).demos
     return from_tier if from_tier is not None else default_episodes(cell.env_id)
 
 
@@ -110,7 +105,7 @@ class Collect:
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         # Seeds are tried in order and each is rolled out the same on any worker: the worker count changes speed only.
         collect(cell.env_id, demos_for(cell), data_dir(cell, ctx), seed=0, workers=ctx.workers(),
-                env_kwargs=cell.kwargs, image_size=IMAGE_SIZES[cell.tier], progress=False)
+                env_kwargs=cell.kwargs, image_size=get_tier(cell.tier).image_size, progress=False)
 
 
 @dataclass(frozen=True)
@@ -227,7 +222,7 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
     kwargs = dict(env_kwargs if env_kwargs is not None else ds.get("env_kwargs") or {})
     return agent, EvalConfig(
         env_id, kwargs, method=cfg.method, tier=cfg.tier, obs_mode=cfg.obs.obs_mode,
-        image_size=int(ds.get("image_size") or IMAGE_SIZE),
+        image_size=int(ds.get("image_size") or get_tier(cfg.tier).image_size),
         graph_kwargs=graph_wrapper_kwargs(cfg) if cfg.obs.scene_graph else None, train_seed=cfg.train.seed,
         policy={"checkpoint": str(path), "checkpoint_step": agent.checkpoint_step,
                 "dataset_fingerprint": ds.get("fingerprint"), "agent_config": config_to_dict(cfg)})
@@ -301,5 +296,5 @@ class CheckpointEvaluate:
 
 LEARNED_STAGES = (Collect(), GraphFeatures(), Train(), CheckpointEvaluate())
 
-__all__ = ["CheckpointEvaluate", "CheckpointPolicy", "Collect", "DEMOS", "GraphFeatures", "IMAGE_SIZES", "LEARNED_STAGES", "Train", "checkpoint_eval",
+__all__ = ["CheckpointEvaluate", "CheckpointPolicy", "Collect", "GraphFeatures", "LEARNED_STAGES", "Train", "checkpoint_eval",
            "checkpoint_factory", "recipe_logged"]

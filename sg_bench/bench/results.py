@@ -22,6 +22,7 @@ import pandas as pd
 from scipy.stats import binomtest
 
 from sg_bench.bench.attribution import had_fault
+from sg_bench.envs import scenario_kwarg, task_name
 from sg_bench.errors import ConfigError
 from sg_bench.provenance import provenance
 
@@ -40,18 +41,9 @@ COLUMNS = (
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
-# Scenario: the env kwarg a task's results are reported per value of (the paper's Clean-Table toy counts).
-SCENARIO_KWARGS = {"CleanTable": "num_toys"}
-
-
-def task_name(env_id: str) -> str:
-    """``sg_bench/CleanTable-v0`` -> ``CleanTable``."""
-    return env_id.split("/")[-1].rsplit("-v", 1)[0]
-
-
 def scenario_of(env_id: str, env_kwargs: dict) -> str:
     """The scenario label of an env config: ``num_toys=2`` for CleanTable, ``default`` otherwise."""
-    key = SCENARIO_KWARGS.get(task_name(env_id))
+    key = scenario_kwarg(env_id)
     if key is None:
         return "default"
     value = env_kwargs.get(key)

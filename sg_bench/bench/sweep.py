@@ -28,9 +28,9 @@ from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_fac
 from sg_bench.bench.grid import Cell
 from sg_bench.bench.results import ResultsLog, episode_key
 from sg_bench.errors import ConfigError
+from sg_bench.tiers import get_tier
 
 # Evaluation episodes per cell by tier (a sweep's --episodes overrides).
-EVAL_EPISODES = {"smoke": 2, "quick": 50, "paper": 100}
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ class SweepContext:
     results: str = "leaderboard/results.jsonl"
     """The results log every evaluate stage appends to."""
     episodes: int | None = None
-    """Evaluation episodes per cell (None: `EVAL_EPISODES` of the cell's tier)."""
+    """Evaluation episodes per cell (None: the ``eval_episodes`` of the cell's tier)."""
     videos: int = 0
     """Videos of the first episodes of each cell (under ``<root>/<cell>/videos``)."""
     command: str | None = None
@@ -59,7 +59,7 @@ class SweepContext:
         return max(1, int(self.cpus_per_cell))
 
     def episodes_for(self, cell: Cell) -> int:
-        return self.episodes or EVAL_EPISODES[cell.tier]
+        return self.episodes or get_tier(cell.tier).eval_episodes
 
     def cell_dir(self, cell: Cell) -> Path:
         return Path(self.root) / cell.name
@@ -296,6 +296,6 @@ def outcome_dict(o: CellOutcome) -> dict[str, Any]:
     return d
 
 
-__all__ = ["CellOutcome", "EVAL_EPISODES", "EXPERT_STAGES", "ExpertEvaluate", "Stage", "SweepContext", "cell_table",
+__all__ = ["CellOutcome", "EXPERT_STAGES", "ExpertEvaluate", "Stage", "SweepContext", "cell_table",
            "check_results_owner", "evaluation_done", "read_state", "results_conflict", "run_cell", "run_in_process",
            "stages_for"]

@@ -23,6 +23,9 @@ register(id="sg_bench/FeedGiraffe-v0", entry_point="sg_bench.envs.tabletop.feed_
          max_episode_steps=450)
 register(id="sg_bench/CleanTable-v0", entry_point="sg_bench.envs.tabletop.clean_table:CleanTableEnv",
          max_episode_steps=800)
+# The scenarios a task's results are reported per: one env kwarg and its values (the paper reports Clean-Table per
+# toy count). Every other task has one scenario, its defaults.
+SCENARIO_VALUES = {"CleanTable": ("num_toys", (1, 2, 3))}
 
 SPOT_IDS = ("sg_bench/ThrowTrash-v0", "sg_bench/HeatUpTea-v0", "sg_bench/HeatUpTeaLong-v0")
 
@@ -38,4 +41,22 @@ register(id="sg_bench/HeatUpTeaLong-v0", entry_point="sg_bench.envs.spot.heat_up
 
 ALL_IDS = TABLETOP_IDS + SPOT_IDS
 
-__all__ = ["ALL_IDS", "SPOT_IDS", "TABLETOP_IDS", "make", "resolve_env_id"]
+
+def task_name(env_id: str) -> str:
+    """``sg_bench/CleanTable-v0`` -> ``CleanTable``."""
+    return env_id.split("/")[-1].rsplit("-v", 1)[0]
+
+
+def scenario_kwarg(env_id: str) -> str | None:
+    """The env kwarg whose values are `env_id`'s scenarios (``num_toys`` for CleanTable), or None."""
+    return SCENARIO_VALUES.get(task_name(env_id), (None, ()))[0]
+
+
+def scenarios(env_id: str) -> tuple[dict, ...]:
+    """The env kwargs of each of `env_id`'s scenarios: ``({"num_toys": 1}, ...)`` for CleanTable, else ``({},)``."""
+    key, values = SCENARIO_VALUES.get(task_name(env_id), (None, ()))
+    return tuple({key: v} for v in values) or ({},)
+
+
+__all__ = ["ALL_IDS", "SCENARIO_VALUES", "SPOT_IDS", "TABLETOP_IDS", "make", "resolve_env_id", "scenario_kwarg",
+           "scenarios", "task_name"]

@@ -19,15 +19,9 @@ from collections import defaultdict
 import gymnasium as gym
 import numpy as np
 
-from sg_bench.envs import ALL_IDS
+from sg_bench.envs import ALL_IDS, scenarios
 from sg_bench.envs.experts import KNOWLEDGE, current_revision, expert_episode, expert_revision, make_expert
 
-# Scenarios measured for `--env all`: the tasks' defaults, CleanTable per toy count.
-SCENARIOS = {"sg_bench/CleanTable-v0": ({"num_toys": 1}, {"num_toys": 2}, {"num_toys": 3})}
-
-
-def scenarios(env_id: str) -> tuple[dict, ...]:
-    return SCENARIOS.get(env_id, ({},))
 
 
 def measure_episode(env: gym.Env, expert, seed: int) -> dict:

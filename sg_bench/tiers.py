@@ -1,0 +1,107 @@
+"""The tiers of the benchmark: the one owner of every number a tier fixes.
+
+A tier says how big an experiment is: how many demos are collected per scenario and at what camera size, how
+many episodes evaluate a cell, how long training runs and how big the agent is. The method presets
+(`sg_bench.agents.presets`) apply a tier's agent sizes to every method; the sweep (`sg_bench.bench`) reads the
+demos, image size and evaluation episodes from here. Adding a tier is one `Tier` in `TIERS`.
+
+- ``smoke``: tiny nets and tens of steps, for tests and CI (seconds).
+- ``quick``: one method on one task within about an hour of one CPU core, train and evaluate: the committed
+  leaderboard.
+- ``paper``: the paper's sizes (U-Net [256, 512, 1024], DDIM 16, 200 epochs of the demos, batch 64): GPU work.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from sg_bench.errors import ConfigError
+
+Overrides = tuple[tuple[str, Any], ...]
+
+
+@dataclass(frozen=True)
+class Tier:
+    name: str
+    demos: int | None
+    """Successful demos collected per task and scenario (None: the paper's count for the task)."""
+    image_size: int
+    """Camera size (pixels) the demos are rendered at and the agents see."""
+    eval_episodes: int
+    """Evaluation episodes per leaderboard cell."""
+    train_steps: int
+    """Training steps of the camera and graph methods (batch ``train["batch_size"]``)."""
+    train_steps_lowdim: int
+    """Training steps of the privileged-state method (a cheaper learner)."""
+    diffusion: Overrides = ()
+    """`DiffusionConfig` fields this tier sets for every method."""
+    encoder: Overrides = ()
+    """`EncoderConfig` fields this tier sets for every method."""
+    train: Overrides = ()
+    """`TrainConfig` fields this tier sets for every method (besides ``steps``)."""
+    ptp_diffusion: Overrides = ()
+    """What this tier sets on top of `diffusion` for the long-context (PTP) transformer head."""
+    rgb_resnet_width: int | None = None
+    """The image encoder's ResNet width for the camera methods (None: the config's default)."""
+    prediction_type: str | None = None
+    """The diffusion target of the camera and graph methods (None: the config's default)."""
+    prediction_type_lowdim: str | None = None
+    """The diffusion target of the privileged-state method (None: the config's default)."""
+
+    def __post_init__(self):
+        if self.demos is not None and self.demos < 1:
+            raise ConfigError(f"tier {self.name}: demos={self.demos} must be >= 1 (or None for the paper's counts)")
+        for field in ("image_size", "eval_episodes", "train_steps", "train_steps_lowdim"):
+            if getattr(self, field) < 1:
+                raise ConfigError(f"tier {self.name}: {field}={getattr(self, field)} must be >= 1")
+
+    def steps_for(self, lowdim: bool) -> int:
+        return self.train_steps_lowdim if lowdim else self.train_steps
+
+
+TIERS: dict[str, Tier] = {
+    "smoke": Tier(
+        "smoke", demos=4, image_size=64, eval_episodes=2, train_steps=20, train_steps_lowdim=20,
+        diffusion=(("down_dims", (16, 32)), ("n_groups", 4), ("step_embed_dim", 16), ("num_inference_steps", 4),
+                   ("horizon", 8), ("n_action_steps", 4), ("t_width", 32), ("t_layers", 1), ("t_heads", 2)),
+        encoder=(("hidden", 32), ("out_dim", 16), ("d_model", 16), ("n_heads", 2), ("n_layers", 1),
+                 ("crop_channels", (8, 16))),
+        train=(("batch_size", 8), ("lr", 1e-3), ("warmup_steps", 2), ("val_episodes", 1), ("val_every", 10),
+               ("log_every", 5), ("checkpoint_every", 10)),
+        ptp_diffusion=(("n_obs_steps", 3), ("n_past_actions", 3), ("n_candidates", 3)), rgb_resnet_width=16,
+    ),
+    "quick": Tier(
+        "quick", demos=200, image_size=64, eval_episodes=50, train_steps=12_000, train_steps_lowdim=8_000,
+        diffusion=(("down_dims", (32, 64, 128)), ("n_groups", 8), ("step_embed_dim", 64),
+                   ("num_inference_steps", 10), ("t_width", 128), ("t_layers", 3)),
+        encoder=(("hidden", 256), ("out_dim", 64), ("d_model", 64), ("n_heads", 4), ("n_layers", 2),
+                 ("crop_channels", (16, 32, 64))),
+        train=(("batch_size", 64), ("lr", 1e-3), ("warmup_steps", 200), ("val_episodes", 8), ("val_every", 500),
+               ("log_every", 50), ("checkpoint_every", 1000), ("eval_every", 2000), ("eval_episodes", 20)),
+        # Measured on PineappleBowl: the state policy learns far faster predicting the clean chunk (sample: 94 % of
+        # 50 after 8k steps; epsilon: 62 % after 12k), the camera and graph policies do not (scene_graph, sample:
+        # 48 % after 8k; epsilon: 70 % after 12k), so each keeps what worked for it.
+        rgb_resnet_width=16, prediction_type="epsilon", prediction_type_lowdim="sample",
+    ),
+    "paper": Tier(
+        "paper", demos=None, image_size=128, eval_episodes=100, train_steps=200 * 300 * 110 // 64,
+        train_steps_lowdim=200 * 300 * 110 // 64,
+        diffusion=(("down_dims", (256, 512, 1024)), ("num_inference_steps", 16), ("step_embed_dim", 128)),
+        encoder=(("hidden", 512), ("out_dim", 256), ("d_model", 256), ("n_heads", 8), ("n_layers", 4)),
+        train=(("batch_size", 64), ("lr", 1e-4), ("warmup_steps", 500), ("val_episodes", 10), ("val_every", 2000),
+               ("checkpoint_every", 5000)),
+    ),
+}
+TIER_NAMES = tuple(TIERS)
+
+
+def get_tier(name: str) -> Tier:
+    """The tier called `name`, or a `ConfigError` listing the tiers."""
+    try:
+        return TIERS[name]
+    except KeyError:
+        raise ConfigError(f"tier={name!r}: use one of {list(TIER_NAMES)}") from None
+
+
+__all__ = ["TIERS", "TIER_NAMES", "Tier", "get_tier"]
