@@ -442,7 +442,7 @@ def test_cli_evaluate_and_leaderboard(tmp_path, capsys):
                  "--results", str(res), "--quiet"]) == 0
     assert "success 100 %" in capsys.readouterr().out
     rows = ResultsLog(res).rows()
-    assert rows[0]["command"] == (f"sg-bench evaluate --expert privileged --env {PB} --episodes 2 --seed-start 0 "
+    assert rows[0]["command"] == (f"sg-bench evaluate --expert privileged --env {PB} --episodes 2 --seed 100000 "
                                   f"--tier quick --obs-mode state --results {res}")
     assert main(["leaderboard", "--results", str(res), "--out", str(tmp_path / "lb")]) == 0
     assert "expert_privileged" in (tmp_path / "lb" / "README.md").read_text()
@@ -692,7 +692,7 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert ckpt_row["subtask_success"] == row["subtask_success"]  # same seed, same noise: the same episode
     assert ckpt_row["steps"] == row["steps"]
     assert ckpt_row["command"] == (f"sg-bench evaluate --checkpoint {final_snapshot(cell, ctx)} --episodes 1 "
-                                   f"--seed-start 0 --results {res}")  # no expert-only flags: they do not apply
+                                   f"--seed 100000 --results {res}")  # no expert-only flags: they do not apply
     # on two processes, each loading the checkpoint (CheckpointPolicy pickles): the same episode and config
     par = tmp_path / "workers.jsonl"
     assert main(["evaluate", "--checkpoint", str(final_snapshot(cell, ctx)), "--episodes", "2", "--workers", "2",

@@ -120,12 +120,12 @@ def test_main_reports_deliberate_errors_and_lets_bugs_through(monkeypatch, capsy
             raise exc
         return cmd
 
-    monkeypatch.setattr(cli, "cmd_rollout", failing(ConfigError("num_toys=5 is not supported")))
+    monkeypatch.setattr(cli.envs, "cmd_rollout", failing(ConfigError("num_toys=5 is not supported")))
     assert main(["rollout"]) == 2 and "error: num_toys=5" in capsys.readouterr().err
-    monkeypatch.setattr(cli, "cmd_rollout", failing(StoreError("store is locked by pid 7")))
+    monkeypatch.setattr(cli.envs, "cmd_rollout", failing(StoreError("store is locked by pid 7")))
     assert main(["rollout"]) == 3
     for bug in (KeyError("subtask_names"), TypeError("f() missing 1 argument"), ValueError("shapes differ")):
-        monkeypatch.setattr(cli, "cmd_rollout", failing(bug))
+        monkeypatch.setattr(cli.envs, "cmd_rollout", failing(bug))
         with pytest.raises(type(bug)):  # a library bug keeps its traceback
             main(["rollout"])
     monkeypatch.undo()
@@ -159,3 +159,69 @@ def test_view_wraps_a_third_party_env(tmp_path, capsys):
     assert imageio.imread(out).shape == (4 * 96, 192, 3)
     assert main(["view", "Reacher-v5", "--instruction", "x", "--camera", "nope", "--out", str(out)]) == 2
     assert "camera 'nope'" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- what a new user met
+@pytest.mark.parametrize("verb", ["rollout", "view"])
+def test_an_output_file_of_an_unknown_format_is_refused_before_anything_runs(verb, tmp_path, capsys):
+    out = tmp_path / "x.txt"
+    with pytest.raises(SystemExit) as exit_:
+        main([verb, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "write one of .mp4, .gif" in err
+    assert not out.exists()
+
+
+def test_an_unknown_method_is_a_one_line_error(tmp_path, capsys):
+    assert main(["train", "--method", "scene_graf", "--data", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "method='scene_graf': use one of" in err and "scene_graph" in err and "Traceback" not in err
+
+
+def test_a_failed_train_leaves_no_run_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--method", "oracle_state", "--data", str(tmp_path / "none"), "--out", str(out)]) == 3
+    assert "not an sg_bench episode store" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_help_names_the_main_job_and_every_verb(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "alone runs ``demo``, the main job" in out and "the default job" not in out
+    verbs = set(build_parser()._subparsers._group_actions[0].choices)
+    for verb in verbs:
+        assert f"    {verb}" in out, verb
+    assert {"demo", "memory-demand", "list", "sweep"} <= verbs
+    demo = build_parser()._subparsers._group_actions[0].choices["demo"]
+    assert all(a.help for a in demo._actions if a.dest != "help"), "every demo option is explained"
+
+
+def test_a_missing_extra_is_named(monkeypatch, capsys):
+    def needs_torch(args):
+        raise ModuleNotFoundError("No module named 'torch'", name="torch")
+
+    parser = build_parser()
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    parser._subparsers._group_actions[0].choices["list"].set_defaults(func=needs_torch)
+    assert main(["list"]) == 2
+    assert 'pip install -e ".[agents]"' in capsys.readouterr().err
+
+
+def test_evaluate_writes_outside_the_leaderboard_by_default_and_seeds_are_absolute(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["evaluate", "--expert", "privileged", "--env", "PineappleBowl-v0", "--episodes", "1",
+                 "--seed", "100003", "--quiet"]) == 0
+    rows = [json.loads(line) for line in (tmp_path / "outputs" / "results.jsonl").read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [100003]
+    assert not (tmp_path / "leaderboard").exists()
+    assert main(["evaluate", "--expert", "privileged", "--env", "PineappleBowl-v0", "--seed", "5"]) == 2
+    assert "evaluation seeds start at 100000" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--expert", "privileged", "--env", "PineappleBowl-v0", "--seed-start", "3"])
+    with pytest.raises(SystemExit):
+        main(["sweep", "--seeds", "2", "--status"])
+    assert build_parser().parse_args(["sweep", "--train-seeds", "2"]).train_seeds == 2
+    assert build_parser().parse_args(["train", "--method", "rgb", "--data", "d", "--out", "o",
+                                      "--train-seed", "3"]).train_seed == 3

@@ -63,7 +63,7 @@ def with_dinov2(cfg: AgentConfig, checkpoint: str) -> AgentConfig:
 def make_config(method: str, tier: str = "quick", **train_overrides) -> AgentConfig:
     """The resolved config of `method` at `tier`; `train_overrides` replace `TrainConfig` fields (steps, seed...)."""
     if method not in METHODS:
-        raise ValueError(f"method={method!r}: use one of {sorted(METHODS)}")
+        raise ConfigError(f"method={method!r}: use one of {sorted(METHODS)}")
     cfg = _tier(METHODS[method], tier)
     if "steps" in train_overrides and "warmup_steps" not in train_overrides:
         train_overrides["warmup_steps"] = min(cfg.train.warmup_steps, train_overrides["steps"])

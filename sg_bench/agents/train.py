@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import datetime
 import json
+import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -39,7 +40,8 @@ from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
 from sg_bench.agents.evaluate import children_cpu_s, evaluate  # noqa: E402
 from sg_bench.agents.presets import make_config, with_dinov2  # noqa: E402
-from sg_bench.data.lock import WriterLock  # noqa: E402
+from sg_bench.data.lock import LOCK_FILES, WriterLock  # noqa: E402
+from sg_bench.data.store import EpisodeStore  # noqa: E402
 from sg_bench.envs.rollout import VALIDATION_SEED  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
 from sg_bench.provenance import provenance  # noqa: E402
@@ -179,6 +181,8 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, eval_workers: i
     if eval_workers is not None and eval_workers < 1:
         raise ConfigError(f"eval_workers={eval_workers}: give 1 (in this process) or more worker processes")
     out = Path(out)
+    EpisodeStore(data_path)  # a missing or foreign store is refused before anything is written
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     lock = WriterLock(out).acquire()
     try:
@@ -187,6 +191,8 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, eval_workers: i
                       evaluations=evaluations)
     finally:
         lock.release()
+        if created and {p.name for p in out.iterdir()} <= set(LOCK_FILES):  # a run that wrote nothing leaves nothing
+            shutil.rmtree(out)
 
 
 def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes: int | None, progress: bool,
@@ -331,7 +337,7 @@ def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes
 
 def train_command(args) -> int:
     """``sg-bench train``: the preset of ``--method`` at ``--tier``, with the seed / steps / PTP encoder given."""
-    overrides = {"seed": args.seed}
+    overrides = {"seed": args.train_seed}
     if args.steps:
         overrides["steps"] = args.steps
         overrides["warmup_steps"] = min(make_config(args.method, args.tier).train.warmup_steps, args.steps)

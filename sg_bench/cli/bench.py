@@ -1,7 +1,6 @@
-"""The benchmark's `sg-bench` verbs: ``demo`` (the main job), ``evaluate``, ``sweep`` and ``leaderboard``
-(parsers and what they run).
+"""`sg-bench` verbs of the bench layer: ``demo`` (the main job), ``evaluate``, ``sweep`` and ``leaderboard``.
 
-`sg_bench.cli` adds these parsers; each verb calls into `sg_bench.bench`. Heavy modules (pandas, matplotlib,
+Each verb calls into `sg_bench.bench`. Heavy modules (pandas, matplotlib,
 torch through the agents, Ray) are imported by the verb that needs them, so ``sg-bench list`` stays fast and a
 missing optional extra only matters to the verb that uses it. Every result row records the command line that
 produced it, rebuilt here from the parsed arguments in one canonical form.
@@ -9,35 +8,19 @@ produced it, rebuilt here from the parsed arguments in one canonical form.
 
 from __future__ import annotations
 
-import argparse
-import shlex
 import sys
 from pathlib import Path
 
 from sg_bench.argtypes import non_negative_int, parse_kwargs, positive_int
+from sg_bench.cli.common import command_line
 from sg_bench.envs import resolve_env_id
 from sg_bench.envs.experts import KNOWLEDGE
+from sg_bench.envs.rollout import EVAL_SEED
 from sg_bench.errors import ConfigError
 from sg_bench.tiers import TIER_NAMES
 
-RESULTS = "leaderboard/results.jsonl"
-
-
-def _command(verb: str, args: argparse.Namespace, keys: list[str]) -> str:
-    parts = ["sg-bench", verb]
-    for key in keys:
-        value = getattr(args, key)
-        flag = "--" + key.replace("_", "-")
-        if value is None or value is False or value == []:
-            continue
-        if value is True:
-            parts.append(flag)
-        elif isinstance(value, list):
-            for v in value:
-                parts += [flag, str(v)]
-        else:
-            parts += [flag, str(value)]
-    return shlex.join(parts)
+LEADERBOARD_RESULTS = "leaderboard/results.jsonl"  # the committed log: written only when named on purpose
+RESULTS = "outputs/results.jsonl"
 
 
 # ------------------------------------------------------------------ evaluate
@@ -48,16 +31,19 @@ def run_evaluate(args) -> int:
     kwargs = parse_kwargs(args.kwarg)
     args.env = resolve_env_id(args.env) if args.env is not None else None
     expert_only = ["tier", "obs_mode"] if args.expert is not None else []  # a checkpoint carries its own
-    command = _command("evaluate", args, ["checkpoint", "expert", "env", "episodes", "seed_start", "kwarg",
+    command = command_line("evaluate", args, ["checkpoint", "expert", "env", "episodes", "seed", "kwarg",
                                           *expert_only, "set", "results"])
     if (args.checkpoint is None) == (args.expert is None):
         raise ConfigError("give exactly one of --checkpoint PATH (a trained agent) or --expert "
                           f"{'|'.join(KNOWLEDGE)} (a reference row)")
     if args.set and args.checkpoint is None:
         raise ConfigError("--set changes a trained agent's sampling; it needs --checkpoint")
-    if args.set and Path(args.results).resolve() == Path(RESULTS).resolve():
+    if args.set and Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
         raise ConfigError(f"--set evaluates a checkpoint other than its cell's recipe; its rows would stand for "
-                          f"the cell in {RESULTS}. Write them elsewhere: --results diagnostics/NAME.jsonl")
+                          f"the cell in {LEADERBOARD_RESULTS}. Write them elsewhere: --results diagnostics/NAME.jsonl")
+    if args.seed < EVAL_SEED:
+        raise ConfigError(f"--seed {args.seed}: evaluation seeds start at {EVAL_SEED} (below it are the demos' "
+                          f"and the in-training validation's); give --seed {EVAL_SEED} or more")
     if args.checkpoint is not None:
         from sg_bench.bench.learned import checkpoint_eval, checkpoint_factory  # torch, the agents: only here
 
@@ -70,7 +56,7 @@ def run_evaluate(args) -> int:
         cfg = EvalConfig(args.env, kwargs, method=expert_method(args.expert), tier=args.tier, obs_mode=args.obs_mode,
                          policy=expert_policy(args.env, args.expert))
         factory = expert_factory(args.expert)
-    rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed_start), config=cfg,
+    rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed - EVAL_SEED), config=cfg,
                     log=args.results, videos=args.videos, video_dir=args.video_dir, command=command,
                     progress=not args.quiet, workers=args.workers)
     s = summarize(to_frame(rows)).iloc[0]
@@ -89,15 +75,17 @@ def add_evaluate(sub, func) -> None:
     who.add_argument("--expert", choices=KNOWLEDGE, default=None, help="a scripted expert at this knowledge level")
     p.add_argument("--env", default=None, help="task id (default for a checkpoint: its training env)")
     p.add_argument("--episodes", type=positive_int, default=50)
-    p.add_argument("--seed-start", type=non_negative_int, default=0,
-                   help="offset k of the first evaluation seed (seeds are EVAL_SEED + k)")
+    p.add_argument("--seed", type=non_negative_int, default=EVAL_SEED,
+                   help=f"the first evaluation seed (default {EVAL_SEED}, the leaderboard's); episode k uses seed + k")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE", help="env kwarg, e.g. num_toys=2")
     p.add_argument("--tier", default="quick", help="tier label of expert rows (a checkpoint carries its own)")
     p.add_argument("--obs-mode", choices=("state", "rgbd"), default="state", help="expert env observations")
     p.add_argument("--set", action="append", default=[], metavar="diffusion.FIELD=VALUE",
                    help="a checkpoint's inference-time field, e.g. --set diffusion.n_action_steps=15 (rows go to a "
                         "--results file other than the leaderboard's)")
-    p.add_argument("--results", default=RESULTS, help=f"results log to append to (default {RESULTS})")
+    p.add_argument("--results", default=RESULTS,
+                   help=f"results log to append to (default {RESULTS}; the leaderboard's is {LEADERBOARD_RESULTS}, "
+                        "written only when named)")
     p.add_argument("--videos", type=non_negative_int, default=0, help="write videos of the first N episodes")
     p.add_argument("--video-dir", default="outputs/videos")
     p.add_argument("--workers", type=positive_int, default=1,
@@ -134,10 +122,10 @@ def run_sweep(args) -> int:
 
     methods = resolve_methods(args.methods)
     tasks = resolve_tasks(args.tasks)
-    cells = grid(tasks, methods, args.tier, args.seeds, resolve_scenarios(args.scenarios, tasks))
+    cells = grid(tasks, methods, args.tier, args.train_seeds, resolve_scenarios(args.scenarios, tasks))
     keys = ["tier", "tasks"] + (["scenarios"] if args.scenarios != "all" else []) + \
-        ["methods", "seeds", "episodes", "root", "results"]
-    command = _command("sweep", args, keys)
+        ["methods", "train_seeds", "episodes", "root", "results"]
+    command = command_line("sweep", args, keys)
     ctx = SweepContext(root=args.root, results=args.results, episodes=args.episodes, videos=args.videos,
                        command=command, cpus_per_cell=args.cpus_per_cell)
     stages = grid_stages(cells)
@@ -165,10 +153,13 @@ def add_sweep(sub, func) -> None:
     p.add_argument("--scenarios", default="all",
                    help="all or comma-separated scenario labels of those tasks (num_toys=2 or num_toys2, default)")
     p.add_argument("--methods", default="all", help="all, experts, learned or comma-separated method names")
-    p.add_argument("--seeds", type=positive_int, default=1, help="training seeds per learned cell")
+    p.add_argument("--train-seeds", type=positive_int, default=1, dest="train_seeds",
+                   help="how many training seeds per learned cell (seeds 0 .. N-1)")
     p.add_argument("--episodes", type=positive_int, default=None, help="evaluation episodes per cell (default: tier's)")
     p.add_argument("--root", default="runs/sweep", help="cell working folders")
-    p.add_argument("--results", default=RESULTS)
+    p.add_argument("--results", default=RESULTS,
+                   help=f"results log (default {RESULTS}; the leaderboard's is {LEADERBOARD_RESULTS}, written only "
+                        "when named)")
     p.add_argument("--videos", type=non_negative_int, default=0)
     p.add_argument("--status", action="store_true", help="print the cell table and exit")
     p.add_argument("--ray-address", default=None, help="join this Ray cluster (auto, host:port, ray://...)")
@@ -207,7 +198,7 @@ def run_demo(args) -> int:
     out = Path(args.out)
     results = out / "results.jsonl"
     cells = grid(resolve_tasks(args.task), methods, args.tier, 1)
-    command = _command("demo", args, ["task", "methods", "tier", "episodes", "out"])
+    command = command_line("demo", args, ["task", "methods", "tier", "episodes", "out"])
     ctx = SweepContext(root=str(out / "sweep"), results=str(results), episodes=args.episodes, command=command)
     failed = report_failures(run_in_process(cells, ctx, grid_stages(cells), progress=not args.quiet))
     from sg_bench.bench.leaderboard import build, task_tables
@@ -225,12 +216,13 @@ def run_demo(args) -> int:
 def add_demo(sub, func) -> None:
     p = sub.add_parser("demo", help="the main job: a small end-to-end benchmark on one task (collect, train two "
                                     "methods, evaluate them and the experts, plot)")
-    p.add_argument("--task", default="PineappleBowl")
+    p.add_argument("--task", default="PineappleBowl", help="the task to benchmark (default PineappleBowl)")
     p.add_argument("--methods", default=DEMO_METHODS, help="comma-separated methods (experts and learned)")
-    p.add_argument("--tier", default="smoke", choices=TIER_NAMES)
+    p.add_argument("--tier", default="smoke", choices=TIER_NAMES,
+                   help="smoke (default): tiny nets in seconds, a check of the pipeline; quick: the leaderboard's")
     p.add_argument("--episodes", type=positive_int, default=10, help="evaluation episodes per method")
-    p.add_argument("--out", default="outputs/demo")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", default="outputs/demo", help="folder for its store, runs, rows and leaderboard page")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=func)
 
 
@@ -246,10 +238,16 @@ def run_leaderboard(args) -> int:
 
 def add_leaderboard(sub, func) -> None:
     p = sub.add_parser("leaderboard", help="rebuild the plots, tables and README of the leaderboard from results")
-    p.add_argument("--results", nargs="+", default=[RESULTS], help="results logs (JSON lines)")
+    p.add_argument("--results", nargs="+", default=[LEADERBOARD_RESULTS], help="results logs (JSON lines)")
     p.add_argument("--out", default="leaderboard")
     p.set_defaults(func=func)
 
 
-__all__ = ["add_demo", "add_evaluate", "add_leaderboard", "add_sweep", "run_demo", "run_evaluate", "run_leaderboard",
-           "run_sweep"]
+def add_parsers(sub) -> None:
+    add_demo(sub, run_demo)
+    add_evaluate(sub, run_evaluate)
+    add_sweep(sub, run_sweep)
+    add_leaderboard(sub, run_leaderboard)
+
+
+__all__ = ["add_parsers"]
