@@ -10,7 +10,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-import sg_bench
+from sg_bench._version import __version__
 
 
 def _git(*args: str) -> str | None:
@@ -28,7 +28,7 @@ def _read() -> tuple[tuple[str, Any], ...]:
     return (("git_commit", commit.strip() if commit else "unknown"),
             ("git_dirty", bool(status.strip()) if status is not None else None),
             ("machine", platform.node()), ("python", platform.python_version()),
-            ("sg_bench_version", sg_bench.__version__))
+            ("sg_bench_version", __version__))
 
 
 def provenance() -> dict[str, Any]:

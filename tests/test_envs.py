@@ -11,7 +11,8 @@ from gymnasium.utils.env_checker import check_env
 
 import sg_bench  # noqa: F401  (registers the ids)
 from sg_bench.envs import ALL_IDS
-from sg_bench.envs.experts import expert_episode, make_expert
+from sg_bench.envs.experts import make_expert
+from sg_bench.envs.rollout import run_episode
 
 
 @pytest.fixture(scope="module", params=ALL_IDS)
@@ -101,9 +102,10 @@ def test_expert_solves_a_few_seeds(env_id):
     env = gym.make(env_id, obs_mode="state")
     expert = make_expert(env)
     for seed in range(2):
-        *_, (obs, info, terminated, truncated) = expert_episode(env, expert, seed)
+        rec = run_episode(env, expert, seed)
+        info = rec.final_info
         assert info["is_success"], f"seed {seed}: subtasks {info['subtask_success']}"
-        assert terminated and info["subtasks_completed"] == len(info["subtask_names"])
+        assert rec.terminated and info["subtasks_completed"] == len(info["subtask_names"])
     env.close()
 
 
@@ -118,8 +120,7 @@ def test_expert_sets_no_target_from_an_unseen_object(env_id):
     expert = make_expert(env)
     assert env.unwrapped.overview_camera not in env.unwrapped.camera_names
     for seed in range(INVARIANT_SEEDS):
-        for _ in expert_episode(env, expert, seed):
-            pass
+        run_episode(env, expert, seed)
         belief = expert.belief
         assert belief.used_before_seen() == {}, f"seed {seed}: (first in view, first use) {belief.used_before_seen()}"
         assert set(env.unwrapped.decisive_objects()) <= set(belief.first_use), f"seed {seed}: {belief.first_use}"

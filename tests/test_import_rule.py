@@ -14,7 +14,7 @@ import sg_bench
 
 ROOT = Path(sg_bench.__file__).parent
 ORDER = ("envs", "wrappers", "data", "agents", "bench", "cli")
-FOUNDATION = ("errors", "argtypes", "provenance", "processes", "tiers")  # imported by every layer, import nothing of the package
+FOUNDATION = ("errors", "argtypes", "provenance", "processes", "tiers", "_version")  # imported by every layer, import nothing of the package
 
 
 def layer(module: str) -> str:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import sg_bench  # noqa: F401  (registers the ids)
-from sg_bench.envs.experts import KNOWLEDGE, Belief, expert_episode, make_expert
+from sg_bench.envs.experts import KNOWLEDGE, Belief, make_expert
+from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.experts.memory_demand import markdown_table, measure_episode, summarise
 from sg_bench.envs.tabletop.feed_giraffe import FeedGiraffeEnv
 from sg_bench.envs.tabletop.pineapple_bowl import PineappleBowlEnv
@@ -147,9 +148,7 @@ def test_every_level_drives_the_same_expert_class():
     experts = [make_expert(env, level) for level in KNOWLEDGE]
     assert len({type(e) for e in experts}) == 1
     assert [e.belief.knowledge for e in experts] == list(KNOWLEDGE)
-    for _, info, _, _ in expert_episode(env, experts[1], seed=0):
-        pass
-    assert info["is_success"]
+    assert run_episode(env, experts[1], 0).final_info["is_success"]
 
 
 def test_observed_expert_gives_up_on_an_object_it_never_sees():

@@ -7,17 +7,28 @@ import numpy as np
 import pytest
 
 import sg_bench  # noqa: F401
-from sg_bench.envs.experts import expert_episode, make_expert
+from sg_bench.envs.experts import make_expert
 from sg_bench.envs.rollout import Step, run_episode
 from sg_bench.wrappers import SceneGraphObservation
 
 ENV = "sg_bench/PineappleBowl-v0"
 
 
-def test_run_episode_reproduces_the_experts_own_loop():
+def _plain_gymnasium_loop(env, policy, seed):
+    obs, info = env.reset(seed=seed)
+    policy.reset(seed=seed)
+    items, done = [(obs, info)], False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        done = terminated or truncated
+        items.append((obs, info))
+    return items
+
+
+def test_run_episode_reproduces_a_plain_gymnasium_loop():
     env = gym.make(ENV, obs_mode="state")
     expert = make_expert(env)
-    items = list(expert_episode(env, expert, seed=3))
+    items = _plain_gymnasium_loop(env, expert, 3)
     final_obs, final_info = items[-1][0], items[-1][1]
     last = {}
     rec = run_episode(env, expert, 3, on_step=lambda s: last.update(obs=s.next_obs))
@@ -49,15 +60,16 @@ def test_hooks_see_every_step_in_order():
 
 
 class ConstantPolicy:
-    """A select_action-only policy (the agents' interface)."""
+    """The policy contract at its smallest: reset(seed) and act(obs, info)."""
 
     def __init__(self, dim):
-        self.dim, self.resets, self.calls = dim, 0, 0
+        self.dim, self.resets, self.calls, self.seeds = dim, 0, 0, []
 
-    def reset(self):
+    def reset(self, seed=None):
         self.resets += 1
+        self.seeds.append(seed)
 
-    def select_action(self, obs):
+    def act(self, obs, info):
         self.calls += 1
         return np.zeros(self.dim, np.float32)
 
@@ -66,21 +78,38 @@ def test_actions_reach_the_env_in_the_action_spaces_dtype():
     env = gym.make(ENV, obs_mode="state")
     seen = []
     policy = ConstantPolicy(7)
-    policy.select_action = lambda obs: np.zeros(7, np.float64)
+    policy.act = lambda obs, info: np.zeros(7, np.float64)
     rec = run_episode(env, policy, 0, max_steps=3, on_step=seen.append)
     assert rec.steps == 3 and all(s.action.dtype == np.float32 for s in seen)
 
 
-def test_select_action_policy_and_max_steps():
+def test_the_loop_resets_the_policy_with_the_episode_seed_and_stops_at_max_steps():
     env = gym.make(ENV, obs_mode="state")
     policy = ConstantPolicy(env.action_space.shape[0])
     rec = run_episode(env, policy, 1, max_steps=5)
     assert (rec.steps, rec.truncated, rec.terminated, rec.success) == (5, True, False, False)
-    assert policy.resets == 1 and policy.calls == 5
+    assert policy.resets == 1 and policy.calls == 5 and policy.seeds == [1]
     with pytest.raises(ValueError, match="max_steps"):
         run_episode(env, policy, 1, max_steps=0)
-    with pytest.raises(TypeError, match="not a policy"):
+    with pytest.raises(ValueError, match="not a Policy: it lacks reset and act"):
         run_episode(env, object(), 1)
+    env.close()
+
+
+@pytest.mark.parametrize("action, message", [
+    (np.zeros(3), "seed 4, step 2: the policy returned an action of shape \\(3,\\), the env takes \\(7,\\)"),
+    (np.full(7, np.nan), "seed 4, step 2: the policy returned NaN or inf at indices \\[0, 1, 2, 3, 4, 5, 6\\]"),
+    (["a"] * 7, "seed 4, step 2: the policy returned an action of dtype <U1"),
+])
+def test_a_bad_action_names_the_episode_and_the_step(action, message):
+    from sg_bench.envs.policy import PolicyError
+
+    env = gym.make(ENV, obs_mode="state")
+    policy = ConstantPolicy(7)
+    good = policy.act
+    policy.act = lambda obs, info: action if policy.calls >= 2 else good(obs, info)
+    with pytest.raises(PolicyError, match=message):
+        run_episode(env, policy, 4)
     env.close()
 
 
@@ -109,9 +138,9 @@ class SlowWrapper(gym.Wrapper):
 
 
 class SlowPolicy(ConstantPolicy):
-    def select_action(self, obs):
+    def act(self, obs, info):
         time.sleep(0.02)
-        return super().select_action(obs)
+        return super().act(obs, info)
 
 
 def test_time_is_split_into_env_perception_and_policy():

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import http.server
-import itertools
 import json
 import threading
 
@@ -12,7 +11,8 @@ import numpy as np
 import pytest
 
 import sg_bench  # noqa: F401
-from sg_bench.envs.experts import expert_episode, make_expert
+from sg_bench.envs.experts import make_expert
+from sg_bench.envs.rollout import run_episode
 from sg_bench.wrappers import SceneGraphObservation, to_graph_instance
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.adapters import name_words
@@ -166,8 +166,11 @@ def test_graph_instance_is_a_two_level_tree():
 
 # ------------------------------------------------------------------------ real tasks
 def rollout(env, seed=0, steps=400):
-    for obs, *_ in itertools.islice(expert_episode(env, make_expert(env), seed), steps + 1):
-        yield obs
+    """The observations of the expert's first `steps` steps (and the reset's)."""
+    seen = []
+    run_episode(env, make_expert(env), seed, on_reset=lambda obs, info: seen.append(obs),
+                on_step=lambda step: seen.append(step.next_obs), max_steps=steps)
+    return seen
 
 
 def test_real_task_identities_never_swap_and_centroids_are_accurate():

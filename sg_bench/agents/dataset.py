@@ -107,7 +107,8 @@ class TrainingData:
         self.keys = self._keys(cfg)
         self._envs: dict[str, gym.Env] = {}
         episodes = []
-        for name in _progress(names, progress, "observations"):
+        # What the agent reads of each demo, prepared once: low-dim arrays, frames, or the state / graph replay
+        for name in _progress(names, progress, f"reading {cfg.method}'s inputs from the demos"):
             episodes.append(self._episode(name))
         for env in self._envs.values():
             env.close()

@@ -26,7 +26,7 @@ from sg_bench.processes import run_on_workers
 
 def _record(agent: DiffusionAgent, env: gym.Env, env_id: str, seed: int) -> dict[str, Any]:
     t0 = time.perf_counter()
-    rec = run_episode(env, agent, seed, on_reset=lambda obs, info: agent.reset(seed=seed))
+    rec = run_episode(env, agent, seed)
     return {"method": agent.cfg.method, "tier": agent.cfg.tier, "env_id": env_id, "seed": seed,
             "success": bool(rec.success), "subtasks_completed": int(rec.subtasks_completed),
             "steps": int(rec.steps), **{k: round(v, 3) for k, v in rec.ms_per_step().items()},

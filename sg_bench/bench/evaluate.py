@@ -17,7 +17,6 @@ progress written on the frame.
 
 from __future__ import annotations
 
-import inspect
 import json
 import pickle
 from collections.abc import Callable
@@ -37,6 +36,7 @@ from sg_bench.bench.attribution import GraspProbe, PerceptionAudit
 from sg_bench.bench.memory import OutOfViewProbe
 from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
 from sg_bench.envs.experts import KNOWLEDGE, expert_revision, make_expert
+from sg_bench.envs.policy import PolicyError, check_policy
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.visualize import graph_frame
@@ -113,7 +113,12 @@ class EvalConfig:
 
     @property
     def hash(self) -> str:
-        return config_hash(self.to_dict())
+        """The evaluated configuration's identity: everything but where a checkpoint file lies (its content is in
+        ``policy["checkpoint_sha256"]``), so a run moved to another folder or machine keeps its rows."""
+        d = self.to_dict()
+        if isinstance(d.get("policy"), dict):
+            d["policy"] = {k: v for k, v in d["policy"].items() if k != "checkpoint"}
+        return config_hash(d)
 
     def make_env(self, render: bool = False) -> gym.Env:
         kwargs = dict(self.env_kwargs)
@@ -139,6 +144,16 @@ def episode_row(cfg: EvalConfig, rec: EpisodeRecord, command: str | None, prov: 
         **rec.extras, "env_id": cfg.env_id, "env_kwargs": cfg.env_kwargs, "config_hash": cfg.hash,
         "config": cfg.to_dict(), "command": command, **prov,
     }
+
+
+def failed_row(cfg: EvalConfig, env: gym.Env, seed: int, error: str, command: str | None,
+               prov: dict[str, Any]) -> dict[str, Any]:
+    """The row of an episode whose policy failed (``policy_error`` says how): a failure with no subtask done."""
+    names = tuple(getattr(env.unwrapped, "subtask_names", ()))
+    rec = EpisodeRecord(seed=seed, steps=0, success=False, subtasks_completed=0, subtask_names=names,
+                        subtask_success=(False,) * len(names), terminated=False, truncated=True, env_s=0.0,
+                        perception_s=0.0, policy_s=0.0, reset_s=0.0, wall_s=0.0)
+    return {**episode_row(cfg, rec, command, prov), "policy_error": error}
 
 
 def _text_scale(texts: list[str], height: int, width: int) -> float:
@@ -207,13 +222,14 @@ class _Episodes:
     (in the calling process, or in each worker of `evaluate(workers=N)`)."""
 
     def __init__(self, policy_factory: Callable[[gym.Env], Any], cfg: EvalConfig, log: ResultsLog | None,
-                 videos: int, video_dir: str | Path | None, command: str | None, prov: dict[str, Any]):
-        self.cfg, self.log, self.videos, self.video_dir, self.command, self.prov = (
-            cfg, log, videos, video_dir, command, prov)
+                 videos: int, video_dir: str | Path | None, command: str | None, prov: dict[str, Any],
+                 on_error: str = "stop"):
+        self.cfg, self.log, self.videos, self.video_dir, self.command, self.prov, self.on_error = (
+            cfg, log, videos, video_dir, command, prov, on_error)
         self.env = cfg.make_env(render=videos > 0)
         try:
             self.policy = policy_factory(self.env)
-            self.seeded = "seed" in inspect.signature(self.policy.reset).parameters
+            check_policy(self.policy, "the policy factory's result")
             self.probe, self.audit, self.grasps = OutOfViewProbe(self.env, cfg.task), PerceptionAudit(self.env), \
                 GraspProbe(self.env)
         except BaseException:
@@ -225,14 +241,20 @@ class _Episodes:
         cfg, policy = self.cfg, self.policy
         on_reset = [self.probe.on_reset, self.audit.on_reset, self.grasps.on_reset]
         on_step = [self.probe.on_step, self.audit.on_step, self.grasps.on_step]
-        if self.seeded:
-            on_reset.insert(0, lambda obs, info: policy.reset(seed=seed))
         video = None
         if k < self.videos:
             video = VideoRecorder(self.env, f"{cfg.task} {cfg.method} seed {seed}")
             on_reset.append(video.on_reset)
             on_step.append(video.on_step)
-        rec = run_episode(self.env, policy, seed, on_step=on_step, on_reset=on_reset)
+        try:
+            rec = run_episode(self.env, policy, seed, on_step=on_step, on_reset=on_reset)
+        except PolicyError as exc:
+            if self.on_error != "record":
+                raise
+            row = failed_row(cfg, self.env, seed, str(exc), self.command, self.prov)
+            if self.log is not None:
+                self.log.append(row)
+            return row
         rec.extras.update(self.probe.result())
         rec.extras.update(self.audit.result(rec.success, rec.steps))
         rec.extras.update(self.grasps.result())
@@ -251,7 +273,7 @@ class _Episodes:
 def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: int, seeds: tuple[int, ...] | None = None,
              *, config: EvalConfig | None = None, log: ResultsLog | str | Path | None = None, videos: int = 0,
              video_dir: str | Path | None = None, command: str | None = None, progress: bool = False,
-             workers: int = 1, **config_kwargs) -> list[dict[str, Any]]:
+             workers: int = 1, on_error: str = "stop", **config_kwargs) -> list[dict[str, Any]]:
     """Evaluate ``policy_factory(env)`` on `episodes` seeds of `env_id`; returns the rows of every episode asked
     for (logged before, or run now and appended to `log`).
 
@@ -263,7 +285,13 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
     `sg_bench.bench.learned.CheckpointPolicy` for a checkpoint) and each appending its rows to `log` as they end.
     An episode's row does not depend on the process that ran it (its seed fixes the env and the policy's noise),
     only its timing columns do; a torch policy should run one thread per worker.
+
+    A `PolicyError` in an episode (a bad action, a user's policy that raised) stops the evaluation with
+    ``on_error="stop"``; with ``"record"`` the episode is logged as a failure with its ``policy_error`` and the
+    evaluation goes on.
     """
+    if on_error not in ("stop", "record"):
+        raise ConfigError(f"on_error={on_error!r}: use 'stop' or 'record'")
     cfg = config or EvalConfig(env_id, **config_kwargs)
     if config is not None and (config_kwargs or config.env_id != env_id):
         raise ConfigError("give either config= or EvalConfig fields, and config.env_id must equal env_id")
@@ -294,7 +322,7 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
     if not todo:
         return rows
     bar = tqdm(total=len(todo), desc=f"{cfg.task} {cfg.scenario} {cfg.method}", disable=not progress)
-    setup = (policy_factory, cfg, log, videos, video_dir, command, prov)
+    setup = (policy_factory, cfg, log, videos, video_dir, command, prov, on_error)
     try:
         if workers == 1 or len(todo) == 1:
             runner = _Episodes(*setup)

@@ -202,7 +202,8 @@ def _table(summary: pd.DataFrame) -> list[str]:
         r = by_method[method]
         seeds = _seeds(r)
         lo, hi = r["seed_range"]
-        cells = [f"`{method}`", str(int(r["episodes"])),
+        label = f"`{method}`" if method in METHODS else f"`{method}` (submitted)"
+        cells = [label, str(int(r["episodes"])),
                  f"{_pct(r['success_rate'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]",
                  *[_pct(v) for v in r["reached"]], _pct(r["none_done"]), _failures(r), f"{r['mean_steps']:.0f}",
                  f"{r['env_ms']:.2f} / {r['perception_ms']:.2f} / {r['policy_ms']:.2f}", seeds, f"{lo}-{hi}"]
@@ -238,10 +239,14 @@ def task_tables(results) -> list[str]:
 
 
 def missing_cells(summary: pd.DataFrame, tier: str) -> dict[str, list[str]]:
-    """Per task and scenario, the methods of the grid with no results at `tier`."""
+    """Per task and scenario, the methods of the grid with no results at `tier`, for the tasks that have results
+    at that tier (a page of one task's results lists no other task as missing)."""
     have = {(r["task"], r["scenario"], r["method"]) for _, r in summary.iterrows() if r["tier"] == tier}
+    tasks = {task for task, _, _ in have}
     out: dict[str, list[str]] = {}
     for env_id, scenarios in SCENARIOS.items():
+        if task_name(env_id) not in tasks:
+            continue
         for kwargs in scenarios:
             cell = Cell(env_id, METHODS[0], tier, 0, tuple(sorted(kwargs.items())))
             miss = [m for m in METHODS if (cell.task, cell.scenario, m) not in have]
@@ -262,6 +267,21 @@ def demo_stores(td: pd.DataFrame) -> list[str]:
         where = "" if scen == "default" else f"{scen}, "
         lines.append(f"- {where}`{fp}`: {', '.join(f'`{m}`' for m in _method_order(g['method'].unique()))}")
     return [*lines, ""]
+
+
+def submitted_policies(df: pd.DataFrame) -> list[str]:
+    """One line per submitted method: where its policy came from (source, file hash or package version, kwargs)."""
+    seen: dict[tuple, str] = {}
+    for _, r in df.iterrows():
+        policy = r.get("submitted")
+        if not isinstance(policy, dict):
+            continue
+        ident = policy.get("sha256") or policy.get("version")
+        kwargs = policy.get("kwargs") or {}
+        text = (f"- `{r['method']}`: `{policy.get('source')}` ({'sha256 ' if policy.get('sha256') else 'version '}"
+                f"`{ident}`" + (f", kwargs `{kwargs}`" if kwargs else "") + f"), {policy.get('observation', {})}")
+        seen[(r["method"], policy.get("source"), ident)] = text
+    return sorted(seen.values())
 
 
 def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str], list[str]], sources: list[str],
@@ -292,6 +312,10 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
         for (task, scen, method, tier, seed), n in sorted(superseded.items(), key=str):
             where = task if scen == "default" else f"{task} ({scen})"
             lines.append(f"- {tier} {where} `{method}`{'' if seed is None else f' seed {seed}'}: {n} episodes")
+    submitted = submitted_policies(df)
+    if submitted:
+        lines += ["", "Submitted policies (evaluated with `sg-bench evaluate --policy`, on the same seeds and probes as "
+                  "every row; marked `(submitted)` in the tables):", "", *submitted]
     prov = df.assign(dirty=df["git_dirty"].fillna(False).astype(bool)).groupby(
         ["git_commit", "dirty", "machine"]).size().reset_index(name="episodes")
     lines += ["", "Provenance (git commit at the episode's run; whether tracked files differed from it; machine; "

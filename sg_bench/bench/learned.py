@@ -16,6 +16,7 @@ read the cache.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -35,6 +36,15 @@ from sg_bench.data.store import EpisodeStore
 from sg_bench.errors import ConfigError
 from sg_bench.tiers import get_tier
 
+
+
+def file_sha256(path: str | Path) -> str:
+    """The first 16 hex digits of the SHA-256 of a file's bytes (a checkpoint's identity, wherever it lies)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
 
 
 def data_dir(cell: Cell, ctx: SweepContext) -> Path:
@@ -224,7 +234,8 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
         env_id, kwargs, method=cfg.method, tier=cfg.tier, obs_mode=cfg.obs.obs_mode,
         image_size=int(ds.get("image_size") or get_tier(cfg.tier).image_size),
         graph_kwargs=graph_wrapper_kwargs(cfg) if cfg.obs.scene_graph else None, train_seed=cfg.train.seed,
-        policy={"checkpoint": str(path), "checkpoint_step": agent.checkpoint_step,
+        policy={"checkpoint": str(path), "checkpoint_sha256": file_sha256(path),
+                "checkpoint_step": agent.checkpoint_step,
                 "dataset_fingerprint": ds.get("fingerprint"), "agent_config": config_to_dict(cfg)})
 
 

@@ -37,7 +37,7 @@ COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "sim_unstable", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s",
     "subtask_names", "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure",
-    "perception_fault", "grasped", "episode_info", *STAGE_COLUMNS,
+    "perception_fault", "grasped", "episode_info", "policy_error", "submitted", *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
@@ -188,8 +188,11 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
         ms = r.get("perception_stage_ms") or {}
         return {f"{k}_ms": ms.get(k) for k in STAGES} | \
             {"entity_extraction_ms": ms.get("entity_extraction_once")}
+    def policy(r):
+        return (r.get("config") or {}).get("policy") or {}
     extra = [{"perception_fault": had_fault(r.get("perception_errors")),
-              "dataset_fingerprint": ((r.get("config") or {}).get("policy") or {}).get("dataset_fingerprint")}
+              "dataset_fingerprint": policy(r).get("dataset_fingerprint"),
+              "submitted": policy(r) if policy(r).get("submitted") else None}
              for r in rows]
     df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, extra)],
                       columns=list(COLUMNS))

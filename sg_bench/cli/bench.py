@@ -30,12 +30,15 @@ def run_evaluate(args) -> int:
 
     kwargs = parse_kwargs(args.kwarg)
     args.env = resolve_env_id(args.env) if args.env is not None else None
-    expert_only = ["tier", "obs_mode"] if args.expert is not None else []  # a checkpoint carries its own
-    command = command_line("evaluate", args, ["checkpoint", "expert", "env", "episodes", "seed", "kwarg",
-                                          *expert_only, "set", "results"])
-    if (args.checkpoint is None) == (args.expert is None):
-        raise ConfigError("give exactly one of --checkpoint PATH (a trained agent) or --expert "
-                          f"{'|'.join(KNOWLEDGE)} (a reference row)")
+    own = {"expert": ["tier", "obs_mode"], "policy": ["policy_kwarg", "name", "tier", "obs_mode", "size", "on_error"]}
+    kind = next((k for k in ("checkpoint", "expert", "policy") if getattr(args, k) is not None), None)
+    command = command_line("evaluate", args, ["checkpoint", "expert", "policy", "env", "episodes", "seed", "kwarg",
+                                              *own.get(kind, []), "set", "results"])  # a checkpoint carries its own
+    if sum(getattr(args, k) is not None for k in ("checkpoint", "expert", "policy")) != 1:
+        raise ConfigError("give exactly one of --checkpoint PATH (a trained agent), --expert "
+                          f"{'|'.join(KNOWLEDGE)} (a reference row) or --policy MODULE:FACTORY (your policy)")
+    if (args.name is not None or args.policy_kwarg) and args.policy is None:
+        raise ConfigError("--name and --policy-kwarg apply to --policy only")
     if args.set and args.checkpoint is None:
         raise ConfigError("--set changes a trained agent's sampling; it needs --checkpoint")
     if args.set and Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
@@ -50,15 +53,34 @@ def run_evaluate(args) -> int:
         agent, cfg = checkpoint_eval(args.checkpoint, args.env, kwargs if args.kwarg else None,
                                      inference=args.set)
         factory = checkpoint_factory(args.checkpoint, agent, args.workers, tuple(args.set))
+    elif args.policy is not None:
+        from sg_bench.bench.policies import SubmittedFactory
+        from sg_bench.envs.policy import ObservationSpec
+
+        if args.env is None:
+            raise ConfigError("--policy needs --env ID (the task to evaluate it on)")
+        if not args.name:
+            raise ConfigError("--policy needs --name NAME: the method name its rows stand under on the leaderboard")
+        factory = SubmittedFactory(args.policy, parse_kwargs(args.policy_kwarg), kwargs)
+        declared = factory.observation
+        observation = ObservationSpec(obs_mode=args.obs_mode or declared.obs_mode,
+                                      image_size=args.size or declared.image_size,
+                                      scene_graph=declared.scene_graph if (args.obs_mode or declared.obs_mode) == "rgbd"
+                                      else None)
+        factory.observation = observation
+        cfg = EvalConfig(args.env, kwargs, method=args.name, tier=args.tier, obs_mode=observation.obs_mode,
+                         image_size=observation.image_size,
+                         graph_kwargs=dict(observation.scene_graph) if observation.scene_graph is not None else None,
+                         policy=factory.record())
     else:
         if args.env is None:
             raise ConfigError("--expert needs --env ID")
-        cfg = EvalConfig(args.env, kwargs, method=expert_method(args.expert), tier=args.tier, obs_mode=args.obs_mode,
-                         policy=expert_policy(args.env, args.expert))
+        cfg = EvalConfig(args.env, kwargs, method=expert_method(args.expert), tier=args.tier,
+                         obs_mode=args.obs_mode or "state", policy=expert_policy(args.env, args.expert))
         factory = expert_factory(args.expert)
     rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed - EVAL_SEED), config=cfg,
                     log=args.results, videos=args.videos, video_dir=args.video_dir, command=command,
-                    progress=not args.quiet, workers=args.workers)
+                    progress=not args.quiet, workers=args.workers, on_error=args.on_error)
     s = summarize(to_frame(rows)).iloc[0]
     reached = ", ".join(f"{n} {100 * r:.0f} %" for n, r in zip(s["subtask_names"], s["reached"]))
     print(f"{s['task']} ({s['scenario']}) {s['method']} [{s['tier']}]: success {100 * s['success_rate']:.0f} % "
@@ -73,13 +95,27 @@ def add_evaluate(sub, func) -> None:
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument("--checkpoint", default=None, help="a trained agent's checkpoint (.pt)")
     who.add_argument("--expert", choices=KNOWLEDGE, default=None, help="a scripted expert at this knowledge level")
+    who.add_argument("--policy", default=None, metavar="MODULE:FACTORY",
+                     help="your policy: a factory in a module (my_pkg.policies:make_policy) or a file "
+                          "(path/to/file.py:make_policy) that takes the env's PolicySpec and returns a Policy")
+    p.add_argument("--policy-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                   help="a keyword argument of the --policy factory")
+    p.add_argument("--name", default=None, help="--policy: the method name of its rows on the leaderboard")
+    p.add_argument("--on-error", choices=("stop", "record"), default="stop",
+                   help="a policy that fails in an episode (raises, NaN or wrong-shape actions): stop the "
+                        "evaluation with the message (default), or record the episode as failed and go on")
+    p.add_argument("--size", type=positive_int, default=None,
+                   help="--policy: camera image size (default: what its factory declares, else 128)")
     p.add_argument("--env", default=None, help="task id (default for a checkpoint: its training env)")
     p.add_argument("--episodes", type=positive_int, default=50)
     p.add_argument("--seed", type=non_negative_int, default=EVAL_SEED,
                    help=f"the first evaluation seed (default {EVAL_SEED}, the leaderboard's); episode k uses seed + k")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE", help="env kwarg, e.g. num_toys=2")
-    p.add_argument("--tier", default="quick", help="tier label of expert rows (a checkpoint carries its own)")
-    p.add_argument("--obs-mode", choices=("state", "rgbd"), default="state", help="expert env observations")
+    p.add_argument("--tier", default="quick", choices=TIER_NAMES,
+                   help="tier label of expert and --policy rows (a checkpoint carries its own)")
+    p.add_argument("--obs-mode", choices=("state", "rgbd"), default=None,
+                   help="env observations of --expert (default state) or --policy (default: what its factory "
+                        "declares)")
     p.add_argument("--set", action="append", default=[], metavar="diffusion.FIELD=VALUE",
                    help="a checkpoint's inference-time field, e.g. --set diffusion.n_action_steps=15 (rows go to a "
                         "--results file other than the leaderboard's)")

@@ -98,14 +98,14 @@ def cmd_memory_demand(args) -> int:
 
 
 class RandomActions:
-    """Uniform actions from the env's action space, seeded by `seed` at each reset: what `view` drives a
-    third-party env with (it has no scripted expert)."""
+    """Uniform actions from the env's action space, seeded by the episode's seed at each reset: what `view`
+    drives a third-party env with (it has no scripted expert)."""
 
-    def __init__(self, space, seed: int):
-        self.space, self.seed = space, seed
+    def __init__(self, space):
+        self.space = space
 
-    def reset(self) -> None:
-        self.space.seed(self.seed)
+    def reset(self, seed: int | None = None) -> None:
+        self.space.seed(seed)
 
     def act(self, obs=None, info=None):
         return self.space.sample()
@@ -141,7 +141,7 @@ def cmd_view(args) -> int:
     if ours:
         policy, bounds = make_expert(env), {}
     else:
-        policy = RandomActions(env.action_space, args.seed)
+        policy = RandomActions(env.action_space)
         model = getattr(env.unwrapped, "model", None)
         bounds = {}
         if model is not None:  # the top-down map spans the model's extent around its centre

@@ -55,8 +55,8 @@ class NoisyExecution:
         self.rng = np.random.default_rng([int(seed), 0xDA27])
         self.clean: np.ndarray | None = None
 
-    def reset(self) -> None:
-        self.expert.reset()
+    def reset(self, seed: int | None = None) -> None:
+        self.expert.reset(seed)
         self.noise = np.zeros(self.dims)
 
     def act(self, obs, info) -> np.ndarray:

@@ -1,13 +1,15 @@
 """The one episode loop: collection, rollout, view, expert evaluation and policy evaluation all step envs here.
 
-`run_episode(env, policy, seed)` resets `env` with `seed`, resets the policy, and steps until the episode ends
+`run_episode(env, policy, seed)` resets `env` with `seed`, calls ``policy.reset(seed=seed)``, and steps until the
+episode ends
 (or `max_steps`). It returns an `EpisodeRecord`: the final subtask record, step count and wall time split by
 component: the task env's own step (physics and rendering, timed at ``env.unwrapped.step``), perception (the
 time spent in the wrappers around it: the scene-graph wrapper's detection, tracking and features when the
 stack holds `SceneGraphObservation`, a few microseconds of gymnasium's own wrappers otherwise) and the policy.
 
-A policy is anything with ``reset()`` and either ``act(obs, info)`` (the scripted experts) or
-``select_action(obs)`` (the learned agents; LeRobot / SB3 style). Callers that need per-step data pass hooks:
+The policy follows the one contract of `sg_bench.envs.policy` (``reset(seed)``, ``act(obs, info)``): experts,
+learned agents and users' policies alike. An action of the wrong shape, not numeric or with NaN raises a
+`PolicyError` naming the episode's seed and the step. Callers that need per-step data pass hooks:
 
     before_step(t, obs, info)   the world is in the state `obs` shows (record sim state, ground truth, frames)
     on_step(step)               after each env step, with a `Step` (obs, action, reward, next_obs, info, flags)
@@ -25,6 +27,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from sg_bench.envs.policy import check_action, check_policy
 from sg_bench.errors import ConfigError
 
 EVAL_SEED = 100_000
@@ -82,17 +85,6 @@ class EpisodeRecord:
                 "policy_ms": 1e3 * self.policy_s / n}
 
 
-def policy_caller(policy) -> Callable[[dict, dict], np.ndarray]:
-    """``f(obs, info) -> action`` for a policy with ``act(obs, info)`` or ``select_action(obs)``."""
-    if callable(getattr(policy, "act", None)):
-        return policy.act
-    if callable(getattr(policy, "select_action", None)):
-        select = policy.select_action
-        return lambda obs, info: select(obs)
-    raise TypeError(f"{type(policy).__name__} is not a policy: it needs reset() and act(obs, info) or "
-                    f"select_action(obs)")
-
-
 class _InnerStepTimer:
     """Times the task env's own ``step`` (``env.unwrapped.step``) for one episode.
 
@@ -137,19 +129,19 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
     """Run one episode of `policy` in `env` from ``env.reset(seed=seed)``; see the module docstring.
 
     `max_steps` stops early (the record then has ``truncated=True``) for callers that need a shorter episode
-    than the env's own limit. Actions for a `Box` action space are cast to its dtype before the env sees them.
+    than the env's own limit. Actions for a `Box` action space are checked and cast to its dtype before the env
+    sees them (what the env runs and what a recorder stores is the same array).
     """
     if max_steps is not None and max_steps < 1:
         raise ConfigError(f"max_steps={max_steps} must be >= 1 (or None for the env's own limit)")
-    act = policy_caller(policy)
+    check_policy(policy)
     before_hooks, step_hooks, reset_hooks = _hooks(before_step), _hooks(on_step), _hooks(on_reset)
-    # what the env runs and what a recorder stores is the action in the space's own dtype (float32 for ours)
-    dtype = env.action_space.dtype if isinstance(env.action_space, gym.spaces.Box) else None
+    box = env.action_space if isinstance(env.action_space, gym.spaces.Box) else None
     step_s = policy_s = 0.0
     wall0 = time.perf_counter()
     with _InnerStepTimer(env) as inner:
         obs, info = env.reset(seed=int(seed), options=options)
-        policy.reset()
+        policy.reset(seed=int(seed))
         reset_s = time.perf_counter() - wall0
         for hook in reset_hooks:
             hook(obs, info)
@@ -158,9 +150,9 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
             for hook in before_hooks:
                 hook(t, obs, info)
             t0 = time.perf_counter()
-            action = act(obs, info)
-            if dtype is not None:
-                action = np.asarray(action, dtype=dtype)
+            action = policy.act(obs, info)
+            if box is not None:
+                action = check_action(action, box, seed, t)
             t1 = time.perf_counter()
             next_obs, reward, terminated, truncated, next_info = env.step(action)
             t2 = time.perf_counter()
@@ -183,4 +175,4 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
         policy_s=policy_s, reset_s=reset_s, wall_s=time.perf_counter() - wall0, final_info=info)
 
 
-__all__ = ["EVAL_SEED", "VALIDATION_SEED", "EpisodeRecord", "Step", "policy_caller", "run_episode"]
+__all__ = ["EVAL_SEED", "VALIDATION_SEED", "EpisodeRecord", "Step", "run_episode"]

@@ -237,6 +237,10 @@ class DiffusionAgent(nn.Module):
                            "with `make_eval_env(agent.cfg, env_id)`")
         return {k: torch.as_tensor(np.asarray(obs[k])) for k in self.obs_keys}
 
+    def act(self, obs: dict, info: dict | None = None) -> np.ndarray:
+        """The policy contract's step (`sg_bench.envs.policy`): `select_action` of `obs`."""
+        return self.select_action(obs)
+
     @torch.no_grad()
     def select_action(self, obs: dict) -> np.ndarray:
         """One env observation (no batch axis) -> the action (A,) to run now."""

@@ -52,19 +52,4 @@ def current_revision(rows: list[dict]) -> list[dict]:
     return [r for r in rows if r.get("expert_revision", 1) == revisions[r["env_id"]]]
 
 
-def expert_episode(env: gym.Env, expert, seed: int):
-    """Reset `env` with `seed` and let `expert` act until the episode ends.
-
-    Yields ``(obs, info, terminated, truncated)``: first for the reset (both flags False), then after every step.
-    """
-    obs, info = env.reset(seed=seed)
-    expert.reset()
-    yield obs, info, False, False
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(expert.act(obs, info))
-        done = terminated or truncated
-        yield obs, info, terminated, truncated
-
-
-__all__ = ["KNOWLEDGE", "Belief", "current_revision", "expert_episode", "expert_revision", "make_expert"]
+__all__ = ["KNOWLEDGE", "Belief", "current_revision", "expert_revision", "make_expert"]

@@ -20,16 +20,16 @@ import gymnasium as gym
 import numpy as np
 
 from sg_bench.envs import ALL_IDS, scenarios
-from sg_bench.envs.experts import KNOWLEDGE, current_revision, expert_episode, expert_revision, make_expert
+from sg_bench.envs.experts import KNOWLEDGE, current_revision, expert_revision, make_expert
+from sg_bench.envs.rollout import run_episode
 
 
 
 def measure_episode(env: gym.Env, expert, seed: int) -> dict:
     """Run `expert` for one episode of `env` from `seed`; the row's measured fields (no metadata)."""
     t0 = time.perf_counter()
-    steps = -1  # the first item is the reset
-    for _, info, _, _ in expert_episode(env, expert, seed):
-        steps += 1
+    rec = run_episode(env, expert, seed)
+    steps, info = rec.steps, rec.final_info
     base, belief = env.unwrapped, expert.belief
     objects = {name: belief.out_of_view_stats(name, base.control_hz) for name in base.decisive_objects()}
     return {"seed": seed, "steps": steps, "success": bool(info["is_success"]),

@@ -62,7 +62,7 @@ class SpotExpert:
             w = np.sign(w) * self.min_ang
         return (v[0], v[1], w)
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
         self.belief.reset()
         self.gave_up: str | None = None
         self.modes = []
@@ -320,8 +320,8 @@ class HeatUpTeaExpert(SpotExpert):
     push_to = np.deg2rad(100)  # the body pushes the door at least this far open
     push_y = 0.18  # ...which it is once the body's centre is this far left of the oven's centre (measured)
 
-    def reset(self) -> None:
-        super().reset()
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
         rng = np.random.default_rng(int(self.env.np_random.integers(2**31)))
         self.open_to = np.deg2rad(rng.uniform(*DOOR_OPEN_TO))  # how far the arm opens the door: varies per demo
 

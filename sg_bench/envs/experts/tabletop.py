@@ -53,7 +53,7 @@ class TabletopExpert:
         self.gripper = OPEN
         self._last = np.zeros(6)
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
         self.belief.reset()
         self.gripper = OPEN
         self._last = np.zeros(6)
