@@ -945,3 +945,10 @@ def test_demo_without_torch_says_what_to_install(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a))
     assert main(["demo", "--out", str(tmp_path / "d"), "--quiet"]) == 2
     assert 'pip install -e ".[agents,bench]"' in capsys.readouterr().err
+
+
+def test_an_in_process_sweep_says_which_stage_each_cell_is_in(tmp_path, capsys):
+    cells = grid(resolve_tasks("PineappleBowl"), ("expert_privileged",), "quick", 1)
+    run_in_process(cells, _ctx(tmp_path, episodes=1), lambda c: EXPERT_STAGES, progress=True)
+    out = capsys.readouterr()
+    assert f"{cells[0].name}: evaluate (evaluation episodes on seeds 100000+)" in out.out + out.err

@@ -201,3 +201,13 @@ def test_out_of_range_actions_are_clipped_as_documented():
     ob, *_ = b.step(big)
     np.testing.assert_array_equal(oa["state"], ob["state"])
     a.close(), b.close()
+
+
+def test_every_task_card_has_a_version_history_naming_its_version(env_id):
+    cls = gym.spec(env_id).entry_point
+    module, name = cls.split(":")
+    import importlib
+
+    doc = getattr(importlib.import_module(module), name).__doc__
+    version = env_id.rsplit("-", 1)[1]
+    assert "**Version history.**" in doc and f"``{version}``" in doc.split("**Version history.**")[1]

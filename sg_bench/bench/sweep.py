@@ -169,10 +169,12 @@ def check_results_owner(cells: Sequence[Cell], ctx: SweepContext) -> None:
                           + "\n".join(problems))
 
 
-def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage]) -> CellOutcome:
+def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage],
+             on_stage: Callable[[Cell, Stage], None] | None = None) -> CellOutcome:
     """Run every stage of `stages` that applies to `cell` and is not done yet; a failing stage stops the cell
     (its error is in the outcome and the cell's ``state.json``; later stages need its outputs). A cell whose
-    last stage is done is done as a whole (its results are logged), even where earlier outputs are gone."""
+    last stage is done is done as a whole (its results are logged), even where earlier outputs are gone.
+    `on_stage(cell, stage)` is called as each stage starts (a progress line)."""
     t0 = time.perf_counter()
     out = CellOutcome(cell, "done")
     if conflict := results_conflict(cell, ctx):  # the folder's state is left as it is
@@ -190,6 +192,8 @@ def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage]) -> CellOutc
             continue
         _write_state(ctx, cell, {"cell": cell.name, "status": "running", "stage": stage.name, "pid": os.getpid(),
                                  "ran": out.ran, "skipped": out.skipped})
+        if on_stage is not None:
+            on_stage(cell, stage)
         try:
             stage.run(cell, ctx)
         except Exception as exc:  # noqa: BLE001  (the sweep goes on; the cell's state says what failed)
@@ -217,15 +221,24 @@ def stages_for(cell: Cell, expert: Sequence[Stage], learned: Sequence[Stage] | N
     return learned
 
 
+# What each stage does, for the progress lines of an in-process sweep.
+STAGE_DOING = {"collect": "the scripted expert records demos", "features": "the scene-graph pass over the demos, "
+               "once per store", "train": "training the agent", "evaluate": "evaluation episodes on seeds 100000+"}
+
+
 def run_in_process(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell], Sequence[Stage]],
                    progress: bool = True) -> list[CellOutcome]:
     """Each cell in turn, in this process (none runs where a cell's folder belongs to another results log)."""
     check_results_owner(cells, ctx)
     outcomes = []
     bar = tqdm(cells, desc="sweep", unit="cell", disable=not progress)
+
+    def started(cell: Cell, stage: Stage) -> None:
+        bar.write(f"{cell.name}: {stage.name} ({STAGE_DOING.get(stage.name, stage.name)})")
+
     for cell in bar:
         bar.set_postfix_str(cell.name)
-        outcomes.append(run_cell(cell, ctx, stages(cell)))
+        outcomes.append(run_cell(cell, ctx, stages(cell), on_stage=started if progress else None))
     return outcomes
 
 

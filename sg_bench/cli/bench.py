@@ -223,6 +223,10 @@ def run_demo(args) -> int:
     from sg_bench.bench.sweep import SweepContext, run_in_process
 
     methods = resolve_methods(args.methods)
+    if not args.quiet:
+        print(f"sg-bench demo: {args.task} at tier {args.tier} with {methods}: collect expert demos, train the "
+              f"learned methods, evaluate every method on {args.episodes} episodes, then plot; everything goes to "
+              f"{args.out} (rerun to resume)", flush=True)
     needs = ("pandas", "scipy", "matplotlib", "pyarrow")
     if any(not m.startswith("expert_") for m in methods):
         needs = ("torch", "diffusers", *needs)

@@ -78,9 +78,12 @@ class HeatUpTeaEnv(SpotEnv):
 
     **Success.** ``cup_in_microwave`` after ``pick_cup``. The episode terminates on success.
 
-    v0 was changed in place by issue 12 (the look-around; then the side layout, the blind return and the wide door
-    in `cup_in_microwave`, expert revision 2; the wider oven placement, revision 3); no learned results of the old
-    layouts were recorded.
+    **Version history.** ``v0``, changed in place before versions were bumped: 2026-12-15 (commits 8041e41,
+    b2fb291) the side layout, the blind return, the door pushed wide open as part of ``cup_in_microwave`` and the
+    oven placed within +-0.7 m across (no learned results of the older layouts were recorded); 2026-12-18 (commit
+    a6f7cf4) the arm's servo targets follow the action at most `ARM_MAX_SPEED` (3 rad/s) and a diverging
+    simulation truncates the episode with ``info["sim_unstable"]``. Result rows record the commit they ran at.
+    A change from now on registers ``-v1`` beside ``-v0`` (HeatUpTeaLong is the same builder: one history).
     """
 
     subtask_names = ("open_door", "pick_cup", "cup_in_microwave")

@@ -52,6 +52,11 @@ class ThrowTrashEnv(SpotEnv):
     ``in_can``: the box rests inside the can (centre within its radius, below the rim), released.
 
     **Success.** ``in_can`` after ``pick``. The episode terminates on success.
+
+    **Version history.** ``v0`` (2026-12-14), changed in place before versions were bumped: 2026-12-18 (commit
+    a6f7cf4) the arm's servo targets follow the action at most `ARM_MAX_SPEED` (3 rad/s) and a diverging
+    simulation truncates the episode with ``info["sim_unstable"]``. Result rows record the commit they ran at.
+    A change from now on registers ``-v1`` beside ``-v0``.
     """
 
     subtask_names = ("pick", "in_can")

@@ -41,6 +41,9 @@ class CleanTableEnv(TabletopEnv):
 
     **Success.** ``close_drawer``. Closing the drawer with a toy left on the table does not count; the drawer can
     be opened again by pulling its handle, as in the real task.
+
+    **Version history.** ``v0`` (2026-12-14): the task as released; its dynamics, layout and success have not
+    changed since. A change to any of them registers ``-v1`` beside ``-v0``.
     """
 
     instruction = "clean the table: put all the fruit toys into the drawer and close the drawer"

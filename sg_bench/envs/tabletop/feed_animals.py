@@ -33,6 +33,9 @@ class FeedAnimalsEnv(TabletopEnv):
 
     **Success.** ``deliver``. Picking the wrong fruit is not a failure by itself, but bringing it to the animal
     never counts.
+
+    **Version history.** ``v0`` (2026-12-14): the task as released; its dynamics, layout and success have not
+    changed since. A change to any of them registers ``-v1`` beside ``-v0``.
     """
 
     subtask_names = ("pick_correct_fruit", "deliver")

@@ -36,6 +36,9 @@ class FeedGiraffeEnv(TabletopEnv):
     ``place``: the pineapple rests, released, on the giraffe's level.
 
     **Success.** ``place`` after ``locate`` and ``pick``. A pineapple on another level never counts.
+
+    **Version history.** ``v0`` (2026-12-14): the task as released; its dynamics, layout and success have not
+    changed since. A change to any of them registers ``-v1`` beside ``-v0``.
     """
 
     subtask_names = ("locate", "pick", "place")

@@ -27,6 +27,9 @@ class PineappleBowlEnv(TabletopEnv):
     below 8 cm, released).
 
     **Success.** ``place`` (after ``pick``). The episode terminates on success.
+
+    **Version history.** ``v0`` (2026-12-14): the task as released; its dynamics, layout and success have not
+    changed since. A change to any of them registers ``-v1`` beside ``-v0``.
     """
 
     subtask_names = ("pick", "place")
