@@ -19,9 +19,8 @@ from tqdm import tqdm
 
 from sg_bench.agents.dataset import make_eval_env
 from sg_bench.agents.diffusion import DiffusionAgent
-from sg_bench.envs.rollout import EVAL_SEED, run_episode
+from sg_bench.envs.rollout import EVAL_SEED, run_episode, run_episodes
 from sg_bench.errors import ConfigError
-from sg_bench.processes import run_on_workers
 
 
 def _record(agent: DiffusionAgent, env: gym.Env, env_id: str, seed: int) -> dict[str, Any]:
@@ -34,17 +33,23 @@ def _record(agent: DiffusionAgent, env: gym.Env, env_id: str, seed: int) -> dict
             "checkpoint_step": getattr(agent, "checkpoint_step", None)}
 
 
-class _CheckpointEpisodes:
-    """A worker's agent (loaded from a checkpoint, one torch thread) and env: `run(seed)` is one record."""
+class _AgentEpisodes:
+    """An agent and the env stack it needs: `run(seed)` is one record. Built from the agent itself (here) or,
+    in a worker, from its checkpoint on one torch thread."""
 
-    def __init__(self, checkpoint: str, env_id: str, env_kwargs: dict | None, image_size: int):
-        torch.set_num_threads(1)
-        self.agent = DiffusionAgent.from_checkpoint(checkpoint, env_id=env_id)
-        self.env_id = env_id
-        self.env = make_eval_env(self.agent.cfg, env_id, env_kwargs, image_size)
+    def __init__(self, agent: DiffusionAgent | str, env_id: str, env_kwargs: dict | None, image_size: int):
+        if not isinstance(agent, DiffusionAgent):
+            torch.set_num_threads(1)
+            agent = DiffusionAgent.from_checkpoint(agent, env_id=env_id)
+        self.agent, self.env_id = agent, env_id
+        self.env = make_eval_env(agent.cfg, env_id, env_kwargs, image_size)
+        agent.eval()
 
     def run(self, seed: int) -> dict[str, Any]:
         return _record(self.agent, self.env, self.env_id, seed)
+
+    def close(self) -> None:
+        self.env.close()
 
 
 def children_cpu_s() -> float:
@@ -78,23 +83,18 @@ def evaluate(agent: DiffusionAgent, env_id: str | None = None, episodes: int = 5
     seeds = [seed + k for k in range(episodes)]
     bar = tqdm(total=episodes, desc=f"eval {agent.cfg.method}", unit="ep", disable=not progress)
     records = []
-    if workers > 1 and episodes > 1:
-        if checkpoint is None or not Path(checkpoint).is_file():
-            raise ConfigError(f"workers={workers} needs the agent's checkpoint file (got {checkpoint}): each worker "
-                              "loads its own copy; pass checkpoint=PATH or use workers=1")
-        for rec in run_on_workers(_CheckpointEpisodes, (str(checkpoint), env_id, env_kwargs, image_size),
-                                  [(s,) for s in seeds], workers):
+    on_workers = workers > 1 and episodes > 1
+    if on_workers and (checkpoint is None or not Path(checkpoint).is_file()):
+        raise ConfigError(f"workers={workers} needs the agent's checkpoint file (got {checkpoint}): each worker "
+                          "loads its own copy; pass checkpoint=PATH or use workers=1")
+    if not on_workers:
+        torch.set_num_threads(threads)
+    source = str(checkpoint) if on_workers else agent
+    try:
+        for rec in run_episodes(_AgentEpisodes, (source, env_id, env_kwargs, image_size), [(s,) for s in seeds],
+                                workers if on_workers else 1):
             records.append(rec)
             bar.update(1)
-    else:
-        torch.set_num_threads(threads)
-        env = make_eval_env(agent.cfg, env_id, env_kwargs, image_size)
-        agent.eval()
-        try:
-            for s in seeds:
-                records.append(_record(agent, env, env_id, s))
-                bar.update(1)
-        finally:
-            env.close()
-    bar.close()
+    finally:
+        bar.close()
     return sorted(records, key=lambda r: r["seed"])

@@ -37,11 +37,10 @@ from sg_bench.bench.memory import OutOfViewProbe
 from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provenance, scenario_of, task_name
 from sg_bench.envs.experts import KNOWLEDGE, expert_revision, make_expert
 from sg_bench.envs.policy import PolicyError, check_policy
-from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode
+from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode, run_episodes
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.visualize import graph_frame
 from sg_bench.errors import ConfigError
-from sg_bench.processes import run_on_workers
 
 EVAL_SEED_BASE = EVAL_SEED
 VIDEO_MIN_HEIGHT = 256
@@ -323,25 +322,16 @@ def evaluate(policy_factory: Callable[[gym.Env], Any], env_id: str, episodes: in
         return rows
     bar = tqdm(total=len(todo), desc=f"{cfg.task} {cfg.scenario} {cfg.method}", disable=not progress)
     setup = (policy_factory, cfg, log, videos, video_dir, command, prov, on_error)
-    try:
-        if workers == 1 or len(todo) == 1:
-            runner = _Episodes(*setup)
-            try:
-                for k, seed in todo:
-                    rows.append(runner.run(k, seed))
-                    bar.update(1)
-            finally:
-                runner.close()
-        else:
-            try:
-                pickle.dumps(setup)
-            except Exception as e:
-                raise ConfigError(f"workers={workers} needs a policy factory that pickles ({e}); pass "
-                                  "expert_factory(level) or CheckpointPolicy(path), or use workers=1") from e
-            # an error: episodes running finish and stay logged, queued ones are dropped
-            for row in run_on_workers(_Episodes, setup, todo, workers):
-                rows.append(row)
-                bar.update(1)
+    if workers > 1 and len(todo) > 1:
+        try:
+            pickle.dumps(setup)
+        except Exception as e:
+            raise ConfigError(f"workers={workers} needs a policy factory that pickles ({e}); pass "
+                              "expert_factory(level) or CheckpointPolicy(path), or use workers=1") from e
+    try:  # on workers, an error lets running episodes finish (they stay logged) and drops queued ones
+        for row in run_episodes(_Episodes, setup, todo, workers):
+            rows.append(row)
+            bar.update(1)
     finally:
         bar.close()
     return sorted(rows, key=lambda r: r["seed"])

@@ -21,7 +21,7 @@ Each hook argument takes one callable or a sequence of them. No torch here.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 from sg_bench.envs.policy import check_action, check_policy
 from sg_bench.errors import ConfigError
+from sg_bench.processes import run_on_workers
 
 EVAL_SEED = 100_000
 """First evaluation seed: every method is evaluated on seeds ``EVAL_SEED + k``; demos are collected from seeds
@@ -175,4 +176,30 @@ def run_episode(env: gym.Env, policy, seed: int, on_step=None, *, before_step=No
         policy_s=policy_s, reset_s=reset_s, wall_s=time.perf_counter() - wall0, final_info=info)
 
 
-__all__ = ["EVAL_SEED", "VALIDATION_SEED", "EpisodeRecord", "Step", "run_episode"]
+def run_episodes(make_runner: Callable[..., Any], args: tuple, items: Sequence[tuple], workers: int = 1
+                 ) -> Iterator[Any]:
+    """The one multi-episode runner: yield ``runner.run(*item)`` for every item (an episode's seed and whatever
+    else it needs), where ``runner = make_runner(*args)`` holds an env and a policy built once.
+
+    With ``workers == 1`` (or a single item) one runner runs here, items in order, and is closed (``close()``, if
+    it has one) at the end; with more, each of `workers` spawned processes builds its own runner
+    (`sg_bench.processes.run_on_workers`: `make_runner` and `args` must pickle) and results come in the order
+    they finish. A runner's episode depends on its item only (the seed fixes the scene and the policy's noise),
+    not on the process, so the two give the same records but for their timings.
+    """
+    if workers < 1:
+        raise ConfigError(f"workers={workers}: use at least 1 process")
+    if workers == 1 or len(items) <= 1:
+        runner = make_runner(*args)
+        try:
+            for item in items:
+                yield runner.run(*item)
+        finally:
+            close = getattr(runner, "close", None)
+            if callable(close):
+                close()
+    else:
+        yield from run_on_workers(make_runner, args, items, workers)
+
+
+__all__ = ["EVAL_SEED", "VALIDATION_SEED", "EpisodeRecord", "Step", "run_episode", "run_episodes"]
