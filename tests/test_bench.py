@@ -270,7 +270,7 @@ def test_leaderboard_rebuild_is_byte_identical_and_lists_missing_cells(tmp_path)
     assert "| `scene_graph` | 5 | 40 % [12 %, 77 %] | 60 % | 40 % | 40 % |" in text
     assert "sg-bench test scene_graph" in text
     assert "- PineappleBowl: `expert_observed`, `expert_memoryless`, `rgb`," in text
-    assert "- FeedGiraffe: `expert_privileged`" in text
+    assert "- FeedGiraffe:" not in text, "a task with no results is not listed as missing"
     assert "CleanTable (num_toys=3): `expert_privileged`" in text and "**num_toys=3**" in text
     assert "- `fp-sg`: `scene_graph`\n" in text and "- num_toys=3, `fp-rgb`: `rgb`\n" in text
     assert list(to_frame(log.rows())["dataset_fingerprint"].dropna().unique()) == ["fp-rgb", "fp-sg"]
@@ -443,7 +443,7 @@ def test_cli_evaluate_and_leaderboard(tmp_path, capsys):
     assert "success 100 %" in capsys.readouterr().out
     rows = ResultsLog(res).rows()
     assert rows[0]["command"] == (f"sg-bench evaluate --expert privileged --env {PB} --episodes 2 --seed 100000 "
-                                  f"--tier quick --obs-mode state --results {res}")
+                                  f"--tier quick --results {res}")
     assert main(["leaderboard", "--results", str(res), "--out", str(tmp_path / "lb")]) == 0
     assert "expert_privileged" in (tmp_path / "lb" / "README.md").read_text()
     assert main(["evaluate", "--expert", "privileged", "--episodes", "2", "--results", str(res)]) == 2

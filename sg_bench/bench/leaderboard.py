@@ -5,6 +5,8 @@ method, Okabe-Ito colour-blind palette), the bottom segment full-task success, e
 the episodes that stopped after an earlier subtask, a gray band on top for episodes with no subtask done, and
 Wilson 95 % whiskers at each cumulative level. Ablations stand beside the full method. `memory_horizon` plots the
 success of a task's memory-dependent subtask against the out-of-view stretch of its decisive object, per method.
+`iqm_intervals` and `improvement_intervals` draw a tier's aggregate across scenarios (`sg_bench.bench.aggregate`):
+the IQM per method and the probability of improvement of the scene graph over each method, with their intervals.
 `build` writes the tidy tables, every plot and ``README.md``; the same results give byte-identical files
 (PNG metadata without the matplotlib version, fixed fonts, sizes and order).
 """
@@ -20,8 +22,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
+from sg_bench.bench.aggregate import (BOOTSTRAP_REPS, BOOTSTRAP_SEED, SCORES, aggregate_section,  # noqa: E402
+                                       aggregate_table, improvement_table, method_order)
 from sg_bench.bench.grid import METHODS, SCENARIOS, Cell  # noqa: E402
 from sg_bench.bench.memory import MEMORY_PROBES  # noqa: E402
 from sg_bench.envs.rollout import EVAL_SEED  # noqa: E402
@@ -42,11 +47,6 @@ RC = {"font.family": "DejaVu Sans", "font.size": 9, "axes.spines.top": False, "a
 HORIZON_BINS = 5
 
 
-def _method_order(methods) -> list[str]:
-    known = [m for m in METHODS if m in set(methods)]
-    return known + sorted(set(methods) - set(known))
-
-
 def _lighten(color: str, amount: float) -> tuple[float, float, float]:
     rgb = np.array(matplotlib.colors.to_rgb(color))
     return tuple(rgb + (1.0 - rgb) * amount)
@@ -55,7 +55,7 @@ def _lighten(color: str, amount: float) -> tuple[float, float, float]:
 def stacked_bars(summary: pd.DataFrame, ax=None, title: str | None = None):
     """Stacked subtask-success bars of one task and scenario; `summary` rows come from `results.summarize`."""
     ax = ax or plt.subplots(figsize=(1.2 + 0.75 * len(summary), 3.2))[1]
-    methods = _method_order(summary["method"])
+    methods = method_order(summary["method"])
     by_method = {r["method"]: r for _, r in summary.iterrows()}
     names = list(summary["subtask_names"].iloc[0]) if len(summary) else []
     num = len(names)
@@ -114,7 +114,7 @@ def memory_horizon(df: pd.DataFrame, ax=None, title: str | None = None):
     df = df[df["out_of_view_steps"].notna()]
     if len(df):
         edges = horizon_edges(df["out_of_view_steps"].to_numpy(float))
-        methods = _method_order(df["method"].unique())
+        methods = method_order(df["method"].unique())
         for i, method in enumerate(methods):
             g = df[df["method"] == method]
             stretch = g["out_of_view_steps"].to_numpy(float)
@@ -145,6 +145,77 @@ def memory_horizon(df: pd.DataFrame, ax=None, title: str | None = None):
     return ax
 
 
+SCORE_MARKERS = {"success": ("o", "full"), "subtasks": ("s", "none")}  # filled: success; hollow: subtasks
+
+
+def _score_legend(ax) -> None:
+    """The marker key of the aggregate panels, in gray under the axes (the colours are the methods')."""
+    handles = [Line2D([], [], marker=m, fillstyle=f, color="#404040", linestyle="", label=SCORES[score])
+               for score, (m, f) in SCORE_MARKERS.items()]
+    ax.legend(handles=handles, fontsize=6, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
+
+
+def iqm_intervals(table: pd.DataFrame, ax=None, title: str | None = None):
+    """IQM per method with its 95 % interval, one row per method in its colour: filled circles for success,
+    hollow squares for the fraction of subtasks completed; `table` holds one tier of `aggregate.aggregate_table`."""
+    methods = method_order(table["method"].unique())
+    ax = ax or plt.subplots(figsize=(4.2, 0.8 + 0.32 * len(methods)))[1]
+    for k, score in enumerate(SCORES):
+        marker, fill = SCORE_MARKERS[score]
+        rows = {r["method"]: r for _, r in table[table["score"] == score].iterrows()}
+        for y, method in enumerate(methods):
+            r, color = rows[method], METHOD_COLORS.get(method, "#999999")
+            ax.errorbar(r["iqm"], y + 0.18 * (k - 0.5), xerr=[[r["iqm"] - r["iqm_low"]], [r["iqm_high"] - r["iqm"]]],
+                        marker=marker, fillstyle=fill, markersize=5, color=color, linewidth=1.2, capsize=2)
+    ax.set_yticks(range(len(methods)), methods, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlim(-0.03, 1.03)
+    ax.set_xlabel("IQM across scenarios (95 % interval)")
+    _score_legend(ax)
+    if title:
+        ax.set_title(title)
+    return ax
+
+
+def improvement_intervals(improvements: pd.DataFrame, ax=None, title: str | None = None):
+    """Probability of improvement of one method over each other, with its 95 % interval, one row per other
+    method in that method's colour (markers as in `iqm_intervals`), and the 0.5 line of no lead; `improvements`
+    holds one tier of `aggregate.improvement_table`."""
+    others = method_order(improvements["baseline"].unique())
+    ax = ax or plt.subplots(figsize=(4.2, 0.8 + 0.32 * len(others)))[1]
+    ax.axvline(0.5, color="#808080", linestyle="--", linewidth=0.8)
+    for k, score in enumerate(SCORES):
+        marker, fill = SCORE_MARKERS[score]
+        rows = {r["baseline"]: r for _, r in improvements[improvements["score"] == score].iterrows()}
+        for y, other in enumerate(others):
+            r = rows[other]
+            ax.errorbar(r["probability"], y + 0.18 * (k - 0.5),
+                        xerr=[[r["probability"] - r["low"]], [r["high"] - r["probability"]]], marker=marker,
+                        fillstyle=fill, markersize=5, color=METHOD_COLORS.get(other, "#999999"), linewidth=1.2,
+                        capsize=2)
+    ax.set_yticks(range(len(others)), others, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlim(-0.03, 1.03)
+    ours = improvements["method"].iloc[0] if len(improvements) else "ours"
+    ax.set_xlabel(f"P({ours} > method) (95 % interval)")
+    _score_legend(ax)
+    if title:
+        ax.set_title(title)
+    return ax
+
+
+def aggregate_figure(table: pd.DataFrame, improvements: pd.DataFrame, tier: str):
+    """One tier's aggregate: IQM per method, and (where there are pairs) the probability of improvement."""
+    panels = 2 if len(improvements) else 1
+    rows = max(table["method"].nunique(), improvements["baseline"].nunique() if panels == 2 else 0)
+    fig, axes = plt.subplots(1, panels, figsize=(4.4 * panels, 1.2 + 0.32 * rows), squeeze=False)
+    iqm_intervals(table, ax=axes[0][0], title=f"IQM across scenarios ({tier})")
+    if panels == 2:
+        improvement_intervals(improvements, ax=axes[0][1], title=f"Probability of improvement ({tier})")
+    fig.tight_layout()
+    return fig
+
+
 def _save(fig, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, format="png", metadata={"Software": None}, bbox_inches="tight")
@@ -154,7 +225,7 @@ def _save(fig, path: Path) -> None:
 def task_figure(summary: pd.DataFrame, task: str, tier: str):
     """One figure per task: a stacked-bar panel per scenario."""
     scen = sorted(summary["scenario"].unique())
-    ncols = max(len(_method_order(summary[summary["scenario"] == s]["method"])) for s in scen)
+    ncols = max(len(method_order(summary[summary["scenario"] == s]["method"])) for s in scen)
     fig, axes = plt.subplots(1, len(scen), figsize=(len(scen) * max(3.2, 1.0 + 0.62 * ncols), 4.0), squeeze=False)
     for ax, s in zip(axes[0], scen):
         stacked_bars(summary[summary["scenario"] == s], ax=ax, title=f"{task} ({s}, {tier})" if s != "default"
@@ -198,7 +269,7 @@ def _table(summary: pd.DataFrame) -> list[str]:
             "eval seeds"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
     by_method = {r["method"]: r for _, r in summary.iterrows()}
-    for method in _method_order(summary["method"]):
+    for method in method_order(summary["method"]):
         r = by_method[method]
         seeds = _seeds(r)
         lo, hi = r["seed_range"]
@@ -265,7 +336,7 @@ def demo_stores(td: pd.DataFrame) -> list[str]:
     lines = ["Demo stores the learned methods were trained on (dataset fingerprint: methods):", ""]
     for (scen, fp), g in td.groupby(["scenario", "dataset_fingerprint"], sort=True):
         where = "" if scen == "default" else f"{scen}, "
-        lines.append(f"- {where}`{fp}`: {', '.join(f'`{m}`' for m in _method_order(g['method'].unique()))}")
+        lines.append(f"- {where}`{fp}`: {', '.join(f'`{m}`' for m in method_order(g['method'].unique()))}")
     return [*lines, ""]
 
 
@@ -285,8 +356,11 @@ def submitted_policies(df: pd.DataFrame) -> list[str]:
 
 
 def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str], list[str]], sources: list[str],
-           superseded: dict[tuple, int] | None = None) -> str:
-    """The leaderboard page (markdown) from the tidy rows and their summary."""
+           superseded: dict[tuple, int] | None = None, aggregate: pd.DataFrame | None = None,
+           improvements: pd.DataFrame | None = None, reps: int = BOOTSTRAP_REPS) -> str:
+    """The leaderboard page (markdown) from the tidy rows and their summary; `aggregate` and `improvements`
+    (from `aggregate.aggregate_table` and `aggregate.improvement_table`, bootstrapped with `reps` replicates) give
+    each tier's aggregate section, its plot under `plots[(tier, "aggregate")]`."""
     lines = ["# sg_bench leaderboard", "",
              f"Rebuilt by `sg-bench leaderboard` from {', '.join(f'`{s}`' for s in sources)} alone "
              f"({len(df)} episodes); every number below is computed from those rows. Do not edit by hand.", "",
@@ -326,6 +400,12 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
     for tier in sorted(summary["tier"].unique()):
         st = summary[summary["tier"] == tier]
         lines += ["", f"## Tier `{tier}`"]
+        if aggregate is not None:
+            section = aggregate_section(aggregate, improvements, tier, reps=reps)
+            if section:
+                lines += ["", "### Aggregate across scenarios", ""]
+                lines += [f"![{tier} aggregate]({path})" for path in plots.get((tier, "aggregate"), [])]
+                lines += ["", *section]
         for task in sorted(st["task"].unique(), key=lambda t: [task_name(e) for e in SCENARIOS].index(t)
                            if t in [task_name(e) for e in SCENARIOS] else 99):
             tt = st[st["task"] == task]
@@ -356,8 +436,9 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
     return "\n".join(lines).rstrip() + "\n"
 
 
-def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path]]:
-    """Rebuild the tables, every plot and README.md in `out_dir` from the results logs `results`."""
+def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_REPS) -> dict[str, list[Path]]:
+    """Rebuild the tables, every plot and README.md in `out_dir` from the results logs `results`; the aggregate
+    intervals use `reps` bootstrap replicates (seed `aggregate.BOOTSTRAP_SEED`)."""
     out_dir = Path(out_dir)
     rows = read_rows(results)
     if not rows:
@@ -372,6 +453,11 @@ def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path
         flat[col] = [json.dumps(list(v)) for v in flat[col]]
     flat.to_csv(out_dir / "summary.csv", index=False, lineterminator="\n", float_format="%.6f")
     written["tables"].append(out_dir / "summary.csv")
+    aggregate = aggregate_table(df, reps=reps, seed=BOOTSTRAP_SEED)
+    improvements = improvement_table(df, reps=reps, seed=BOOTSTRAP_SEED)
+    for frame, name in ((aggregate, "aggregate.csv"), (improvements, "aggregate_improvement.csv")):
+        frame.to_csv(out_dir / name, index=False, lineterminator="\n", float_format="%.6f")
+        written["tables"].append(out_dir / name)
     plots: dict[tuple[str, str], list[str]] = {}
     written["plots"] = []
     with plt.rc_context(RC):
@@ -387,11 +473,18 @@ def build(results: list[str | Path], out_dir: str | Path) -> dict[str, list[Path
                 _save(fig, out_dir / rel[-1])
             plots[(tier, task)] = rel
             written["plots"] += [out_dir / p for p in rel]
+        for tier in sorted(aggregate["tier"].unique()):
+            rel = f"plots/{tier}_aggregate.png"
+            _save(aggregate_figure(aggregate[aggregate["tier"] == tier], improvements[improvements["tier"] == tier],
+                                   tier), out_dir / rel)
+            plots[(tier, "aggregate")] = [rel]
+            written["plots"].append(out_dir / rel)
     sources = sorted({Path(r).name for r in results})
-    (out_dir / "README.md").write_text(readme(df, summary, plots, sources, superseded))
+    (out_dir / "README.md").write_text(readme(df, summary, plots, sources, superseded, aggregate,
+                                                         improvements, reps))
     written["readme"] = [out_dir / "README.md"]
     return written
 
 
-__all__ = ["METHOD_COLORS", "build", "memory_horizon", "missing_cells", "readme", "runtime_table", "stacked_bars",
-           "task_tables"]
+__all__ = ["METHOD_COLORS", "aggregate_figure", "build", "improvement_intervals", "iqm_intervals", "memory_horizon",
+           "missing_cells", "readme", "runtime_table", "stacked_bars", "task_tables"]

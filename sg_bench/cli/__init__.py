@@ -41,8 +41,8 @@ from sg_bench.provenance import provenance
 
 # The optional extra (pyproject.toml) that brings each third-party module a verb may import.
 EXTRAS = {"torch": "agents", "torchvision": "agents", "diffusers": "agents", "matplotlib": "bench",
-          "pandas": "bench", "pyarrow": "bench", "scipy": "bench", "ray": "ray", "stable_baselines3": "locomotion",
-          "transformers": "perception", "dm_control": "dmc", "shimmy": "dmc"}
+          "pandas": "bench", "pyarrow": "bench", "scipy": "bench", "rliable": "bench", "ray": "ray",
+          "stable_baselines3": "locomotion", "transformers": "perception", "dm_control": "dmc", "shimmy": "dmc"}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,272 @@
+"""Scores aggregated across scenarios the way rliable does (Agarwal et al., NeurIPS 2021).
+
+A method's score matrix at a tier holds one score per training run and scenario (runs x scenarios, ``N, M``):
+the success rate of the run's cell, or the mean fraction of its subtasks completed. Every scenario of a matrix
+holds the same number of runs, the fewest the method has on any of its scenarios (the lowest training seeds);
+the seeds beyond that are listed as left out.
+
+- The interquartile mean (IQM, `rliable.metrics.aggregate_iqm`) is the mean of the middle 50 % of all the
+  matrix's scores: a few scenarios at the floor or the ceiling move it less than they move the mean.
+- The probability of improvement of X over Y (`rliable.metrics.probability_of_improvement`) is, per scenario,
+  P(X > Y) + 0.5 P(X = Y) over the pairs of X's and Y's runs, averaged over the scenarios both have results on.
+
+Intervals are percentile 95 % intervals of a stratified bootstrap with a fixed seed. Each replicate draws the
+scenarios with replacement (rliable's ``task_bootstrap``) and, within each drawn scenario, the runs with
+replacement; a pairwise figure draws the same scenarios for both methods and their runs independently. With one
+run per scenario the within-scenario draw changes nothing, so the interval reflects scenario variation only
+(neither training seeds nor the sampling of a cell's evaluation episodes).
+
+The replicates follow rliable's `StratifiedBootstrap` scheme with a seeded generator, evaluated in one vectorised
+pass (`iqm_batch`, `improvement_batch`, checked against rliable's functions by the tests), rather than through
+`rliable.library.get_interval_estimates`: that needs ``arch < 8``, which does not import beside pandas 3, and it
+draws from numpy's global random state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from rliable import metrics
+from scipy.stats import trim_mean
+
+from sg_bench.bench.grid import EXPERT_METHODS, METHODS
+from sg_bench.errors import ConfigError
+
+OURS = "scene_graph"
+SCORES = {"success": "success rate", "subtasks": "fraction of subtasks completed"}
+BOOTSTRAP_REPS = 2000
+BOOTSTRAP_SEED = 0
+CONFIDENCE = 0.95
+
+
+def scenario_label(task: str, scenario: str) -> str:
+    """``PineappleBowl`` or ``CleanTable (num_toys=2)``."""
+    return task if scenario == "default" else f"{task} ({scenario})"
+
+
+def method_order(methods) -> list[str]:
+    """`methods` in the grid's order (experts, baselines, ours, ablations), others after it by name."""
+    known = [m for m in METHODS if m in set(methods)]
+    return known + sorted(set(methods) - set(known))
+
+
+@dataclass(frozen=True)
+class ScoreMatrix:
+    """One method's scores at one tier: ``scores[r, s]`` is run r's score on ``scenarios[s]`` (shape N, M)."""
+
+    method: str
+    scenarios: tuple[str, ...]
+    scores: np.ndarray
+    left_out: tuple[str, ...] = ()
+    """The cells (scenario and training seed) beyond the runs every scenario of the method has."""
+
+    @property
+    def runs(self) -> int:
+        return int(self.scores.shape[0])
+
+    def restrict(self, scenarios: tuple[str, ...]) -> ScoreMatrix:
+        """The columns of `scenarios`, in their order."""
+        missing = [s for s in scenarios if s not in self.scenarios]
+        if missing:
+            raise ConfigError(f"{self.method} has no results on {missing}; it has {list(self.scenarios)}")
+        cols = [self.scenarios.index(s) for s in scenarios]
+        return ScoreMatrix(self.method, tuple(scenarios), self.scores[:, cols], self.left_out)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A point estimate with its bootstrap interval."""
+
+    point: float
+    low: float
+    high: float
+
+
+def cell_scores(df: pd.DataFrame, score: str = "success") -> pd.DataFrame:
+    """One row per (tier, scenario label, method, training seed) of the tidy rows `df`, with its `score`
+    (``success``: success rate; ``subtasks``: mean fraction of subtasks completed). Expert rows have no training
+    seed: their cell is one run."""
+    if score not in SCORES:
+        raise ConfigError(f"unknown score {score!r}; choose one of {sorted(SCORES)}")
+    value = (df["success"].astype(float) if score == "success"
+             else df["subtasks_completed"].astype(float) / df["num_subtasks"].astype(float))
+    cells = df.assign(value=value, label=[scenario_label(t, s) for t, s in zip(df["task"], df["scenario"])])
+    out = (cells.groupby(["tier", "label", "method", "train_seed"], dropna=False, sort=True)["value"].mean()
+           .reset_index().rename(columns={"label": "scenario", "value": "score"}))
+    return out
+
+
+def score_matrices(df: pd.DataFrame, tier: str, score: str = "success") -> dict[str, ScoreMatrix]:
+    """Per method with results at `tier`, its score matrix (see the module docstring)."""
+    cells = cell_scores(df[df["tier"] == tier], score)
+    out = {}
+    for method, g in cells.groupby("method", sort=True):
+        per = {s: h.sort_values("train_seed", na_position="first") for s, h in g.groupby("scenario", sort=True)}
+        runs = min(len(h) for h in per.values())
+        left = tuple(f"{s} seed {seed}" for s, h in per.items() for seed in h["train_seed"].iloc[runs:])
+        scores = np.stack([h["score"].to_numpy(float)[:runs] for h in per.values()], axis=1)
+        out[method] = ScoreMatrix(method, tuple(per), scores, left)
+    return out
+
+
+def iqm_batch(samples: np.ndarray) -> np.ndarray:
+    """`metrics.aggregate_iqm` of each replicate: samples (R, N, M) -> (R,)."""
+    return trim_mean(samples.reshape(len(samples), -1), proportiontocut=0.25, axis=1)
+
+
+def improvement_batch(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """`metrics.probability_of_improvement` of each replicate: x (R, Nx, M), y (R, Ny, M) -> (R,)."""
+    a, b = x[:, :, None, :], y[:, None, :, :]
+    per_scenario = (a > b).mean(axis=(1, 2)) + 0.5 * (a == b).mean(axis=(1, 2))  # (R, M)
+    return per_scenario.mean(axis=1)
+
+
+def bootstrap(statistic, matrices: list[np.ndarray], reps: int = BOOTSTRAP_REPS, seed: int = BOOTSTRAP_SEED,
+              over_scenarios: bool = True, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Percentile interval of `statistic` (replicates (R, N, M), ... -> (R,)) under the stratified bootstrap of
+    `matrices` (each N_i x M, the same M scenarios in the same order)."""
+    if reps < 1:
+        raise ConfigError(f"the bootstrap needs at least one replicate (reps >= 1), got {reps}")
+    num = matrices[0].shape[1]
+    if any(m.shape[1] != num for m in matrices) or num == 0:
+        raise ConfigError(f"matrices of a bootstrap need the same scenarios, at least one: shapes "
+                          f"{[m.shape for m in matrices]}")
+    rng = np.random.default_rng(seed)
+    cols = rng.integers(num, size=(reps, 1, num)) if over_scenarios else np.arange(num)[None, None, :]
+    samples = [m[rng.integers(m.shape[0], size=(reps, *m.shape)), cols] for m in matrices]
+    values = statistic(*samples)
+    low, high = np.percentile(values, [50 * (1 - confidence), 50 * (1 + confidence)])
+    return float(low), float(high)
+
+
+def iqm(matrix: ScoreMatrix, **bootstrap_kwargs) -> Estimate:
+    """IQM of `matrix` with its interval (`bootstrap_kwargs`: reps, seed, over_scenarios, confidence)."""
+    low, high = bootstrap(iqm_batch, [matrix.scores], **bootstrap_kwargs)
+    return Estimate(float(metrics.aggregate_iqm(matrix.scores)), low, high)
+
+
+def improvement(x: ScoreMatrix, y: ScoreMatrix, **bootstrap_kwargs) -> tuple[Estimate, tuple[str, ...]]:
+    """Probability that `x` improves on `y`, over the scenarios both have, with its interval; and those
+    scenarios."""
+    common = tuple(s for s in x.scenarios if s in y.scenarios)
+    if not common:
+        raise ConfigError(f"{x.method} and {y.method} share no scenario ({list(x.scenarios)} vs "
+                          f"{list(y.scenarios)}): evaluate both on one first")
+    a, b = x.restrict(common).scores, y.restrict(common).scores
+    low, high = bootstrap(improvement_batch, [a, b], **bootstrap_kwargs)
+    return Estimate(float(metrics.probability_of_improvement(a, b)), low, high), common
+
+
+def aggregate_table(df: pd.DataFrame, **bootstrap_kwargs) -> pd.DataFrame:
+    """Per tier, score and method: scenarios, runs per scenario, IQM with its interval, mean, left-out cells."""
+    out = []
+    for tier in sorted(df["tier"].unique()):
+        for score in SCORES:
+            mats = score_matrices(df, tier, score)
+            for method in method_order(mats):
+                m = mats[method]
+                est = iqm(m, **bootstrap_kwargs)
+                out.append({"tier": tier, "score": score, "method": method, "scenarios": len(m.scenarios),
+                            "runs": m.runs, "iqm": est.point, "iqm_low": est.low, "iqm_high": est.high,
+                            "mean": float(metrics.aggregate_mean(m.scores)), "left_out": "; ".join(m.left_out)})
+    return pd.DataFrame(out, columns=["tier", "score", "method", "scenarios", "runs", "iqm", "iqm_low", "iqm_high",
+                                      "mean", "left_out"])
+
+
+def improvement_table(df: pd.DataFrame, ours: str = OURS, **bootstrap_kwargs) -> pd.DataFrame:
+    """Per tier and score, the probability of improvement of `ours` over every other non-expert method with a
+    scenario in common, on the scenarios both have (how many, and the runs of each, beside it)."""
+    out = []
+    for tier in sorted(df["tier"].unique()):
+        for score in SCORES:
+            mats = score_matrices(df, tier, score)
+            if ours not in mats:
+                continue
+            for other in method_order(mats):
+                shared = set(mats[ours].scenarios) & set(mats[other].scenarios)
+                if other == ours or other in EXPERT_METHODS or not shared:
+                    continue
+                est, common = improvement(mats[ours], mats[other], **bootstrap_kwargs)
+                out.append({"tier": tier, "score": score, "method": ours, "baseline": other,
+                            "scenarios": len(common), "runs": mats[ours].runs, "baseline_runs": mats[other].runs,
+                            "probability": est.point, "low": est.low, "high": est.high,
+                            "excluded": "; ".join(s for s in (*mats[ours].scenarios, *mats[other].scenarios)
+                                                  if s not in common)})
+    return pd.DataFrame(out, columns=["tier", "score", "method", "baseline", "scenarios", "runs", "baseline_runs",
+                                      "probability", "low", "high", "excluded"])
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f} %"
+
+
+def _ci(point: float, low: float, high: float, fmt) -> str:
+    return f"{fmt(point)} [{fmt(low)}, {fmt(high)}]"
+
+
+def aggregate_section(table: pd.DataFrame, improvements: pd.DataFrame, tier: str, reps: int = BOOTSTRAP_REPS,
+                      seed: int = BOOTSTRAP_SEED, over_scenarios: bool = True) -> list[str]:
+    """The markdown of one tier's aggregate: how to read it, the IQM table and the probability-of-improvement
+    table (`table` and `improvements` from `aggregate_table` and `improvement_table`)."""
+    t = table[table["tier"] == tier]
+    if t.empty:
+        return []
+    by = {(r["score"], r["method"]): r for _, r in t.iterrows()}
+    methods = method_order(t["method"].unique())
+    single = [m for m in methods if by[("success", m)]["runs"] == 1]
+    draw = ("scenarios drawn with replacement and, within each, training runs" if over_scenarios
+            else "training runs drawn with replacement within each scenario")
+    lines = ["Each method's score matrix holds, per scenario, the success rate (and the mean fraction of subtasks "
+             "completed) of each training run's cell. IQM: the mean of the middle 50 % of all its run x scenario "
+             "scores (rliable's `aggregate_iqm`), less moved by scenarios at the floor or the ceiling than the mean "
+             "(the plain mean over scenarios) is. Intervals: percentile 95 % of a stratified bootstrap, "
+             f"{reps} replicates with seed {seed}, {draw}. An IQM rests on the scenarios and runs beside it; IQMs "
+             "over different scenario sets are not comparable, the probability of improvement below is.", ""]
+    if len(single) == len(methods):
+        lines += ["**One training run per scenario** for every method here: the intervals reflect the variation "
+                  "between scenarios only, not between training seeds nor the sampling of a cell's episodes.", ""]
+    elif single:
+        lines += [f"**One training run per scenario** for {', '.join(f'`{m}`' for m in single)}: their intervals "
+                  "reflect the variation between scenarios only, not between training seeds.", ""]
+    head = ["method", "scenarios", "runs", "success IQM [95 % CI]", "success mean", "subtasks IQM [95 % CI]",
+            "subtasks mean"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
+    for m in methods:
+        s, f = by[("success", m)], by[("subtasks", m)]
+        lines.append("| " + " | ".join([f"`{m}`", str(s["scenarios"]), str(s["runs"]),
+                                        _ci(s["iqm"], s["iqm_low"], s["iqm_high"], _pct), _pct(s["mean"]),
+                                        _ci(f["iqm"], f["iqm_low"], f["iqm_high"], _pct), _pct(f["mean"])]) + " |")
+    left = [f"`{m}`: {by[('success', m)]['left_out']}" for m in methods if by[("success", m)]["left_out"]]
+    if left:
+        lines += ["", "Left out to keep the same runs in every scenario of a method (its fewest; the lowest "
+                  f"training seeds are kept): {'; '.join(left)}."]
+    imp = improvements[improvements["tier"] == tier]
+    if imp.empty:
+        return lines
+    ours = imp["method"].iloc[0]
+    lines += ["", f"Probability of improvement of `{ours}` over each method: per scenario both have results on, "
+              f"the chance that a run of `{ours}` scores above a run of the other (ties count half), averaged over "
+              "those scenarios (rliable's `probability_of_improvement`). Above 0.5 with the whole interval above "
+              "0.5: a lead that holds across scenarios; an interval across 0.5: no lead shown.", ""]
+    head = ["over", "scenarios", f"runs `{ours}` / other", "P(improvement), success [95 % CI]",
+            "P(improvement), subtasks [95 % CI]"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
+    pairs = {(r["score"], r["baseline"]): r for _, r in imp.iterrows()}
+    excluded = []
+    for other in method_order(imp["baseline"].unique()):
+        s, f = pairs[("success", other)], pairs[("subtasks", other)]
+        lines.append("| " + " | ".join([f"`{other}`", str(s["scenarios"]), f"{s['runs']} / {s['baseline_runs']}",
+                                        _ci(s["probability"], s["low"], s["high"], lambda v: f"{v:.2f}"),
+                                        _ci(f["probability"], f["low"], f["high"], lambda v: f"{v:.2f}")]) + " |")
+        if s["excluded"]:
+            excluded.append(f"`{other}`: {s['excluded']}")
+    if excluded:
+        lines += ["", f"Scenarios left out of a comparison (results for one method only): {'; '.join(excluded)}."]
+    return lines
+
+
+__all__ = ["BOOTSTRAP_REPS", "BOOTSTRAP_SEED", "OURS", "SCORES", "Estimate", "ScoreMatrix", "aggregate_section",
+           "aggregate_table", "bootstrap", "cell_scores", "improvement", "improvement_batch", "improvement_table",
+           "iqm", "iqm_batch", "method_order", "scenario_label", "score_matrices"]
