@@ -561,3 +561,81 @@ def test_rgb_keypoint_trunk_shapes_and_hash_stability():
     assert config_from_dict(d) == changed and config_from_dict(config_to_dict(cfg)) == cfg
     with pytest.raises(ConfigError, match="pool="):
         override_config(cfg, ["encoder.pool=max"])
+
+
+# ------------------------------------------------------------------------------ the chunk head (ACT-style)
+def _chunk_cfg(method="oracle_state", decay=-1.0, **train):
+    cfg = smoke(method, **train)
+    return replace(cfg, diffusion=replace(cfg.diffusion, head="chunk", ensemble_decay=decay))
+
+
+def test_the_chunk_head_fits_trains_resumes_and_loads(store, tmp_path):
+    cfg = _chunk_cfg(decay=0.1)
+    data = TrainingData(store, replace(cfg, train=replace(cfg.train, val_episodes=0)), max_episodes=1)
+    torch.manual_seed(0)
+    agent = DiffusionAgent(cfg, data.stats(), data.shapes)
+    batch = data.batch(data.window_index()[:16])
+    opt = torch.optim.AdamW(agent.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(100):
+        loss, _ = agent(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10]), "L1 on the window falls when overfitting"
+    a, b = agent.sample_window(batch, 2), agent.sample_window(batch, 2)
+    assert torch.equal(a, b) and torch.equal(a[:, 0], a[:, 1]), "deterministic: no noise, no sampling"
+    # through the trainer: resumes like the diffusion head, and loads with its config
+    run = _chunk_cfg(decay=0.1, steps=4, checkpoint_every=2, log_every=1)
+    train(run, store, tmp_path / "straight", progress=False)
+    train(run, store, tmp_path / "resumed", progress=False, stop_after=2)
+    train(run, store, tmp_path / "resumed", progress=False)
+    x, y = (read_checkpoint(tmp_path / d / "last.pt") for d in ("straight", "resumed"))
+    assert all(torch.equal(x["model"][k], y["model"][k]) for k in x["model"])
+    loaded = Agent.from_checkpoint(tmp_path / "straight" / "last.pt", env_id=ENV)
+    assert (loaded.cfg.diffusion.head, loaded.cfg.diffusion.ensemble_decay) == ("chunk", 0.1)
+    with pytest.raises(CheckpointError):  # another head is another config
+        Agent.from_checkpoint(tmp_path / "straight" / "last.pt", config=smoke("oracle_state", steps=4))
+
+
+def test_temporal_ensembling_averages_the_live_windows_as_act_does(store):
+    cfg = _chunk_cfg(decay=0.5)
+    data = TrainingData(store, replace(cfg, train=replace(cfg.train, val_episodes=0)), max_episodes=1)
+    agent = DiffusionAgent(cfg, data.stats(), data.shapes).eval()
+    d = cfg.diffusion
+    future = d.window - d.exec_offset
+    windows = [torch.rand(d.window, agent.action_dim) * 2 - 1 for _ in range(future + 2)]
+    calls = iter(windows)
+    agent.sample_window = lambda obs, n=1: next(calls)[None, None]
+    env = make_eval_env(cfg, ENV, image_size=32)
+    obs, _ = env.reset(seed=100_000)
+    agent.reset(seed=0)
+    got = [agent.select_action(obs) for _ in range(future + 2)]
+    env.close()
+    for t, action in enumerate(got):  # by hand: windows started at s <= t still covering t, oldest weight 1
+        live = [s for s in range(t + 1) if t - s < future]
+        w = np.exp(-0.5 * np.arange(len(live)))
+        want = sum(wi * windows[s][d.exec_offset + t - s].numpy() for wi, s in zip(w, live)) / w.sum()
+        np.testing.assert_allclose(action, agent.normalizer.unnormalize("action", torch.as_tensor(want)).numpy(),
+                                   rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (lambda: DiffusionConfig(head="act"), "head='act': use one of"),
+    (lambda: DiffusionConfig(ensemble_decay=0.01), "ensemble_decay=0.01 needs head='chunk'"),
+    (lambda: DiffusionConfig(head="chunk", backbone="transformer", n_past_actions=2, n_candidates=3,
+                             horizon=16, n_action_steps=4), "chunk head is deterministic"),
+])
+def test_a_wrong_head_config_is_refused(bad, match):
+    with pytest.raises(ValueError, match=match):
+        bad()
+
+
+def test_the_default_head_keeps_every_recorded_recipe_hash():
+    from sg_bench.agents.config import config_to_dict
+
+    for method in METHODS:
+        d = config_to_dict(make_config(method, "quick"))["diffusion"]
+        assert "head" not in d and "ensemble_decay" not in d
+    assert config_to_dict(_chunk_cfg())["diffusion"]["head"] == "chunk"

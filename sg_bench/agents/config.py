@@ -16,6 +16,7 @@ from sg_bench.errors import ConfigError
 
 ENCODERS = ("lowdim", "rgb", "scene_graph")
 BACKBONES = ("unet", "transformer")
+HEADS = ("diffusion", "chunk")
 PREDICTION_TYPES = ("epsilon", "sample")
 OBS_MODES = ("rgbd", "state")
 GRAPH_ABLATION_KEYS = ("centroid", "bbox")
@@ -160,6 +161,14 @@ class DiffusionConfig:
     """PTP: past actions in the action window (loss on them too); 0 for every other method."""
     n_candidates: int = 1
     """PTP: samples per chunk at test; the one whose predicted past best matches the executed past is run."""
+    # the action head
+    head: str = _added("diffusion")
+    """``"diffusion"`` (DDPM training, DDIM sampling) or ``"chunk"``: ACT's deterministic chunk head, the same
+    backbone regressing the normalised action window in one pass (L1 loss), no noise and no sampling steps."""
+    ensemble_decay: float = _added(-1.0)
+    """``head="chunk"`` only: ACT's temporal ensembling; >= 0 predicts a window every step and executes the
+    average of every window's prediction for this step, weighted ``exp(-ensemble_decay * i)`` (i = 0: the
+    oldest prediction); < 0 (the default) executes ``n_action_steps`` of each window as the diffusion head does."""
 
     def __post_init__(self):
         _check(1 <= self.n_obs_steps <= self.horizon, f"n_obs_steps={self.n_obs_steps} must be in [1, horizon]")
@@ -180,6 +189,12 @@ class DiffusionConfig:
         ptp = self.n_past_actions > 0 or self.n_candidates > 1
         _check(not ptp or self.backbone == "transformer", "PTP settings need backbone='transformer'")
         _check(self.n_candidates >= 1 and self.n_past_actions >= 0, "need n_candidates >= 1, n_past_actions >= 0")
+        _check(self.head in HEADS, f"head={self.head!r}: use one of {HEADS}")
+        _check(self.head == "chunk" or self.ensemble_decay < 0,
+               f"ensemble_decay={self.ensemble_decay} needs head='chunk' (temporal ensembling averages deterministic "
+               "chunks); set it below 0 for the diffusion head")
+        _check(self.head == "diffusion" or self.n_candidates == 1,
+               "the chunk head is deterministic: its candidates would all be the same; use n_candidates=1")
         _check(self.n_candidates == 1 or self.n_past_actions > 0,
                "selecting among n_candidates samples needs predicted past actions (n_past_actions > 0)")
 

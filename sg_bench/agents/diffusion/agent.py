@@ -179,10 +179,20 @@ class DiffusionAgent(nn.Module):
         self.encoder.train(was)
         return torch.cat(out).numpy()
 
+    def _chunk(self, cond: torch.Tensor) -> torch.Tensor:
+        """The chunk head: the backbone's output from a zero window at step 0, (B, W, A) normalised."""
+        zeros = torch.zeros((cond.shape[0], self.cfg.diffusion.window, self.action_dim))
+        return self.denoiser(zeros, torch.zeros(cond.shape[0], dtype=torch.long), cond)
+
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """batch: observations (B, To, ...) and ``action`` (B, W, A) in data units -> (loss, logs)."""
         cond = self.encode(batch)
         actions = self.normalizer.normalize("action", batch["action"].float())
+        if self.cfg.diffusion.head == "chunk":
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):
+                pred = self._chunk(cond)
+            err = F.l1_loss(pred.float(), actions, reduction="none")
+            return self._loss_logs(err)
         b = actions.shape[0]
         noise = torch.randn(actions.shape, generator=self.generator)
         steps = torch.randint(0, self.noise_scheduler.config.num_train_timesteps, (b,), generator=self.generator)
@@ -190,7 +200,10 @@ class DiffusionAgent(nn.Module):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):
             pred = self.denoiser(noisy, steps, cond)
         target = noise if self.cfg.diffusion.prediction_type == "epsilon" else actions
-        err = F.mse_loss(pred.float(), target, reduction="none")
+        return self._loss_logs(F.mse_loss(pred.float(), target, reduction="none"))
+
+    def _loss_logs(self, err: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """The mean of the per-element error (B, W, A) and its logs (PTP: past and future parts apart)."""
         loss = err.mean()
         logs = {"loss": float(loss.detach())}
         p = self.cfg.diffusion.n_past_actions
@@ -201,9 +214,12 @@ class DiffusionAgent(nn.Module):
 
     @torch.no_grad()
     def sample_window(self, obs: dict[str, torch.Tensor], n_samples: int = 1) -> torch.Tensor:
-        """obs {key: (B, To, ...)} -> normalised action windows (B, n_samples, W, A) by DDIM."""
+        """obs {key: (B, To, ...)} -> normalised action windows (B, n_samples, W, A) by DDIM (the chunk head: its
+        one deterministic window, repeated)."""
         cond = self.encode(obs)
         b = cond.shape[0]
+        if self.cfg.diffusion.head == "chunk":
+            return self._chunk(cond)[:, None].expand(b, n_samples, -1, -1)
         cond = cond.repeat_interleave(n_samples, dim=0)
         d = self.cfg.diffusion
         x = torch.randn((b * n_samples, d.window, self.action_dim), generator=self.generator)
@@ -227,6 +243,8 @@ class DiffusionAgent(nn.Module):
         self._obs = deque(maxlen=d.n_obs_steps)
         self._actions: deque = deque()
         self._executed = deque(maxlen=max(d.n_past_actions, 1))
+        self._ensemble: deque = deque()  # (step the window starts at, its future part (F, A) normalised)
+        self._t = 0
         if seed is not None:
             self.generator = torch.Generator().manual_seed(int(seed))
 
@@ -250,6 +268,8 @@ class DiffusionAgent(nn.Module):
             self._obs.extend([step] * d.n_obs_steps)  # the first observation repeated, as training pads
         else:
             self._obs.append(step)
+        if d.ensemble_decay >= 0:
+            return self._ensembled_action()
         if not self._actions:
             batch = {k: torch.stack([o[k] for o in self._obs])[None] for k in self.obs_keys}
             k = d.n_candidates
@@ -264,5 +284,21 @@ class DiffusionAgent(nn.Module):
             chunk = self.normalizer.unnormalize("action", windows[pick, d.exec_offset:d.exec_offset + d.n_action_steps])
             self._actions.extend(chunk)
         action = self._actions.popleft()
+        self._executed.append(action)
+        return action.numpy().astype(np.float32)
+
+    def _ensembled_action(self) -> np.ndarray:
+        """ACT's temporal ensembling: a window every step; this step's action is the average of every live
+        window's prediction for it, weighted ``exp(-ensemble_decay * i)`` with i = 0 for the oldest window."""
+        d = self.cfg.diffusion
+        batch = {k: torch.stack([o[k] for o in self._obs])[None] for k in self.obs_keys}
+        window = self.sample_window(batch, 1)[0, 0]
+        self._ensemble.append((self._t, window[d.exec_offset:]))
+        while self._ensemble and self._t - self._ensemble[0][0] >= len(self._ensemble[0][1]):
+            self._ensemble.popleft()  # a window whose last step has passed
+        preds = torch.stack([chunk[self._t - start] for start, chunk in self._ensemble])
+        weights = torch.exp(-d.ensemble_decay * torch.arange(len(preds), dtype=torch.float32))
+        action = self.normalizer.unnormalize("action", (weights[:, None] * preds).sum(0) / weights.sum())
+        self._t += 1
         self._executed.append(action)
         return action.numpy().astype(np.float32)
