@@ -24,7 +24,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 README_MAX_LINES = 260
-BLOCK_TIMEOUT_S = 120
+BLOCK_TIMEOUT_S = 300  # seconds; a block runs in seconds on an idle 2-core machine, minutes beside training jobs
 
 FENCE = re.compile(r"^(`{3,}|~{3,})\s*([\w+-]*)")
 NOT_RUN = re.compile(r"^<!--\s*not run:(.*?)-->\s*$")
