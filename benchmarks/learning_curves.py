@@ -114,10 +114,11 @@ def main() -> None:
     with plt.rc_context(RC):
         for (task, scen), by_run in sorted(groups.items()):
             fig, ax = plt.subplots(figsize=(5.0, 3.2))
-            for (method, seed, run), pts in sorted(by_run.items()):
+            for (method, _seed, run), pts in sorted(by_run.items()):
                 cur = pts[0]["current"]
                 print(f"| {task} | {scen} | {method} | {run} | {'yes' if cur else 'no'} | "
-                      + ", ".join(f"{100 * p['success_rate']:.0f} % @ {p['step']} ({p['cpu_minutes']:.0f})" for p in pts)
+                      + ", ".join(f"{100 * p['success_rate']:.0f} % @ {p['step']} ({p['cpu_minutes']:.0f})"
+                                  for p in pts)
                       + " |")
                 if not cur and not args.all:
                     continue

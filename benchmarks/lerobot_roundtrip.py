@@ -132,7 +132,8 @@ def compare(store_path: Path, loaded: dict, meta: dict, tolerance: float) -> dic
                    for k in range(-SHIFTS, SHIFTS + 1)}
             shifts.append(min(fit, key=fit.get))
         errs = np.array(errs)
-        mse = float(np.mean([((d - s) ** 2).mean() for d, s in zip(np.split(decoded, bounds[1:-1]), stored)]))
+        per_episode = zip(np.split(decoded, bounds[1:-1]), stored, strict=True)
+        mse = float(np.mean([((d - s) ** 2).mean() for d, s in per_episode]))
         figures[cam] = {"mean_abs_error": round(float(errs.mean()), 3), "max_frame_mean_abs_error":
                         round(float(errs.max()), 3), "psnr_db": round(10 * np.log10(255**2 / mse), 2),
                         "misaligned_frames": misaligned, "best_shift_per_episode": shifts}

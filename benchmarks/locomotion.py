@@ -95,8 +95,8 @@ def run_task(episodes: int, seconds: float, command_period: float, settle: float
     for _ in range(100):
         mujoco.mj_step(m, d, nstep=env.n_substeps)
     raw = 100 / (time.perf_counter() - t0)
-    return {"lin": lin_err, "ang": ang_err, "seg_lin": seg_lin, "seg_ang": seg_ang, "falls": falls, "rate": rate, "raw": raw,
-                "unit": "control steps (0.1 s)"}
+    return {"lin": lin_err, "ang": ang_err, "seg_lin": seg_lin, "seg_ang": seg_ang, "falls": falls, "rate": rate,
+            "raw": raw, "unit": "control steps (0.1 s)"}
 
 
 def run_train(episodes: int, seconds: float, command_period: float, settle: float, seed: int, policy_path):
@@ -139,8 +139,8 @@ def run_train(episodes: int, seconds: float, command_period: float, settle: floa
     for _ in range(500):
         mujoco.mj_step(env.model, env.data, nstep=env.decimation)
     raw = 500 / (time.perf_counter() - t0)
-    return {"lin": lin_err, "ang": ang_err, "seg_lin": seg_lin, "seg_ang": seg_ang, "falls": falls, "rate": rate, "raw": raw,
-                "unit": "policy steps (0.02 s)"}
+    return {"lin": lin_err, "ang": ang_err, "seg_lin": seg_lin, "seg_ang": seg_ang, "falls": falls, "rate": rate,
+            "raw": raw, "unit": "policy steps (0.02 s)"}
 
 
 def main(argv=None) -> None:

@@ -6,8 +6,9 @@ Per method and tier: training steps/s (the tier's batch, real windows from the d
 (batch 1, DDIM at the tier's steps; PTP samples all its candidates), ms per executed step (`select_action`
 amortised over the chunk's executed actions, in a real episode of the eval env stack), and the same episode's
 perception (scene-graph wrapper) ms per step. Each is given in wall time and in CPU time of this process
-(``cpu_*``, process time on one thread): on a shared machine the CPU figures are what one free core would take. Weights are as initialised: latency does not
-depend on training. Without ``--data`` a 3-demo store is collected into a temporary folder at 64x64.
+(``cpu_*``, process time on one thread): on a shared machine the CPU figures are what one free core would take.
+Weights are as initialised: latency does not depend on training. Without ``--data`` a 3-demo store is collected
+into a temporary folder at 64x64.
 """
 
 from __future__ import annotations
@@ -89,14 +90,16 @@ def measure(method: str, tier: str, data_path, steps: int, chunks: int) -> dict:
                       on_reset=lambda o, i: agent.reset(seed=0))
     env.close()
     ms = rec.ms_per_step()
+    cpu_ms_per_step = 1e3 * timed.cpu_s / max(timed.calls, 1)
     n_params = sum(p.numel() for p in agent.parameters())
     return {"method": method, "tier": tier, "params_M": round(n_params / 1e6, 2), "batch": cfg.train.batch_size,
             "train_steps_per_s": round(1.0 / float(np.median(times)), 2),
             "train_steps_per_cpu_s": round(1.0 / float(np.median(cpu)), 2),
-            "ms_per_chunk": round(float(np.median(chunk_ms)), 1), "cpu_ms_per_chunk": round(float(np.median(chunk_cpu)), 1),
-            "ms_per_step": round(ms["policy_ms"], 2), "cpu_ms_per_step": round(1e3 * timed.cpu_s / max(timed.calls, 1), 2),
+            "ms_per_chunk": round(float(np.median(chunk_ms)), 1),
+            "cpu_ms_per_chunk": round(float(np.median(chunk_cpu)), 1),
+            "ms_per_step": round(ms["policy_ms"], 2), "cpu_ms_per_step": round(cpu_ms_per_step, 2),
             "hz_amortised": round(1e3 / max(ms["policy_ms"] + ms["perception_ms"], 1e-6), 1),
-            "cpu_hz_amortised": round(1e3 / max(1e3 * timed.cpu_s / max(timed.calls, 1) + ms["perception_ms"], 1e-6), 1),
+            "cpu_hz_amortised": round(1e3 / max(cpu_ms_per_step + ms["perception_ms"], 1e-6), 1),
             "env_ms": round(ms["env_ms"], 2), "perception_ms": round(ms["perception_ms"], 2),
             "ddim_steps": cfg.diffusion.num_inference_steps, "executed_per_chunk": cfg.diffusion.n_action_steps}
 

@@ -23,13 +23,13 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import sg_bench  # noqa: E402,F401
+from sg_bench.data.collect import collect  # noqa: E402
+from sg_bench.data.graph_cache import GraphConfig, build_graph_cache, graph_episode  # noqa: E402
+from sg_bench.data.store import EpisodeStore  # noqa: E402
 from sg_bench.envs import ALL_IDS  # noqa: E402
 from sg_bench.envs.assets import add_apple  # noqa: E402
 from sg_bench.envs.experts import expert_episode, make_expert  # noqa: E402
 from sg_bench.envs.tabletop.base import TabletopEnv  # noqa: E402
-from sg_bench.data.collect import collect  # noqa: E402
-from sg_bench.data.graph_cache import GraphConfig, build_graph_cache, graph_episode  # noqa: E402
-from sg_bench.data.store import EpisodeStore  # noqa: E402
 from sg_bench.wrappers import SceneGraphObservation  # noqa: E402
 
 
@@ -102,7 +102,8 @@ def accuracy() -> dict[str, list[float]]:
                 for i in np.flatnonzero(obs["sg_node_visible"]):
                     node = env.nodes[i]
                     name = f"{env_id.split('/')[1].removesuffix('-v0')}/{base.object_names[node.instance_id]}"
-                    errors.setdefault(name, []).append(float(np.linalg.norm(obs["sg_node_centroid"][i] - centers[node.instance_id - 1])))
+                    err = np.linalg.norm(obs["sg_node_centroid"][i] - centers[node.instance_id - 1])
+                    errors.setdefault(name, []).append(float(err))
         env.close()
     return errors
 
@@ -179,8 +180,8 @@ def main():
         errors = accuracy()
         for name, errs in sorted(errors.items()):
             print(f"| {name} | {len(errs)} | {100 * np.median(errs):.1f} | {100 * np.percentile(errs, 90):.1f} |")
-        toys = [e for n, es in errors.items() if n.split("/")[1] in ("pineapple", "apple", "banana", "giraffe", "chicken")
-                for e in es]
+        toy_names = ("pineapple", "apple", "banana", "giraffe", "chicken")
+        toys = [e for n, es in errors.items() if n.split("/")[1] in toy_names for e in es]
         print(f"\nall visible toys: median {100 * np.median(toys):.1f} cm over {len(toys)} node-steps; "
               f"all visible objects: median {100 * np.median([e for es in errors.values() for e in es]):.1f} cm")
     if "offline" in parts:

@@ -14,8 +14,7 @@ from sg_bench import _llvm_guard  # noqa: E402
 _llvm_guard.guard()  # before any GL context: Mesa's LLVM and triton's must not meet (see the module)
 
 from sg_bench import envs as _envs  # noqa: E402,F401  (registers the env ids)
-from sg_bench.envs import make, resolve_env_id  # noqa: E402
-
 from sg_bench._version import __version__  # noqa: E402
+from sg_bench.envs import make, resolve_env_id  # noqa: E402
 
 __all__ = ["__version__", "make", "resolve_env_id"]

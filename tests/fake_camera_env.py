@@ -27,7 +27,8 @@ class FakeCameraEnv(gym.Env):
 
     def __init__(self, objects=None, occluder=None):
         # name -> (x, y, half size, height[, shape])
-        self.objects = objects or {"cube": (0.0, 0.0, 0.05, 0.1), "plate": (0.8, 0.2, 0.1, 0.02), "lamp": (0.0, -0.3, 0.05, 0.3)}
+        self.objects = objects or {"cube": (0.0, 0.0, 0.05, 0.1), "plate": (0.8, 0.2, 0.1, 0.02),
+                                   "lamp": (0.0, -0.3, 0.05, 0.3)}
         self.occluder = occluder
         self.object_names = {k + 1: n for k, n in enumerate(self.objects)}
         if occluder is not None:

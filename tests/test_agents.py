@@ -19,19 +19,18 @@ pytest.importorskip("diffusers")
 # triton segfaults; see test_render_then_train_process for the process that does it the other way round).
 torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
 
-from sg_bench.agents import Agent, METHODS, make_config, train  # noqa: E402
+from sg_bench.agents import METHODS, Agent, make_config, train  # noqa: E402
 from sg_bench.agents.checkpoint import CheckpointError, read_checkpoint  # noqa: E402
-from sg_bench.agents.config import (DiffusionConfig, EncoderConfig, ObsConfig, TrainConfig,  # noqa: E402
-                                    override_config)
-from sg_bench.agents.encoders.rgb import resnet18_gn  # noqa: E402
+from sg_bench.agents.config import DiffusionConfig, EncoderConfig, ObsConfig, TrainConfig, override_config  # noqa: E402
 from sg_bench.agents.dataset import TrainingData, make_eval_env  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, Normalizer, make_schedulers, select_candidate  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
+from sg_bench.agents.encoders.rgb import resnet18_gn  # noqa: E402
 from sg_bench.agents.train import cache_frozen_features, resume_config  # noqa: E402
 from sg_bench.cli import main  # noqa: E402
-from sg_bench.errors import ConfigError  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 from sg_bench.envs import ALL_IDS  # noqa: E402
+from sg_bench.errors import ConfigError  # noqa: E402
 
 ENV = "sg_bench/PineappleBowl-v0"
 
@@ -420,7 +419,8 @@ def test_train_verb_runs_resumes_and_names_what_ptp_needs(store, tmp_path, capsy
     assert "at step 2 of 2" in capsys.readouterr().out
     assert main([*args[:-2], "4", "--quiet"]) == 2  # another --steps is another config: refused, not reused
     assert "another config" in capsys.readouterr().err
-    assert main(["train", "--method", "ptp", "--data", str(store), "--tier", "quick", "--out", str(tmp_path / "p")]) == 2
+    assert main(["train", "--method", "ptp", "--data", str(store), "--tier", "quick",
+                 "--out", str(tmp_path / "p")]) == 2
     assert "--frozen-from" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse's refusal: exit 2 with the reason
         main([*args, "--eval-workers", "0"])
@@ -457,7 +457,8 @@ def test_resnet18_width():
     assert full(x).shape == (2, f_full) == (2, 512) and narrow(x).shape == (2, f_narrow) == (2, 128)
     convs = [m for m in narrow.modules() if isinstance(m, torch.nn.Conv2d)]
     assert len(convs) == len([m for m in full.modules() if isinstance(m, torch.nn.Conv2d)]) == 20
-    assert make_config("rgb", "quick").encoder.resnet_width == 16 and make_config("rgb", "paper").encoder.resnet_width == 64
+    assert make_config("rgb", "quick").encoder.resnet_width == 16
+    assert make_config("rgb", "paper").encoder.resnet_width == 64
     assert make_config("scene_graph", "quick").encoder.resnet_width == 64  # unused by graph encoders: left default
 
 
@@ -616,7 +617,7 @@ def test_temporal_ensembling_averages_the_live_windows_as_act_does(store):
     for t, action in enumerate(got):  # by hand: windows started at s <= t still covering t, oldest weight 1
         live = [s for s in range(t + 1) if t - s < future]
         w = np.exp(-0.5 * np.arange(len(live)))
-        want = sum(wi * windows[s][d.exec_offset + t - s].numpy() for wi, s in zip(w, live)) / w.sum()
+        want = sum(wi * windows[s][d.exec_offset + t - s].numpy() for wi, s in zip(w, live, strict=True)) / w.sum()
         np.testing.assert_allclose(action, agent.normalizer.unnormalize("action", torch.as_tensor(want)).numpy(),
                                    rtol=1e-5, atol=1e-5)
 

@@ -19,13 +19,29 @@ import numpy as np
 import pytest
 
 from sg_bench.bench import leaderboard
-from sg_bench.bench.evaluate import EVAL_SEED_BASE, EvalConfig, eval_seeds, evaluate, expert_factory
-from sg_bench.bench.grid import (EXPERT_METHODS, LEARNED_METHODS, SCENARIOS, Cell, grid, resolve_methods,
-                                 resolve_scenarios, resolve_tasks)
-from sg_bench.bench.memory import MEMORY_PROBES, OutOfViewProbe
 from sg_bench.bench import results as results_mod
+from sg_bench.bench.evaluate import EVAL_SEED_BASE, EvalConfig, eval_seeds, evaluate, expert_factory
+from sg_bench.bench.grid import (
+    EXPERT_METHODS,
+    LEARNED_METHODS,
+    SCENARIOS,
+    Cell,
+    grid,
+    resolve_methods,
+    resolve_scenarios,
+    resolve_tasks,
+)
+from sg_bench.bench.memory import MEMORY_PROBES, OutOfViewProbe
 from sg_bench.bench.results import ResultsLog, current_rows, episode_key, summarize, to_frame, wilson
-from sg_bench.bench.sweep import EXPERT_STAGES, ExpertEvaluate, SweepContext, cell_table, read_state, run_cell, run_in_process
+from sg_bench.bench.sweep import (
+    EXPERT_STAGES,
+    ExpertEvaluate,
+    SweepContext,
+    cell_table,
+    read_state,
+    run_cell,
+    run_in_process,
+)
 from sg_bench.cli import main
 from sg_bench.envs import ALL_IDS
 from sg_bench.errors import ConfigError
@@ -164,7 +180,7 @@ def test_perception_blame_is_reported_with_its_base_rate_in_successes():
     clean = {"never_detected": [], "identity_swaps": 0, "centroid_faults": []}
     rows = _rows("scene_graph", [2, 2, 2, 0, 0, 1])
     faults = [["giraffe"], ["giraffe"], [], ["giraffe"], [], []]
-    for r, f in zip(rows, faults):
+    for r, f in zip(rows, faults, strict=True):
         r["perception_errors"] = {**clean, "centroid_faults": f}
         r["failure"] = None if r["success"] else ("perception" if f else "policy")
     s = summarize(to_frame(rows)).iloc[0]
@@ -471,7 +487,8 @@ def test_grid_keeps_only_the_chosen_scenarios():
     assert resolve_scenarios("num_toys2,num_toys=3", tasks) == ("num_toys=2", "num_toys=3")
     cells = grid(tasks, ("rgb",), "quick", 1, resolve_scenarios("num_toys2", tasks))
     assert [c.name for c in cells] == ["quick/CleanTable/num_toys2/rgb/seed0"]
-    assert [c.name for c in grid(tasks, ("rgb",), "quick", 1, ("default",))] == ["quick/PineappleBowl/default/rgb/seed0"]
+    default = grid(tasks, ("rgb",), "quick", 1, ("default",))
+    assert [c.name for c in default] == ["quick/PineappleBowl/default/rgb/seed0"]
     with pytest.raises(ConfigError, match=r"unknown scenario 'num_toys4'.*num_toys=1"):
         resolve_scenarios("num_toys4", tasks)
     with pytest.raises(ConfigError, match="unknown scenario 'num_toys2'"):
@@ -541,7 +558,8 @@ def test_a_cell_folder_refuses_a_second_results_log(tmp_path):
     before = read_state(ctx, cells[0])
     assert before["results"] == str((tmp_path / "r.jsonl").resolve())
     rerun = SweepContext(root=ctx.root, results=str(tmp_path / "diag.jsonl"), episodes=2, command="test")
-    with pytest.raises(ConfigError, match=r"belong to another results log; nothing was run(.|\n)*--root runs/diag/NAME"):
+    with pytest.raises(ConfigError,
+                       match=r"belong to another results log; nothing was run(.|\n)*--root runs/diag/NAME"):
         run_in_process(cells, rerun, lambda c: EXPERT_STAGES, progress=False)
     out = run_cell(cells[0], rerun, EXPERT_STAGES)  # a direct caller (a Ray task) gets a failed outcome
     assert out.status == "failed" and "r.jsonl" in out.error and "diag.jsonl" in out.error
@@ -769,8 +787,9 @@ def test_the_progress_view_says_how_far_a_running_learned_stage_has_got(tmp_path
     state = ctx.cell_dir(cell) / "state.json"
     state.parent.mkdir(parents=True)
 
-    def line(stage, pid=os.getpid()):
-        state.write_text(json.dumps({"cell": cell.name, "status": "running", "stage": stage, "pid": pid}))
+    def line(stage, pid=None):  # by default this process, which is alive
+        state.write_text(json.dumps({"cell": cell.name, "status": "running", "stage": stage,
+                                     "pid": os.getpid() if pid is None else pid}))
         return cell_table([cell], ctx, lambda c: LEARNED_STAGES).splitlines()[1]
 
     assert line("collect").endswith("now: collect 0/200 demos") and line("collect").split()[1] == "running"
@@ -842,10 +861,9 @@ def _audited_expert_episode(env, seed=0, grasps=None, record_nodes=False):
 
 
 def test_perception_audit_finds_no_fault_in_ground_truth_perception_and_blames_a_shifted_centroid():
-    from sg_bench.wrappers import SceneGraphObservation
-
     from sg_bench.bench.attribution import GraspProbe
     from sg_bench.envs.tabletop.feed_animals import DIET
+    from sg_bench.wrappers import SceneGraphObservation
 
     env = SceneGraphObservation(gym.make("sg_bench/FeedAnimals-v0", image_size=64))
     grasps = GraspProbe(env)
@@ -895,7 +913,7 @@ def test_grasp_probe_of_a_still_spot_holds_nothing_and_measures_from_the_grip_si
     base, grasps = env.unwrapped, GraspProbe(env)
 
     class Still:
-        def reset(self):
+        def reset(self, seed=None):
             pass
 
         def act(self, obs, info):
@@ -909,7 +927,7 @@ def test_grasp_probe_of_a_still_spot_holds_nothing_and_measures_from_the_grip_si
     box = np.linalg.norm(base.data.body("box").xipos - base.grip_position())
     assert 0.3 < res["closest_m"]["box"] <= box  # the box starts out of reach; the closest is at most the last
     rows = _rows("oracle_state", [0, 0, 2])
-    for r, held in zip(rows, [[], ["box"], ["box"]]):
+    for r, held in zip(rows, [[], ["box"], ["box"]], strict=True):
         r["grasped"] = held
     s = summarize(to_frame(rows)).iloc[0]
     assert (s["failed_nothing_held"], s["failed_grasp_logged"]) == (1, 2)

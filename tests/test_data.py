@@ -173,7 +173,8 @@ def test_a_new_collector_waits_for_orphaned_workers(tmp_path):
     """A process still holding the workers' lock (a worker of a killed run) keeps a new collector from writing."""
     out = tmp_path / "orphans"
     out.mkdir()
-    code = f"import time; from sg_bench.data.lock import hold_worker_lock; hold_worker_lock({str(out)!r}); time.sleep(60)"
+    code = (f"import time; from sg_bench.data.lock import hold_worker_lock; hold_worker_lock({str(out)!r}); "
+            "time.sleep(60)")
     orphan = subprocess.Popen([sys.executable, "-c", code])
     try:
         assert _wait_for(lambda: orphan.pid in _lock_holders(out / ".workers.lock"))
@@ -306,7 +307,8 @@ def test_corrupt_store_is_rejected_with_the_fix(dataset, tmp_path):
     chunk.write_bytes(b"garbage")
     with pytest.raises(StoreError, match="ep_000002/action: a chunk does not decode"):
         EpisodeStore(broken).read_array("ep_000002", "action")
-    (broken / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {"format": "x"}}))
+    (broken / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group",
+                                                  "attributes": {"format": "x"}}))
     with pytest.raises(StoreError, match="format 'x'"):
         EpisodeStore(broken)
 

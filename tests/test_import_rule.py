@@ -14,7 +14,8 @@ import sg_bench
 
 ROOT = Path(sg_bench.__file__).parent
 ORDER = ("envs", "wrappers", "data", "agents", "bench", "cli")
-FOUNDATION = ("errors", "argtypes", "provenance", "processes", "tiers", "_version")  # imported by every layer, import nothing of the package
+# Imported by every layer; they import nothing of the package.
+FOUNDATION = ("errors", "argtypes", "provenance", "processes", "tiers", "_version")
 
 
 def layer(module: str) -> str:

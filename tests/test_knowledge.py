@@ -9,8 +9,8 @@ import pytest
 
 import sg_bench  # noqa: F401  (registers the ids)
 from sg_bench.envs.experts import KNOWLEDGE, Belief, make_expert
-from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.experts.memory_demand import markdown_table, measure_episode, summarise
+from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.tabletop.feed_giraffe import FeedGiraffeEnv
 from sg_bench.envs.tabletop.pineapple_bowl import PineappleBowlEnv
 

@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 import imageio.v2 as imageio
@@ -174,7 +175,7 @@ def test_episode_rows_tasks_and_subtasks(export, store):
     eps = pq.read_table(export / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
     assert [e["episode_index"] for e in eps] == [0, 1] and [e["length"] for e in eps] == ref["lengths"]
     assert [e["tasks"] for e in eps] == [["put the pineapple in the bowl"]] * 2
-    spans = list(zip(ref["bounds"], ref["bounds"][1:]))
+    spans = list(pairwise(ref["bounds"]))
     assert [(e["dataset_from_index"], e["dataset_to_index"]) for e in eps] == spans
     key = "videos/observation.images.wrist"
     timestamps = [(e[f"{key}/from_timestamp"], e[f"{key}/to_timestamp"]) for e in eps]

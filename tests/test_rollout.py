@@ -1,6 +1,7 @@
 """The one episode loop (`sg_bench.envs.rollout.run_episode`): policies, hooks, limits and per-component timing."""
 
 import time
+from itertools import pairwise
 
 import gymnasium as gym
 import numpy as np
@@ -46,12 +47,12 @@ def test_hooks_see_every_step_in_order():
     env = gym.make(ENV, obs_mode="state")
     expert = make_expert(env)
     resets, befores, steps = [], [], []
-    rec = run_episode(env, expert, 0, on_reset=lambda o, i: resets.append(o), before_step=lambda t, o, i: befores.append((t, o)),
-                      on_step=[steps.append])
+    rec = run_episode(env, expert, 0, on_reset=lambda o, i: resets.append(o),
+                      before_step=lambda t, o, i: befores.append((t, o)), on_step=[steps.append])
     assert len(resets) == 1
     assert [t for t, _ in befores] == list(range(rec.steps)) == [s.t for s in steps]
     assert befores[0][1] is resets[0]
-    for a, b in zip(steps, steps[1:]):
+    for a, b in pairwise(steps):
         assert b.obs is a.next_obs  # each action is chosen from the previous step's observation
     assert all(isinstance(s, Step) for s in steps)
     assert [s.done for s in steps] == [False] * (rec.steps - 1) + [True]

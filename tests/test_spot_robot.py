@@ -135,7 +135,8 @@ def test_assisted_grasp_welds_and_releases():
     rel = env.data.body("spot/arm_link_wr1").xmat.reshape(3, 3).T @ (box.xpos - env.data.body("spot/arm_link_wr1").xpos)
     for _ in range(10):
         env.step(action(env, wz=0.5))
-    rel2 = env.data.body("spot/arm_link_wr1").xmat.reshape(3, 3).T @ (box.xpos - env.data.body("spot/arm_link_wr1").xpos)
+    wrist = env.data.body("spot/arm_link_wr1")
+    rel2 = wrist.xmat.reshape(3, 3).T @ (box.xpos - wrist.xpos)
     np.testing.assert_allclose(rel, rel2, atol=0.01)
     # Opening: still held while the finger swings open, released once it is clear of the box.
     grasp.update(env.data, closing=False)

@@ -18,7 +18,8 @@ import sys
 from sg_bench.bench.results import wilson
 
 
-def _cell(path: str, task: str, method: str, tier: str, scenario: str | None, train_seed: int | None) -> dict[int, dict]:
+def _cell(path: str, task: str, method: str, tier: str, scenario: str | None,
+          train_seed: int | None) -> dict[int, dict]:
     rows = [r for r in map(json.loads, open(path)) if r.get("task") == task and r["method"] == method
             and r.get("tier") == tier and scenario in (None, r.get("scenario"))
             and train_seed in (None, r.get("train_seed"))]

@@ -59,8 +59,8 @@ def read_checkpoint(path: str | os.PathLike, *, env_id: str | None = None,
                               "(it writes DIR/last.pt)")
     payload = torch.load(path, map_location="cpu", weights_only=False)
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not an sg_bench agent checkpoint (format "
-                              f"{payload.get('format') if isinstance(payload, dict) else type(payload)!r}, want {FORMAT!r})")
+        got = payload.get("format") if isinstance(payload, dict) else type(payload)
+        raise CheckpointError(f"{path} is not an sg_bench agent checkpoint (format {got!r}, want {FORMAT!r})")
     trained_env = payload["dataset"].get("env_id")
     if env_id is not None and env_id != trained_env:
         raise CheckpointError(f"{path} was trained on {trained_env}, not {env_id}: evaluate it on {trained_env} or "

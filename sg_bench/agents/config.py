@@ -310,7 +310,8 @@ def override_config(cfg: AgentConfig, items: list[str] | tuple[str, ...]) -> Age
         key, sep, text = item.partition("=")
         section, dot, name = key.partition(".")
         if not sep or not dot:
-            raise ConfigError(f"--set expects section.field=value (e.g. diffusion.prediction_type=sample), got {item!r}")
+            raise ConfigError(f"--set expects section.field=value (e.g. diffusion.prediction_type=sample), "
+                              f"got {item!r}")
         if section not in parts:
             raise ConfigError(f"--set {item!r}: unknown section {section!r}; use one of {sorted(parts)}")
         known = {f.name for f in dataclasses.fields(parts[section])}
@@ -337,7 +338,8 @@ def config_from_dict(d: dict[str, Any]) -> AgentConfig:
             known = {f.name for f in dataclasses.fields(cls)}
             unknown = set(value) - known
             if unknown:
-                raise ConfigError(f"config section {key!r} has unknown fields {sorted(unknown)}; known: {sorted(known)}")
+                raise ConfigError(f"config section {key!r} has unknown fields {sorted(unknown)}; "
+                                  f"known: {sorted(known)}")
             kwargs[key] = cls(**{k: _tuplify(v) for k, v in value.items()})
         elif key in ("method", "tier"):
             kwargs[key] = value

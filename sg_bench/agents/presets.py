@@ -13,10 +13,12 @@ from sg_bench.agents.config import AgentConfig, DiffusionConfig, EncoderConfig, 
 from sg_bench.errors import ConfigError
 from sg_bench.tiers import TIER_NAMES, get_tier
 
-_SG = ObsConfig(obs_mode="rgbd", scene_graph=True, graph_kwargs=(("drop", ()), ("memory", True)), lowdim_keys=("proprio",))
+_SG = ObsConfig(obs_mode="rgbd", scene_graph=True, graph_kwargs=(("drop", ()), ("memory", True)),
+                lowdim_keys=("proprio",))
 
 METHODS: dict[str, AgentConfig] = {}
-METHODS["oracle_state"] = AgentConfig(method="oracle_state", obs=ObsConfig(obs_mode="state", lowdim_keys=("proprio", "state")),
+METHODS["oracle_state"] = AgentConfig(method="oracle_state",
+                                      obs=ObsConfig(obs_mode="state", lowdim_keys=("proprio", "state")),
                                       encoder=EncoderConfig(kind="lowdim"))
 METHODS["rgb"] = AgentConfig(method="rgb", obs=ObsConfig(obs_mode="rgbd", lowdim_keys=("proprio",)),
                              encoder=EncoderConfig(kind="rgb"))

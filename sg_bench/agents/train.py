@@ -19,7 +19,8 @@ import datetime
 import json
 import shutil
 import time
-from dataclasses import replace
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,8 +33,13 @@ import torch  # noqa: E402
 from diffusers.optimization import get_cosine_schedule_with_warmup  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from sg_bench.agents.checkpoint import (CheckpointError, checkpoint_payload, config_of, read_checkpoint,  # noqa: E402
-                                        save_checkpoint)
+from sg_bench.agents.checkpoint import (  # noqa: E402
+    CheckpointError,
+    checkpoint_payload,
+    config_of,
+    read_checkpoint,
+    save_checkpoint,
+)
 from sg_bench.agents.config import AgentConfig, config_to_dict, override_config  # noqa: E402
 from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
@@ -51,6 +57,10 @@ CSV_FIELDS = ("step", "minutes", "cpu_minutes", "loss", "lr", "val_loss")
 SESSION_FIELDS = ("from_step", "threads", "eval_workers", "torch", "git_commit", "git_dirty", "machine", "started")
 EVAL_FIELDS = ("step", "minutes", "cpu_minutes", "episodes", "success_rate", "mean_subtasks", "eval_cpu_minutes",
                "eval_wall_minutes")
+# The logs' line endings: loss.csv's are the csv module's default, evals.csv's a bare newline. Resumed runs append
+# to these files and committed learning curves are read from them, so every row ends as the ones already there.
+LOSS_LINE_END = "\r\n"
+EVALS_LINE_END = "\n"
 VAL_WINDOWS = 256
 
 
@@ -124,16 +134,17 @@ def _in_training_eval(agent: DiffusionAgent, ema, data: TrainingData, threads: i
     own are what training's process-time clock must skip). Otherwise they run here on `threads` torch threads."""
     c0, k0 = time.process_time(), children_cpu_s()
     if snapshot is not None and workers > 1:
-        records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, VALIDATION_SEED, env_kwargs=data.env_kwargs,
-                           image_size=data.image_size, progress=False, workers=workers, checkpoint=snapshot)
+        records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, VALIDATION_SEED,
+                           env_kwargs=data.env_kwargs, image_size=data.image_size, progress=False, workers=workers,
+                           checkpoint=snapshot)
         own = time.process_time() - c0
         return records, own, own + children_cpu_s() - k0
     torch_state, noise = torch.get_rng_state(), agent.generator.get_state()
     ema.store(agent.parameters())
     ema.copy_to(agent.parameters())
     try:
-        records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, VALIDATION_SEED, env_kwargs=data.env_kwargs,
-                           image_size=data.image_size, threads=threads, progress=False)
+        records = evaluate(agent, data.env_id, agent.cfg.train.eval_episodes, VALIDATION_SEED,
+                           env_kwargs=data.env_kwargs, image_size=data.image_size, threads=threads, progress=False)
     finally:
         ema.restore(agent.parameters())
         agent.generator = torch.Generator().manual_seed(0)
@@ -154,7 +165,7 @@ def plot_losses(csv_path: Path, png_path: Path, title: str = "", ax=None):
     ax.plot(m, [float(r["loss"]) for r in rows], color="#0072B2", lw=1, label="train")
     val = [(float(r["cpu_minutes"]), float(r["val_loss"])) for r in rows if r["val_loss"]]
     if val:
-        ax.plot(*zip(*val), "o-", color="#D55E00", ms=3, label="validation (EMA)")
+        ax.plot(*zip(*val, strict=True), "o-", color="#D55E00", ms=3, label="validation (EMA)")
     ax.set(xlabel="training CPU minutes (process time)", ylabel="diffusion loss", yscale="log", title=title)
     ax.legend()
     if own:
@@ -197,142 +208,253 @@ def train(cfg: AgentConfig, data_path, out, *, threads: int = 1, eval_workers: i
 
 def _train(cfg: AgentConfig, data_path, out: Path, *, threads: int, max_episodes: int | None, progress: bool,
            stop_after: int | None, eval_workers: int, evaluations: bool) -> dict[str, Any]:
+    """`train` in the run folder `out`, which it holds the lock of."""
     torch.set_num_threads(threads)
-    last = out / "last.pt"
     t = cfg.train
     torch.manual_seed(t.seed)
     data = TrainingData(data_path, cfg, max_episodes=max_episodes, progress=progress)
-    agent = build_agent(cfg, data)
-    if cfg.encoder.frozen_from:
-        cache_frozen_features(agent, data)
-    agent.generator = torch.Generator().manual_seed(t.seed + 1)
-    batch_gen = torch.Generator().manual_seed(t.seed + 2)
-    params = [p for p in agent.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
-    scheduler = get_cosine_schedule_with_warmup(optimizer, t.warmup_steps, t.steps)
-    ema = make_ema(agent)
-    step, wall, cpu = 0, 0.0, 0.0
-    info = dataset_info(data)
-    if last.exists():
-        payload = read_checkpoint(last, env_id=data.env_id, config=cfg)
-        if payload["dataset"]["fingerprint"] != data.fingerprint:
-            raise CheckpointError(f"{last} was trained on dataset {payload['dataset']['path']} (fingerprint "
-                                  f"{payload['dataset']['fingerprint']}), not {data_path} ({data.fingerprint}); "
-                                  "use another --out")
-        agent.load_state_dict(payload["model"])
-        optimizer.load_state_dict(payload["optimizer"])
-        scheduler.load_state_dict(payload["lr_scheduler"])
-        ema.load_state_dict(payload["ema"])
-        step, wall, cpu = int(payload["step"]), float(payload["wall_s"]), float(payload.get("cpu_s", 0.0))
-        torch.set_rng_state(payload["rng"]["torch"])
-        agent.generator.set_state(payload["rng"]["noise"])
-        batch_gen.set_state(payload["rng"]["batch"])
-    (out / "config.json").write_text(json.dumps({"config": config_to_dict(cfg), "dataset": info}, indent=1, default=str))
-    if step < t.steps:
-        _log_session(out / "sessions.csv", step, threads, eval_workers)
+    run = _Run.start(cfg, data, out, threads=threads, eval_workers=eval_workers, evaluations=evaluations)
+    if run.last.exists():
+        run.resume(data_path)
+    config = {"config": config_to_dict(cfg), "dataset": run.info}
+    (out / "config.json").write_text(json.dumps(config, indent=1, default=str))
+    if run.step < t.steps:
+        _log_session(out / "sessions.csv", run.step, threads, eval_workers)
     index = data.window_index("train")
     val_index = data.window_index("val")
     val_rows = val_index[np.linspace(0, len(val_index) - 1, min(VAL_WINDOWS, len(val_index))).astype(int)] \
         if len(val_index) else val_index
-    csv_path = out / "loss.csv"
-    if not csv_path.exists() or step == 0:
-        with open(csv_path, "w", newline="") as f:
-            csv.writer(f).writerow(CSV_FIELDS)
-    else:  # drop rows logged after the checkpoint we resume from
-        rows = [r for r in csv.DictReader(open(csv_path)) if int(r["step"]) <= step]
-        with open(csv_path, "w", newline="") as f:
-            w = csv.DictWriter(f, CSV_FIELDS)
-            w.writeheader()
-            w.writerows(rows)
+    evaluated = run.trim_logs()
 
-    evals_path = out / "evals.csv"
-    evaluated: set[int] = set()
-    eval_every = t.eval_every if evaluations else 0
-    if eval_every:
-        kept = [r for r in csv.DictReader(open(evals_path)) if int(r["step"]) <= step] if evals_path.exists() else []
-        with open(evals_path, "w", newline="") as f:  # rows after the checkpoint we resume from are redone
-            w = csv.DictWriter(f, EVAL_FIELDS, lineterminator="\n")
-            w.writeheader()
-            w.writerows(kept)
-        evaluated = {int(r["step"]) for r in kept}
-    eval_cpu = 0.0  # this call's evaluation time, kept out of the training minutes
+    end = t.steps if stop_after is None else min(t.steps, run.step + stop_after)
+    run.bar = tqdm(total=t.steps, initial=run.step, desc=f"{cfg.method}/{cfg.tier}", unit="step",
+                   disable=not progress)
+    run.agent.train()
+    run.start_clocks()
+    start_step, start_wall = run.step, run.wall
+    if run.eval_every and run.step and run.step % run.eval_every == 0 and run.step not in evaluated:
+        run.evaluate_now()  # a run killed during the evaluation after its checkpoint: the evaluation is done now
+    run.fit(index, val_rows, end)
+    run.bar.close()
+    rate = (run.step - start_step) / max(run.wall - start_wall, 1e-9)
+    return {"out": str(out), "step": run.step, "minutes": run.wall / 60, "cpu_minutes": run.cpu / 60,
+            "steps_per_s": rate, **run.info}
 
-    def save(path: Path, resumable: bool):
+
+@contextmanager
+def _ema_weights(agent: DiffusionAgent, ema):
+    """The agent holds its EMA weights inside the block, its training weights again after it."""
+    ema.store(agent.parameters())
+    ema.copy_to(agent.parameters())
+    try:
+        yield
+    finally:
+        ema.restore(agent.parameters())
+
+
+def _keep_rows(path: Path, fields: tuple[str, ...], step: int, lineterminator: str) -> list[dict[str, str]]:
+    """Rewrite the CSV log `path` as its header and its rows up to `step` (a new log when it is missing or `step` is
+    0): rows after the checkpoint a run resumes from are redone. Returns the rows kept."""
+    kept = []
+    if path.exists() and step:
+        with open(path, newline="") as f:
+            kept = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fields, lineterminator=lineterminator)
+        w.writeheader()
+        w.writerows(kept)
+    return kept
+
+
+@dataclass(eq=False)
+class _Run:
+    """A run being trained in the folder `out`: the agent and its optimiser, LR schedule, EMA and generators, the
+    step, the clocks, and the logs and checkpoints it writes there.
+
+    `wall` and `cpu` are the run's training seconds (wall clock; this process's CPU time) over every call that
+    trained it, measured from the origins `t0` and `c0`; each in-training evaluation moves those forward by its own
+    time, so evaluating never counts as training."""
+
+    cfg: AgentConfig
+    data: TrainingData
+    out: Path
+    threads: int
+    """Torch threads of training (and of an evaluation in this process)."""
+    eval_workers: int
+    """Processes of an in-training evaluation; 1: in this process."""
+    eval_every: int
+    """Steps between in-training evaluations; 0: none in this call."""
+    agent: DiffusionAgent
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    ema: Any
+    batch_gen: torch.Generator
+    """Draws the training batches (the agent's own `generator` draws the diffusion noise)."""
+    info: dict[str, Any]
+    """The dataset's description (`dataset_info`), stored in config.json and every checkpoint."""
+    step: int = 0
+    wall: float = 0.0
+    cpu: float = 0.0
+    eval_cpu: float = 0.0
+    """CPU seconds of this call's in-training evaluations, the worker processes' included."""
+    t0: float = 0.0
+    c0: float = 0.0
+    bar: Any = None
+    """The progress bar (tqdm) of this call; evaluations write their line through it."""
+
+    @classmethod
+    def start(cls, cfg: AgentConfig, data: TrainingData, out: Path, *, threads: int, eval_workers: int,
+              evaluations: bool) -> _Run:
+        """A new run of `cfg` on `data` at step 0 (the weights drawn from torch's global generator)."""
+        t = cfg.train
+        agent = build_agent(cfg, data)
+        if cfg.encoder.frozen_from:
+            cache_frozen_features(agent, data)
+        agent.generator = torch.Generator().manual_seed(t.seed + 1)
+        batch_gen = torch.Generator().manual_seed(t.seed + 2)
+        params = [p for p in agent.parameters() if p.requires_grad]
+        optimizer = torch.optim.AdamW(params, lr=t.lr, betas=t.betas, weight_decay=t.weight_decay)
+        scheduler = get_cosine_schedule_with_warmup(optimizer, t.warmup_steps, t.steps)
+        ema = make_ema(agent)
+        return cls(cfg=cfg, data=data, out=out, threads=threads, eval_workers=eval_workers,
+                   eval_every=t.eval_every if evaluations else 0, agent=agent, optimizer=optimizer,
+                   scheduler=scheduler, ema=ema, batch_gen=batch_gen, info=dataset_info(data))
+
+    @property
+    def last(self) -> Path:
+        return self.out / "last.pt"
+
+    @property
+    def loss_csv(self) -> Path:
+        return self.out / "loss.csv"
+
+    @property
+    def evals_csv(self) -> Path:
+        return self.out / "evals.csv"
+
+    def snapshot(self) -> Path:
+        return self.out / "snapshots" / f"step_{self.step:07d}.pt"
+
+    def resume(self, data_path) -> None:
+        """Continue from ``last.pt``: weights, optimiser, LR schedule, EMA, step, clocks and RNG states (the run
+        must have the same config and dataset)."""
+        payload = read_checkpoint(self.last, env_id=self.data.env_id, config=self.cfg)
+        if payload["dataset"]["fingerprint"] != self.data.fingerprint:
+            raise CheckpointError(f"{self.last} was trained on dataset {payload['dataset']['path']} (fingerprint "
+                                  f"{payload['dataset']['fingerprint']}), not {data_path} ({self.data.fingerprint}); "
+                                  "use another --out")
+        self.agent.load_state_dict(payload["model"])
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.scheduler.load_state_dict(payload["lr_scheduler"])
+        self.ema.load_state_dict(payload["ema"])
+        self.step, self.wall = int(payload["step"]), float(payload["wall_s"])
+        self.cpu = float(payload.get("cpu_s", 0.0))
+        torch.set_rng_state(payload["rng"]["torch"])
+        self.agent.generator.set_state(payload["rng"]["noise"])
+        self.batch_gen.set_state(payload["rng"]["batch"])
+
+    def trim_logs(self) -> set[int]:
+        """Start this call's ``loss.csv`` and (when it evaluates) ``evals.csv`` from the rows up to `step`; returns
+        the steps ``evals.csv`` then holds."""
+        _keep_rows(self.loss_csv, CSV_FIELDS, self.step, LOSS_LINE_END)
+        if not self.eval_every:
+            return set()
+        return {int(r["step"]) for r in _keep_rows(self.evals_csv, EVAL_FIELDS, self.step, EVALS_LINE_END)}
+
+    def save(self, path: Path, resumable: bool) -> None:
+        """A resumable checkpoint (everything `resume` reads) or, with ``resumable=False``, the EMA weights alone."""
         if resumable:
-            payload = checkpoint_payload(agent, info, ema.state_dict(), optimizer=optimizer.state_dict(),
-                                         lr_scheduler=scheduler.state_dict(), step=step, wall_s=wall, cpu_s=cpu,
-                                         rng={"torch": torch.get_rng_state(), "noise": agent.generator.get_state(),
-                                              "batch": batch_gen.get_state()})
+            payload = checkpoint_payload(self.agent, self.info, self.ema.state_dict(),
+                                         optimizer=self.optimizer.state_dict(),
+                                         lr_scheduler=self.scheduler.state_dict(), step=self.step, wall_s=self.wall,
+                                         cpu_s=self.cpu, rng={"torch": torch.get_rng_state(),
+                                                              "noise": self.agent.generator.get_state(),
+                                                              "batch": self.batch_gen.get_state()})
         else:
-            ema.store(agent.parameters())
-            ema.copy_to(agent.parameters())
-            payload = checkpoint_payload(agent, info, None, step=step, wall_s=wall, cpu_s=cpu, weights="ema")
-            ema.restore(agent.parameters())
+            with _ema_weights(self.agent, self.ema):
+                payload = checkpoint_payload(self.agent, self.info, None, step=self.step, wall_s=self.wall,
+                                             cpu_s=self.cpu, weights="ema")
         save_checkpoint(path, payload)
 
-    end = t.steps if stop_after is None else min(t.steps, step + stop_after)
-    bar = tqdm(total=t.steps, initial=step, desc=f"{cfg.method}/{cfg.tier}", unit="step", disable=not progress)
-    agent.train()
-    running = []
-    t0, c0 = time.perf_counter() - wall, time.process_time() - cpu
-    start_step, start_wall = step, wall
+    def start_clocks(self) -> None:
+        """Set the clocks' origins so that they read `wall` and `cpu` now."""
+        self.t0, self.c0 = time.perf_counter() - self.wall, time.process_time() - self.cpu
 
-    def evaluate_now():
-        nonlocal eval_cpu, c0, t0
+    def train_step(self, index: np.ndarray) -> float:
+        """One optimiser step on a batch of the windows `index` holds; returns its loss and reads the clocks."""
+        rows = index[torch.randint(len(index), (self.cfg.train.batch_size,), generator=self.batch_gen).numpy()]
+        loss, logs = self.agent(self.data.batch(rows))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.scheduler.step()
+        self.ema.step(self.agent.parameters())
+        self.step += 1
+        self.wall, self.cpu = time.perf_counter() - self.t0, time.process_time() - self.c0
+        return logs["loss"]
+
+    def val_loss(self, val_rows: np.ndarray) -> str:
+        """The EMA weights' validation loss on `val_rows`, as ``loss.csv`` writes it."""
+        with _ema_weights(self.agent, self.ema):
+            return f"{_val_loss(self.agent, self.data, val_rows):.5f}"
+
+    def log_row(self, writer: csv.DictWriter, losses: list[float], val: str) -> None:
+        """Write this step's ``loss.csv`` row: the mean of the training `losses` since the last row, and `val`."""
+        writer.writerow({"step": self.step, "minutes": f"{self.wall / 60:.3f}", "cpu_minutes": f"{self.cpu / 60:.3f}",
+                         "loss": f"{np.mean(losses):.5f}", "lr": f"{self.scheduler.get_last_lr()[0]:.3e}",
+                         "val_loss": val})
+
+    def checkpoint(self) -> None:
+        """Save ``last.pt``, an EMA snapshot at the config's interval and at the last step, and ``loss.png``."""
+        t = self.cfg.train
+        self.save(self.last, resumable=True)
+        if self.step % t.checkpoint_every == 0 or self.step == t.steps:
+            self.save(self.snapshot(), resumable=False)
+        plot_losses(self.loss_csv, self.out / "loss.png", f"{self.cfg.method} / {self.cfg.tier}")
+
+    def evaluate_now(self) -> None:
+        """Evaluate the EMA weights of this step, append the ``evals.csv`` row, and leave the time it took out of
+        the training clocks."""
         w_eval = time.perf_counter()
         snapshot = None
-        if eval_workers > 1:  # on `eval_workers` processes, each loading this step's EMA snapshot
-            snapshot = out / "snapshots" / f"step_{step:07d}.pt"
+        if self.eval_workers > 1:  # on `eval_workers` processes, each loading this step's EMA snapshot
+            snapshot = self.snapshot()
             if not snapshot.exists():
-                save(snapshot, resumable=False)
-        records, own, spent = _in_training_eval(agent, ema, data, threads, snapshot, eval_workers)
-        eval_cpu += spent
+                self.save(snapshot, resumable=False)
+        records, own, spent = _in_training_eval(self.agent, self.ema, self.data, self.threads, snapshot,
+                                                self.eval_workers)
+        self.eval_cpu += spent
         rate = float(np.mean([r["success"] for r in records]))
-        with open(evals_path, "a") as ef:
-            ef.write(f"{step},{wall / 60:.3f},{cpu / 60:.3f},{len(records)},{rate:.3f},"
-                     f"{np.mean([r['subtasks_completed'] for r in records]):.3f},{spent / 60:.3f},"
-                     f"{(time.perf_counter() - w_eval) / 60:.3f}\n")
-        bar.write(f"step {step}: success {rate:.0%} of {len(records)} (EMA weights)")
-        c0 += own  # evaluation is not training time (the workers' CPU never entered this process's clock)
-        t0 += time.perf_counter() - w_eval
+        row = {"step": self.step, "minutes": f"{self.wall / 60:.3f}", "cpu_minutes": f"{self.cpu / 60:.3f}",
+               "episodes": len(records), "success_rate": f"{rate:.3f}",
+               "mean_subtasks": f"{np.mean([r['subtasks_completed'] for r in records]):.3f}",
+               "eval_cpu_minutes": f"{spent / 60:.3f}",
+               "eval_wall_minutes": f"{(time.perf_counter() - w_eval) / 60:.3f}"}
+        with open(self.evals_csv, "a", newline="") as f:
+            csv.DictWriter(f, EVAL_FIELDS, lineterminator=EVALS_LINE_END).writerow(row)
+        self.bar.write(f"step {self.step}: success {rate:.0%} of {len(records)} (EMA weights)")
+        self.c0 += own  # evaluation is not training time (the workers' CPU never entered this process's clock)
+        self.t0 += time.perf_counter() - w_eval
 
-    if eval_every and step and step % eval_every == 0 and step not in evaluated:
-        evaluate_now()  # a run killed during the evaluation after its checkpoint: the evaluation is done now
-    with open(csv_path, "a", newline="") as f:
-        writer = csv.writer(f)
-        while step < end:
-            rows = index[torch.randint(len(index), (t.batch_size,), generator=batch_gen).numpy()]
-            loss, logs = agent(data.batch(rows))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            scheduler.step()
-            ema.step(agent.parameters())
-            step += 1
-            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            running.append(logs["loss"])
-            val = ""
-            if step % t.val_every == 0 or step == t.steps:
-                ema.store(agent.parameters())
-                ema.copy_to(agent.parameters())
-                val = f"{_val_loss(agent, data, val_rows):.5f}"
-                ema.restore(agent.parameters())
-            if step % t.log_every == 0 or val:
-                writer.writerow([step, f"{wall / 60:.3f}", f"{cpu / 60:.3f}", f"{np.mean(running):.5f}", f"{scheduler.get_last_lr()[0]:.3e}", val])
-                f.flush()
-                bar.set_postfix(loss=f"{np.mean(running):.4f}", **({"val": val} if val else {}))
-                running = []
-            if step % t.checkpoint_every == 0 or step == end:
-                save(last, resumable=True)
-                if step % t.checkpoint_every == 0 or step == t.steps:
-                    save(out / "snapshots" / f"step_{step:07d}.pt", resumable=False)
-                plot_losses(csv_path, out / "loss.png", f"{cfg.method} / {cfg.tier}")
-            if eval_every and step % eval_every == 0:
-                evaluate_now()
-            bar.update(1)
-    bar.close()
-    rate = (step - start_step) / max(wall - start_wall, 1e-9)
-    return {"out": str(out), "step": step, "minutes": wall / 60, "cpu_minutes": cpu / 60, "steps_per_s": rate, **info}
+    def fit(self, index: np.ndarray, val_rows: np.ndarray, end: int) -> None:
+        """Train up to step `end`, logging, validating, checkpointing and evaluating at the config's intervals."""
+        t = self.cfg.train
+        running: list[float] = []
+        with open(self.loss_csv, "a", newline="") as f:
+            writer = csv.DictWriter(f, CSV_FIELDS, lineterminator=LOSS_LINE_END)
+            while self.step < end:
+                running.append(self.train_step(index))
+                val = self.val_loss(val_rows) if self.step % t.val_every == 0 or self.step == t.steps else ""
+                if self.step % t.log_every == 0 or val:
+                    self.log_row(writer, running, val)
+                    f.flush()
+                    self.bar.set_postfix(loss=f"{np.mean(running):.4f}", **({"val": val} if val else {}))
+                    running = []
+                if self.step % t.checkpoint_every == 0 or self.step == end:
+                    self.checkpoint()
+                if self.eval_every and self.step % self.eval_every == 0:
+                    self.evaluate_now()
+                self.bar.update(1)
 
 
 def train_command(args) -> int:

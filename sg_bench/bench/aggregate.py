@@ -92,7 +92,8 @@ def cell_scores(df: pd.DataFrame, score: str = "success") -> pd.DataFrame:
         raise ConfigError(f"unknown score {score!r}; choose one of {sorted(SCORES)}")
     value = (df["success"].astype(float) if score == "success"
              else df["subtasks_completed"].astype(float) / df["num_subtasks"].astype(float))
-    cells = df.assign(value=value, label=[scenario_label(t, s) for t, s in zip(df["task"], df["scenario"])])
+    labels = [scenario_label(t, s) for t, s in zip(df["task"], df["scenario"], strict=True)]
+    cells = df.assign(value=value, label=labels)
     out = (cells.groupby(["tier", "label", "method", "train_seed"], dropna=False, sort=True)["value"].mean()
            .reset_index().rename(columns={"label": "scenario", "value": "score"}))
     return out

@@ -201,7 +201,7 @@ class GraspProbe:
 
     def result(self) -> dict[str, Any]:
         return {"grasped": list(self.grasped),
-                "closest_m": {n: round(float(d), 4) for n, d in zip(self.names, self.closest)},
+                "closest_m": {n: round(float(d), 4) for n, d in zip(self.names, self.closest, strict=True)},
                 "episode_info": self.info}
 
 

@@ -38,9 +38,9 @@ from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provena
 from sg_bench.envs.experts import KNOWLEDGE, expert_revision, make_expert
 from sg_bench.envs.policy import PolicyError, check_policy
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode, run_episodes
+from sg_bench.errors import ConfigError
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.visualize import graph_frame
-from sg_bench.errors import ConfigError
 
 EVAL_SEED_BASE = EVAL_SEED
 VIDEO_MIN_HEIGHT = 256
@@ -199,7 +199,7 @@ class VideoRecorder:
         if up > 1:
             img = np.repeat(np.repeat(img, up, axis=0), up, axis=1)
         lines = [(f"{self.title}  t={t}", (255, 255, 255))]
-        for name, ok in zip(info["subtask_names"], info["subtask_success"]):
+        for name, ok in zip(info["subtask_names"], info["subtask_success"], strict=True):
             lines.append((f"[{'x' if ok else ' '}] {name}", (80, 230, 80) if ok else (230, 230, 230)))
         self.frames.append(_put_text(img, lines))
 

@@ -25,13 +25,28 @@ import pandas as pd  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from sg_bench.bench.aggregate import (BOOTSTRAP_REPS, BOOTSTRAP_SEED, SCORES, aggregate_section,  # noqa: E402
-                                       aggregate_table, improvement_table, method_order)
+from sg_bench.bench.aggregate import (  # noqa: E402
+    BOOTSTRAP_REPS,
+    BOOTSTRAP_SEED,
+    SCORES,
+    aggregate_section,
+    aggregate_table,
+    improvement_table,
+    method_order,
+)
 from sg_bench.bench.grid import METHODS, SCENARIOS, Cell  # noqa: E402
 from sg_bench.bench.memory import MEMORY_PROBES  # noqa: E402
+from sg_bench.bench.results import (  # noqa: E402
+    STAGES,
+    current_rows,
+    read_rows,
+    summarize,
+    task_name,
+    to_frame,
+    wilson,
+    write_tables,
+)
 from sg_bench.envs.rollout import EVAL_SEED  # noqa: E402
-from sg_bench.bench.results import (STAGES, current_rows, read_rows, summarize, task_name, to_frame,  # noqa: E402
-                                     wilson, write_tables)
 from sg_bench.errors import ConfigError  # noqa: E402
 
 # One colour per method, everywhere (Okabe-Ito; experts in grays).
@@ -73,11 +88,11 @@ def stacked_bars(summary: pd.DataFrame, ax=None, title: str | None = None):
                hatch=NONE_DONE_HATCH, linewidth=0.6)
         for j in range(1, num + 1):
             lo, hi = r["reached_ci"][j - 1]
-            ax.errorbar(x + 0.2 * (j - num) / max(num, 1), reached[j - 1], yerr=[[reached[j - 1] - lo], [hi - reached[j - 1]]],
-                        color="black", linewidth=0.8, capsize=2)
+            ax.errorbar(x + 0.2 * (j - num) / max(num, 1), reached[j - 1],
+                        yerr=[[reached[j - 1] - lo], [hi - reached[j - 1]]], color="black", linewidth=0.8, capsize=2)
         ax.text(x, 1.02, f"n={int(r['episodes'])}", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(range(len(methods)), [m.replace("_", "\n", 1) for m in methods], fontsize=7)
-    for tick, method in zip(ax.get_xticklabels(), methods):
+    for tick, method in zip(ax.get_xticklabels(), methods, strict=True):
         tick.set_color(METHOD_COLORS.get(method, "black") if method not in ("oracle_state",) else "#8a7d00")
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("fraction of episodes")
@@ -94,7 +109,8 @@ def stacked_bars(summary: pd.DataFrame, ax=None, title: str | None = None):
 
 def _memory_success(df: pd.DataFrame) -> np.ndarray:
     out = []
-    for names, success, sub in zip(df["subtask_names"], df["subtask_success"], df["memory_subtask"]):
+    for names, success, sub in zip(df["subtask_names"], df["subtask_success"], df["memory_subtask"],
+                                      strict=True):
         out.append(bool(list(success)[list(names).index(sub)]))
     return np.array(out, bool)
 
@@ -227,7 +243,7 @@ def task_figure(summary: pd.DataFrame, task: str, tier: str):
     scen = sorted(summary["scenario"].unique())
     ncols = max(len(method_order(summary[summary["scenario"] == s]["method"])) for s in scen)
     fig, axes = plt.subplots(1, len(scen), figsize=(len(scen) * max(3.2, 1.0 + 0.62 * ncols), 4.0), squeeze=False)
-    for ax, s in zip(axes[0], scen):
+    for ax, s in zip(axes[0], scen, strict=True):
         stacked_bars(summary[summary["scenario"] == s], ax=ax, title=f"{task} ({s}, {tier})" if s != "default"
                      else f"{task} ({tier})")
     fig.tight_layout()
@@ -361,24 +377,37 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
     """The leaderboard page (markdown) from the tidy rows and their summary; `aggregate` and `improvements`
     (from `aggregate.aggregate_table` and `aggregate.improvement_table`, bootstrapped with `reps` replicates) give
     each tier's aggregate section, its plot under `plots[(tier, "aggregate")]`."""
-    lines = ["# sg_bench leaderboard", "",
-             f"Rebuilt by `sg-bench leaderboard` from {', '.join(f'`{s}`' for s in sources)} alone "
-             f"({len(df)} episodes); every number below is computed from those rows. Do not edit by hand.", "",
-             f"Each row of the results is one evaluation episode (seeds {EVAL_SEED} + k, the same for every method, "
-             "disjoint from the training demos' seeds 0, 1, ...). Columns `reached <subtask>` give the fraction of "
-             "episodes that completed the subtasks in order up to that one; success is the last. Intervals are "
-             "Wilson 95 %. `failed: perception / policy` splits the failed episodes of a graph policy by "
-             "`sg_bench.bench.attribution` (perception: an instructed entity never detected, an identity swap against "
-             "the simulator's instance ids, or a compact object's centroid more than 5 cm off; otherwise policy; where "
-             "successful episodes had such a fault too, the column says how many, the base rate to read the blame "
-             "against; `nothing held in` counts the failed episodes whose gripper never took hold of a task object, "
-             "from rows that record it; `physics unstable in` counts episodes the env truncated because MuJoCo "
-             "reset a diverging simulation); a "
-             "policy without a perception stage has only policy failures. Times are mean milliseconds per step on the machine named below; they depend on its load "
-             "(compare them within one run, not against `benchmarks/`).", "",
-             "## Commands that produced these results", ""]
-    for cmd in sorted(set(df["command"].dropna())):
-        lines.append(f"- `{cmd}`")
+    lines = [*_readme_intro(df, sources), *_readme_commands(df, superseded), *_readme_submitted(df),
+             *_readme_provenance(df)]
+    for tier in sorted(summary["tier"].unique()):
+        lines += _readme_tier(df, summary, tier, plots, aggregate, improvements, reps)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _readme_intro(df: pd.DataFrame, sources: list[str]) -> list[str]:
+    """The page's title and how to read it."""
+    return ["# sg_bench leaderboard", "",
+            f"Rebuilt by `sg-bench leaderboard` from {', '.join(f'`{s}`' for s in sources)} alone "
+            f"({len(df)} episodes); every number below is computed from those rows. Do not edit by hand.", "",
+            f"Each row of the results is one evaluation episode (seeds {EVAL_SEED} + k, the same for every method, "
+            "disjoint from the training demos' seeds 0, 1, ...). Columns `reached <subtask>` give the fraction of "
+            "episodes that completed the subtasks in order up to that one; success is the last. Intervals are "
+            "Wilson 95 %. `failed: perception / policy` splits the failed episodes of a graph policy by "
+            "`sg_bench.bench.attribution` (perception: an instructed entity never detected, an identity swap against "
+            "the simulator's instance ids, or a compact object's centroid more than 5 cm off; otherwise policy; where "
+            "successful episodes had such a fault too, the column says how many, the base rate to read the blame "
+            "against; `nothing held in` counts the failed episodes whose gripper never took hold of a task object, "
+            "from rows that record it; `physics unstable in` counts episodes the env truncated because MuJoCo "
+            "reset a diverging simulation); a "
+            "policy without a perception stage has only policy failures. Times are mean milliseconds per step on "
+            "the machine named below; they depend on its load "
+            "(compare them within one run, not against `benchmarks/`).", ""]
+
+
+def _readme_commands(df: pd.DataFrame, superseded: dict[tuple, int] | None) -> list[str]:
+    """The commands behind the rows, then the superseded rows left out, cell by cell."""
+    lines = ["## Commands that produced these results", ""]
+    lines += [f"- `{cmd}`" for cmd in sorted(set(df["command"].dropna()))]
     if superseded:
         lines += ["", f"Superseded rows ({sum(superseded.values())}, kept in the log, not counted): cells evaluated "
                   "again under a newer config hash (retrained or moved checkpoint, changed recipe) count only their "
@@ -386,54 +415,82 @@ def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str],
         for (task, scen, method, tier, seed), n in sorted(superseded.items(), key=str):
             where = task if scen == "default" else f"{task} ({scen})"
             lines.append(f"- {tier} {where} `{method}`{'' if seed is None else f' seed {seed}'}: {n} episodes")
+    return lines
+
+
+def _readme_submitted(df: pd.DataFrame) -> list[str]:
+    """Where each submitted policy came from (nothing when there is none)."""
     submitted = submitted_policies(df)
-    if submitted:
-        lines += ["", "Submitted policies (evaluated with `sg-bench evaluate --policy`, on the same seeds and probes as "
-                  "every row; marked `(submitted)` in the tables):", "", *submitted]
+    if not submitted:
+        return []
+    return ["", "Submitted policies (evaluated with `sg-bench evaluate --policy`, on the same seeds and probes as "
+            "every row; marked `(submitted)` in the tables):", "", *submitted]
+
+
+def _readme_provenance(df: pd.DataFrame) -> list[str]:
+    """Episodes per git commit, modified tracked files and machine."""
     prov = df.assign(dirty=df["git_dirty"].fillna(False).astype(bool)).groupby(
         ["git_commit", "dirty", "machine"]).size().reset_index(name="episodes")
-    lines += ["", "Provenance (git commit at the episode's run; whether tracked files differed from it; machine; "
-              "episodes):", ""]
+    lines = ["", "Provenance (git commit at the episode's run; whether tracked files differed from it; machine; "
+             "episodes):", ""]
     for _, p in prov.iterrows():
         lines.append(f"- `{p['git_commit'][:12]}`{' (modified tracked files)' if p['dirty'] else ''} on "
                      f"`{p['machine']}`: {p['episodes']}")
-    for tier in sorted(summary["tier"].unique()):
-        st = summary[summary["tier"] == tier]
-        lines += ["", f"## Tier `{tier}`"]
-        if aggregate is not None:
-            section = aggregate_section(aggregate, improvements, tier, reps=reps)
-            if section:
-                lines += ["", "### Aggregate across scenarios", ""]
-                lines += [f"![{tier} aggregate]({path})" for path in plots.get((tier, "aggregate"), [])]
-                lines += ["", *section]
-        for task in sorted(st["task"].unique(), key=lambda t: [task_name(e) for e in SCENARIOS].index(t)
-                           if t in [task_name(e) for e in SCENARIOS] else 99):
-            tt = st[st["task"] == task]
-            probe = MEMORY_PROBES.get(task)
-            lines += ["", f"### {task}", ""]
-            if probe:
-                lines += [f"Memory probe: `{probe.subtask}` ({probe.why}). The horizon plot bins episodes by the "
-                          "longest stretch the task's decisive objects were out of every camera's view before that "
-                          "subtask completed; in an episode that never completes it the stretch runs to the end, so "
-                          "long stretches are partly a consequence of failing, not only a cause.", ""]
-            for path in plots.get((tier, task), []):
-                lines += [f"![{task}]({path})", ""]
-            for scen in sorted(tt["scenario"].unique()):
-                if scen != "default":
-                    lines += [f"**{scen}**", ""]
-                lines += [*_table(tt[tt["scenario"] == scen]), ""]
-            lines += demo_stores(df[(df["tier"] == tier) & (df["task"] == task)])
-            runtime = runtime_table(tt)
-            if runtime:
-                lines += ["Runtime per component (mean ms per step on the evaluation machine; the scene graph's "
-                          "stages as in the paper's runtime section):", "", *runtime, ""]
-        miss = missing_cells(summary, tier)
-        lines += [f"### Cells still missing at tier `{tier}`", ""]
-        if miss:
-            lines += [f"- {label}: {', '.join(f'`{m}`' for m in methods)}" for label, methods in miss.items()]
-        else:
-            lines.append("None.")
-    return "\n".join(lines).rstrip() + "\n"
+    return lines
+
+
+def _task_rank(task: str) -> int:
+    """Where `task` comes on the page: the order of `grid.SCENARIOS`, tasks not in it last."""
+    order = [task_name(e) for e in SCENARIOS]
+    return order.index(task) if task in order else 99
+
+
+def _readme_tier(df: pd.DataFrame, summary: pd.DataFrame, tier: str, plots: dict[tuple[str, str], list[str]],
+                 aggregate: pd.DataFrame | None, improvements: pd.DataFrame | None, reps: int) -> list[str]:
+    """One tier's section: its aggregate, a subsection per task, then the cells it still lacks."""
+    st = summary[summary["tier"] == tier]
+    lines = ["", f"## Tier `{tier}`"]
+    if aggregate is not None:
+        section = aggregate_section(aggregate, improvements, tier, reps=reps)
+        if section:
+            lines += ["", "### Aggregate across scenarios", ""]
+            lines += [f"![{tier} aggregate]({path})" for path in plots.get((tier, "aggregate"), [])]
+            lines += ["", *section]
+    for task in sorted(st["task"].unique(), key=_task_rank):
+        lines += _readme_task(df[(df["tier"] == tier) & (df["task"] == task)], st[st["task"] == task], tier, task,
+                              plots)
+    miss = missing_cells(summary, tier)
+    lines += [f"### Cells still missing at tier `{tier}`", ""]
+    if miss:
+        lines += [f"- {label}: {', '.join(f'`{m}`' for m in methods)}" for label, methods in miss.items()]
+    else:
+        lines.append("None.")
+    return lines
+
+
+def _readme_task(td: pd.DataFrame, tt: pd.DataFrame, tier: str, task: str,
+                 plots: dict[tuple[str, str], list[str]]) -> list[str]:
+    """One task's subsection of a tier from its rows `td` and summary `tt`: memory probe, plots, a table per
+    scenario, demo stores and runtime."""
+    lines = ["", f"### {task}", ""]
+    probe = MEMORY_PROBES.get(task)
+    if probe:
+        lines += [f"Memory probe: `{probe.subtask}` ({probe.why}). The horizon plot bins episodes by the "
+                  "longest stretch the task's decisive objects were out of every camera's view before that "
+                  "subtask completed; in an episode that never completes it the stretch runs to the end, so "
+                  "long stretches are partly a consequence of failing, not only a cause.", ""]
+    for path in plots.get((tier, task), []):
+        lines += [f"![{task}]({path})", ""]
+    for scen in sorted(tt["scenario"].unique()):
+        if scen != "default":
+            lines += [f"**{scen}**", ""]
+        lines += [*_table(tt[tt["scenario"] == scen]), ""]
+    lines += demo_stores(td)
+    runtime = runtime_table(tt)
+    if runtime:
+        lines += ["Runtime per component (mean ms per step on the evaluation machine; the scene graph's "
+                  "stages as in the paper's runtime section):", "", *runtime, ""]
+    return lines
 
 
 def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_REPS) -> dict[str, list[Path]]:
@@ -442,7 +499,8 @@ def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_
     out_dir = Path(out_dir)
     rows = read_rows(results)
     if not rows:
-        raise ConfigError(f"no result rows in {[str(r) for r in results]}: run `sg-bench evaluate` or `sg-bench sweep` first")
+        raise ConfigError(f"no result rows in {[str(r) for r in results]}: run `sg-bench evaluate` or "
+                          "`sg-bench sweep` first")
     rows, superseded = current_rows(rows)
     df = to_frame(rows)
     summary = summarize(df)

@@ -37,7 +37,6 @@ from sg_bench.errors import ConfigError
 from sg_bench.tiers import get_tier
 
 
-
 def file_sha256(path: str | Path) -> str:
     """The first 16 hex digits of the SHA-256 of a file's bytes (a checkpoint's identity, wherever it lies)."""
     digest = hashlib.sha256()
@@ -91,7 +90,7 @@ def _last_row(path: Path) -> dict[str, str] | None:
     for line in reversed(lines[1:]):
         values = line.split(",")
         if len(values) == len(header):
-            return dict(zip(header, values))
+            return dict(zip(header, values, strict=True))
     return None
 
 
@@ -307,5 +306,5 @@ class CheckpointEvaluate:
 
 LEARNED_STAGES = (Collect(), GraphFeatures(), Train(), CheckpointEvaluate())
 
-__all__ = ["CheckpointEvaluate", "CheckpointPolicy", "Collect", "GraphFeatures", "LEARNED_STAGES", "Train", "checkpoint_eval",
-           "checkpoint_factory", "recipe_logged"]
+__all__ = ["CheckpointEvaluate", "CheckpointPolicy", "Collect", "GraphFeatures", "LEARNED_STAGES", "Train",
+           "checkpoint_eval", "checkpoint_factory", "recipe_logged"]

@@ -1,12 +1,13 @@
 """The memory probe of each task: which subtask needs memory, of which object, and for how long it was out of view.
 
-For every task, `MEMORY_PROBES` names the subtask whose success depends on remembering; the objects to remember
-are the task's own ``decisive_objects()`` (one source with the knowledge-gated experts' memory-demand figures). `OutOfViewProbe` is a `run_episode` hook that reads the ground-truth
-in-view flags (`env.unwrapped.in_view`, every camera of the task) after the reset and after every step and
-records the **out-of-view stretch**: the longest run of consecutive steps during which the decisive object was
-in no camera's view, counted from the first step it was seen until the probed subtask completed (or the episode
-ended). ``None`` when the object was never seen (then the policy had nothing to remember). With several
-objects (Clean-Table's toys; HeatUpTea's door and cup) the stretch is the longest over them.
+For every task, `MEMORY_PROBES` names the subtask whose success depends on remembering; the objects to remember are
+the task's own ``decisive_objects()`` (one source with the knowledge-gated experts' memory-demand figures).
+`OutOfViewProbe` is a `run_episode` hook that reads the ground-truth in-view flags (`env.unwrapped.in_view`, every
+camera of the task) after the reset and after every step and records the **out-of-view stretch**: the longest run of
+consecutive steps during which the decisive object was in no camera's view, counted from the first step it was seen
+until the probed subtask completed (or the episode ended). ``None`` when the object was never seen (then the policy
+had nothing to remember). With several objects (Clean-Table's toys; HeatUpTea's door and cup) the stretch is the
+longest over them.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from sg_bench.errors import ConfigError
 
 

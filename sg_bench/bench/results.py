@@ -194,7 +194,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
               "dataset_fingerprint": policy(r).get("dataset_fingerprint"),
               "submitted": policy(r) if policy(r).get("submitted") else None}
              for r in rows]
-    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, extra)],
+    df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, extra, strict=True)],
                       columns=list(COLUMNS))
     df["perception_fault"] = df["perception_fault"].astype("boolean")
     df["sim_unstable"] = df["sim_unstable"].astype("boolean")  # None: a row from before the env reported it
@@ -242,15 +242,15 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
         done = g["subtasks_completed"].to_numpy()
         reached = [float((done >= j).mean()) for j in range(1, num + 1)]
         reached_ci = [wilson(int((done >= j).sum()), n) for j in range(1, num + 1)]
-        out.append({**dict(zip(CELL_KEYS, cell)), "episodes": n, "successes": k, "success_rate": k / n,
+        out.append({**dict(zip(CELL_KEYS, cell, strict=True)), "episodes": n, "successes": k, "success_rate": k / n,
                     "ci_low": lo, "ci_high": hi, "subtask_names": list(g["subtask_names"].iloc[0]),
                     "reached": reached, "reached_ci": reached_ci, "none_done": float((done == 0).mean()),
                     "failed_perception": int((g["failure"] == "perception").sum()),
                     "failed_policy": int((g["failure"] == "policy").sum()),
                     "failed_unattributed": int((~g["success"].astype(bool) & g["failure"].isna()).sum()),
-                    "failed_nothing_held": int(sum(1 for ok, h in zip(g["success"], g["grasped"])
+                    "failed_nothing_held": int(sum(1 for ok, h in zip(g["success"], g["grasped"], strict=True)
                                                    if not ok and h is not None and len(h) == 0)),
-                    "failed_grasp_logged": int(sum(1 for ok, h in zip(g["success"], g["grasped"])
+                    "failed_grasp_logged": int(sum(1 for ok, h in zip(g["success"], g["grasped"], strict=True)
                                                    if not ok and h is not None)),
                     "failed_sim_unstable": int(g["sim_unstable"].fillna(False).sum()),
                     "audited_successes": int((g["success"].astype(bool) & g["perception_fault"].notna()).sum()),
@@ -265,5 +265,5 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-__all__ = ["CELL_KEYS", "COLUMNS", "ResultsLog", "config_hash", "current_rows", "episode_key", "provenance", "read_rows",
-           "scenario_of", "summarize", "task_name", "to_frame", "wilson", "write_tables"]
+__all__ = ["CELL_KEYS", "COLUMNS", "ResultsLog", "config_hash", "current_rows", "episode_key", "provenance",
+           "read_rows", "scenario_of", "summarize", "task_name", "to_frame", "wilson", "write_tables"]

@@ -158,7 +158,8 @@ def results_conflict(cell: Cell, ctx: SweepContext) -> str | None:
         return None
     return (f"{ctx.cell_dir(cell)} holds the run whose results went to {owner}, not to {_results_id(ctx)}: a rerun "
             f"into another results log needs its own run folders (pass --root runs/diag/NAME), so the committed "
-            f"cell's checkpoints and curve stay as they are; if that log was moved, delete {ctx.cell_dir(cell)}/state.json")
+            f"cell's checkpoints and curve stay as they are; if that log was moved, delete "
+            f"{ctx.cell_dir(cell)}/state.json")
 
 
 def check_results_owner(cells: Sequence[Cell], ctx: SweepContext) -> None:
@@ -182,8 +183,9 @@ def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage],
         return out
     todo = [s for s in stages if s.applies(cell)]
     if not todo:
-        raise ConfigError(f"no stage applies to {cell.name}: pass the stages for {'expert' if cell.is_expert else 'learned'} "
-                         f"cells (sg_bench.bench.learned.LEARNED_STAGES for learned methods)")
+        raise ConfigError(f"no stage applies to {cell.name}: pass the stages for "
+                          f"{'expert' if cell.is_expert else 'learned'} cells (sg_bench.bench.learned.LEARNED_STAGES "
+                          "for learned methods)")
     if todo[-1].done(cell, ctx):  # the last stage's outputs are the cell's result: nothing before it is needed
         out.skipped, todo = [s.name for s in todo], []
     for stage in todo:

@@ -82,7 +82,7 @@ def run_evaluate(args) -> int:
                     log=args.results, videos=args.videos, video_dir=args.video_dir, command=command,
                     progress=not args.quiet, workers=args.workers, on_error=args.on_error)
     s = summarize(to_frame(rows)).iloc[0]
-    reached = ", ".join(f"{n} {100 * r:.0f} %" for n, r in zip(s["subtask_names"], s["reached"]))
+    reached = ", ".join(f"{n} {100 * r:.0f} %" for n, r in zip(s["subtask_names"], s["reached"], strict=True))
     print(f"{s['task']} ({s['scenario']}) {s['method']} [{s['tier']}]: success {100 * s['success_rate']:.0f} % "
           f"[{100 * s['ci_low']:.0f}, {100 * s['ci_high']:.0f}] of {s['episodes']} (seeds {s['seed_range'][0]}-"
           f"{s['seed_range'][1]}); reached {reached}; {s['mean_steps']:.0f} steps; ms/step env {s['env_ms']:.2f}, "

@@ -32,8 +32,8 @@ from sg_bench.data.lock import WriterLock, hold_worker_lock, wait_for_workers
 from sg_bench.data.store import EpisodeStore, StoreError
 from sg_bench.envs import TABLETOP_IDS
 from sg_bench.envs.experts import make_expert
-from sg_bench.envs.rollout import run_episode
 from sg_bench.envs.robots.spot import smoothed_mode
+from sg_bench.envs.rollout import run_episode
 from sg_bench.errors import ConfigError
 from sg_bench.processes import die_with_parent
 from sg_bench.provenance import provenance

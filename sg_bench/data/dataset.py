@@ -33,7 +33,8 @@ class EpisodeWindows:
                  n_action_steps: int = 8, split: str = EPISODES, action_key: str = "action",
                  cache_bytes: int = 4 << 30):
         if not 1 <= n_obs_steps <= horizon or not 1 <= n_action_steps <= horizon:
-            raise ValueError(f"need 1 <= n_obs_steps ({n_obs_steps}), n_action_steps ({n_action_steps}) <= horizon ({horizon})")
+            raise ValueError(f"need 1 <= n_obs_steps ({n_obs_steps}), n_action_steps ({n_action_steps}) <= "
+                             f"horizon ({horizon})")
         self.store = EpisodeStore(path)
         self.names = self.store.episodes(split)
         if not self.names:

@@ -319,7 +319,8 @@ def _write_tables(out: Path, version: str, task: _Task, episodes: list[dict], ep
     pd.DataFrame({"subtask_index": range(len(task.subtasks))}, index=list(task.subtasks)).to_parquet(
         out / "meta" / "subtasks.parquet")
     rows = [{**ep, **{f"stats/{feat}/{k}": v for feat, s in stats.items() for k, v in s.items()},
-             "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0} for ep, stats in zip(episodes, ep_stats)]
+             "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0}
+            for ep, stats in zip(episodes, ep_stats, strict=True)]
     path = out / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
     path.parent.mkdir(parents=True)
     pq.write_table(pa.Table.from_pylist(rows), path)

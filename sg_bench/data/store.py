@@ -177,7 +177,7 @@ class EpisodeStore:
         """Release the writer lock (a no-op for readers)."""
         self.lock.release()
 
-    def __enter__(self) -> "EpisodeStore":
+    def __enter__(self) -> EpisodeStore:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -147,7 +147,8 @@ class MujocoTaskEnv(gym.Env):
             raise ConfigError(f"render_camera={render_camera!r} is not in the model; cameras: {self._model_cameras()}")
         self.render_camera = render_camera
         self._intrinsics = {
-            cam: camera_intrinsics(self.model.cam_fovy[cid], self.width, self.height) for cam, cid in self._cam_ids.items()
+            cam: camera_intrinsics(self.model.cam_fovy[cid], self.width, self.height)
+            for cam, cid in self._cam_ids.items()
         }
         self._renderer: CameraRenderer | None = None
         self._subtask_success = np.zeros(len(self.subtask_names), dtype=bool)
@@ -438,7 +439,7 @@ class MujocoTaskEnv(gym.Env):
             uv, z = project_points(pts, self._intrinsics[cam], ext)
             inside = (z > 0.01) & (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0) & (uv[:, 1] < self.height)
             seen = 0
-            for g, pt in zip(geoms[inside], pts[inside]):
+            for g, pt in zip(geoms[inside], pts[inside], strict=True):
                 vec = pt - cam_pos
                 dist = np.linalg.norm(vec)
                 hit = mujoco.mj_ray(self.model, self.data, cam_pos, vec / dist, None, 1, own_body, geomid)

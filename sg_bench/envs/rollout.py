@@ -27,6 +27,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
 from sg_bench.envs.policy import check_action, check_policy
 from sg_bench.errors import ConfigError
 from sg_bench.processes import run_on_workers

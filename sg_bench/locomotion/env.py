@@ -11,8 +11,8 @@ targets around the stance at 50 Hz), which the task envs' learned base uses too;
 layer, never the reverse.
 
 **Commands.** Body-frame (vx, vy, wz) within the Spot tasks' limits (`BASE_LIMITS`: planar speed at most
-0.8 m/s, `MAX_SPEED`; |wz| at most 1.0 rad/s), resampled every `command_period` seconds (training: 2.5 s, so each 10 s episode has
-three abrupt changes, turning reversals among them): zero with probability 0.15, one axis only
+0.8 m/s, `MAX_SPEED`; |wz| at most 1.0 rad/s), resampled every `command_period` seconds (training: 2.5 s, so
+each 10 s episode has three abrupt changes, turning reversals among them): zero with probability 0.15, one axis only
 (forward/lateral translation or yaw, as the tasks mostly command; yaw 45 %, vx 30 %, vy 25 % of these in
 training) with probability 0.45, otherwise (vx, vy) uniform in the 0.8 m/s disc and wz uniform.
 

@@ -16,7 +16,8 @@ def main(results: str, off_path: str) -> None:
     seeds = sorted(off)
     assert set(seeds) == set(on), "the same evaluation seeds"
     n = len(seeds)
-    print(f"FeedAnimals scene_graph, quick, training seed 1, final snapshot; {n} evaluation seeds {seeds[0]}-{seeds[-1]}")
+    print(f"FeedAnimals scene_graph, quick, training seed 1, final snapshot; {n} evaluation seeds "
+          f"{seeds[0]}-{seeds[-1]}")
     print("memory on: the leaderboard's rows; memory off at test: memory_off.jsonl")
     for k, name in ((1, "pick_correct_fruit"), (2, "deliver (success)")):
         a = sum(on[s]["subtasks_completed"] >= k for s in seeds)
@@ -26,7 +27,8 @@ def main(results: str, off_path: str) -> None:
         p = binomtest(only_on, only_on + only_off).pvalue if only_on + only_off else 1.0
         print(f"reached {name}: memory on {a}/{n}, off {b}/{n}; discordant: only on {only_on}, only off {only_off}; "
               f"exact McNemar p = {p:.3f}")
-    print("mean steps: on %.0f, off %.0f" % (sum(on[s]["steps"] for s in seeds) / n, sum(off[s]["steps"] for s in seeds) / n))
+    mean_on, mean_off = (sum(rows[s]["steps"] for s in seeds) / n for rows in (on, off))
+    print(f"mean steps: on {mean_on:.0f}, off {mean_off:.0f}")
 
 
 if __name__ == "__main__":

@@ -89,7 +89,8 @@ class DiffusionAgent(nn.Module):
         missing = [k for k in (*self.obs_keys, "action") if k not in self.shapes]
         if missing:
             raise KeyError(f"{cfg.method}: the data has no {missing}; it has {sorted(self.shapes)}")
-        self.norm_keys = tuple(cfg.obs.lowdim_keys) + (("sg_node_centroid",) if cfg.encoder.kind == "scene_graph" else ())
+        graph = ("sg_node_centroid",) if cfg.encoder.kind == "scene_graph" else ()
+        self.norm_keys = tuple(cfg.obs.lowdim_keys) + graph
         need = [k for k in ("action", *self.norm_keys) if k not in stats]
         if need:
             raise KeyError(f"{cfg.method}: normalisation statistics missing for {need}; compute them over the training "
@@ -112,7 +113,7 @@ class DiffusionAgent(nn.Module):
 
     @classmethod
     def from_checkpoint(cls, path, *, use_ema: bool = True, env_id: str | None = None,
-                        config: AgentConfig | None = None) -> "DiffusionAgent":
+                        config: AgentConfig | None = None) -> DiffusionAgent:
         """The agent a checkpoint holds, in eval mode, with its EMA weights unless ``use_ema=False``.
 
         `env_id` / `config`, when given, must be what it was trained with (else `CheckpointError` says why).
@@ -130,7 +131,7 @@ class DiffusionAgent(nn.Module):
         agent.checkpoint_step = payload.get("step")
         return agent.eval()
 
-    def with_inference(self, items: list[str] | tuple[str, ...]) -> "DiffusionAgent":
+    def with_inference(self, items: list[str] | tuple[str, ...]) -> DiffusionAgent:
         """This agent with inference-time fields overridden (``diffusion.n_action_steps=15``: the same weights,
         executing more of each predicted window; ``diffusion.num_inference_steps``); its `cfg` records them. Any
         other field changes what was trained and is a `ConfigError`."""

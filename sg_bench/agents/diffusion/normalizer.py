@@ -25,7 +25,8 @@ class Normalizer(nn.Module):
             lo = torch.as_tensor(np.asarray(stats[key]["min"]), dtype=torch.float32)
             hi = torch.as_tensor(np.asarray(stats[key]["max"]), dtype=torch.float32)
             if lo.shape != hi.shape:
-                raise ValueError(f"normaliser stats for {key!r}: min {tuple(lo.shape)} and max {tuple(hi.shape)} differ")
+                raise ValueError(f"normaliser stats for {key!r}: min {tuple(lo.shape)} and max {tuple(hi.shape)} "
+                                 "differ")
             self.register_buffer(self._name(key, "min"), lo)
             self.register_buffer(self._name(key, "max"), hi)
 

@@ -5,6 +5,7 @@ and Mish, FiLM conditioning (per-channel scale and bias) from the diffusion step
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import torch
 from torch import nn
@@ -57,11 +58,12 @@ class ConditionalUnet1D(nn.Module):
     def __init__(self, action_dim: int, cond_dim: int, down_dims=(256, 512, 1024), kernel_size: int = 5,
                  n_groups: int = 8, step_embed_dim: int = 128):
         super().__init__()
-        self.step_encoder = nn.Sequential(SinusoidalPosEmb(step_embed_dim), nn.Linear(step_embed_dim, 4 * step_embed_dim),
-                                          nn.Mish(), nn.Linear(4 * step_embed_dim, step_embed_dim))
+        self.step_encoder = nn.Sequential(SinusoidalPosEmb(step_embed_dim),
+                                          nn.Linear(step_embed_dim, 4 * step_embed_dim), nn.Mish(),
+                                          nn.Linear(4 * step_embed_dim, step_embed_dim))
         c = step_embed_dim + cond_dim
         dims = [action_dim, *down_dims]
-        pairs = list(zip(dims[:-1], dims[1:]))
+        pairs = list(pairwise(dims))
         block = lambda i, o: ConditionalResidualBlock1D(i, o, c, kernel_size, n_groups)  # noqa: E731
         self.down = nn.ModuleList()
         for k, (i, o) in enumerate(pairs):
@@ -71,7 +73,7 @@ class ConditionalUnet1D(nn.Module):
         mid = down_dims[-1]
         self.mid = nn.ModuleList([block(mid, mid), block(mid, mid)])
         self.up = nn.ModuleList()
-        for k, (i, o) in enumerate(reversed(pairs[1:])):
+        for i, o in reversed(pairs[1:]):
             self.up.append(nn.ModuleList([block(2 * o, i), block(i, i), nn.ConvTranspose1d(i, i, 4, 2, 1)]))
         self.final = nn.Sequential(Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
                                    nn.Conv1d(down_dims[0], action_dim, 1))

@@ -37,7 +37,8 @@ def _free_body(parent: mujoco.MjsBody, name: str, pos) -> mujoco.MjsBody:
 
 
 def _geom(body, name, type_, size, pos=(0, 0, 0), rgba=(1, 1, 1, 1), mass=None, quat=None, **kw):
-    g = body.add_geom(name=name, type=type_, size=list(size) + [0] * (3 - len(size)), pos=list(pos), rgba=list(rgba), **kw)
+    g = body.add_geom(name=name, type=type_, size=list(size) + [0] * (3 - len(size)), pos=list(pos), rgba=list(rgba),
+                      **kw)
     if mass is not None:
         g.mass = mass
     if quat is not None:
@@ -187,8 +188,8 @@ def add_cabinet(parent, name: str = "cabinet", pos=(0, 0, 0), width: float = 0.3
           rgba=blue, mass=0.3)
     _geom(drawer, f"{name}_drawer/front", _G.mjGEOM_BOX, [0.006, width / 2, dh / 2 + 0.006],
           pos=[-dd / 2 - 0.006, 0, dh / 2 + 0.004], rgba=blue, mass=0.2)
-    _geom(drawer, f"{name}_drawer/rear", _G.mjGEOM_BOX, [0.005, inner_w / 2, dh / 2.5], pos=[dd / 2 - 0.005, 0, dh / 2.5],
-          rgba=blue, mass=0.1)
+    _geom(drawer, f"{name}_drawer/rear", _G.mjGEOM_BOX, [0.005, inner_w / 2, dh / 2.5],
+          pos=[dd / 2 - 0.005, 0, dh / 2.5], rgba=blue, mass=0.1)
     for s, side in ((1, "left"), (-1, "right")):
         _geom(drawer, f"{name}_drawer/{side}", _G.mjGEOM_BOX, [dd / 2, 0.004, dh / 2.5],
               pos=[0, s * (inner_w / 2 - 0.004), dh / 2.5], rgba=blue, mass=0.1)

@@ -72,7 +72,7 @@ class Belief:
         for cam in env.camera_names:
             flags |= env.in_view(cam)
         self.steps += 1
-        for name, seen in zip(self.names, flags):
+        for name, seen in zip(self.names, flags, strict=True):
             seen = bool(seen) or self._felt(name)
             self.visible[name] = seen
             if seen:

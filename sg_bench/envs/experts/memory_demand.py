@@ -24,7 +24,6 @@ from sg_bench.envs.experts import KNOWLEDGE, current_revision, expert_revision, 
 from sg_bench.envs.rollout import run_episode
 
 
-
 def measure_episode(env: gym.Env, expert, seed: int) -> dict:
     """Run `expert` for one episode of `env` from `seed`; the row's measured fields (no metadata)."""
     t0 = time.perf_counter()
@@ -99,17 +98,19 @@ def markdown_table(summary: list[dict]) -> str:
     lines = ["| task | scenario | fewest episodes | privileged | observed | memoryless | decisive object: out of view "
              "(share of steps; longest stretch) |", "|---|---|---:|---:|---:|---:|---|"]
     for (env_id, kw), levels in by_task.items():
-        def cell(level):
-            s = levels.get(level)
-            if s is None:
-                return "-"
-            subs = " / ".join(f"{v:.0%}" for v in s["subtask_success"])
-            return f"**{s['success']:.0%}** of {s['episodes']} ({subs})"
+        cells = " | ".join(_level_cell(levels.get(k)) for k in KNOWLEDGE)  # the header's order
         ref = levels.get("observed") or next(iter(levels.values()))
         objs = "; ".join(f"{n}: {o['out_of_view_share']:.0%}; {o['longest_out_steps']} steps "
                          f"({o['longest_out_s']:.1f} s)" for n, o in ref["objects"].items())
         scenario = ", ".join(f"{k}={v}" for k, v in json.loads(kw).items()) or "default"
         n = min(s["episodes"] for s in levels.values())
-        lines.append(f"| `{env_id.split('/')[-1]}` | {scenario} | {n} | {cell('privileged')} | {cell('observed')} "
-                     f"| {cell('memoryless')} | {objs} |")
+        lines.append(f"| `{env_id.split('/')[-1]}` | {scenario} | {n} | {cells} | {objs} |")
     return "\n".join(lines)
+
+
+def _level_cell(s: dict | None) -> str:
+    """One knowledge level's cell of `markdown_table`: success, then per-subtask success; "-" where it did not run."""
+    if s is None:
+        return "-"
+    subs = " / ".join(f"{v:.0%}" for v in s["subtask_success"])
+    return f"**{s['success']:.0%}** of {s['episodes']} ({subs})"

@@ -18,8 +18,8 @@ import numpy as np
 
 from sg_bench.envs.experts.belief import Belief
 from sg_bench.envs.robots.spot import ARM_JOINTS as ARM_JOINT_NAMES
-from sg_bench.envs.spot.heat_up_tea import DOOR_OPEN_TO
 from sg_bench.envs.robots.spot import ARM_STOW, JAW_FACE, MAX_SPEED, clip_norm
+from sg_bench.envs.spot.heat_up_tea import DOOR_OPEN_TO
 from sg_bench.envs.tabletop.base import rotation_error
 
 ARM_READY = np.array([0.0, -1.0, 1.8, 0.0, 0.8, 0.0])  # unfolded in front of the body: a good IK seed

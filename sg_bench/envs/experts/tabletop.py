@@ -141,7 +141,8 @@ class TabletopExpert:
                 return
             yield self._action(np.zeros(3), np.zeros(3))
 
-    def pick(self, body: str, grasp_z: float, rot=None, approach: float = 0.12, lift_to: float = 0.22) -> Iterator[np.ndarray]:
+    def pick(self, body: str, grasp_z: float, rot=None, approach: float = 0.12,
+             lift_to: float = 0.22) -> Iterator[np.ndarray]:
         """Hover over `body`, go down to `grasp_z` (tcp height), close, lift straight up to `lift_to`."""
         yield from self.look_for(body)
         rot = grasp_rotation(self.belief.quat(body), body) if rot is None else rot
@@ -294,7 +295,7 @@ class CleanTableExpert(TabletopExpert):
             yield from self.pick(toy, grasp_z=GRASP_Z[toy], lift_to=0.3)
             slot = self.slots[k % len(self.slots)]
 
-            def target():
+            def target(slot=slot):  # bound now: `place` calls it while it runs
                 drawer = b.pos("cabinet_drawer")
                 return np.array([drawer[0] - inner_depth / 2 + 0.075, drawer[1] + slot, 0.2])
             yield from self.place(target, carry_z=0.3)  # toys clear the cabinet top

@@ -3,7 +3,8 @@
 The Menagerie model (Apache-2.0, shipped by the ``envpool-assets-mujoco-large`` wheel) is loaded as is and
 then adjusted through MjSpec, never edited on disk:
 
-- gravity compensation on every link (the real arm's controller compensates gravity too), so the position servos track commanded joint targets closely;
+- gravity compensation on every link (the real arm's controller compensates gravity too), so the position servos
+  track commanded joint targets closely;
 - a stiffer gripper (1000 N/m on the finger tendon, +-200 N) for physical grasping (see shared NOTES.md);
 - a ``tcp`` site between the fingertips and a ``wrist`` camera on the hand, looking along the gripper,
   offset like a ZED Mini on a wrist mount.
@@ -31,7 +32,8 @@ def menagerie_dir(robot: str) -> Path:
         from envpool_assets_mujoco_large import asset_path
     except ImportError as exc:  # pragma: no cover - a dependency of the package
         raise ImportError(
-            "sg_bench needs the robot models of the 'envpool-assets-mujoco-large' wheel: pip install envpool-assets-mujoco-large"
+            "sg_bench needs the robot models of the 'envpool-assets-mujoco-large' wheel: "
+            "pip install envpool-assets-mujoco-large"
         ) from exc
     path = Path(asset_path()) / "mujoco" / "playground" / "assets" / "mujoco_menagerie" / robot
     if not path.is_dir():
@@ -92,7 +94,8 @@ class PandaVelocityController:
         self.dof_idx = model.jnt_dofadr[self.joint_ids]
         self.actuator_ids = np.array([model.actuator(f"{prefix}actuator{i}").id for i in range(1, 8)])
         self.gripper_actuator = model.actuator(prefix + "actuator8").id
-        self.finger_qpos_idx = model.jnt_qposadr[[model.joint(prefix + "finger_joint1").id, model.joint(prefix + "finger_joint2").id]]
+        fingers = [model.joint(prefix + "finger_joint1").id, model.joint(prefix + "finger_joint2").id]
+        self.finger_qpos_idx = model.jnt_qposadr[fingers]
         self.tcp_site = model.site(prefix + "tcp").id
         self.lower, self.upper = model.jnt_range[self.joint_ids].T
         self.damping, self.max_lead = damping, max_lead

@@ -76,8 +76,8 @@ def add_spot(spec: mujoco.MjSpec, *, base: str = "holonomic", prefix: str = "spo
     # The finger joint has no armature: its tiny inertia bounces off what it closes on and flicks light objects
     # out of the jaws. A little reflected motor inertia (as a real geared finger has) makes it close smoothly.
     spot.joint("arm_f1x").armature = 0.05
-    body.add_camera(name="front", pos=[0.45, 0.0, 0.04], xyaxes=[0, -1, 0, np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))],
-                    fovy=70)
+    tilt = np.deg2rad(20)
+    body.add_camera(name="front", pos=[0.45, 0.0, 0.04], xyaxes=[0, -1, 0, np.sin(tilt), 0, np.cos(tilt)], fovy=70)
     spot.body("arm_link_wr1").add_camera(name="hand", pos=[0.06, 0.0, 0.04], xyaxes=[0, -1, 0, 0, 0, 1], fovy=70)
     # Near the tip of the fixed jaw, which runs along the wrist's x axis on its -z side; the finger closes onto it
     # (rotating about y). The jaw's inner face lies `JAW_FACE` (3.1 cm) below this site along the wrist's z.

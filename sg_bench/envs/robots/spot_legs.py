@@ -156,7 +156,7 @@ class LocomotionPolicy:
     def act_normalized(self, obs_norm: np.ndarray) -> np.ndarray:
         h = np.asarray(obs_norm, dtype=np.float64)
         last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = h @ w.T + b
             if i < last:
                 h = self._act(h)

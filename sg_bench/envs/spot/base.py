@@ -27,9 +27,20 @@ from gymnasium import spaces
 from sg_bench.envs.base import MujocoTaskEnv
 from sg_bench.envs.robots.base_controllers import make_base_controller
 from sg_bench.envs.robots.spot import (
-    ARM_JOINTS, ARM_STOW, BASE_LIMITS, BASES, GRIPPER_CLOSED, GRIPPER_OPEN, LEG_JOINTS, LEG_STANCE, MAX_SPEED,
+    ARM_JOINTS,
+    ARM_STOW,
+    BASE_LIMITS,
+    BASES,
+    GRIPPER_CLOSED,
+    GRIPPER_OPEN,
+    LEG_JOINTS,
+    LEG_STANCE,
+    MAX_SPEED,
     MODE_THRESHOLD,
-    AssistedGrasp, add_spot, clip_norm, jaws_touching,
+    AssistedGrasp,
+    add_spot,
+    clip_norm,
+    jaws_touching,
 )
 from sg_bench.envs.robots.spot_legs import SHIPPED_POLICY, LocomotionPolicy
 from sg_bench.errors import ConfigError

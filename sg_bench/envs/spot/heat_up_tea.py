@@ -6,7 +6,11 @@ import mujoco
 import numpy as np
 
 from sg_bench.envs.assets.objects import (
-    DOOR_THICKNESS, add_cup, add_microwave, add_table, microwave_handle,
+    DOOR_THICKNESS,
+    add_cup,
+    add_microwave,
+    add_table,
+    microwave_handle,
 )
 from sg_bench.envs.base import ObjectState
 from sg_bench.envs.spot.base import SpotEnv, add_room
@@ -183,7 +187,8 @@ class HeatUpTeaEnv(SpotEnv):
         if name == "cup":
             cup = table + rng.uniform(-CUP_JITTER, CUP_JITTER, size=2)
             cup_yaw = rng.uniform(-np.pi, np.pi)
-            return ObjectState(np.array([*cup, TABLE_HEIGHT]), np.array([np.cos(cup_yaw / 2), 0, 0, np.sin(cup_yaw / 2)]))
+            return ObjectState(np.array([*cup, TABLE_HEIGHT]),
+                               np.array([np.cos(cup_yaw / 2), 0, 0, np.sin(cup_yaw / 2)]))
         raise KeyError(f"{name!r} is not a HeatUpTea object; objects: microwave, microwave_door, cup")
 
     # ------------------------------------------------------------ queries

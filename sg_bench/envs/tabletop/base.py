@@ -64,11 +64,14 @@ class TabletopEnv(MujocoTaskEnv):
         spec.stat.extent = 2.0
         spec.stat.center = [0.45, 0.0, 0.2]
         spec.visual.map.znear = 0.005
-        spec.worldbody.add_light(name="sun", pos=[0.4, 0.0, 2.0], dir=[0.0, 0.0, -1.0], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-                                 diffuse=[0.5, 0.5, 0.5], castshadow=False)
+        spec.worldbody.add_light(name="sun", pos=[0.4, 0.0, 2.0], dir=[0.0, 0.0, -1.0],
+                                 type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, diffuse=[0.5, 0.5, 0.5],
+                                 castshadow=False)
         spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[TABLE_HALF[0], TABLE_HALF[1], 0.02],
-                                pos=[TABLE_CENTER_X, 0.0, -0.02], rgba=[0.62, 0.6, 0.56, 1.0], friction=[1.0, 0.01, 0.001])
-        spec.worldbody.add_camera(name="overview", pos=[1.45, 0.0, 0.95], xyaxes=[0.0, 1.0, 0.0, -0.55, 0.0, 0.83], fovy=55)
+                                pos=[TABLE_CENTER_X, 0.0, -0.02], rgba=[0.62, 0.6, 0.56, 1.0],
+                                friction=[1.0, 0.01, 0.001])
+        spec.worldbody.add_camera(name="overview", pos=[1.45, 0.0, 0.95], xyaxes=[0.0, 1.0, 0.0, -0.55, 0.0, 0.83],
+                                  fovy=55)
         add_panda(spec)
         self._build_task(spec)
 
@@ -95,7 +98,8 @@ class TabletopEnv(MujocoTaskEnv):
         for _ in range(iters):
             mujoco.mj_kinematics(self.model, data)
             mujoco.mj_comPos(self.model, data)
-            err = np.concatenate([pos - data.site_xpos[ctrl.tcp_site], rotation_error(rot, data.site_xmat[ctrl.tcp_site])])
+            err = np.concatenate([pos - data.site_xpos[ctrl.tcp_site],
+                                  rotation_error(rot, data.site_xmat[ctrl.tcp_site])])
             if np.linalg.norm(err) < 1e-6:
                 break
             q = data.qpos[ctrl.qpos_idx] + ctrl.joint_velocities(data, err)

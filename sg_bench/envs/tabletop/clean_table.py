@@ -32,8 +32,9 @@ class CleanTableEnv(TabletopEnv):
     0%). The expert looks first (a survey of the toy area; see `CleanTableExpert`): revision 1 went straight to
     the toys in the start view, which missed one toy in 21 of 200 three-toy seeds, and stored 90% of 10.
 
-    **Randomizations.** The number of toys (``num_toys`` 1-3, uniform when None), which toys, their xy (x [0.28, 0.55], at least 0.3 m in y from the cabinet) and
-    yaw; the cabinet side (left/right, y = +-0.32) with 4 cm of jitter. Unused toys rest on a board under the table.
+    **Randomizations.** The number of toys (``num_toys`` 1-3, uniform when None), which toys, their xy
+    (x [0.28, 0.55], at least 0.3 m in y from the cabinet) and yaw; the cabinet side (left/right, y = +-0.32) with
+    4 cm of jitter. Unused toys rest on a board under the table.
 
     **Subtasks.** ``store_toy_k`` for k = 1..N (N = ``num_toys``, or 3 when it is random): at least
     min(k, toys this episode) toys lie inside the drawer (so with a random count, the unused ones complete with
@@ -72,8 +73,8 @@ class CleanTableEnv(TabletopEnv):
         add_pineapple(spec.worldbody, "pineapple")
         add_apple(spec.worldbody, "apple")
         add_banana(spec.worldbody, "banana")
-        spec.worldbody.add_geom(name="parking", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.3, 0.3, 0.01], pos=list(PARKING - [0, 0, 0.01]),
-                                group=4, rgba=[0, 0, 0, 0])
+        spec.worldbody.add_geom(name="parking", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.3, 0.3, 0.01],
+                                pos=list(PARKING - [0, 0, 0.01]), group=4, rgba=[0, 0, 0, 0])
         add_cabinet(spec.worldbody, "cabinet", pos=[CABINET_X, 0.3, 0.0], width=CABINET_WIDTH, depth=CABINET_DEPTH,
                     height=CABINET_HEIGHT, drawer_travel=0.2)
         for name in (*TOYS, "cabinet", "cabinet_drawer"):
