@@ -116,7 +116,7 @@ def report(args) -> int:
     cols = min(3, len(scenarios))
     nrows = (len(scenarios) + cols - 1) // cols
     fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 3 * nrows), squeeze=False, sharey=True)
-    for ax, s in zip(axes.flat, scenarios):
+    for ax, s in zip(axes.flat, scenarios, strict=False):  # the grid may have more axes than scenarios
         for run_name in sorted({r["run"] for r in rows if r["scenario"] == s}):
             mine = sorted((r for r in rows if r["scenario"] == s and r["run"] == run_name), key=lambda r: r["step"])
             ax.plot([float(r["cpu_minutes"]) for r in mine], [float(r["success_rate"]) for r in mine], "o-",

@@ -15,8 +15,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sg_bench.bench.lerobot_policy import (LEROBOT_VENV, check_inputs, image_size, lerobot, observation_inputs,
-                                           observation_of, read_config, to_batch)
+from sg_bench.bench.lerobot_policy import (
+    LEROBOT_VENV,
+    check_inputs,
+    image_size,
+    lerobot,
+    observation_inputs,
+    observation_of,
+    read_config,
+    to_batch,
+)
 from sg_bench.bench.policies import policy_spec
 from sg_bench.bench.results import ResultsLog
 from sg_bench.cli import main
@@ -143,7 +151,8 @@ def test_the_factory_refuses_another_tasks_policy_before_loading_it(tmp_path):
     env = _env()
     try:
         spec = policy_spec(env, lerobot.observation)
-        with pytest.raises(ConfigError, match=r"outputs actions of shape \[11\], sg_bench/PineappleBowl-v0 takes \[7\]"):
+        wrong_action = r"outputs actions of shape \[11\], sg_bench/PineappleBowl-v0 takes \[7\]"
+        with pytest.raises(ConfigError, match=wrong_action):
             lerobot(spec, str(_fake_policy(tmp_path / "spot", action=11)))
         with pytest.raises(ConfigError, match="evaluate with --size 96"):
             lerobot(spec, str(_fake_policy(tmp_path / "p96", size=96)))
