@@ -13,12 +13,43 @@ demos, image size and evaluation episodes from here. Adding a tier is one `Tier`
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 from sg_bench.errors import ConfigError
 
 Overrides = tuple[tuple[str, Any], ...]
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How long a method trains at a tier: a fixed number of steps, or passes over the store's training windows
+    (``epochs``), at least `steps` and at most `max_steps`."""
+
+    steps: int
+    """The training steps when `epochs` is None; with `epochs`, the fewest."""
+    epochs: float | None = None
+    """Passes over the training windows (one window per demo step): steps = ceil(epochs x windows / batch)."""
+    max_steps: int | None = None
+    """The most steps `epochs` may ask for (a CPU cap); None: no cap."""
+
+    def __post_init__(self):
+        if self.steps < 1:
+            raise ConfigError(f"Budget(steps={self.steps}): give at least 1 step")
+        if self.epochs is not None and self.epochs <= 0:
+            raise ConfigError(f"Budget(epochs={self.epochs}): give a positive number of passes, or None")
+        if self.max_steps is not None and self.max_steps < self.steps:
+            raise ConfigError(f"Budget(max_steps={self.max_steps}) is below steps={self.steps}")
+
+    def resolve(self, train_windows: int | None, batch_size: int) -> int:
+        """The training steps for a store of `train_windows` training windows (None: not known yet, `steps`)."""
+        if self.epochs is None or train_windows is None:
+            return self.steps
+        if train_windows < 1 or batch_size < 1:
+            raise ConfigError(f"train_windows={train_windows}, batch_size={batch_size}: both must be >= 1")
+        steps = max(self.steps, math.ceil(self.epochs * train_windows / batch_size))
+        return steps if self.max_steps is None else min(steps, self.max_steps)
 
 
 @dataclass(frozen=True)
@@ -30,10 +61,10 @@ class Tier:
     """Camera size (pixels) the demos are rendered at and the agents see."""
     eval_episodes: int
     """Evaluation episodes per leaderboard cell."""
-    train_steps: int
-    """Training steps of the camera and graph methods (batch ``train["batch_size"]``)."""
-    train_steps_lowdim: int
-    """Training steps of the privileged-state method (a cheaper learner)."""
+    budget: Budget
+    """How long the camera and graph methods train (batch ``train["batch_size"]``)."""
+    budget_lowdim: Budget
+    """How long the privileged-state method (a cheaper learner) trains."""
     diffusion: Overrides = ()
     """`DiffusionConfig` fields this tier sets for every method."""
     encoder: Overrides = ()
@@ -52,17 +83,21 @@ class Tier:
     def __post_init__(self):
         if self.demos is not None and self.demos < 1:
             raise ConfigError(f"tier {self.name}: demos={self.demos} must be >= 1 (or None for the paper's counts)")
-        for field in ("image_size", "eval_episodes", "train_steps", "train_steps_lowdim"):
+        for field in ("image_size", "eval_episodes"):
             if getattr(self, field) < 1:
                 raise ConfigError(f"tier {self.name}: {field}={getattr(self, field)} must be >= 1")
 
+    def budget_for(self, lowdim: bool) -> Budget:
+        return self.budget_lowdim if lowdim else self.budget
+
     def steps_for(self, lowdim: bool) -> int:
-        return self.train_steps_lowdim if lowdim else self.train_steps
+        """The training steps before a store is known (the budget's `steps`)."""
+        return self.budget_for(lowdim).steps
 
 
 TIERS: dict[str, Tier] = {
     "smoke": Tier(
-        "smoke", demos=4, image_size=64, eval_episodes=2, train_steps=20, train_steps_lowdim=20,
+        "smoke", demos=4, image_size=64, eval_episodes=2, budget=Budget(20), budget_lowdim=Budget(20),
         diffusion=(("down_dims", (16, 32)), ("n_groups", 4), ("step_embed_dim", 16), ("num_inference_steps", 4),
                    ("horizon", 8), ("n_action_steps", 4), ("t_width", 32), ("t_layers", 1), ("t_heads", 2)),
         encoder=(("hidden", 32), ("out_dim", 16), ("d_model", 16), ("n_heads", 2), ("n_layers", 1),
@@ -72,7 +107,7 @@ TIERS: dict[str, Tier] = {
         ptp_diffusion=(("n_obs_steps", 3), ("n_past_actions", 3), ("n_candidates", 3)), rgb_resnet_width=16,
     ),
     "quick": Tier(
-        "quick", demos=200, image_size=64, eval_episodes=50, train_steps=12_000, train_steps_lowdim=8_000,
+        "quick", demos=200, image_size=64, eval_episodes=50, budget=Budget(12_000), budget_lowdim=Budget(8_000),
         diffusion=(("down_dims", (32, 64, 128)), ("n_groups", 8), ("step_embed_dim", 64),
                    ("num_inference_steps", 10), ("t_width", 128), ("t_layers", 3)),
         encoder=(("hidden", 256), ("out_dim", 64), ("d_model", 64), ("n_heads", 4), ("n_layers", 2),
@@ -85,8 +120,9 @@ TIERS: dict[str, Tier] = {
         rgb_resnet_width=16, prediction_type="epsilon", prediction_type_lowdim="sample",
     ),
     "paper": Tier(
-        "paper", demos=None, image_size=128, eval_episodes=100, train_steps=200 * 300 * 110 // 64,
-        train_steps_lowdim=200 * 300 * 110 // 64,
+        "paper", demos=None, image_size=128, eval_episodes=100,
+        # the paper's 200 epochs of the demos; at least 200 epochs of 300 demos of 110 steps
+        budget=Budget(200 * 300 * 110 // 64, epochs=200), budget_lowdim=Budget(200 * 300 * 110 // 64, epochs=200),
         diffusion=(("down_dims", (256, 512, 1024)), ("num_inference_steps", 16), ("step_embed_dim", 128)),
         encoder=(("hidden", 512), ("out_dim", 256), ("d_model", 256), ("n_heads", 8), ("n_layers", 4)),
         train=(("batch_size", 64), ("lr", 1e-4), ("warmup_steps", 500), ("val_episodes", 10), ("val_every", 2000),
@@ -104,4 +140,4 @@ def get_tier(name: str) -> Tier:
         raise ConfigError(f"tier={name!r}: use one of {list(TIER_NAMES)}") from None
 
 
-__all__ = ["TIERS", "TIER_NAMES", "Tier", "get_tier"]
+__all__ = ["TIERS", "TIER_NAMES", "Budget", "Tier", "get_tier"]

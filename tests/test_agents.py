@@ -640,3 +640,39 @@ def test_the_default_head_keeps_every_recorded_recipe_hash():
         d = config_to_dict(make_config(method, "quick"))["diffusion"]
         assert "head" not in d and "ensemble_decay" not in d
     assert config_to_dict(_chunk_cfg())["diffusion"]["head"] == "chunk"
+
+
+# ------------------------------------------------------------------------------------- the training budget
+def test_a_budget_follows_the_data_within_its_bounds():
+    from sg_bench.tiers import TIERS, Budget
+
+    assert Budget(500).resolve(10_000, 64) == 500, "a fixed budget ignores the store"
+    assert Budget(500, epochs=10).resolve(10_000, 64) == 1563, "ceil(10 x 10000 / 64)"
+    assert Budget(500, epochs=1).resolve(6_400, 64) == 500, "at least steps"
+    assert Budget(500, epochs=100, max_steps=2_000).resolve(10_000, 64) == 2_000, "at most max_steps"
+    assert Budget(500, epochs=10).resolve(None, 64) == 500, "no store yet: steps"
+    for bad, match in ((lambda: Budget(0), "at least 1 step"), (lambda: Budget(10, epochs=0), "positive"),
+                       (lambda: Budget(10, max_steps=5), "below steps")):
+        with pytest.raises(ValueError, match=match):
+            bad()
+    assert TIERS["quick"].budget == Budget(12_000) and TIERS["quick"].budget_lowdim == Budget(8_000)
+    assert TIERS["paper"].budget.epochs == 200
+
+
+def test_an_epoch_budget_counts_the_stores_training_windows(store, tmp_path):
+    from sg_bench.agents.dataset import count_train_windows, with_budget
+    from sg_bench.tiers import TIERS, Budget
+
+    cfg = smoke("oracle_state")
+    windows = len(TrainingData(store, cfg).window_index("train"))
+    assert count_train_windows(store, cfg) == windows > 0
+    assert with_budget(cfg, store) == cfg, "the smoke tier's budget is fixed"
+    epoch_tier = replace(TIERS["smoke"], budget_lowdim=Budget(1, epochs=3, max_steps=10_000))
+    original = TIERS["smoke"]
+    try:
+        TIERS["smoke"] = epoch_tier
+        resolved = with_budget(cfg, store)
+        assert resolved.train.steps == -(-3 * windows // cfg.train.batch_size)
+        assert with_budget(cfg, tmp_path / "not_collected_yet") == cfg
+    finally:
+        TIERS["smoke"] = original

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -30,6 +31,7 @@ from sg_bench.agents.config import AgentConfig
 from sg_bench.agents.encoders.scene_graph import graph_keys
 from sg_bench.data.graph_cache import SceneGraphConfig, graph_episode
 from sg_bench.data.store import EpisodeStore
+from sg_bench.tiers import get_tier
 from sg_bench.wrappers import SceneGraphObservation
 
 REPLAY_ATOL = 1e-4
@@ -38,6 +40,32 @@ REPLAY_ATOL = 1e-4
 def store_fingerprint(store: EpisodeStore, names: list[str]) -> str:
     """What a checkpoint was trained on: `EpisodeStore.fingerprint` (metadata, episodes and their chunk checksums)."""
     return store.fingerprint(names)
+
+
+def windows_of(steps: int, cfg: AgentConfig) -> int:
+    """The training windows of an episode of `steps` steps: one per current step whose executed actions lie in it."""
+    d = cfg.diffusion
+    return max(steps - 1 - (d.window - d.exec_offset - d.n_action_steps) + 1, 0)
+
+
+def count_train_windows(path: str | os.PathLike, cfg: AgentConfig, max_episodes: int | None = None) -> int:
+    """How many training windows `TrainingData(path, cfg)` holds, from the episodes' checked lengths alone (no
+    array is read): what a tier's epoch budget (`sg_bench.tiers.Budget`) counts."""
+    store = EpisodeStore(path)
+    names = store.episodes()[:max_episodes]
+    train = names[:max(len(names) - cfg.train.val_episodes, 0)]
+    return sum(windows_of(store.episode_length(n), cfg) for n in train)
+
+
+def with_budget(cfg: AgentConfig, path: str | os.PathLike | None, max_episodes: int | None = None) -> AgentConfig:
+    """`cfg` with its tier's training budget resolved for the store at `path` (an epoch budget counts its
+    training windows; a fixed one, or no store yet, keeps the tier's steps)."""
+    tier = get_tier(cfg.tier)
+    budget = tier.budget_for(cfg.encoder.kind == "lowdim")
+    if budget.epochs is None or path is None or not (Path(path) / "zarr.json").exists():
+        return cfg
+    steps = budget.resolve(count_train_windows(path, cfg, max_episodes), cfg.train.batch_size)
+    return replace(cfg, train=replace(cfg.train, steps=steps, warmup_steps=min(cfg.train.warmup_steps, steps)))
 
 
 def graph_wrapper_kwargs(cfg: AgentConfig) -> dict:
@@ -205,10 +233,8 @@ class TrainingData:
     # --------------------------------------------------------------- windows
     def window_index(self, split: str = "train") -> np.ndarray:
         """(n, 2) (episode, current step t) of every window of the split."""
-        d = self.cfg.diffusion
-        future = d.window - d.exec_offset
         rows = [(e, t) for e, ep in enumerate(self._split(split))
-                for t in range(0, len(ep["action"]) - 1 - (future - d.n_action_steps) + 1)]
+                for t in range(windows_of(len(ep["action"]), self.cfg))]
         return np.array(rows, dtype=np.int64).reshape(-1, 2)
 
     def _split(self, split: str) -> list[dict[str, np.ndarray]]:

@@ -41,7 +41,7 @@ from sg_bench.agents.checkpoint import (  # noqa: E402
     save_checkpoint,
 )
 from sg_bench.agents.config import AgentConfig, config_to_dict, override_config  # noqa: E402
-from sg_bench.agents.dataset import TrainingData  # noqa: E402
+from sg_bench.agents.dataset import TrainingData, with_budget  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
 from sg_bench.agents.evaluate import children_cpu_s, evaluate  # noqa: E402
@@ -464,6 +464,8 @@ def train_command(args) -> int:
         overrides["steps"] = args.steps
         overrides["warmup_steps"] = min(make_config(args.method, args.tier).train.warmup_steps, args.steps)
     cfg = make_config(args.method, args.tier, **overrides)
+    if not args.steps:  # the tier's budget, resolved for this store (an epoch budget counts its windows)
+        cfg = with_budget(cfg, args.data, args.max_episodes)
     cfg = override_config(cfg, getattr(args, "set", None) or [])
     if getattr(args, "dinov2", None):
         if not Path(args.dinov2).is_dir():
