@@ -970,3 +970,23 @@ def test_an_in_process_sweep_says_which_stage_each_cell_is_in(tmp_path, capsys):
     run_in_process(cells, _ctx(tmp_path, episodes=1), lambda c: EXPERT_STAGES, progress=True)
     out = capsys.readouterr()
     assert f"{cells[0].name}: evaluate (evaluation episodes on seeds 100000+)" in out.out + out.err
+
+
+def test_plots_show_error_bars_on_dark_bars_coloured_swatches_and_break_lines_at_empty_bins():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    summary = summarize(to_frame(_rows("expert_privileged", [2] * 5) + _rows("scene_graph", [2, 2, 1, 0, 0])))
+    ax = leaderboard.stacked_bars(summary)
+    halos = [line for line in ax.lines if line.get_color() == "white"]
+    assert halos, "every whisker has a white halo under it (the expert's bar is black)"
+    swatch = ax.get_legend().get_patches()[0].get_facecolor()[:3]
+    assert swatch == matplotlib.colors.to_rgb(leaderboard.METHOD_COLORS["scene_graph"]), "a method's colour, not grey"
+    spread = (1, 2, 3, 100, 101, 102, 200, 201, 202, 300, 301, 302)
+    rows = _rows("scene_graph", [2] * len(spread)) + _rows("rgb", [2, 2])
+    for row, stretch in zip(rows, (*spread, 1, 302), strict=True):  # rgb: only at the two ends
+        row.update(memory_subtask="place", memory_object="bowl", out_of_view_steps=stretch)
+    ax = leaderboard.memory_horizon(to_frame(rows))
+    assert any(np.isnan(np.asarray(line.get_ydata(), float)).any() for line in ax.lines), \
+        "a method's empty bins are a gap in its line, not a segment across it"
+    assert ax.get_legend().get_bbox_to_anchor().x0 > ax.get_window_extent().x1 - 1, "the legend is beside the data"

@@ -88,8 +88,10 @@ def stacked_bars(summary: pd.DataFrame, ax=None, title: str | None = None):
                hatch=NONE_DONE_HATCH, linewidth=0.6)
         for j in range(1, num + 1):
             lo, hi = r["reached_ci"][j - 1]
-            ax.errorbar(x + 0.2 * (j - num) / max(num, 1), reached[j - 1],
-                        yerr=[[reached[j - 1] - lo], [hi - reached[j - 1]]], color="black", linewidth=0.8, capsize=2)
+            err = [[reached[j - 1] - lo], [hi - reached[j - 1]]]
+            for halo, width in (("white", 2.4), ("black", 0.8)):  # a white halo: visible on a dark bar too
+                ax.errorbar(x + 0.2 * (j - num) / max(num, 1), reached[j - 1], yerr=err, color=halo,
+                            linewidth=width, capsize=2 if halo == "black" else 2.6, capthick=width)
         ax.text(x, 1.02, f"n={int(r['episodes'])}", ha="center", va="bottom", fontsize=7)
     ax.set_xticks(range(len(methods)), [m.replace("_", "\n", 1) for m in methods], fontsize=7)
     for tick, method in zip(ax.get_xticklabels(), methods, strict=True):
@@ -97,11 +99,16 @@ def stacked_bars(summary: pd.DataFrame, ax=None, title: str | None = None):
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("fraction of episodes")
     ax.set_xlim(-0.6, max(len(methods), 1) - 0.4)
-    handles = [Patch(color=_lighten("#404040", 0.62 * (num - j) / max(num - 1, 1)),
+    # the swatches are shades of a learned method's own colour (the experts' are greys), as each bar is of its method's
+    learned = [m for m in methods if not m.startswith("expert_")] or methods
+    sample = METHOD_COLORS.get("scene_graph" if "scene_graph" in learned else learned[0], "#999999") if learned \
+        else "#999999"
+    handles = [Patch(color=_lighten(sample, 0.62 * (num - j) / max(num - 1, 1)),
                      label="full task" if j == num else f"stopped after {names[j - 1]}") for j in range(num, 0, -1)]
     handles.append(Patch(facecolor=NONE_DONE_COLOR, edgecolor=NONE_DONE_EDGE, hatch=NONE_DONE_HATCH,
                          label="no subtask done"))
-    ax.legend(handles=handles, fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2, frameon=False)
+    ax.legend(handles=handles, fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2, frameon=False,
+              title="each method's colour, darkest to lightest", title_fontsize=6)
     if title:
         ax.set_title(title)
     return ax
@@ -139,7 +146,11 @@ def memory_horizon(df: pd.DataFrame, ax=None, title: str | None = None):
             xs, ys, lo, hi = [], [], [], []
             for b in range(len(edges) - 1):
                 sel = which == b
-                if not sel.any():
+                if not sel.any():  # an empty bin breaks the line: no point is drawn across a gap
+                    xs.append(np.nan)
+                    ys.append(np.nan)
+                    lo.append(np.nan)
+                    hi.append(np.nan)
                     continue
                 k, n = int(ok[sel].sum()), int(sel.sum())
                 a, c = wilson(k, n)
@@ -149,7 +160,7 @@ def memory_horizon(df: pd.DataFrame, ax=None, title: str | None = None):
                 hi.append(c - k / n)
             ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", markersize=3, linewidth=1, capsize=2,
                         color=METHOD_COLORS.get(method, "#999999"), label=method)
-        ax.legend(fontsize=6, frameon=False)
+        ax.legend(fontsize=6, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the data
         sub = df["memory_subtask"].iloc[0]
         objects = df["memory_object"].unique()
         what = objects[0].replace("+", " / ") if len(objects) == 1 else "the episode's decisive objects"
@@ -524,7 +535,7 @@ def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_
             _save(task_figure(st, task, tier), out_dir / rel[0])
             td = df[(df["tier"] == tier) & (df["task"] == task)]
             if td["out_of_view_steps"].notna().any():
-                fig, ax = plt.subplots(figsize=(4.4, 3.0))
+                fig, ax = plt.subplots(figsize=(5.6, 3.0))  # room for the legend beside the axes
                 memory_horizon(td, ax=ax, title=f"{task}: memory horizon ({tier})")
                 fig.tight_layout()
                 rel.append(f"plots/{tier}_{task}_memory.png")
