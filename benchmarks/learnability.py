@@ -9,9 +9,11 @@ in ``obs_mode="state"``: the privileged state policy needs no camera, so collect
 quick ``oracle_state`` recipe with ``train.steps`` raised to ``--steps`` (the cosine schedule stretches with it) and
 an in-training evaluation on 20 validation seeds every ``--steps / 10`` steps. Both stages resume where they stopped.
 
-``report`` reads every run's ``evals.csv`` and ``config.json`` and writes ``curves.csv`` (one row per evaluation, with
-epochs = samples seen / training windows), ``summary.csv`` (per scenario: best in-training success, where it was
-reached, the last point) and ``learnability.png`` (success against CPU minutes, one panel per scenario).
+``report`` reads every run's ``evals.csv`` and ``config.json``, and the quick tier's own ``oracle_state`` curves
+(8k steps, from ``leaderboard/learning_curves/curves.csv``: the committed cells' runs), and writes ``curves.csv``
+(one row per evaluation, with epochs = samples seen / training windows where the run recorded its windows),
+``summary.csv`` (per scenario and run: best in-training success, where it was reached, the last point) and
+``learnability.png`` (success against CPU minutes, one panel per scenario).
 """
 
 from __future__ import annotations
@@ -67,6 +69,10 @@ def run(args) -> int:
     return 0
 
 
+def _scenario_label(kwargs: dict) -> str:
+    return "default" if not kwargs else ",".join(f"{k}{v}" for k, v in sorted(kwargs.items()))
+
+
 def _windows(config: dict) -> int | None:
     return (config.get("dataset") or {}).get("train_windows")
 
@@ -91,6 +97,18 @@ def report(args) -> int:
                          "epochs": f"{step * batch / windows:.1f}" if windows else "",
                          "cpu_minutes": r["cpu_minutes"], "episodes": r["episodes"],
                          "success_rate": r["success_rate"], "mean_subtasks": r["mean_subtasks"]})
+    quick = Path(args.quick_curves)
+    if quick.exists():
+        names = {(env_id.split("/")[1].rsplit("-v", 1)[0], _scenario_label(kwargs)): s
+                 for s, (env_id, kwargs) in SCENARIOS.items()}
+        for r in csv.DictReader(open(quick)):
+            if r["method"] != "oracle_state" or r["tier"] != "quick" or r["current"] != "True":
+                continue
+            scenario = names.get((r["task"], r["scenario"]))
+            if scenario:
+                rows.append({"scenario": scenario, "run": "quick_tier_8000", "step": int(r["step"]), "epochs": "",
+                             "cpu_minutes": r["cpu_minutes"], "episodes": r["episodes"],
+                             "success_rate": r["success_rate"], "mean_subtasks": r["mean_subtasks"]})
     if not rows:
         print(f"no evals.csv under {root}/*/oracle_state_*/: run `learnability.py run` first", file=sys.stderr)
         return 1
@@ -102,13 +120,15 @@ def report(args) -> int:
     scenarios = [s for s in SCENARIOS if any(r["scenario"] == s for r in rows)]
     summary = []
     for s in scenarios:
-        mine = [r for r in rows if r["scenario"] == s]
-        best = max(mine, key=lambda r: (float(r["success_rate"]), -int(r["step"])))
-        last = max(mine, key=lambda r: int(r["step"]))
-        summary.append({"scenario": s, "best_success": best["success_rate"], "best_step": best["step"],
-                        "best_epochs": best["epochs"], "best_cpu_minutes": best["cpu_minutes"],
-                        "last_step": last["step"], "last_success": last["success_rate"],
-                        "last_mean_subtasks": last["mean_subtasks"], "last_cpu_minutes": last["cpu_minutes"]})
+        for run_name in sorted({r["run"] for r in rows if r["scenario"] == s}):
+            mine = [r for r in rows if r["scenario"] == s and r["run"] == run_name]
+            best = max(mine, key=lambda r: (float(r["success_rate"]), -int(r["step"])))
+            last = max(mine, key=lambda r: int(r["step"]))
+            summary.append({"scenario": s, "run": run_name, "best_success": best["success_rate"],
+                            "best_step": best["step"], "best_epochs": best["epochs"],
+                            "best_cpu_minutes": best["cpu_minutes"], "last_step": last["step"],
+                            "last_success": last["success_rate"], "last_mean_subtasks": last["mean_subtasks"],
+                            "last_cpu_minutes": last["cpu_minutes"]})
     with open(out / "summary.csv", "w", newline="") as f:
         w = csv.DictWriter(f, list(summary[0]), lineterminator="\n")
         w.writeheader()
@@ -151,6 +171,8 @@ def main(argv=None) -> int:
     q = sub.add_parser("report")
     q.add_argument("--root", default="runs/learnability")
     q.add_argument("--out", default="leaderboard/diagnostics/learnability")
+    q.add_argument("--quick-curves", default="leaderboard/learning_curves/curves.csv",
+                   help="the committed learning curves, whose quick-tier oracle_state runs are drawn beside")
     q.set_defaults(func=report)
     args = p.parse_args(argv)
     return args.func(args)
