@@ -46,7 +46,7 @@ from sg_bench.cli import main
 from sg_bench.envs import ALL_IDS
 from sg_bench.errors import ConfigError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PB = "sg_bench/PineappleBowl-v0"
 
 

@@ -27,7 +27,7 @@ from sg_bench.data.store import EpisodeStore
 from sg_bench.errors import ConfigError
 
 ENV = "sg_bench/PineappleBowl-v0"
-ROUNDTRIP = Path(__file__).resolve().parents[1] / "benchmarks" / "lerobot_roundtrip.py"
+ROUNDTRIP = Path(__file__).resolve().parents[2] / "benchmarks" / "lerobot_roundtrip.py"
 TOLERANCE = 12.0  # mean abs error of one decoded frame, 0..255 levels: yuv420p at crf 18 measured up to 9.3 at
 # 32x32 px (colour at 16x16), 5.9 at 64x64
 

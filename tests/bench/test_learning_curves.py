@@ -8,7 +8,7 @@ from pathlib import Path
 from sg_bench.agents.config import config_to_dict, override_config
 from sg_bench.agents.presets import make_config
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "learning_curves.py"
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "learning_curves.py"
 
 
 def _module():
