@@ -731,7 +731,8 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert main(["evaluate", "--checkpoint", ckpt, "--set", "diffusion.down_dims=[8,16]", "--results",
                  str(longer)]) == 2
     assert "only the inference-time fields" in capsys.readouterr().err
-    assert main(["evaluate", "--checkpoint", ckpt, "--set", "diffusion.n_action_steps=3"]) == 2
+    assert main(["evaluate", "--checkpoint", ckpt, "--set", "diffusion.n_action_steps=3",
+                 "--results", "leaderboard/results.jsonl"]) == 2
     assert "would stand for the cell" in capsys.readouterr().err
     assert len(ResultsLog(longer).rows()) == 1  # the refused runs wrote nothing
     # a fresh clone: the results are committed, the store and the checkpoint are not; nothing is redone
