@@ -62,6 +62,24 @@ def test_offline_graph_equals_the_online_wrapper(store):
         assert out_of_view.any() and offline["sg_node_mask"].sum(axis=1).max() == 2
 
 
+def test_fused_centroids_offline_equal_the_online_wrapper_under_their_own_key(store):
+    fused = GraphConfig(centroid="fused")
+    assert cache_dir(store, GraphConfig(centroid="frame")) == cache_dir(store, GraphConfig()), \
+        "the default leaves the key of caches built before the option"
+    name = EpisodeStore(store).episodes()[0]
+    offline = graph_episode(store, name, fused)
+    assert cache_dir(store, fused) != cache_dir(store, GraphConfig())
+    assert '"centroid": "fused"' in (cache_dir(store, fused) / "config.json").read_text()
+    live = online(store, name, fused)
+    for key in live:
+        np.testing.assert_array_equal(offline[key], live[key], err_msg=key)
+    frame = graph_episode(store, name, GraphConfig())
+    assert not np.array_equal(frame["sg_node_centroid"], offline["sg_node_centroid"])
+    for key in live:  # the estimator changes the centroids only
+        if key != "sg_node_centroid":
+            np.testing.assert_array_equal(frame[key], offline[key], err_msg=key)
+
+
 @pytest.mark.parametrize("mode", [m for m in MODES if m != "memory"])
 def test_each_mode_derived_at_load_equals_the_wrappers_own(store, mode):
     name = EpisodeStore(store).episodes()[0]

@@ -14,10 +14,11 @@ import sg_bench  # noqa: F401
 from sg_bench.envs.experts import make_expert
 from sg_bench.envs.rollout import run_episode
 from sg_bench.wrappers import SceneGraphObservation, to_graph_instance
-from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.adapters import name_words
+from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.perception.entities import LLMExtractor, VocabularyExtractor, parse_entity_list, resolve_entities
-from sg_bench.wrappers.perception.geometry import crop_resize, erode, resize
+from sg_bench.wrappers.perception.fusion import MAX_POINTS, FusedCentres
+from sg_bench.wrappers.perception.geometry import crop_resize, erode, mask_window, resize
 from tests.fake_camera_env import FakeCameraEnv
 
 
@@ -167,9 +168,19 @@ def test_graph_instance_is_a_two_level_tree():
 # ------------------------------------------------------------------------ real tasks
 def rollout(env, seed=0, steps=400):
     """The observations of the expert's first `steps` steps (and the reset's)."""
+    return [obs for obs, _ in rollout_nodes(env, seed, steps)]
+
+
+def rollout_nodes(env, seed=0, steps=400):
+    """(observation, node states) of the expert's first `steps` steps (and the reset's): each node's (instance id,
+    entity, mask) when the observation was made (the nodes change as the episode goes on)."""
     seen = []
-    run_episode(env, make_expert(env), seed, on_reset=lambda obs, info: seen.append(obs),
-                on_step=lambda step: seen.append(step.next_obs), max_steps=steps)
+
+    def keep(obs):
+        seen.append((obs, [(n.instance_id, n.entity, n.mask) for n in env.nodes]))
+
+    run_episode(env, make_expert(env), seed, on_reset=lambda obs, info: keep(obs),
+                on_step=lambda step: keep(step.next_obs), max_steps=steps)
     return seen
 
 
@@ -177,7 +188,8 @@ def test_real_task_identities_never_swap_and_centroids_are_accurate():
     env = SceneGraphObservation(gym.make("sg_bench/CleanTable-v0", num_toys=3))
     base = env.unwrapped
     errors = {}
-    for obs in rollout(env, seed=0):
+
+    def check(obs):
         seg = obs["wrist_segmentation"]
         centers = base.object_centers()
         for i in np.flatnonzero(obs["sg_node_visible"]):
@@ -185,7 +197,11 @@ def test_real_task_identities_never_swap_and_centroids_are_accurate():
             name = base.object_names[node.instance_id]
             assert name in env.entity_objects[env.entities[node.entity]], "node entity matches its object"
             assert np.all(seg[node.mask] == node.instance_id), "the node's mask is its own object's"
-            errors.setdefault(name, []).append(np.linalg.norm(obs["sg_node_centroid"][i] - centers[node.instance_id - 1]))
+            error = np.linalg.norm(obs["sg_node_centroid"][i] - centers[node.instance_id - 1])
+            errors.setdefault(name, []).append(error)
+
+    run_episode(env, make_expert(env), 0, on_reset=lambda obs, info: check(obs),
+                on_step=lambda step: check(step.next_obs), max_steps=400)
     assert {"pineapple", "apple", "banana", "cabinet_drawer"} <= set(errors)
     for toy in ("pineapple", "apple", "banana"):
         assert np.median(errors[toy]) < 0.025, f"{toy}: median centroid error {np.median(errors[toy]):.3f} m"
@@ -199,10 +215,10 @@ class NoIdDetector(GroundTruthDetector):
 def test_reprojection_tracker_keeps_identities_without_instance_ids():
     env = SceneGraphObservation(gym.make("sg_bench/FeedAnimals-v0"), detector=NoIdDetector())
     truth: dict[int, set] = {}
-    for obs in rollout(env, seed=1):
+    for obs, nodes in rollout_nodes(env, seed=1):
         seg = obs["wrist_segmentation"]
         for i in np.flatnonzero(obs["sg_node_visible"]):
-            ids, counts = np.unique(seg[env.nodes[i].mask], return_counts=True)
+            ids, counts = np.unique(seg[nodes[i][2]], return_counts=True)
             truth.setdefault(i, set()).add(int(ids[np.argmax(counts)]))
     assert truth and all(len(v) == 1 for v in truth.values()), f"node -> objects seen: {truth}"
     assert len({next(iter(v)) for v in truth.values()}) == len(truth), "two nodes never share an object"
@@ -457,6 +473,142 @@ def test_pusher_object_centroid_is_not_pulled_onto_the_arm():
         obs, *_ = env.step(np.zeros(env.action_space.shape, np.float32))
     assert len(errors) == 20 and max(errors) < 0.07, f"object centroid errors {np.round(errors, 3)}"
     env.close()
+
+
+# ------------------------------------------------------------------------ fused centres
+def test_fused_centre_of_a_partly_seen_object_converges_and_holds_through_cut_views():
+    def plate_centroids(centroid):
+        env = SceneGraphObservation(FakeCameraEnv(), centroid=centroid)
+        env.reset(seed=0)
+        out = []
+        for dx in (0.3, 0.2, -0.2, -0.6, 0.6):  # the view's right edge at x 0.8 (cut), 1.0 (whole), 0.8, 0.2, 0.8
+            obs, *_ = env.step(np.array([dx]))
+            out.append(obs["sg_node_centroid"][node_of(env, "plate")].copy())
+        return out
+
+    # The plate (x in [0.7, 0.9], top at z 0.02) first cut by the frame's right edge, then whole, then cut again.
+    cut, whole, cut_again, away, back = plate_centroids("fused")
+    assert 0.72 < cut[0] < 0.77, "the centre of the part seen so far"
+    assert abs(whole[0] - 0.8) < 0.005 and abs(whole[1] - 0.2) < 0.012 and abs(whole[2] - 0.02) < 1e-4
+    for later in (cut_again, away, back):  # a cut view adds no points outside the box; out of view nothing moves
+        np.testing.assert_array_equal(later, whole)
+    frame_cut, frame_whole, frame_cut_again, *_ = plate_centroids("frame")
+    assert frame_cut_again[0] < 0.77 and frame_cut_again[2] < 0.0, "the frame centroid: the cut part, pushed below"
+
+
+def test_fused_centre_is_kept_exactly_out_of_view_and_starts_again_when_the_object_moves():
+    env = SceneGraphObservation(FakeCameraEnv(), centroid="fused")
+    obs, _ = env.reset(seed=0)
+    cube = node_of(env, "cube")
+    before = obs["sg_node_centroid"][cube].copy()
+    obs, *_ = env.step(np.array([0.7]))  # out of view
+    env.unwrapped.objects["cube"] = (-0.2, 0.1, 0.05, 0.1)  # moved while unseen: memory cannot know
+    for _ in range(5):
+        obs, *_ = env.step(np.array([0.0]))
+    assert obs["sg_node_visible"][cube] == 0
+    np.testing.assert_array_equal(obs["sg_node_centroid"][cube], before)
+    obs, *_ = env.step(np.array([-0.7]))  # back in view, somewhere else: the old points are dropped
+    assert obs["sg_node_visible"][cube] == 1 and env.graph.fused.restarts[cube] == 1
+    np.testing.assert_allclose(obs["sg_node_centroid"][cube][:2], [-0.2, 0.1], atol=0.025)
+    env.unwrapped.objects["cube"] = (0.0, -0.15, 0.05, 0.1)  # moved in view by 25 cm
+    obs, *_ = env.step(np.array([0.0]))
+    assert env.graph.fused.restarts[cube] == 2
+    np.testing.assert_allclose(obs["sg_node_centroid"][cube][:2], [0.0, -0.15], atol=0.025)
+    for _ in range(3):  # a static view again and again: no restart, the same centre
+        again, *_ = env.step(np.array([0.0]))
+    assert env.graph.fused.restarts[cube] == 2
+    np.testing.assert_array_equal(again["sg_node_centroid"][cube], obs["sg_node_centroid"][cube])
+
+
+def test_fused_centre_converges_on_a_fixture_of_a_real_task():
+    # PineappleBowl, seed 0: the bowl (17 cm across) is cut by the frame's edge for the first 90 steps, then seen
+    # whole as the arm carries the pineapple over it (measured: 5.5 cm off while cut, 0.5 cm at the end; the frame
+    # centroid 5.1 cm at the median).
+    env = SceneGraphObservation(gym.make("sg_bench/PineappleBowl-v0", image_size=64), centroid="fused")
+    base = env.unwrapped
+    errors, voxels = [], []
+
+    def look(obs):
+        for i in np.flatnonzero(obs["sg_node_visible"]):
+            node = env.nodes[i]
+            if base.object_names[node.instance_id] == "bowl":
+                truth = base.object_centers()[node.instance_id - 1]
+                errors.append(float(np.linalg.norm(obs["sg_node_centroid"][i] - truth)))
+                voxels.append(env.graph.fused.voxel_count(i))
+
+    run_episode(env, make_expert(env), 0, on_reset=lambda obs, info: look(obs),
+                on_step=lambda step: look(step.next_obs))
+    assert len(errors) > 40 and errors[0] > 0.04, f"the first views show part of the bowl: {errors[0]:.3f} m"
+    assert errors[-1] < 0.015, f"seen whole, the bowl's centre is found: {errors[-1]:.3f} m"
+    assert np.all(np.diff(errors) < 0.005), "more views never move it much further off"
+    assert voxels[-1] > 3 * voxels[0] and env.graph.fused.restarts[node_of(env, "bowl")] == 0
+    env.close()
+
+
+def test_fused_centre_keeps_a_flat_disc_on_its_surface():
+    # Pusher-v5's goal is a disc 2 mm thick; the frame centroid pushes it 3 cm behind along the viewing ray.
+    along = {}
+    for centroid in ("frame", "fused"):
+        env = SceneGraphObservation(gym.make("Pusher-v5"), instruction="push the object to the goal", camera="free",
+                                    image_size=128, centroid=centroid)
+        obs, _ = env.reset(seed=0)
+        goal = next(i for i, n in enumerate(env.nodes) if env.adapter.instance_names[n.instance_id] == "goal")
+        truth = env.unwrapped.data.xpos[env.nodes[goal].instance_id].copy()
+        ray = truth - env.adapter.read(env.env, obs).extrinsics[:3, 3]
+        along[centroid] = float((obs["sg_node_centroid"][goal] - truth) @ ray / np.linalg.norm(ray))
+        if centroid == "fused":
+            assert np.linalg.norm(obs["sg_node_centroid"][goal] - truth) < 0.015
+        env.close()
+    assert along["frame"] > 0.02, f"the setup: the frame centroid lies {along['frame']:.3f} m behind the disc"
+    assert abs(along["fused"]) < 0.015, f"fused: {along['fused']:.3f} m along the ray"
+
+
+def test_fused_points_per_node_are_bounded():
+    # A floor seen from a camera sliding over it: every view shows new ground, 4096 interior pixels a view.
+    h = w = 64
+    k = np.array([[64.0, 0, 32], [0, 64.0, 32], [0, 0, 1]])
+    mask = np.ones((h, w), bool)
+    fused = FusedCentres(max_nodes=2, max_voxels=300)
+    counts, sides = [], []
+    for step in range(12):
+        t = np.eye(4)
+        t[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        t[:3, 3] = [0.4 * step, 0.0, 1.0]
+        added = fused.update(np.ones((h, w), np.float32), k, t, 10.0, [(1, mask, mask_window(mask))])
+        assert list(added) == [1]
+        counts.append(fused.voxel_count(1))
+        sides.append(float(fused.voxel[1]))
+    assert max(counts) <= 300 and sides[-1] >= 4 * sides[0], f"voxels {counts}, sides {sides}"
+    assert fused.voxel_count(0) == 0 and fused.restarts[1] == 0, "a static floor never moved"
+    np.testing.assert_allclose(fused.centre(1), [0.4 * 11 / 2, 0.0, 0.0], atol=0.02)
+    assert fused.last_view[1].depth.size <= h * w
+    one = FusedCentres(max_nodes=1)
+    one.update(np.ones((h, w), np.float32), k, t, 10.0, [(0, mask, mask_window(mask))])
+    assert one.voxel_count(0) <= MAX_POINTS, "a view adds at most MAX_POINTS points"
+
+
+def test_fused_points_are_cleared_at_reset():
+    env = SceneGraphObservation(FakeCameraEnv(), centroid="fused")
+    first, _ = env.reset(seed=0)
+    for dx in (0.3, 0.2):
+        env.step(np.array([dx]))
+    assert len(env.graph.fused.keys) and env.graph.fused.voxel_count(node_of(env, "plate")) > 0
+    env.unwrapped.objects["cube"] = (0.1, 0.1, 0.05, 0.1)
+    again, _ = env.reset(seed=0)  # the cube stays where it was moved; the plate is out of view
+    assert len(env.nodes) == 1 and env.graph.fused.voxel_count(0) > 0, "the cube's first view, from scratch"
+    assert env.graph.fused.voxel_count(1) == 0 and np.isnan(env.graph.fused.lo[1]).all()
+    assert env.graph.fused.restarts.sum() == 0
+    fresh, _ = SceneGraphObservation(FakeCameraEnv({"cube": (0.1, 0.1, 0.05, 0.1)}), centroid="fused").reset(seed=0)
+    np.testing.assert_array_equal(again["sg_node_centroid"], fresh["sg_node_centroid"])
+
+
+def test_a_bad_centroid_estimator_is_refused_with_the_choices():
+    with pytest.raises(ValueError, match=r"centroid='mean': choose one of \('frame', 'fused'\)"):
+        SceneGraphObservation(FakeCameraEnv(), centroid="mean")
+    with pytest.raises(ValueError, match="use edge_hold=0 with it"):
+        SceneGraphObservation(FakeCameraEnv(), centroid="fused", edge_hold=0.05)
+    assert "centroid" not in SceneGraphObservation(FakeCameraEnv()).config.memory_graph_fields()
+    assert SceneGraphObservation(FakeCameraEnv(), centroid="fused").config.memory_graph_fields()["centroid"] == "fused"
 
 
 def test_image_ops_use_area_interpolation_and_replicate_edges():

@@ -12,7 +12,7 @@ Arrays (N = ``max_nodes``; an episode adds a leading time axis T):
     sg_node_mask        (N,) int8       1 for a node that exists (and, with memory=False, is visible)
     sg_node_visible     (N,) int8       1 for a node seen in this frame
     sg_node_bbox        (N, 4) float32  [x_min, x_max, y_min, y_max] normalised; zeros when not visible
-    sg_node_centroid    (N, 3) float32  world frame; kept while out of view
+    sg_node_centroid    (N, 3) float32  world frame; kept while out of view (`SceneGraphConfig.centroid`)
     sg_node_crop        (N, C, C, 3) uint8 | sg_node_embedding (N, D) float32   last-seen appearance
     sg_node_entity      (N,) int64      index into `entities` (-1 for an empty slot)
     sg_node_last_seen   (N,) int64      step the node was last seen (-1 for an empty slot)
@@ -32,9 +32,12 @@ from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetecto
 from sg_bench.wrappers.perception.encoders import CropStore
 from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_entities
 from sg_bench.wrappers.perception.frame import CameraFrame
+from sg_bench.wrappers.perception.fusion import FusedCentres
 from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid, touches_border
 from sg_bench.wrappers.perception.tracking import InstanceTracker, Node, ReprojectionTracker, mask_overlap
 
+CENTROIDS = ("frame", "fused")
+"""The node centre estimators of `SceneGraphConfig.centroid`."""
 DROPPABLE = ("centroid", "bbox")
 EDGE_HOLD_SHIFT_M = 0.10
 """`SceneGraphConfig.edge_hold` keeps a node's centroid through a small cut view only when that view's centroid lies
@@ -94,6 +97,13 @@ class SceneGraphConfig:
     that moved further (a held object) and a node that has only cut views still update.
     0 (the default, and the committed tiers' recipe): every view updates (``benchmarks/edge_hold.py`` measures
     the trade)."""
+    centroid: str = "frame"
+    """How a node's 3-D centre is estimated. ``"frame"`` (the default, the committed tiers' recipe): from the
+    current view alone (`robust_centroid`: the mean of the mask's surface points, a compact object's pushed along
+    the viewing ray by 0.7 of its apparent radius); kept while out of view. ``"fused"``: the centre of the box of
+    the surface points of every view of the node so far (`sg_bench.wrappers.perception.fusion`), which converges
+    on a large object's centre as more of it is seen, leaves a flat object on its surface, and starts again when
+    the views say the object moved (``benchmarks/centroid_fusion.py`` measures both)."""
 
     def __post_init__(self):
         object.__setattr__(self, "drop", tuple(self.drop))
@@ -118,13 +128,20 @@ class SceneGraphConfig:
         if not 0.0 <= self.edge_hold < 1.0:
             raise ConfigError(f"edge_hold={self.edge_hold} is a share of the frame's pixels: use one in [0, 1) "
                               f"(0: every view updates the centroid)")
+        if self.centroid not in CENTROIDS:
+            raise ConfigError(f"centroid={self.centroid!r}: choose one of {CENTROIDS} ('frame': the current view's "
+                              f"centroid, 'fused': the centre of every view's points so far)")
+        if self.centroid == "fused" and self.edge_hold > 0:
+            raise ConfigError(f"edge_hold={self.edge_hold} holds a frame centroid through cut views; "
+                              "centroid='fused' adds a cut view's points to the others instead: use edge_hold=0 "
+                              "with it")
 
     def memory_graph_fields(self) -> dict[str, Any]:
         """The fields that decide the stored memory graph (all but the modes and the warning)."""
         out = asdict(self)
         for derived in ("memory", "drop", "warn_after"):
             out.pop(derived)
-        for late, default in (("encoder", "crop"), ("edge_hold", 0.0)):
+        for late, default in (("encoder", "crop"), ("edge_hold", 0.0), ("centroid", "frame")):
             if out[late] == default:  # the default before the field existed: caches built then keep their key
                 out.pop(late)
         if out.get("encoder") == "custom":
@@ -207,6 +224,7 @@ class SceneGraph:
         """Seconds each stage of the last `update` took: detect, associate (tracking and new nodes), features
         (appearance and centroids of the nodes seen), assemble (the output arrays)."""
         self.appearance_key = "crop" if self.encoder.kind == "crop" else "embedding"
+        self._specs = None
         self.reset()
 
     def no_entity_message(self, vocabulary: dict[str, tuple[str, ...]]) -> str:
@@ -243,6 +261,8 @@ class SceneGraph:
     def reset(self) -> None:
         """Forget every node: the next `update` is step 0 of a new episode."""
         self.nodes: list[Node] = []
+        self.fused = FusedCentres(self.config.max_nodes) if self.config.centroid == "fused" else None
+        """The fused points of every node (``centroid="fused"``), else None."""
         self.t = -1
         self._detected: set[int] = set()
         self._warned = False
@@ -279,20 +299,16 @@ class SceneGraph:
         t2 = time.perf_counter()
         visible = sorted(seen)
         windows = [mask_window(seen[i].mask) for i in visible]
-        bboxes = [mask_bbox(seen[i].mask, w) for i, w in zip(visible, windows)]
+        bboxes = [mask_bbox(seen[i].mask, w) for i, w in zip(visible, windows, strict=True)]
         appearances = self.encoder.encode(frame.rgb, bboxes, [seen[i].mask for i in visible]) if visible else []
-        for i, window, bbox, app in zip(visible, windows, bboxes, appearances):
+        for i, window, bbox, app in zip(visible, windows, bboxes, appearances, strict=True):
             node, det = self.nodes[i], seen[i]
-            small_cut = (self.config.edge_hold > 0 and touches_border(det.mask, window)
-                         and det.mask.sum() < self.config.edge_hold * det.mask.size)
-            centroid = robust_centroid(frame.depth, det.mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
-                                       window=window)
-            keep = (small_cut and node.centroid_trusted and centroid is not None
-                    and float(np.linalg.norm(centroid - node.centroid)) < EDGE_HOLD_SHIFT_M)
-            if centroid is not None and not keep:  # a small view cut by the edge, near the old centroid, keeps it
-                node.centroid, node.centroid_trusted = centroid, not small_cut
+            if self.fused is None:
+                self._frame_centroid(node, det.mask, window, frame)
             node.bbox, node.appearance, node.mask = bbox, app, det.mask
             node.last_seen, node.visible = self.t, True
+        if self.fused is not None and visible:
+            self._fuse(frame, [(i, seen[i].mask, window) for i, window in zip(visible, windows, strict=True)])
         self._detected.update(d.entity for d in detections)
         self._warn_undetected(frame)
         t3 = time.perf_counter()
@@ -300,6 +316,35 @@ class SceneGraph:
         self.step_s = {"detect": t1 - t0, "associate": t2 - t1, "features": t3 - t2,
                        "assemble": time.perf_counter() - t3}
         return arrays, {"sg_num_nodes": len(self.nodes), "sg_dropped": dropped}
+
+    def _frame_centroid(self, node: Node, mask: np.ndarray, window: tuple[int, int, int, int],
+                        frame: CameraFrame) -> None:
+        """``centroid="frame"``: the view's own centroid (held through a small cut view with `edge_hold`)."""
+        small_cut = (self.config.edge_hold > 0 and touches_border(mask, window)
+                     and mask.sum() < self.config.edge_hold * mask.size)
+        centroid = robust_centroid(frame.depth, mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
+                                   window=window)
+        keep = (small_cut and node.centroid_trusted and centroid is not None
+                and float(np.linalg.norm(centroid - node.centroid)) < EDGE_HOLD_SHIFT_M)
+        if centroid is not None and not keep:  # a small view cut by the edge, near the old centroid, keeps it
+            node.centroid, node.centroid_trusted = centroid, not small_cut
+
+    def _fuse(self, frame: CameraFrame, seen: list[tuple[int, np.ndarray, tuple[int, int, int, int]]]) -> None:
+        """``centroid="fused"``: add the views of the nodes `seen` ((index, mask, window) each) to their points and
+        report their centres. A view with too few interior points to fuse (a sliver, a far object) gives its own
+        centroid when the node has no points yet, or when that centroid lies far outside their box
+        (`FusedCentres.holds`: the object moved, the points are dropped)."""
+        added = self.fused.update(frame.depth, frame.intrinsics, frame.extrinsics, frame.max_depth, seen).tolist()
+        for i, mask, window in seen:
+            node = self.nodes[i]
+            if i in added:
+                node.centroid = self.fused.centre(i).astype(np.float32)
+                continue
+            centroid = robust_centroid(frame.depth, mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
+                                       window=window)
+            if centroid is not None and not self.fused.holds(i, centroid):
+                self.fused.forget([i])
+                node.centroid = centroid
 
     @property
     def undetected_entities(self) -> list[str]:
@@ -322,8 +367,9 @@ class SceneGraph:
                 RuntimeWarning, stacklevel=3)
 
     def _arrays(self, frame: CameraFrame) -> dict[str, np.ndarray]:
-        specs = self.array_specs()
-        out = {k: np.zeros(shape, dtype) for k, (shape, dtype, _, _) in specs.items()}
+        if self._specs is None:
+            self._specs = self.array_specs()
+        out = {k: np.zeros(shape, dtype) for k, (shape, dtype, _, _) in self._specs.items()}
         out["sg_node_entity"][:] = -1
         out["sg_node_last_seen"][:] = -1
         app = out[f"sg_node_{self.appearance_key}"]

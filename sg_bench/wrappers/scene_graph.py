@@ -79,6 +79,8 @@ class SceneGraphObservation(gym.Wrapper):
         edge_hold: a mask cut by the image border and smaller than this share of the frame keeps the node's
             centroid from an earlier, better view (`SceneGraphConfig.edge_hold`; 0, the default: every view
             updates).
+        centroid: ``"frame"`` (default: each node's centre from the current view) or ``"fused"`` (the centre of
+            the points of every view so far; `SceneGraphConfig.centroid`).
 
     ``self.config`` is the `SceneGraphConfig` of these settings (``from_config`` builds the wrapper from one;
     the offline graph cache takes the same object).
@@ -88,14 +90,14 @@ class SceneGraphObservation(gym.Wrapper):
                  max_nodes: int = 8, memory: bool = True, drop: tuple[str, ...] = (), tau_m: float = 0.5,
                  extractor=None, detector=None, tracker="auto", encoder="crop", crop_size: int = 32,
                  keep_original: bool = True, image_size: int | tuple[int, int] | None = None,
-                 min_pixels: int = 4, warn_after: int = 50, edge_hold: float = 0.0):
+                 min_pixels: int = 4, warn_after: int = 50, edge_hold: float = 0.0, centroid: str = "frame"):
         super().__init__(env)
         tracker_obj = None if isinstance(tracker, str) else tracker
         self.config = SceneGraphConfig(
             camera=camera, instruction=instruction, max_nodes=max_nodes, memory=bool(memory), drop=tuple(drop),
             tau_m=tau_m, crop_size=crop_size, min_pixels=min_pixels,
             tracker=tracker if isinstance(tracker, str) else "auto", image_size=image_size, warn_after=warn_after,
-            edge_hold=edge_hold, encoder=encoder if isinstance(encoder, str) else "custom")
+            edge_hold=edge_hold, centroid=centroid, encoder=encoder if isinstance(encoder, str) else "custom")
         if encoder == "custom":
             raise ConfigError("encoder='custom' marks an encoder object: pass the object itself")
         self.adapter = make_adapter(env, camera, instruction, image_size)
@@ -157,6 +159,8 @@ class SceneGraphObservation(gym.Wrapper):
 
     def _update(self, obs):
         graph, stats = self.graph.update(self.adapter.read(self.env, obs))
+        if self.config.memory and not self.config.drop:  # the memory graph itself (fresh arrays every step)
+            return graph, stats
         return derive_mode(graph, memory=self.config.memory, drop=self.config.drop), stats
 
     def _observation(self, obs, graph):

@@ -1,23 +1,26 @@
-"""A node's centre fused over every view it was seen in (`SceneGraphConfig.centroid="fused"`).
+"""Node centres fused over every view a node was seen in (`SceneGraphConfig.centroid="fused"`).
 
 One frame shows only the near side of an object, and of a large one often only a part: the centroid of that
-frame's surface points is off the object's centre by up to half its size. `FusedCentre` keeps, per node, the
-world-frame surface points of every view in a voxel grid (the mean point of each occupied voxel) and reports the
-centre of their bounding box, which approaches the object's centre as more of it comes into view and stays put
-while it is out of view. Nothing is pushed along the viewing ray, so a flat object stays on its surface.
+frame's surface points is off the object's centre by up to half its size. `FusedCentres` keeps, per node, the box
+of the world-frame surface points of every view so far and reports its centre, which approaches the object's
+centre as more of it comes into view and stays put while it is out of view. Nothing is pushed along the viewing
+ray, so a flat object stays on its surface.
 
-Points come from the eroded mask only (`interior_points`): a mask's edge pixels can hold the depth of what lies
+Points come from a mask's interior only (`interior_points`): a mask's edge pixels can hold the depth of what lies
 beside or behind the object, and one such point would stretch the box for good.
 
-An object that moves (carried, pushed, dropped) makes the old points wrong. Each view is checked against the last
-one (`MotionCheck`), both ways, by free space: a point of the new view where the old camera saw past it (its depth
-at that pixel lies behind the point), or a fused point where the new camera sees past it, cannot belong to a
-static object. When more than `MOVED_SHARE` of the points that either view can judge say so, or the new points lie
-`APART_M` away from every fused one, the node forgets its points and starts again from the new view. Points on the
-rim of the other view's mask (`RIM_PX`) are not judged: a pixel's worth of misalignment there is not motion.
+An object that moves (carried, pushed, dropped) makes the old points wrong. Each view of a node is checked against
+what the node holds, both ways, by free space (`judge`): a new point where the node's last view saw past it (the
+old depth at that pixel lies behind the point), or an old point where the new view sees past it, cannot belong to a
+static object. When more than `MOVED_SHARE` of the points that the views can judge say so, or the new points all
+lie far outside the node's box (`FusedCentres.margin`), the node forgets its points and starts again from the new
+view. Points that fall on the rim of the other view's mask (`RIM_PX`) are not judged: a pixel's misalignment there
+is not motion. The old points are the node's voxels (`VOXEL_M`: the first point of every voxel occupied since the
+last start), so a drift too slow to see from one frame to the next still shows once it exceeds the tolerance.
 
-Memory per node is bounded: at most `MAX_VOXELS` voxels (past it the voxel size doubles and voxels merge), the
-last view's depth and mask, and at most `MAX_POINTS` points taken from a view (a regular subsample of the mask).
+Memory per node is bounded: its box, at most `MAX_VOXELS` voxels (past that its voxel side doubles and its voxels
+merge) and its last view (`NodeView`: depth and mask over a window of the frame). A view adds at most `MAX_POINTS`
+points (a regular subsample of the mask). Every node seen in a frame is updated in one vectorised pass.
 """
 
 from __future__ import annotations
@@ -27,118 +30,149 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sg_bench.wrappers.perception.geometry import CONTINUITY_PIXELS, erode
+from sg_bench.wrappers.perception.geometry import CROSS
 
 VOXEL_M = 0.015
-"""Side of a fused voxel (m) until the node outgrows `MAX_VOXELS`."""
+"""Side of a node's voxels (m) until the node outgrows `MAX_VOXELS`."""
 MAX_VOXELS = 2048
-"""Voxels a node keeps at most; one more and the voxel side doubles (the voxels merge)."""
+"""Voxels a node keeps at most; past that its voxel side doubles (its voxels merge)."""
 MAX_POINTS = 384
-"""Points a view adds at most: a mask with more interior pixels is subsampled on a regular pixel grid."""
+"""Points a view adds at most per node: a regular subsample of the mask's interior."""
+JUDGED_POINTS = 64
+"""Points of each side (the view's, the node's voxels) the motion check projects at most per node, evenly spread."""
 MIN_POINTS = 3
-"""A view with fewer interior points (a sliver, a thin part) adds nothing."""
-MOVED_SHARE = 0.4
+"""A view with fewer interior points (a sliver, a thin part, a far object) adds nothing."""
+DEPTH_BAND = 1.0
+"""A view's points lie within this many apparent sizes of the object (at least 0.1 m) of its median depth: a
+stray pixel where segmentation and depth (separate render passes) disagree holds the depth of something else."""
+MOVED_SHARE = 0.2
 """Share of the judged points contradicting free space above which the object has moved."""
 MIN_JUDGED = 8
-"""Fewer judged points than this decide nothing (the views barely overlap)."""
+"""Fewer judged points than this decide nothing (the two views barely overlap)."""
 FREE_TOL_M = 0.005
 """Depth tolerance of the free-space test (m), plus one pixel's footprint at the point's depth."""
 RIM_PX = 2
-"""Pixels of the other view's mask rim that are not judged."""
+"""Pixels round a view's mask whose points are not judged."""
 APART_M = 0.05
-"""A view whose points all lie this far outside the fused points' box is the object somewhere else."""
-BAND = 0.5
-_OFFSET = 1 << 20
-_BITS = 21
+"""A view whose points all lie further outside a node's box than this, and than the box's longest side, shows the
+object somewhere else."""
+_AXIS_BITS = 18
+"""Bits of each voxel index in a key (the node's index above them): +-2**17 voxels from the origin."""
+_NODE_SHIFT = 3 * _AXIS_BITS
+_RIM_KERNEL = np.ones((2 * RIM_PX + 1,) * 2, np.uint8)
 
 
 @dataclass
-class View:
-    """What the motion check needs of one view of a node: the frame's depth, camera, and the node's mask."""
+class NodeView:
+    """A node's view as the free-space test reads it: depth and mask labels over a window of the frame (the mask's
+    window grown by half its size, at least by ``2 * RIM_PX``), and the camera."""
 
     depth: np.ndarray
-    """(H, W) z-depth (m); pixels at or past `max_depth` saw nothing."""
-    intrinsics: np.ndarray
-    extrinsics: np.ndarray
+    """(h, w) z-depth (m) over the window; pixels at the far plane saw nothing."""
     labels: np.ndarray
-    """2 on the node's mask, 1 on its rim (`RIM_PX` around it), 0 elsewhere, over ``window``."""
-    window: tuple[int, int]
-    """Top-left pixel (row, col) of `labels` in the frame."""
+    """(h, w) uint8: 2 on the node's mask, 1 within `RIM_PX` of it, 0 elsewhere."""
+    extrinsics: np.ndarray
+    """(4, 4) world-from-camera, float64; the views of one frame share these arrays (`judge` groups by them)."""
+    params: tuple[float, ...]
+    """fx, fy, cx, cy of the camera, then the window's row0, col0, height, width."""
 
     @classmethod
-    def of(cls, depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray,
-           window: tuple[int, int, int, int]) -> "View":
+    def of(cls, depth: np.ndarray, mask: np.ndarray, window: tuple[int, int, int, int], intrinsics: np.ndarray,
+           extrinsics: np.ndarray) -> NodeView:
         h, w = mask.shape
         r0, r1, c0, c1 = window
-        r0, c0, r1, c1 = max(r0 - RIM_PX, 0), max(c0 - RIM_PX, 0), min(r1 + RIM_PX, h), min(c1 + RIM_PX, w)
+        grow_r, grow_c = max(2 * RIM_PX, (r1 - r0) // 2), max(2 * RIM_PX, (c1 - c0) // 2)
+        r0, c0, r1, c1 = max(r0 - grow_r, 0), max(c0 - grow_c, 0), min(r1 + grow_r, h), min(c1 + grow_c, w)
         m = mask[r0:r1, c0:c1].view(np.uint8)
-        rim = cv2.dilate(m, np.ones((2 * RIM_PX + 1,) * 2, np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
-        return cls(depth, np.asarray(intrinsics, np.float64), np.asarray(extrinsics, np.float64), rim + m, (r0, c0))
+        labels = cv2.dilate(m, _RIM_KERNEL, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        labels += m
+        k = intrinsics
+        params = (k[0, 0], k[1, 1], k[0, 2], k[1, 2], r0, c0, r1 - r0, c1 - c0)
+        return cls(np.array(depth[r0:r1, c0:c1], np.float32), labels, extrinsics, params)
 
-    def judge(self, points: np.ndarray, slack: float = 0.0) -> tuple[int, int]:
-        """(contradicting, judged) among world `points`: a point contradicts this view where the view saw past it
-        (off the mask's rim); it agrees where it lies on the mask's surface; the rest (off the image, hidden
-        behind something nearer, on the rim) is not judged."""
-        t = self.extrinsics
+
+def judge(views: list[NodeView], owner: np.ndarray, points: np.ndarray,
+          slack: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per world point of `points` (N, 3), against the view ``views[owner[i]]`` of its node: (past, agree).
+
+    A point is past where the view saw beyond it (the view's depth there lies behind it by more than the
+    tolerance) off the mask's rim: free space then, so not a static object's surface now. It agrees where it lies
+    on the mask at the view's depth. Anything else (out of the window, behind the camera, hidden behind something
+    nearer, on the rim) is neither. Views of one frame share their camera arrays, and are projected together."""
+    frames: dict[int, int] = {}
+    group = np.array([frames.setdefault(id(v.extrinsics), len(frames)) for v in views])
+    table = np.array([v.params for v in views])
+    sizes = table[:, 6] * table[:, 7]
+    base = (np.cumsum(sizes) - sizes).astype(np.intp)
+    if len(frames) == 1:
+        t = views[0].extrinsics
         cam = (points - t[:3, 3]) @ t[:3, :3]
-        z = cam[:, 2]
-        k = self.intrinsics
-        h, w = self.depth.shape
-        front = z > 1e-3
-        z = np.where(front, z, 1.0)
-        col = np.floor(k[0, 0] * cam[:, 0] / z + k[0, 2])
-        row = np.floor(k[1, 1] * cam[:, 1] / z + k[1, 2])
-        inside = front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        row, col, z = row[inside].astype(np.intp), col[inside].astype(np.intp), z[inside]
-        seen = self.depth[row, col]
-        lr, lc = row - self.window[0], col - self.window[1]
-        lh, lw = self.labels.shape
-        in_win = (lr >= 0) & (lr < lh) & (lc >= 0) & (lc < lw)
-        label = np.zeros(len(z), np.uint8)
-        label[in_win] = self.labels[lr[in_win], lc[in_win]]
-        tol = FREE_TOL_M + slack + z / k[0, 0]
-        past = (seen > z + tol) & (label != 1)
-        agree = (label == 2) & (np.abs(seen - z) <= tol)
-        n_past = int(past.sum())
-        return n_past, n_past + int(agree.sum())
+    else:
+        cam = np.empty_like(points)
+        point_group = group[owner]
+        for g in range(len(frames)):
+            t = views[int(np.argmax(group == g))].extrinsics
+            pick = point_group == g
+            cam[pick] = (points[pick] - t[:3, 3]) @ t[:3, :3]
+    p = table[owner]
+    z = cam[:, 2]
+    front = z > 1e-3
+    z = np.where(front, z, 1.0)
+    col = np.floor(p[:, 0] * cam[:, 0] / z + p[:, 2]) - p[:, 5]
+    row = np.floor(p[:, 1] * cam[:, 1] / z + p[:, 3]) - p[:, 4]
+    inside = front & (row >= 0) & (row < p[:, 6]) & (col >= 0) & (col < p[:, 7])
+    flat = np.where(inside, base[owner] + (row * p[:, 7] + col).astype(np.intp), 0)
+    seen = np.concatenate([v.depth.ravel() for v in views])[flat]
+    label = np.concatenate([v.labels.ravel() for v in views])[flat] * inside
+    tol = FREE_TOL_M + slack + z / p[:, 0]
+    past = inside & (seen > z + tol) & (label != 1)
+    agree = (label == 2) & (np.abs(seen - z) <= tol)
+    return past, agree
 
 
-def interior_points(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray,
-                    max_depth: float, window: tuple[int, int, int, int], max_points: int = MAX_POINTS) -> np.ndarray:
-    """World points (N, 3) float64 of the mask's interior (eroded by a pixel) with a trusted depth, at most
-    `max_points` of them (every s-th row and column of the window, s as small as that allows).
-
-    A depth is trusted when it is valid, within the object's apparent size of the interior's median depth (the
-    band `robust_centroid` keeps) and continuous with one of its four neighbours (within `CONTINUITY_PIXELS`
-    footprints): segmentation and depth are separate passes and disagree on a stray pixel now and then."""
+def interior_points(depth: np.ndarray, mask: np.ndarray, max_depth: float, window: tuple[int, int, int, int],
+                    apparent: float, max_points: int = MAX_POINTS) -> tuple[np.ndarray, ...]:
+    """The mask's interior (eroded by a pixel, `geometry.erode`) in the window padded by a pixel: (rows, cols)
+    there, their depths, and which of them to use: those with a trusted depth (valid, and within `DEPTH_BAND`
+    apparent sizes, at least 0.1 m, of the median; `apparent`: the window's mean side in metres per metre of
+    depth), at most `max_points` (every s-th row and column of the frame, s as small as that allows: the same
+    pixel grid every view, so a static view adds the same points). Add ``(max(row0 - 1, 0), max(col0 - 1, 0))``
+    to get frame pixels."""
     r0, r1, c0, c1 = window
     pr0, pc0 = max(r0 - 1, 0), max(c0 - 1, 0)
-    m = erode(mask[pr0:r1 + 1, pc0:c1 + 1])
-    d = depth[pr0:r1 + 1, pc0:c1 + 1].astype(np.float64)
-    m &= (d > 1e-4) & (d < 0.999 * max_depth)  # NaN fails both
-    if not m.any():
-        return np.zeros((0, 3))
-    k = np.asarray(intrinsics, dtype=np.float64)
-    zs = d[m]
-    z_med = float(np.partition(zs, len(zs) // 2)[len(zs) // 2])
-    band = max(0.1, BAND * z_med * (c1 - c0 + r1 - r0) / (k[0, 0] + k[1, 1]))
-    m &= np.abs(d - z_med) < band
-    tol = CONTINUITY_PIXELS * d / k[0, 0]
-    pad = np.pad(d, 1, constant_values=np.inf)
-    linked = ((np.abs(pad[:-2, 1:-1] - d) < tol) | (np.abs(pad[2:, 1:-1] - d) < tol)
-              | (np.abs(pad[1:-1, :-2] - d) < tol) | (np.abs(pad[1:-1, 2:] - d) < tol))
-    m &= linked
-    rows, cols = np.nonzero(m)
-    n = len(rows)
-    if n > max_points:  # the same regular grid every view: every s-th row and column of the frame
-        s = int(np.ceil(np.sqrt(n / max_points)))
-        keep = ((rows + pr0) % s == 0) & ((cols + pc0) % s == 0)
-        while keep.sum() > max_points:
+    inner = cv2.erode(mask[pr0:r1 + 1, pc0:c1 + 1].view(np.uint8), CROSS, borderType=cv2.BORDER_CONSTANT,
+                      borderValue=0)
+    rows, cols = np.nonzero(inner)
+    z = depth[pr0:r1 + 1, pc0:c1 + 1][rows, cols]
+    good = (z > 1e-4) & (z < 0.999 * max_depth)  # NaN fails both
+    n = np.count_nonzero(good)
+    if n < MIN_POINTS:
+        return rows, cols, z, good & False
+    z_med = float(np.partition(z[good], n // 2)[n // 2])
+    good &= np.abs(z - z_med) < max(0.1, DEPTH_BAND * apparent * z_med)
+    if n > max_points:
+        s = int(np.sqrt(n / max_points))
+        keep = good
+        while np.count_nonzero(keep) > max_points:
             s += 1
-            keep = ((rows + pr0) % s == 0) & ((cols + pc0) % s == 0)
-        rows, cols = rows[keep], cols[keep]
-    z = d[rows, cols]
-    rows, cols = rows + pr0, cols + pc0
+            keep = good & ((rows + pr0) % s == 0) & ((cols + pc0) % s == 0)
+        good = keep
+    return rows, cols, z, good
+
+
+def spread(sizes: np.ndarray, most: int) -> np.ndarray:
+    """Which of ``sum(sizes)`` items (runs of `sizes` each) to keep: every k-th of a run, at most `most` a run."""
+    starts = np.cumsum(sizes) - sizes
+    stride = -(-sizes // most)
+    run = np.repeat(np.arange(len(sizes)), sizes)
+    return (np.arange(len(run)) - starts[run]) % np.maximum(stride, 1)[run] == 0
+
+
+def backproject_pixels(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, intrinsics: np.ndarray,
+                       extrinsics: np.ndarray) -> np.ndarray:
+    """World points (N, 3) float64 of pixels (rows, cols) at z-depths `z`."""
+    k = np.asarray(intrinsics, dtype=np.float64)
+    z = z.astype(np.float64)
     pts = np.empty((len(z), 3))
     pts[:, 0] = (cols + 0.5 - k[0, 2]) / k[0, 0] * z
     pts[:, 1] = (rows + 0.5 - k[1, 2]) / k[1, 1] * z
@@ -147,74 +181,155 @@ def interior_points(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray,
     return pts @ t[:3, :3].T + t[:3, 3]
 
 
-def _keys(points: np.ndarray, voxel: float) -> np.ndarray:
-    idx = np.clip(np.floor(points / voxel).astype(np.int64) + _OFFSET, 0, (1 << _BITS) - 1)
-    return (idx[:, 0] << (2 * _BITS)) | (idx[:, 1] << _BITS) | idx[:, 2]
+def _voxel_keys(points: np.ndarray, voxel: np.ndarray, node: np.ndarray) -> np.ndarray:
+    """Voxel keys that sort by node: the node's index above three voxel indices (`voxel`: each point's side)."""
+    idx = np.floor(points / voxel[:, None]).astype(np.int64) + (1 << (_AXIS_BITS - 1))
+    np.clip(idx, 0, (1 << _AXIS_BITS) - 1, out=idx)
+    return ((node.astype(np.int64) << _NODE_SHIFT) | (idx[:, 0] << (2 * _AXIS_BITS)) | (idx[:, 1] << _AXIS_BITS)
+            | idx[:, 2])
 
 
-class FusedCentre:
-    """One node's fused surface points: voxel keys, the sum and count of the points in each voxel, the last view.
+class FusedCentres:
+    """The fused points of every node of one camera stream.
 
-    `update` adds a view (after the motion check); `centre` is the middle of the voxel means' bounding box.
+    The voxels of all nodes live in one table sorted by key (the node's index in the top bits): ``keys`` and
+    ``points`` (N, 3), the first point that fell into each voxel. Per node: its box (``lo``, ``hi``; NaN before any
+    point) of every point since its last start, voxel side, last view and how often it started again
+    (``restarts``).
     """
 
-    def __init__(self, voxel: float = VOXEL_M, max_voxels: int = MAX_VOXELS):
-        self.base_voxel, self.max_voxels = voxel, max_voxels
-        self.clear()
-        self.restarts = 0
-        """Times the node forgot its points because the object moved."""
+    def __init__(self, max_nodes: int, voxel: float = VOXEL_M, max_voxels: int = MAX_VOXELS):
+        if max_nodes > 1 << (63 - _NODE_SHIFT):
+            raise ValueError(f"max_nodes={max_nodes}: a voxel key holds at most {1 << (63 - _NODE_SHIFT)} nodes")
+        self.max_nodes, self.base_voxel, self.max_voxels = max_nodes, voxel, max_voxels
+        self.reset()
 
-    def clear(self) -> None:
-        """Forget every point (the object moved)."""
-        self.voxel = self.base_voxel
+    def reset(self) -> None:
+        """Forget every node."""
+        n = self.max_nodes
         self.keys = np.zeros(0, np.int64)
-        self.sums = np.zeros((0, 3))
-        self.counts = np.zeros(0)
-        self.last_view: View | None = None
-        self.lo = self.hi = None
+        self.points = np.zeros((0, 3))
+        self.lo = np.full((n, 3), np.nan)
+        self.hi = np.full((n, 3), np.nan)
+        self.voxel = np.full(n, self.base_voxel)
+        self.restarts = np.zeros(n, np.int64)
+        self.last_view: list[NodeView | None] = [None] * n
 
-    @property
-    def voxel_count(self) -> int:
-        return len(self.keys)
+    # ------------------------------------------------------------------ queries
+    def centre(self, node: int) -> np.ndarray | None:
+        """World-frame centre of the node's box, or None before any point."""
+        return None if np.isnan(self.lo[node, 0]) else (self.lo[node] + self.hi[node]) / 2
 
-    @property
-    def centre(self) -> np.ndarray | None:
-        """World-frame centre of the fused points' bounding box, or None before any point."""
-        return None if self.lo is None else (self.lo + self.hi) / 2
+    def voxel_count(self, node: int) -> int:
+        lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
+        return int(hi - lo)
 
-    def moved(self, points: np.ndarray, view: View) -> bool:
-        """Whether `points` (seen in `view`) say the object has left the place of the fused points."""
-        if self.lo is None:
+    def margin(self, nodes) -> np.ndarray:
+        """How far outside the boxes of `nodes` a view shows their objects elsewhere: `APART_M`, or the box's
+        longest side (a view of a large object's unseen part lies outside its box, but not that far)."""
+        return np.maximum(APART_M, np.max(self.hi[nodes] - self.lo[nodes], axis=-1))
+
+    def holds(self, node: int, point: np.ndarray) -> bool:
+        """Whether `point` lies within `margin` of the node's box (a view too small to fuse, such as a sliver at
+        the frame's edge, can still say that the object is elsewhere)."""
+        if np.isnan(self.lo[node, 0]):
             return False
-        if np.any(points.max(axis=0) < self.lo - APART_M) or np.any(points.min(axis=0) > self.hi + APART_M):
-            return True
-        means = self.sums / self.counts[:, None]
-        stride = max(len(means) // MAX_POINTS, 1)  # the fused points, thinned to a view's worth
-        past_new, judged_new = self.last_view.judge(points)
-        past_old, judged_old = view.judge(means[::stride], slack=0.5 * self.voxel)
-        judged = judged_new + judged_old
-        return judged >= MIN_JUDGED and past_new + past_old > MOVED_SHARE * judged
+        m = self.margin(node)
+        return bool(np.all(point >= self.lo[node] - m) and np.all(point <= self.hi[node] + m))
 
-    def update(self, points: np.ndarray, view: View) -> None:
-        """Add a view's interior points (N, 3), after forgetting the old ones if the object has moved."""
-        if len(points) < MIN_POINTS:
+    def forget(self, nodes) -> None:
+        """Drop the points of `nodes` (their objects moved; counted in ``restarts``)."""
+        nodes = np.asarray(list(nodes), np.int64)
+        if not len(nodes):
             return
-        if self.moved(points, view):
-            self.clear()
-            self.restarts += 1
-        keys = np.concatenate([self.keys, _keys(points, self.voxel)])
-        sums = np.concatenate([self.sums, points])
-        counts = np.concatenate([self.counts, np.ones(len(points))])
-        self._merge(keys, sums, counts)
-        while len(self.keys) > self.max_voxels:
-            self.voxel *= 2
-            self._merge(_keys(self.sums / self.counts[:, None], self.voxel), self.sums, self.counts)
-        means = self.sums / self.counts[:, None]
-        self.lo, self.hi = means.min(axis=0), means.max(axis=0)
-        self.last_view = view
+        keep = ~np.isin(self.keys >> _NODE_SHIFT, nodes)
+        self.keys, self.points = self.keys[keep], self.points[keep]
+        self.lo[nodes] = self.hi[nodes] = np.nan
+        self.voxel[nodes] = self.base_voxel
+        self.restarts[nodes] += 1
+        for i in nodes:
+            self.last_view[i] = None
 
-    def _merge(self, keys: np.ndarray, sums: np.ndarray, counts: np.ndarray) -> None:
-        self.keys, inv = np.unique(keys, return_inverse=True)
-        n = len(self.keys)
-        self.counts = np.bincount(inv, weights=counts, minlength=n)
-        self.sums = np.stack([np.bincount(inv, weights=sums[:, j], minlength=n) for j in range(3)], axis=1)
+    # ------------------------------------------------------------------ update
+    def update(self, depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, max_depth: float,
+               seen: list[tuple[int, np.ndarray, tuple[int, int, int, int]]]) -> np.ndarray:
+        """Add one frame's view of the nodes `seen` ((node index, mask, window) each, in increasing index) after
+        the motion check; returns the indices of the nodes whose view had points enough to add."""
+        intrinsics, extrinsics = np.array(intrinsics, np.float64), np.array(extrinsics, np.float64)
+        per_px = 1.0 / (intrinsics[0, 0] + intrinsics[1, 1])
+        nodes, found, offsets, views = [], [], [], []
+        for i, mask, (r0, r1, c0, c1) in seen:
+            pts = interior_points(depth, mask, max_depth, (r0, r1, c0, c1), (r1 - r0 + c1 - c0) * per_px)
+            if np.count_nonzero(pts[3]) >= MIN_POINTS:
+                nodes.append(i)
+                found.append(pts)
+                offsets.append((max(r0 - 1, 0), max(c0 - 1, 0)))
+                views.append(NodeView.of(depth, mask, (r0, r1, c0, c1), intrinsics, extrinsics))
+        if not nodes:
+            return np.zeros(0, np.int64)
+        nodes = np.array(nodes, np.int64)
+        rows, cols, z, good = (np.concatenate([f[k] for f in found]) for k in range(4))
+        each = np.repeat(np.arange(len(nodes)), [len(f[0]) for f in found])
+        offsets = np.array(offsets)[each]
+        rows, cols, z, owner = rows + offsets[:, 0], cols + offsets[:, 1], z[good], each[good]
+        points = backproject_pixels(rows[good], cols[good], z, intrinsics, extrinsics)
+        sizes = np.bincount(owner, minlength=len(nodes))
+        starts = np.cumsum(sizes) - sizes
+        p_lo, p_hi = np.minimum.reduceat(points, starts), np.maximum.reduceat(points, starts)
+        self.forget(nodes[self._moved(nodes, owner, points, p_lo, p_hi, views)])
+        self._add(nodes[owner], points)
+        self.lo[nodes] = np.fmin(self.lo[nodes], p_lo)  # NaN (no box yet) gives way
+        self.hi[nodes] = np.fmax(self.hi[nodes], p_hi)
+        for i, view in zip(nodes, views, strict=True):
+            self.last_view[i] = view
+        return nodes
+
+    def _moved(self, nodes: np.ndarray, owner: np.ndarray, points: np.ndarray, p_lo: np.ndarray,
+               p_hi: np.ndarray, views: list[NodeView]) -> np.ndarray:
+        """Per node of `nodes`: whether its new points (`points` of ``nodes[owner]``, boxes `p_lo`, `p_hi`, seen
+        in `views`) say that its object moved."""
+        known = ~np.isnan(self.lo[nodes, 0])
+        if not known.any():
+            return known
+        m = self.margin(nodes)[:, None]
+        apart = known & (np.any(p_hi < self.lo[nodes] - m, axis=1) | np.any(p_lo > self.hi[nodes] + m, axis=1))
+        n = len(nodes)
+        # The new points against each node's last view (views n.. of the judged list) ...
+        pick = known[owner] & spread(np.bincount(owner, minlength=n), JUDGED_POINTS)
+        # ... and the node's voxels against its new view (views 0..n-1); JUDGED_POINTS of each, evenly spread.
+        node_of = self.keys >> _NODE_SHIFT
+        first = np.searchsorted(node_of, nodes)
+        count = np.where(known, np.searchsorted(node_of, nodes, side="right") - first, 0)
+        own = np.repeat(np.arange(n), count)
+        idx = np.arange(len(own)) - np.repeat(np.cumsum(count) - count, count) + first[own]
+        thin = spread(count, JUDGED_POINTS)
+        idx, own = idx[thin], own[thin]
+        old_views = [self.last_view[i] if k else views[j] for j, (i, k) in enumerate(zip(nodes, known, strict=True))]
+        past, agree = judge(views + old_views, np.concatenate([own, n + owner[pick]]),
+                            np.concatenate([self.points[idx], points[pick]]),
+                            slack=np.concatenate([0.5 * self.voxel[nodes[own]], np.zeros(int(pick.sum()))]))
+        which = np.concatenate([own, owner[pick]])
+        n_past = np.bincount(which, weights=past, minlength=n)
+        n_judged = np.bincount(which, weights=past | agree, minlength=n)
+        return apart | (known & (n_judged >= MIN_JUDGED) & (n_past > MOVED_SHARE * n_judged))
+
+    def _add(self, node: np.ndarray, points: np.ndarray) -> None:
+        """Add the points (N, 3) of nodes `node` (N,) whose voxels are new; coarsen the nodes past `MAX_VOXELS`."""
+        keys, first = np.unique(_voxel_keys(points, self.voxel[node], node), return_index=True)
+        at = np.searchsorted(self.keys, keys)
+        new = self.keys[np.minimum(at, len(self.keys) - 1)] != keys if len(self.keys) else np.ones(len(keys), bool)
+        if not new.any():
+            return
+        self.keys = np.insert(self.keys, at[new], keys[new])
+        self.points = np.insert(self.points, at[new], points[first[new]], axis=0)
+        node_of = self.keys >> _NODE_SHIFT
+        big = np.flatnonzero(np.bincount(node_of, minlength=self.max_nodes) > self.max_voxels)
+        while len(big):
+            self.voxel[big] *= 2
+            coarse = np.isin(node_of, big)
+            keys = self.keys.copy()
+            keys[coarse] = _voxel_keys(self.points[coarse], self.voxel[node_of[coarse]], node_of[coarse])
+            self.keys, first = np.unique(keys, return_index=True)
+            self.points = self.points[first]
+            node_of = self.keys >> _NODE_SHIFT
+            big = np.flatnonzero(np.bincount(node_of, minlength=self.max_nodes) > self.max_voxels)

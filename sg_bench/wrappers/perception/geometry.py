@@ -12,9 +12,8 @@ import numpy as np
 
 def mask_window(mask: np.ndarray) -> tuple[int, int, int, int]:
     """Tight pixel window ``(row0, row1, col0, col1)`` (end-exclusive) of a non-empty (H, W) mask."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    c0, r0, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
+    return r0, r0 + h, c0, c0 + w
 
 
 def touches_border(mask: np.ndarray, window: tuple[int, int, int, int] | None = None) -> bool:
@@ -38,8 +37,8 @@ CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 def erode(mask: np.ndarray) -> np.ndarray:
     """4-neighbour binary erosion by one pixel (OpenCV); pixels outside the array count as background."""
-    m = np.ascontiguousarray(mask, dtype=np.uint8)
-    return cv2.erode(m, CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    m = mask.view(np.uint8) if mask.dtype == bool else np.ascontiguousarray(mask != 0, dtype=np.uint8)
+    return cv2.erode(m, CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0).view(bool)
 
 
 CONTINUITY_PIXELS = 3.0
@@ -100,9 +99,9 @@ def robust_centroid(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray,
     pr0, pc0 = max(r0 - 1, 0), max(c0 - 1, 0)
     m = mask[pr0:r1 + 1, pc0:c1 + 1]
     d = depth[pr0:r1 + 1, pc0:c1 + 1]
-    good = np.isfinite(d) & (d > 1e-4) & (d < 0.999 * max_depth)
+    good = (d > 1e-4) & (d < 0.999 * max_depth)  # NaN and infinities fail one of them
     inner = erode(m) & good
-    if inner.sum() >= min_pixels:
+    if np.count_nonzero(inner) >= min_pixels:
         valid = inner
     else:  # too small to erode: keep the edge pixels whose depth is the object's, not a neighbour's
         clean = m & good & ~continuous_with_outside(d, m, 0.5 * float(intrinsics[0, 0] + intrinsics[1, 1]))
@@ -136,9 +135,10 @@ def crop_resize(rgb: np.ndarray, bbox: np.ndarray, size: int, pad: float = 0.1) 
     side = max(int(np.ceil(max((x1 - x0) * w, (y1 - y0) * h) * (1 + pad))), 4)
     c0, r0 = int(np.floor(cx - side / 2)), int(np.floor(cy - side / 2))
     c1, r1 = c0 + side, r0 + side
-    patch = rgb[max(r0, 0):min(r1, h), max(c0, 0):min(c1, w)]  # the box is in the image, so never empty
-    patch = cv2.copyMakeBorder(np.ascontiguousarray(patch), max(-r0, 0), max(r1 - h, 0), max(-c0, 0),
-                               max(c1 - w, 0), cv2.BORDER_REPLICATE)
+    patch = np.ascontiguousarray(rgb[max(r0, 0):min(r1, h), max(c0, 0):min(c1, w)])  # the box is in the image
+    if r0 < 0 or c0 < 0 or r1 > h or c1 > w:
+        patch = cv2.copyMakeBorder(patch, max(-r0, 0), max(r1 - h, 0), max(-c0, 0), max(c1 - w, 0),
+                                   cv2.BORDER_REPLICATE)
     return cv2.resize(patch, (size, size), interpolation=_interpolation(side, size))
 
 

@@ -1,0 +1,219 @@
+"""The two node-centre estimators of the scene graph side by side: ``SceneGraphConfig.centroid="frame"`` (the
+current view's centroid) and ``"fused"`` (the centre of the box of every view's points so far), on the same expert
+episodes of every task, against the simulator's object centres; and what each costs per step.
+
+    python benchmarks/centroid_fusion.py [--seeds 3] [--image-size 64] [--tasks PineappleBowl,...] [--cost-steps 150]
+
+Accuracy: each episode runs once, behind `SceneGraphObservation` with ``centroid="frame"``; a second `SceneGraph`
+with ``centroid="fused"`` reads the same camera frame after the reset and after every step (the experts act on
+the simulator's state, so both see one trajectory). On every step, for every visible node, the error is the
+distance from its centroid to the centre of its object's drawn geometry (``env.unwrapped.object_centers()``, the
+middle of its world-frame bounding box, as ``benchmarks/scene_graph.py`` measures). The table gives the median and
+90th percentile per task and object over the visible node-steps; ``held`` is the share of them with the object in
+the gripper (a carried object keeps moving, so its fused points restart often).
+
+Cost: the graph's own update per step (detection, tracking, crops, centroids) for each estimator, against the task
+env's step: over the accuracy episodes (wall time), and in a tabletop scene with 16 toy apples in the start view,
+all named by the instruction, at 128x128 (CPU time of the process, both estimators on the same frames, alternated).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections import defaultdict
+from dataclasses import replace
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+import sg_bench  # noqa: E402,F401  (registers the envs)
+from sg_bench.envs import ALL_IDS, task_name  # noqa: E402
+from sg_bench.envs.assets import add_apple  # noqa: E402
+from sg_bench.envs.experts import make_expert  # noqa: E402
+from sg_bench.envs.rollout import run_episode  # noqa: E402
+from sg_bench.envs.tabletop.base import TabletopEnv  # noqa: E402
+from sg_bench.wrappers import SceneGraphObservation  # noqa: E402
+from sg_bench.wrappers.scene_graph import env_name, scene_graph_for  # noqa: E402
+
+TASK_KWARGS = {"CleanTable": {"num_toys": 3}}
+TARGET_M = 0.03
+"""The fused estimator's target: a median error under 3 cm for every object."""
+
+
+class Record:
+    """Per task and object: each visible node-step's errors (frame, fused) and whether the object was held."""
+
+    def __init__(self):
+        self.errors: dict[tuple[str, str], list[tuple[float, float, bool]]] = defaultdict(list)
+        self.graph_s = {"frame": 0.0, "fused": 0.0}
+        self.env_s = 0.0
+        self.steps = 0
+        self.restarts = defaultdict(int)
+
+
+def episode(env: SceneGraphObservation, fused_graph, seed: int, record: Record, task: str) -> bool:
+    """One expert episode; both graphs' node errors go into `record`. Returns the episode's success."""
+    base = env.unwrapped
+    names = base.object_names
+    timed = {"frame": 0.0}
+    update = env.graph.update
+
+    def frame_update(frame):
+        t0 = time.perf_counter()
+        out = update(frame)
+        timed["frame"] += time.perf_counter() - t0
+        return out
+
+    env.graph.update = frame_update
+
+    def observe(obs):
+        frame = env.adapter.read(env.env, obs)
+        t0 = time.perf_counter()
+        fused_graph.update(frame)
+        record.graph_s["fused"] += time.perf_counter() - t0
+        centres = base.object_centers()
+        fused_by_id = {n.instance_id: n for n in fused_graph.nodes if n.visible}
+        for i in np.flatnonzero(obs["sg_node_visible"]):
+            node = env.nodes[i]
+            other = fused_by_id.get(node.instance_id)
+            if other is None:  # identities come from the simulator's instance ids: both graphs see the same nodes
+                raise RuntimeError(f"{task}: the fused graph has no visible node for instance {node.instance_id}")
+            truth = centres[node.instance_id - 1]
+            name = names[node.instance_id]
+            record.errors[(task, name)].append((float(np.linalg.norm(obs["sg_node_centroid"][i] - truth)),
+                                                float(np.linalg.norm(other.centroid - truth)),
+                                                bool(base.holding(name))))
+
+    def on_reset(obs, info):
+        fused_graph.reset()
+        observe(obs)
+
+    try:
+        rec = run_episode(env, make_expert(env), seed, on_reset=on_reset, on_step=lambda step: observe(step.next_obs))
+    finally:
+        env.graph.update = update
+    for node_index, n in enumerate(fused_graph.nodes):
+        record.restarts[(task, names[n.instance_id])] += int(fused_graph.fused.restarts[node_index])
+    record.graph_s["frame"] += timed["frame"]
+    record.env_s += rec.env_s
+    record.steps += rec.steps + 1
+    return rec.success
+
+
+def accuracy(tasks: list[str], seeds: range, image_size: int) -> dict[str, Record]:
+    out = {}
+    for env_id in tasks:
+        task = task_name(env_id)
+        env = SceneGraphObservation(gym.make(env_id, image_size=image_size, **TASK_KWARGS.get(task, {})))
+        fused_graph = scene_graph_for(env.adapter, replace(env.config, centroid="fused"), env_name(env))
+        record = out[task] = Record()
+        t0 = time.time()
+        wins = sum(episode(env, fused_graph, seed, record, task) for seed in seeds)
+        env.close()
+        print(f"  {task}: {len(seeds)} episodes ({wins} succeeded), {record.steps} steps, {time.time() - t0:.0f} s",
+              flush=True)
+    return out
+
+
+class ManyToysEnv(TabletopEnv):
+    """K toy apples on a grid in the start view; no task (the cost scene only)."""
+
+    subtask_names = ("none",)
+    instruction = "look at the toys"
+
+    def __init__(self, num_toys: int = 16, **kwargs):
+        self.num_toys = num_toys
+        self.vocabulary = {f"toy{k}": ("toy",) for k in range(num_toys)}
+        super().__init__(**kwargs)
+
+    def _build_task(self, spec):
+        for k in range(self.num_toys):
+            add_apple(spec.worldbody, f"toy{k}", rgba=(0.2 + 0.05 * k % 0.8, 0.3, 0.6, 1))
+            self._add_object(f"toy{k}")
+
+    def _initialize_episode(self):
+        self._reset_robot()
+        side = int(np.ceil(np.sqrt(self.num_toys)))
+        for k in range(self.num_toys):
+            r, c = divmod(k, side)
+            self._set_free_pose(f"toy{k}", [0.36 + 0.3 * (r + 0.5) / side, -0.22 + 0.44 * (c + 0.5) / side, 0.0])
+
+    def _evaluate(self):
+        return np.array([False])
+
+
+def cost(steps: int, num_toys: int = 16, image_size: int = 128) -> dict[str, float]:
+    """CPU ms per step of the env step and of each estimator's graph update (adapter read included) on the
+    same frames of the many-toys scene, the wrist camera swaying sideways (every view new, the toys in view)."""
+    env = ManyToysEnv(num_toys=num_toys, image_size=image_size)
+    wrappers = {m: SceneGraphObservation(env, max_nodes=num_toys, centroid=m) for m in ("frame", "fused")}
+    obs, _ = env.reset(seed=0)
+    action = np.zeros(env.action_space.shape, np.float32)
+    action[-1] = -1.0
+    cpu = {"env": 0.0, "frame": 0.0, "fused": 0.0}
+    nodes = {}
+    for m, w in wrappers.items():
+        w.graph.reset()
+        nodes[m] = w._update(obs)[1]["sg_num_nodes"]
+    for t in range(steps):
+        action[1] = 0.15 * np.sin(2 * np.pi * t / 60)
+        t0 = time.process_time()
+        obs, *_ = env.step(action)
+        cpu["env"] += time.process_time() - t0
+        for m, w in wrappers.items():
+            t0 = time.process_time()
+            w._update(obs)
+            cpu[m] += time.process_time() - t0
+    for m, w in wrappers.items():
+        nodes[m] = int(np.sum([n.visible for n in w.nodes]))
+    env.close()
+    if len(set(nodes.values())) != 1 or nodes["frame"] != num_toys:
+        raise SystemExit(f"the cost scene should show {num_toys} nodes to both estimators, got {nodes}")
+    return {k: 1e3 * v / steps for k, v in cpu.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=3, help="expert episodes per task (seeds 0..N-1)")
+    ap.add_argument("--image-size", type=int, default=64)
+    ap.add_argument("--tasks", default="", help="comma-separated task names (default: all seven)")
+    ap.add_argument("--cost-steps", type=int, default=150, help="steps of the 16-object cost scene (0: skip)")
+    args = ap.parse_args()
+    tasks = [i for i in ALL_IDS if not args.tasks or task_name(i) in args.tasks.split(",")]
+    seeds = range(args.seeds)
+    print(f"expert episodes, seeds {seeds.start}-{seeds.stop - 1}, {args.image_size}x{args.image_size}, "
+          f"CleanTable with num_toys=3; error: centroid to the object's centre (cm)")
+    records = accuracy(tasks, seeds, args.image_size)
+    print("\n| task | object | visible node-steps | held | frame median | frame p90 | fused median | fused p90 | "
+          "fused restarts |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    missed = []
+    for task, record in records.items():
+        for (_, name), rows in sorted(record.errors.items()):
+            e = np.array(rows)
+            med = np.median(e[:, :2], axis=0) * 100
+            p90 = np.percentile(e[:, :2], 90, axis=0) * 100
+            print(f"| {task} | {name} | {len(e)} | {e[:, 2].mean():.0%} | {med[0]:.1f} | {p90[0]:.1f} | "
+                  f"{med[1]:.1f} | {p90[1]:.1f} | {record.restarts[(task, name)]} |")
+            if med[1] >= TARGET_M * 100:
+                missed.append(f"{task}/{name} ({med[1]:.1f} cm)")
+    print(f"\nfused median under {TARGET_M * 100:.0f} cm: "
+          + ("every object" if not missed else "all but " + ", ".join(missed)))
+    print("\n| task | env step ms | frame graph ms | frame / env | fused graph ms | fused / env |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for task, r in records.items():
+        env_ms, fr, fu = (1e3 * v / r.steps for v in (r.env_s, r.graph_s["frame"], r.graph_s["fused"]))
+        print(f"| {task} | {env_ms:.2f} | {fr:.2f} | {fr / env_ms:.1%} | {fu:.2f} | {fu / env_ms:.1%} |")
+    if args.cost_steps:
+        c = cost(args.cost_steps)
+        print(f"\n16 toys in view, 128x128, {args.cost_steps} steps, CPU time: env step {c['env']:.2f} ms; "
+              f"frame {c['frame']:.2f} ms ({c['frame'] / c['env']:.1%} of the env step); "
+              f"fused {c['fused']:.2f} ms ({c['fused'] / c['env']:.1%})")
+
+
+if __name__ == "__main__":
+    main()
