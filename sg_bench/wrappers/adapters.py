@@ -36,7 +36,8 @@ class SgBenchAdapter:
         space = env.observation_space
         missing = [k for k in keys if not isinstance(space, gym.spaces.Dict) or k not in space.spaces]
         if missing:
-            hint = " (obs_mode='state' renders no camera; use obs_mode='rgbd')" if getattr(base, "obs_mode", "") == "state" else ""
+            state = getattr(base, "obs_mode", "") == "state"
+            hint = " (obs_mode='state' renders no camera; use obs_mode='rgbd')" if state else ""
             raise ConfigError(f"the env's observations lack {missing} for camera {camera!r}{hint}; "
                               f"cameras: {list(cams)}")
         self.camera = camera
@@ -57,7 +58,8 @@ class SgBenchAdapter:
 
 def _model_and_data(env: gym.Env) -> tuple[mujoco.MjModel, mujoco.MjData]:
     base = env.unwrapped
-    if isinstance(getattr(base, "model", None), mujoco.MjModel) and isinstance(getattr(base, "data", None), mujoco.MjData):
+    if isinstance(getattr(base, "model", None), mujoco.MjModel) and \
+            isinstance(getattr(base, "data", None), mujoco.MjData):
         return base.model, base.data
     physics = getattr(base, "physics", None) or getattr(getattr(base, "_env", None), "physics", None)
     if physics is not None:  # dm_control (directly or through shimmy)
@@ -84,9 +86,9 @@ class MujocoAdapter:
         camera: a camera name in the model; ``"free"``: MuJoCo's free camera (many gymnasium envs define no
             camera) at the model's default azimuth and elevation, aimed at the scene and moved back until the
             sphere holding every body tree's reach about its root (the world body's floor and walls excluded)
-            fills the view, fitted at each episode's first frame; ``"free:azimuth,elevation,distance"`` (degrees, degrees, metres) aims
-            it at the model's centre (``model.stat.center``); ``"free:azimuth,elevation,distance,x,y,z"`` at the
-            point x, y, z.
+            fills the view, fitted at each episode's first frame; ``"free:azimuth,elevation,distance"`` (degrees,
+            degrees, metres) aims it at the model's centre (``model.stat.center``);
+            ``"free:azimuth,elevation,distance,x,y,z"`` at the point x, y, z.
         instruction: the task description (third-party envs carry none).
         image_size: rendered (height, width) or an int.
     """

@@ -162,7 +162,8 @@ def make_encoder(config: SceneGraphConfig):
                       "(an offline graph pass needs encoder='crop' or 'dinov2:PATH')")
 
 
-def derive_mode(arrays: dict[str, np.ndarray], *, memory: bool = True, drop: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+def derive_mode(arrays: dict[str, np.ndarray], *, memory: bool = True,
+                drop: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """A mode of the memory graph: ``memory=False`` empties the slots of nodes not visible (Visible-Objects);
     `drop` zeroes attributes (``("centroid",)``: w/o 3D, ``("centroid", "bbox")``: w/o locations).
 

@@ -112,7 +112,7 @@ class SceneGraphObservation(gym.Wrapper):
 
     @classmethod
     def from_config(cls, env: gym.Env, config: SceneGraphConfig, *, keep_original: bool = True,
-                    **components) -> "SceneGraphObservation":
+                    **components) -> SceneGraphObservation:
         """The wrapper with `config`'s settings (`components`: extractor, detector, tracker, encoder objects)."""
         fields = {k: getattr(config, k) for k in config.__dataclass_fields__}
         return cls(env, keep_original=keep_original, **{**fields, **components})

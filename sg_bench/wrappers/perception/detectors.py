@@ -65,7 +65,7 @@ class GroundTruthDetector:
         seg = frame.segmentation
         ids, counts = np.unique(seg, return_counts=True)
         out = []
-        for iid, n in zip(ids.tolist(), counts.tolist()):
+        for iid, n in zip(ids.tolist(), counts.tolist(), strict=True):
             if iid <= 0 or iid >= len(lut) or lut[iid] < 0 or n < self.min_pixels:
                 continue
             out.append(Detection(seg == iid, int(lut[iid]), 1.0, iid))
@@ -85,10 +85,12 @@ class GroundingDINODetector:
             import torch
             from transformers import AutoModelForZeroShotObjectDetection, AutoProcessor
         except ImportError as exc:
-            raise ImportError("GroundingDINODetector needs torch and transformers: pip install 'sg-bench[perception]'") from exc
+            raise ImportError("GroundingDINODetector needs torch and transformers: "
+                              "pip install 'sg-bench[perception]'") from exc
         self._torch = torch
         self.processor = AutoProcessor.from_pretrained(model_path, local_files_only=True)
-        self.model = AutoModelForZeroShotObjectDetection.from_pretrained(model_path, local_files_only=True).to(device).eval()
+        model = AutoModelForZeroShotObjectDetection.from_pretrained(model_path, local_files_only=True)
+        self.model = model.to(device).eval()
         self.box_threshold, self.text_threshold, self.device = box_threshold, text_threshold, device
 
     def detect(self, frame: CameraFrame, entities: list[str], entity_objects=None) -> list[Detection]:
@@ -101,7 +103,8 @@ class GroundingDINODetector:
             outputs, inputs.input_ids, threshold=self.box_threshold, text_threshold=self.text_threshold,
             target_sizes=[(h, w)])[0]
         out = []
-        for box, score, label in zip(result["boxes"].tolist(), result["scores"].tolist(), result["labels"]):
+        for box, score, label in zip(result["boxes"].tolist(), result["scores"].tolist(), result["labels"],
+                                     strict=True):
             if label not in entities:
                 continue
             x0, y0, x1, y1 = (int(round(v)) for v in box)

@@ -88,10 +88,12 @@ def robust_centroid(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray,
 
     Robust to mask edges (the mask is eroded by a pixel when enough pixels remain; a mask too small for that
     drops the edge pixels whose depth continues into a neighbour outside the mask, `continuous_with_outside`:
-    an occluder's depth on the mask's edge row), to depth holes (pixels with no or far depth are dropped) and to depth outliers (e.g. background seen through a thin part: points
-    far from the median depth are dropped); the centroid is the mean of the remaining points. A camera sees
-    only an object's near side: with `to_centre` that surface centroid is pushed along the viewing ray by `SURFACE_TO_CENTRE` times the object's apparent radius (half the smaller
-    side of its mask's box, in metres at the median depth), which brings it to the centre of a compact object;
+    an occluder's depth on the mask's edge row), to depth holes (pixels with no or far depth are dropped) and to
+    depth outliers (e.g. background seen through a thin part: points far from the median depth are dropped); the
+    centroid is the mean of the remaining points. A camera sees only an object's near side: with `to_centre` that
+    surface centroid is pushed along the viewing ray by `SURFACE_TO_CENTRE` times the object's apparent radius
+    (half the smaller side of its mask's box, in metres at the median depth), which brings it to the centre of a
+    compact object;
     objects with an apparent radius above `COMPACT_RADIUS` keep the surface median.
     """
     r0, r1, c0, c1 = window or mask_window(mask)

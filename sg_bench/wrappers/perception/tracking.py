@@ -18,8 +18,8 @@ from typing import Protocol
 import numpy as np
 
 from sg_bench.envs.rendering import project_points
-from sg_bench.wrappers.perception.frame import CameraFrame
 from sg_bench.wrappers.perception.detectors import Detection
+from sg_bench.wrappers.perception.frame import CameraFrame
 from sg_bench.wrappers.perception.geometry import robust_centroid
 
 
@@ -94,7 +94,8 @@ class ReprojectionTracker:
         if free_nodes and free_dets:
             dist = np.full((len(nodes), len(detections)), np.inf)
             for j in free_dets:
-                c = robust_centroid(frame.depth, detections[j].mask, frame.intrinsics, frame.extrinsics, frame.max_depth)
+                c = robust_centroid(frame.depth, detections[j].mask, frame.intrinsics, frame.extrinsics,
+                                    frame.max_depth)
                 if c is None:
                     continue
                 for i in free_nodes:

@@ -230,7 +230,7 @@ def test_feed_animals_graph_remembers_the_animal():
     chicken = node_of(env, "chicken")
     visible = [int(o["sg_node_visible"][chicken]) for o in frames]
     assert visible[0] == 1 and 0 in visible, "seen at the start, then out of view"
-    later = [o for o, v in zip(frames, visible) if not v]
+    later = [o for o, v in zip(frames, visible, strict=True) if not v]
     assert all(o["sg_node_mask"][chicken] == 1 for o in later)
 
 
@@ -304,7 +304,8 @@ def test_llm_extractor_against_a_local_fake_server_and_its_cache(tmp_path):
             FakeLLM.requests[-1]["messages"][0]["content"]
         assert FakeLLM.requests[-1]["model"] == "gpt-test"
         n = len(FakeLLM.requests)
-        assert LLMExtractor(url, model="gpt-test", cache_dir=tmp_path).extract("Heat up a cup of tea") == ["microwave", "cup"]
+        again = LLMExtractor(url, model="gpt-test", cache_dir=tmp_path).extract("Heat up a cup of tea")
+        assert again == ["microwave", "cup"]
         assert len(FakeLLM.requests) == n, "a cached answer does not call the server"
     finally:
         server.shutdown()

@@ -12,7 +12,7 @@ import pytest
 
 import sg_bench  # noqa: F401
 from sg_bench.data.collect import collect
-from sg_bench.data.graph_cache import (CACHE_DIR, GraphConfig, build_graph_cache, cache_dir, graph_episode)
+from sg_bench.data.graph_cache import CACHE_DIR, GraphConfig, build_graph_cache, cache_dir, graph_episode
 from sg_bench.data.store import EpisodeStore
 from sg_bench.wrappers import SceneGraphObservation, derive_mode
 from sg_bench.wrappers.graph_core import GRAPH_KEYS
