@@ -1,4 +1,4 @@
-"""Failure attribution of an evaluation episode: perception or policy (the paper's failure analysis, issue 14 §5).
+"""Failure attribution of an evaluation episode: perception or policy (the paper's failure analysis).
 
 `PerceptionAudit` is a `run_episode` hook (``on_reset``, ``on_step``) for a policy behind `SceneGraphObservation`.
 After the reset and after every step it checks the scene graph against the simulator:

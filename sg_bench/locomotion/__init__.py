@@ -1,4 +1,4 @@
-"""Training of Spot's learned locomotion (issue 4). What the task envs run (the numpy policy `LocomotionPolicy`
+"""Training of Spot's learned locomotion. What the task envs run (the numpy policy `LocomotionPolicy`
 and the leg I/O `SpotLegIO`) lives in `sg_bench.envs.robots.spot_legs`; this package imports it, never the
 reverse.
 

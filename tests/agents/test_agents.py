@@ -1,4 +1,4 @@
-"""The agents (issue 13), smoke tier on the CPU: build, train, act, save/load, ablations, PTP, schedulers."""
+"""The agents, smoke tier on the CPU: build, train, act, save/load, ablations, PTP, schedulers."""
 
 from __future__ import annotations
 
@@ -71,6 +71,19 @@ def test_every_method_trains_and_acts(method, store, tmp_path):
     assert normalised.abs().max() <= 1 + 1e-4  # clip_sample keeps every action in the demos' range
 
 
+def _overfit(agent, batch, steps: int, lr: float) -> list[float]:
+    """The training losses of `steps` AdamW steps on one fixed batch."""
+    opt = torch.optim.AdamW(agent.parameters(), lr=lr)
+    losses = []
+    for _ in range(steps):
+        loss, _ = agent(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    return losses
+
+
 def test_loss_falls_when_overfitting(store):
     cfg = smoke("oracle_state")
     cfg = replace(cfg, diffusion=replace(cfg.diffusion, down_dims=(32, 64)),
@@ -80,14 +93,7 @@ def test_loss_falls_when_overfitting(store):
     agent = DiffusionAgent(cfg, data.stats(), data.shapes)
     agent.generator = torch.Generator().manual_seed(0)
     batch = data.batch(data.window_index()[:16])
-    opt = torch.optim.AdamW(agent.parameters(), lr=2e-3)
-    losses = []
-    for _ in range(150):
-        loss, _ = agent(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(float(loss.detach()))
+    losses = _overfit(agent, batch, steps=150, lr=2e-3)
     assert np.mean(losses[-15:]) < 0.5 * np.mean(losses[:15]), (losses[:15], losses[-15:])
 
 
@@ -576,14 +582,7 @@ def test_the_chunk_head_fits_trains_resumes_and_loads(store, tmp_path):
     torch.manual_seed(0)
     agent = DiffusionAgent(cfg, data.stats(), data.shapes)
     batch = data.batch(data.window_index()[:16])
-    opt = torch.optim.AdamW(agent.parameters(), lr=3e-3)
-    losses = []
-    for _ in range(100):
-        loss, _ = agent(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(float(loss.detach()))
+    losses = _overfit(agent, batch, steps=100, lr=3e-3)
     assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10]), "L1 on the window falls when overfitting"
     a, b = agent.sample_window(batch, 2), agent.sample_window(batch, 2)
     assert torch.equal(a, b) and torch.equal(a[:, 0], a[:, 1]), "deterministic: no noise, no sampling"

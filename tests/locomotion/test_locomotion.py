@@ -1,4 +1,4 @@
-"""Issue 4: the Spot locomotion MDP, resumable PPO training, the numpy policy export and the learned base."""
+"""The Spot locomotion MDP, resumable PPO training, the numpy policy export and the learned base."""
 
 from __future__ import annotations
 

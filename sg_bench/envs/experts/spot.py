@@ -313,7 +313,7 @@ class HeatUpTeaExpert(SpotExpert):
     """
 
     revision = 3  # 2: the side layout's blind return along the counter, the door pushed wide; 3: the oven placed
-                  # within +-0.7 m across (was +-0.4), so where it is must be remembered (issue 12)
+                  # within +-0.7 m across (was +-0.4), so where it is must be remembered
     reach = 0.8  # cup centre ahead of the base when picking
     jaw_gap = 0.005  # the fixed jaw's face this close to the cup: the finger's first touch completes the grasp
     grasp_height = 0.042  # grip site above the cup's bottom: the cup wholly between the jaws, tips 6 mm off the table

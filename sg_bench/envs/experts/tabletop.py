@@ -265,7 +265,7 @@ class CleanTableExpert(TabletopExpert):
     saw that toy closed the drawer without it. So the script starts by moving the wrist camera over the middle
     of the toy area (`survey`, about 15 steps at the start height), which shows every toy."""
 
-    revision = 2  # 2: the survey at the start (issue 12); 1 went straight to the nearest toy it had seen
+    revision = 2  # 2: the survey at the start; 1 went straight to the nearest toy it had seen
     slots = (-0.09, 0.0, 0.09)  # drawer y offsets for the stored toys
     survey_steps = 3  # held at the survey pose
 

@@ -87,7 +87,7 @@ class HolonomicBase(BaseController):
 
 
 class LearnedBase(BaseController):
-    """The PPO locomotion policy (issue 4) walking the legged robot.
+    """The PPO locomotion policy walking the legged robot.
 
     `apply` / `hold` only set the body-frame velocity command; `step_physics` runs the policy every `decimation`
     physics steps (50 Hz) inside the control period to compute the leg targets from proprioception and that

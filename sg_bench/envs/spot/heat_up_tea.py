@@ -58,7 +58,7 @@ class HeatUpTeaEnv(SpotEnv):
       the microwave, so the door is in view again (small, far off) before the push: this variant's memory is
       where the microwave is over a long walk, not the door angle.
 
-    **What needs memory (measured; `sg-bench memory-demand`, issue 12, expert revision 3).** HeatUpTea (50
+    **What needs memory (measured; `sg-bench memory-demand`, expert revision 3).** HeatUpTea (50
     seeds): microwave_door out of view 63% of the steps, at most 204 steps (20.4 s) at a stretch; cup out of view
     36% of the steps, at most 145 steps (14.5 s); observed expert 100%, memoryless 62% (open_door 98%, pick_cup 92%,
     cup_in_microwave 62%). The memoryless expert is a closed-loop reader of the current view: it walks back to a

@@ -37,10 +37,10 @@ class ThrowTrashEnv(SpotEnv):
     robot, out of the front camera's view while the robot faces the box, so a policy must remember where the
     can was (or search for it) after the pick. The demos look first, as a teleoperator would: the robot turns
     left on the spot until the can is in view, then back to the box (the shorter way), so the can has been
-    seen before the walk to it and is out of view while the box is picked (v0 changed in place by issue 12:
+    seen before the walk to it and is out of view while the box is picked (v0 changed in place:
     before, the expert walked to a can no camera had shown).
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds).** trash_can out of view 76% of
+    **What needs memory (measured; `sg-bench memory-demand`, 50 seeds).** trash_can out of view 76% of
     the steps, at most 183 steps (18.3 s) at a stretch; observed expert 98%, memoryless 36% (pick 58%, in_can
     36%).
 

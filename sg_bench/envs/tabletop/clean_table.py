@@ -24,7 +24,7 @@ class CleanTableEnv(TabletopEnv):
     (pineapple, apple, banana) lie on it. A toy dropped into the drawer is out of sight once the camera moves
     on, so a policy has to keep track of which toys it has already stored and must not close the drawer early.
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds per count, expert revision 2).**
+    **What needs memory (measured; `sg-bench memory-demand`, 50 seeds per count, expert revision 2).**
     Each stored toy leaves the view once the camera moves on (a toy is out of view 21-22% of the steps with one
     toy, 40-42% with two, 50-55% with three; at most 328 steps, 21.9 s, at a stretch); 1 toy: observed expert
     100%, memoryless 36% (store_toy_1 46%, close_drawer 36%); 2 toys: observed 100%, memoryless 2% (48% / 6% /

@@ -20,7 +20,7 @@ class FeedAnimalsEnv(TabletopEnv):
     far side of the table. The start view shows the animal; once the gripper goes down to the fruit the animal
     is out of view, so a policy has to remember which animal it saw to choose the fruit.
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds).** chicken out of view 72% of
+    **What needs memory (measured; `sg-bench memory-demand`, 50 seeds).** chicken out of view 72% of
     the steps, at most 125 steps (8.3 s) at a stretch; giraffe out of view 67% of the steps, at most 86 steps
     (5.7 s) at a stretch; observed expert 100%, memoryless 34% (pick_correct_fruit 100%, deliver 34%).
 

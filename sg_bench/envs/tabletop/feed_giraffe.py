@@ -24,7 +24,7 @@ class FeedGiraffeEnv(TabletopEnv):
     giraffe: the robot has to turn the camera to the shelf and scan it, remember the level, pick up the pineapple
     (the shelf is then out of view) and put it on that level's lip.
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds).** giraffe out of view 89% of
+    **What needs memory (measured; `sg-bench memory-demand`, 50 seeds).** giraffe out of view 89% of
     the steps, at most 429 steps (28.6 s) at a stretch; observed expert 98%, memoryless 36% (locate 100%, pick
     98%, place 36%; chance is 1/3).
 

@@ -16,7 +16,7 @@ class PineappleBowlEnv(TabletopEnv):
     start pose; once the gripper is down at the pineapple and lifts it, the bowl is out of view (the camera
     looks at the pineapple in the gripper), so a policy has to remember where the bowl was.
 
-    **What needs memory (measured, issue 12; `sg-bench memory-demand`, 50 seeds).** bowl out of view 51% of the
+    **What needs memory (measured; `sg-bench memory-demand`, 50 seeds).** bowl out of view 51% of the
     steps, at most 81 steps (5.4 s) at a stretch; observed expert 100%, memoryless 66% (pick 100%, place 66%).
 
     **Randomizations.** Pineapple xy uniform in x [0.35, 0.55], y [-0.2, 0.2] with a random yaw; bowl xy
