@@ -23,6 +23,7 @@ GRAPH_ABLATION_KEYS = ("centroid", "bbox")
 
 
 RGB_POOLS = ("avg", "spatial_softmax")
+APPEARANCES = ("learned", "frozen")
 
 
 def _added(default) -> Any:
@@ -103,6 +104,12 @@ class EncoderConfig:
     """Size of the entity-index embedding table (indices into the task's entity list)."""
     dropout: float = 0.0
     """Dropout in the graph transformer."""
+    appearance: str = _added("learned")
+    """Where the graph's node appearance ``e_i`` comes from: ``"learned"`` (the crop CNN trained end to end with the
+    policy) or ``"frozen"`` (the crop CNN pretrained once per run as a crop autoencoder on the demos' own crops,
+    then frozen and its features cached: a cheaper training step, `sg_bench.agents.encoders.appearance`)."""
+    appearance_steps: int = _added(2000)
+    """Pretraining steps (batch 128) of the frozen appearance's crop autoencoder."""
     frozen_from: str = ""
     """PTP's frozen short-context encoder: a checkpoint path whose encoder is loaded and frozen, ``"init"`` to
     freeze the encoder as initialised (tests only), or ``""`` to train the encoder end to end."""
@@ -119,6 +126,8 @@ class EncoderConfig:
         _check(self.d_model % self.n_heads == 0, f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
         _check(self.n_layers >= 1 and len(self.crop_channels) >= 1, "need n_layers >= 1 and crop channels")
         _check(0.0 <= self.dropout < 1.0, f"dropout={self.dropout} must be in [0, 1)")
+        _check(self.appearance in APPEARANCES, f"appearance={self.appearance!r}: use one of {APPEARANCES}")
+        _check(self.appearance_steps >= 1, f"appearance_steps={self.appearance_steps} must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -274,6 +283,10 @@ class AgentConfig:
     def __post_init__(self):
         if self.encoder.kind == "scene_graph":
             _check(self.obs.scene_graph, "the scene_graph encoder needs obs.scene_graph=True")
+        if self.encoder.appearance == "frozen":
+            _check(self.encoder.kind == "scene_graph" and self.obs.graph.get("encoder", "crop") == "crop",
+                   "encoder.appearance='frozen' pretrains the graph's crop CNN: it needs the scene_graph encoder "
+                   "over crops (no graph encoder='dinov2:...', whose features are frozen already)")
         if self.encoder.kind == "lowdim":
             _check(bool(self.obs.lowdim_keys), "the lowdim encoder needs obs.lowdim_keys")
         if self.obs.obs_mode == "state":

@@ -44,6 +44,7 @@ from sg_bench.agents.config import AgentConfig, config_to_dict, override_config 
 from sg_bench.agents.dataset import TrainingData, with_budget  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
+from sg_bench.agents.encoders.appearance import prepare_frozen_appearance  # noqa: E402
 from sg_bench.agents.evaluate import children_cpu_s, evaluate  # noqa: E402
 from sg_bench.agents.presets import make_config, with_dinov2  # noqa: E402
 from sg_bench.data.lock import LOCK_FILES, WriterLock  # noqa: E402
@@ -62,6 +63,8 @@ EVAL_FIELDS = ("step", "minutes", "cpu_minutes", "episodes", "success_rate", "me
 LOSS_LINE_END = "\r\n"
 EVALS_LINE_END = "\n"
 VAL_WINDOWS = 256
+APPEARANCE_FILE = "appearance_cnn.pt"
+"""The frozen appearance CNN of a run (`EncoderConfig.appearance="frozen"`), in its run folder."""
 
 
 def _log_session(path: Path, step: int, threads: int, eval_workers: int) -> None:
@@ -308,8 +311,12 @@ class _Run:
         """A new run of `cfg` on `data` at step 0 (the weights drawn from torch's global generator)."""
         t = cfg.train
         agent = build_agent(cfg, data)
+        cpu = 0.0
         if cfg.encoder.frozen_from:
             cache_frozen_features(agent, data)
+        elif cfg.encoder.appearance == "frozen":  # its pretraining is part of the run's cost
+            cpu = prepare_frozen_appearance(agent.encoder, cfg, [*data.train_eps, *data.val_eps],
+                                            out / APPEARANCE_FILE)
         agent.generator = torch.Generator().manual_seed(t.seed + 1)
         batch_gen = torch.Generator().manual_seed(t.seed + 2)
         params = [p for p in agent.parameters() if p.requires_grad]
@@ -318,7 +325,7 @@ class _Run:
         ema = make_ema(agent)
         return cls(cfg=cfg, data=data, out=out, threads=threads, eval_workers=eval_workers,
                    eval_every=t.eval_every if evaluations else 0, agent=agent, optimizer=optimizer,
-                   scheduler=scheduler, ema=ema, batch_gen=batch_gen, info=dataset_info(data))
+                   scheduler=scheduler, ema=ema, batch_gen=batch_gen, info=dataset_info(data), cpu=cpu)
 
     @property
     def last(self) -> Path:
@@ -343,7 +350,12 @@ class _Run:
             raise CheckpointError(f"{self.last} was trained on dataset {payload['dataset']['path']} (fingerprint "
                                   f"{payload['dataset']['fingerprint']}), not {data_path} ({self.data.fingerprint}); "
                                   "use another --out")
+        frozen = {k: v.clone() for k, v in self.agent.state_dict().items() if k.startswith("encoder.crop_cnn.")} \
+            if self.cfg.encoder.appearance == "frozen" else {}
         self.agent.load_state_dict(payload["model"])
+        if any(not torch.equal(v, self.agent.state_dict()[k]) for k, v in frozen.items()):
+            raise CheckpointError(f"{self.last}'s frozen appearance CNN is not {self.out / APPEARANCE_FILE}, whose "
+                                  "features the demos were cached with; use another --out")
         self.optimizer.load_state_dict(payload["optimizer"])
         self.scheduler.load_state_dict(payload["lr_scheduler"])
         self.ema.load_state_dict(payload["ema"])

@@ -26,6 +26,7 @@ from sg_bench.agents.diffusion.normalizer import Normalizer
 from sg_bench.agents.diffusion.transformer import TransformerDenoiser
 from sg_bench.agents.diffusion.unet import ConditionalUnet1D
 from sg_bench.agents.encoders import build_encoder, image_keys
+from sg_bench.agents.encoders.appearance import APPEARANCE_KEYS
 from sg_bench.agents.encoders.scene_graph import graph_keys
 from sg_bench.errors import ConfigError
 
@@ -162,7 +163,7 @@ class DiffusionAgent(nn.Module):
 
     def _normalized(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return {k: (self.normalizer.normalize(k, v.float()) if k in self.norm_keys else v) for k, v in obs.items()
-                if k in self.obs_keys}
+                if k in self.obs_keys or k in APPEARANCE_KEYS}
 
     @torch.no_grad()
     def frozen_features(self, steps: dict[str, np.ndarray], chunk: int = 64) -> np.ndarray:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from sg_bench.agents.encoders.appearance import APPEARANCE_KEYS
 from sg_bench.agents.encoders.lowdim import concat_lowdim, flat_dim, mlp
 
 ROOT_BBOX = (0.0, 1.0, 0.0, 1.0)
@@ -68,6 +69,9 @@ class SceneGraphEncoder(nn.Module):
                                             nn.Linear(shapes["sg_node_embedding"][-1], d))
         else:
             self.crop_cnn = CropCNN(cfg.crop_channels, d)
+        self.frozen_appearance = getattr(cfg, "appearance", "learned") == "frozen"
+        if self.frozen_appearance:  # pretrained as a crop autoencoder, then frozen (`encoders.appearance`)
+            self.crop_cnn.requires_grad_(False)
         self.entity = nn.Embedding(cfg.max_entities + 1, d)  # 0: the root, 1 + k: entity k
         parts = d
         if self.use_bbox:
@@ -92,23 +96,37 @@ class SceneGraphEncoder(nn.Module):
         mask = obs["sg_node_mask"] > 0
         return mask & (obs["sg_node_visible"] > 0) if not self.memory else mask
 
+    def _appearance(self, obs: dict[str, torch.Tensor], mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(BT, N, d) node appearance (zero where masked out) and (BT, d) the root's: from the frozen CNN's cached
+        features when the batch holds them (`APPEARANCE_KEYS`), else from the crops or embeddings."""
+        b, t, n = obs["sg_node_mask"].shape
+        d = self.pos.shape[-1]
+        if self.frozen_appearance and APPEARANCE_KEYS[0] in obs:
+            node = obs[APPEARANCE_KEYS[0]].flatten(0, 1).float() * mask[..., None]
+            return node, obs[APPEARANCE_KEYS[1]].flatten(0, 1).float()
+        key = "sg_node_embedding" if self.embedded else "sg_node_crop"
+        look = self.appearance if self.embedded else self.crop_cnn
+        nodes_in = obs[key].flatten(0, 1)  # (BT, N, C, C, 3) crops or (BT, N, D) embeddings
+        root_in = obs["sg_root_embedding" if self.embedded else "sg_root_crop"].flatten(0, 1)
+        appearance = nodes_in.new_zeros((b * t, n, d), dtype=self.pos.dtype)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen_appearance):
+            if mask.any():
+                appearance[mask] = look(nodes_in[mask].float() if self.embedded else nodes_in[mask]).to(
+                    appearance.dtype)
+            root = look(root_in.float() if self.embedded else root_in)
+        return appearance, root
+
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         b, t, n = obs["sg_node_mask"].shape
         mask = self.node_mask(obs).flatten(0, 1)  # (BT, N)
         d = self.pos.shape[-1]
-        key = "sg_node_embedding" if self.embedded else "sg_node_crop"
-        look = self.appearance if self.embedded else self.crop_cnn
-        nodes_in = obs[key].flatten(0, 1)  # (BT, N, C, C, 3) crops or (BT, N, D) embeddings
-        appearance = nodes_in.new_zeros((b * t, n, d), dtype=self.pos.dtype)
-        if mask.any():
-            appearance[mask] = look(nodes_in[mask].float() if self.embedded else nodes_in[mask]).to(appearance.dtype)
+        appearance, root_look = self._appearance(obs, mask)
         entity = obs["sg_node_entity"].flatten(0, 1).long()
         if int(entity.max()) >= self.max_entities:
             raise ValueError(f"entity index {int(entity.max())} >= max_entities={self.max_entities}: raise "
                              "EncoderConfig.max_entities")
         node_parts = [appearance + self.entity((entity + 1).clamp_min(0))]
-        root_in = obs["sg_root_embedding" if self.embedded else "sg_root_crop"].flatten(0, 1)
-        root_parts = [look(root_in.float() if self.embedded else root_in)[:, None] + self.entity.weight[0]]
+        root_parts = [root_look[:, None] + self.entity.weight[0]]
         if self.use_bbox:
             node_parts.append(self.bbox_mlp(obs["sg_node_bbox"].flatten(0, 1).float()))
             root_parts.append(self.bbox_mlp(self.pos.new_tensor(ROOT_BBOX)).expand(b * t, 1, d))
