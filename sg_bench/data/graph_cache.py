@@ -115,7 +115,7 @@ def _compute(store: EpisodeStore, ctx: _Context, name: str, split: str) -> dict[
                          f"{ctx.instance_names}: the env changed since collection; collect the dataset again")
     frames = {k: store.read_array(name, f"{ctx.camera}_{k}", split) for k in FRAME_KEYS}
     graph = ctx.graph
-    graph.reset()
+    graph.reset(seed=int(attrs["seed"]) if "seed" in attrs else None)  # the seed the wrapper's noise drew from
     steps: dict[str, list[np.ndarray]] = {}
     for t in range(len(frames["rgb"])):
         frame = CameraFrame(frames["rgb"][t], frames["depth"][t], frames["intrinsics"][t], frames["extrinsics"][t],

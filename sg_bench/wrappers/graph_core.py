@@ -34,6 +34,7 @@ from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_e
 from sg_bench.wrappers.perception.frame import CameraFrame
 from sg_bench.wrappers.perception.fusion import FusedCentres
 from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid, touches_border
+from sg_bench.wrappers.perception.noise import NOISE_LEVELS, PerceptionNoise
 from sg_bench.wrappers.perception.tracking import InstanceTracker, Node, ReprojectionTracker, mask_overlap
 
 CENTROIDS = ("frame", "fused")
@@ -105,6 +106,13 @@ class SceneGraphConfig:
     on a large object's centre as more of it is seen, leaves a flat object on its surface, and starts again when
     the views say the object moved (``benchmarks/centroid_fusion.py`` measures both)."""
 
+    noise: str = "oracle"
+    """Perception noise between the detector and the graph (`sg_bench.wrappers.perception.noise`): a level of
+    ``NOISE_LEVELS`` (``"oracle"``, the default: none; ``"mild"``, ``"realistic"``, ``"harsh"``), seeded per
+    episode by its reset seed."""
+    noise_seed: int = 0
+    """A seed of the noise beside the episode's (another draw of the same level)."""
+
     def __post_init__(self):
         object.__setattr__(self, "drop", tuple(self.drop))
         if isinstance(self.image_size, list):
@@ -131,6 +139,10 @@ class SceneGraphConfig:
         if self.centroid not in CENTROIDS:
             raise ConfigError(f"centroid={self.centroid!r}: choose one of {CENTROIDS} ('frame': the current view's "
                               f"centroid, 'fused': the centre of every view's points so far)")
+        if self.noise not in NOISE_LEVELS:
+            raise ConfigError(f"noise={self.noise!r}: use one of {list(NOISE_LEVELS)}")
+        if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int) or self.noise_seed < 0:
+            raise ConfigError(f"noise_seed={self.noise_seed!r} must be a non-negative int")
         if self.centroid == "fused" and self.edge_hold > 0:
             raise ConfigError(f"edge_hold={self.edge_hold} holds a frame centroid through cut views; "
                               "centroid='fused' adds a cut view's points to the others instead: use edge_hold=0 "
@@ -141,7 +153,8 @@ class SceneGraphConfig:
         out = asdict(self)
         for derived in ("memory", "drop", "warn_after"):
             out.pop(derived)
-        for late, default in (("encoder", "crop"), ("edge_hold", 0.0), ("centroid", "frame")):
+        for late, default in (("encoder", "crop"), ("edge_hold", 0.0), ("centroid", "frame"), ("noise", "oracle"),
+                              ("noise_seed", 0)):
             if out[late] == default:  # the default before the field existed: caches built then keep their key
                 out.pop(late)
         if out.get("encoder") == "custom":
@@ -213,6 +226,7 @@ class SceneGraph:
             tracker = InstanceTracker() if config.tracker == "instance" else ReprojectionTracker()
         self.tracker = tracker
         self.encoder = encoder or make_encoder(config)
+        self.noise = PerceptionNoise(config.noise, config.noise_seed)
         t0 = time.perf_counter()
         words = self.extractor.extract(instruction, vocabulary)
         self.entity_objects: dict[str, list[str]] = resolve_entities(words, vocabulary)
@@ -259,8 +273,11 @@ class SceneGraph:
         }
 
     # --------------------------------------------------------------- episodes
-    def reset(self) -> None:
-        """Forget every node: the next `update` is step 0 of a new episode."""
+    def reset(self, seed: int | None = None) -> None:
+        """Forget every node: the next `update` is step 0 of a new episode (`seed`: the episode's reset seed,
+        which seeds the perception noise)."""
+        if hasattr(self, "noise"):
+            self.noise.reset(seed)
         self.nodes: list[Node] = []
         self.fused = FusedCentres(self.config.max_nodes) if self.config.centroid == "fused" else None
         """The fused points of every node (``centroid="fused"``), else None."""
@@ -273,7 +290,7 @@ class SceneGraph:
         "sg_dropped"}``."""
         self.t += 1
         t0 = time.perf_counter()
-        detections = self.detector.detect(frame, self.entities, self.entity_objects)
+        detections = self.noise.detections(self.detector.detect(frame, self.entities, self.entity_objects), frame)
         t1 = time.perf_counter()
         tracker = self.tracker or (InstanceTracker() if all(d.instance_id is not None for d in detections)
                                    else ReprojectionTracker())
@@ -310,6 +327,9 @@ class SceneGraph:
             node.last_seen, node.visible = self.t, True
         if self.fused is not None and visible:
             self._fuse(frame, [(i, seen[i].mask, window) for i, window in zip(visible, windows, strict=True)])
+        if not self.noise.level.is_oracle:
+            for i in visible:
+                self.nodes[i].centroid_offset = self.noise.centroid_offset(self.nodes[i].centroid, frame)
         self._detected.update(d.entity for d in detections)
         self._warn_undetected(frame)
         t3 = time.perf_counter()
@@ -377,7 +397,7 @@ class SceneGraph:
         for i, node in enumerate(self.nodes):
             out["sg_node_mask"][i], out["sg_node_visible"][i] = 1, int(node.visible)
             out["sg_node_entity"][i], out["sg_node_last_seen"][i] = node.entity, node.last_seen
-            out["sg_node_bbox"][i], out["sg_node_centroid"][i] = node.bbox, node.centroid
+            out["sg_node_bbox"][i], out["sg_node_centroid"][i] = node.bbox, node.centroid + node.centroid_offset
             if node.appearance is not None:
                 app[i] = node.appearance
         out[f"sg_root_{self.appearance_key}"] = np.asarray(self.encoder.encode_image(frame.rgb),

@@ -81,6 +81,9 @@ class SceneGraphObservation(gym.Wrapper):
             updates).
         centroid: ``"frame"`` (default: each node's centre from the current view) or ``"fused"`` (the centre of
             the points of every view so far; `SceneGraphConfig.centroid`).
+        noise: perception noise between the detector and the graph, a level of
+            `sg_bench.wrappers.perception.noise.NOISE_LEVELS` (``"oracle"``, the default: none; ``"mild"``,
+            ``"realistic"``, ``"harsh"``), drawn per episode from the reset seed and `noise_seed`.
 
     ``self.config`` is the `SceneGraphConfig` of these settings (``from_config`` builds the wrapper from one;
     the offline graph cache takes the same object).
@@ -90,14 +93,16 @@ class SceneGraphObservation(gym.Wrapper):
                  max_nodes: int = 8, memory: bool = True, drop: tuple[str, ...] = (), tau_m: float = 0.5,
                  extractor=None, detector=None, tracker="auto", encoder="crop", crop_size: int = 32,
                  keep_original: bool = True, image_size: int | tuple[int, int] | None = None,
-                 min_pixels: int = 4, warn_after: int = 50, edge_hold: float = 0.0, centroid: str = "frame"):
+                 min_pixels: int = 4, warn_after: int = 50, edge_hold: float = 0.0, centroid: str = "frame",
+                 noise: str = "oracle", noise_seed: int = 0):
         super().__init__(env)
         tracker_obj = None if isinstance(tracker, str) else tracker
         self.config = SceneGraphConfig(
             camera=camera, instruction=instruction, max_nodes=max_nodes, memory=bool(memory), drop=tuple(drop),
             tau_m=tau_m, crop_size=crop_size, min_pixels=min_pixels,
             tracker=tracker if isinstance(tracker, str) else "auto", image_size=image_size, warn_after=warn_after,
-            edge_hold=edge_hold, centroid=centroid, encoder=encoder if isinstance(encoder, str) else "custom")
+            edge_hold=edge_hold, centroid=centroid, encoder=encoder if isinstance(encoder, str) else "custom",
+            noise=noise, noise_seed=noise_seed)
         if encoder == "custom":
             raise ConfigError("encoder='custom' marks an encoder object: pass the object itself")
         self.adapter = make_adapter(env, camera, instruction, image_size)
@@ -147,7 +152,7 @@ class SceneGraphObservation(gym.Wrapper):
     # ------------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.graph.reset()
+        self.graph.reset(seed=seed)
         self.adapter.new_episode()
         graph, stats = self._update(obs)
         return self._observation(obs, graph), {**info, **stats}

@@ -80,6 +80,25 @@ def test_fused_centroids_offline_equal_the_online_wrapper_under_their_own_key(st
             np.testing.assert_array_equal(frame[key], offline[key], err_msg=key)
 
 
+def test_noisy_graphs_offline_equal_the_online_wrapper_drawn_from_the_episode_seed(store):
+    noisy = GraphConfig(noise="realistic")
+    assert cache_dir(store, GraphConfig(noise="oracle", noise_seed=0)) == cache_dir(store, GraphConfig()), \
+        "the default leaves the key of caches built before the option"
+    assert cache_dir(store, noisy) != cache_dir(store, GraphConfig())
+    assert cache_dir(store, noisy) != cache_dir(store, GraphConfig(noise="realistic", noise_seed=1))
+    names = EpisodeStore(store).episodes()
+    for name in names:
+        offline = graph_episode(store, name, noisy)
+        live = online(store, name, noisy)
+        for key in live:
+            np.testing.assert_array_equal(offline[key], live[key], err_msg=f"{name}/{key}")
+    clean = graph_episode(store, names[0], GraphConfig())
+    noisy0 = graph_episode(store, names[0], noisy)
+    assert noisy0["sg_node_visible"].sum() < clean["sg_node_visible"].sum(), "missed and late detections"
+    both = (clean["sg_node_mask"] > 0) & (noisy0["sg_node_mask"] > 0)
+    assert not np.allclose(clean["sg_node_centroid"][both], noisy0["sg_node_centroid"][both])
+
+
 @pytest.mark.parametrize("mode", [m for m in MODES if m != "memory"])
 def test_each_mode_derived_at_load_equals_the_wrappers_own(store, mode):
     name = EpisodeStore(store).episodes()[0]

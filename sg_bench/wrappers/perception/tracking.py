@@ -36,6 +36,8 @@ class Node:
     visible: bool = False
     centroid_trusted: bool = False
     """The centroid came from a view that `SceneGraphConfig.edge_hold` trusts (not a small mask cut by the edge)."""
+    centroid_offset: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
+    """The perception noise's offset of the reported centre (`PerceptionNoise`), drawn at the node's last view."""
 
 
 class Tracker(Protocol):
