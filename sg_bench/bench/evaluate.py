@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import pickle
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -129,6 +129,18 @@ class EvalConfig:
         return env
 
 
+def with_perception_noise(cfg: EvalConfig, level: str, noise_seed: int = 0) -> EvalConfig:
+    """`cfg` with its scene-graph wrapper's perception noise set to `level` (a `ConfigError` for a policy that
+    observes no graph: the noise sits between the detector and the graph)."""
+    if cfg.graph_kwargs is None:
+        raise ConfigError(f"--perception-noise {level}: {cfg.method} observes no scene graph (the noise sits between "
+                          "the detector and the graph); evaluate a graph policy (scene_graph, visible_objects, ...)")
+    kwargs = {k: v for k, v in cfg.graph_kwargs.items() if k not in ("noise", "noise_seed")}
+    if level != "oracle" or noise_seed:
+        kwargs |= {"noise": level, "noise_seed": int(noise_seed)}
+    return replace(cfg, graph_kwargs=kwargs)
+
+
 def episode_row(cfg: EvalConfig, rec: EpisodeRecord, command: str | None, prov: dict[str, Any]) -> dict[str, Any]:
     """The results row of one episode (columns: `sg_bench.bench.results.COLUMNS`)."""
     ms = rec.ms_per_step()
@@ -137,6 +149,7 @@ def episode_row(cfg: EvalConfig, rec: EpisodeRecord, command: str | None, prov: 
         "train_seed": cfg.train_seed, "seed": rec.seed, "subtasks_completed": rec.subtasks_completed,
         "num_subtasks": len(rec.subtask_names), "success": rec.success, "steps": rec.steps,
         "truncated": rec.truncated, "sim_unstable": bool(rec.final_info.get("sim_unstable", False)),
+        "perception_noise": (cfg.graph_kwargs or {}).get("noise", "oracle") if cfg.graph_kwargs is not None else None,
         **{k: round(v, 4) for k, v in ms.items()},
         "reset_ms": round(1e3 * rec.reset_s, 3), "wall_s": round(rec.wall_s, 3),
         "subtask_names": list(rec.subtask_names), "subtask_success": list(rec.subtask_success),

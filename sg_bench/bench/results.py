@@ -37,7 +37,7 @@ COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "sim_unstable", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s",
     "subtask_names", "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure",
-    "perception_fault", "grasped", "episode_info", "policy_error", "submitted", *STAGE_COLUMNS,
+    "perception_fault", "perception_noise", "grasped", "episode_info", "policy_error", "submitted", *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )

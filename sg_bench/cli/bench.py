@@ -18,6 +18,9 @@ from sg_bench.envs.experts import KNOWLEDGE
 from sg_bench.envs.rollout import EVAL_SEED
 from sg_bench.errors import ConfigError
 from sg_bench.tiers import TIER_NAMES
+from sg_bench.wrappers.perception.noise import NOISE_LEVELS
+
+NOISE_NAMES = tuple(NOISE_LEVELS)
 
 LEADERBOARD_RESULTS = "leaderboard/results.jsonl"  # the committed log: written only when named on purpose
 RESULTS = "outputs/results.jsonl"
@@ -25,7 +28,17 @@ RESULTS = "outputs/results.jsonl"
 
 # ------------------------------------------------------------------ evaluate
 def run_evaluate(args) -> int:
-    from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate, expert_factory, expert_method, expert_policy
+    from dataclasses import replace
+
+    from sg_bench.bench.evaluate import (
+        EvalConfig,
+        eval_seeds,
+        evaluate,
+        expert_factory,
+        expert_method,
+        expert_policy,
+        with_perception_noise,
+    )
     from sg_bench.bench.results import summarize, to_frame
 
     kwargs = parse_kwargs(args.kwarg)
@@ -33,7 +46,8 @@ def run_evaluate(args) -> int:
     own = {"expert": ["tier", "obs_mode"], "policy": ["policy_kwarg", "name", "tier", "obs_mode", "size", "on_error"]}
     kind = next((k for k in ("checkpoint", "expert", "policy") if getattr(args, k) is not None), None)
     command = command_line("evaluate", args, ["checkpoint", "expert", "policy", "env", "episodes", "seed", "kwarg",
-                                              *own.get(kind, []), "set", "results"])  # a checkpoint carries its own
+                                              *own.get(kind, []), "set", "perception_noise", "noise_seed",
+                                              "results"])  # a checkpoint carries its own
     if sum(getattr(args, k) is not None for k in ("checkpoint", "expert", "policy")) != 1:
         raise ConfigError("give exactly one of --checkpoint PATH (a trained agent), --expert "
                           f"{'|'.join(KNOWLEDGE)} (a reference row) or --policy MODULE:FACTORY (your policy)")
@@ -44,6 +58,10 @@ def run_evaluate(args) -> int:
     if args.set and Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
         raise ConfigError(f"--set evaluates a checkpoint other than its cell's recipe; its rows would stand for "
                           f"the cell in {LEADERBOARD_RESULTS}. Write them elsewhere: --results diagnostics/NAME.jsonl")
+    if args.perception_noise is not None and Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
+        raise ConfigError(f"--perception-noise evaluates a cell under noise it was not benchmarked with; its rows "
+                          f"would stand for the cell in {LEADERBOARD_RESULTS}. Write them elsewhere: --results "
+                          "leaderboard/robustness/results.jsonl")
     if args.seed < EVAL_SEED:
         raise ConfigError(f"--seed {args.seed}: evaluation seeds start at {EVAL_SEED} (below it are the demos' "
                           f"and the in-training validation's); give --seed {EVAL_SEED} or more")
@@ -78,6 +96,10 @@ def run_evaluate(args) -> int:
         cfg = EvalConfig(args.env, kwargs, method=expert_method(args.expert), tier=args.tier,
                          obs_mode=args.obs_mode or "state", policy=expert_policy(args.env, args.expert))
         factory = expert_factory(args.expert)
+    if args.perception_noise is not None:
+        cfg = with_perception_noise(cfg, args.perception_noise, args.noise_seed)
+        if args.policy is not None:
+            factory.observation = replace(factory.observation, scene_graph=cfg.graph_kwargs)
     rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed - EVAL_SEED), config=cfg,
                     log=args.results, videos=args.videos, video_dir=args.video_dir, command=command,
                     progress=not args.quiet, workers=args.workers, on_error=args.on_error)
@@ -119,6 +141,11 @@ def add_evaluate(sub, func) -> None:
     p.add_argument("--set", action="append", default=[], metavar="diffusion.FIELD=VALUE",
                    help="a checkpoint's inference-time field, e.g. --set diffusion.n_action_steps=15 (rows go to a "
                         "--results file other than the leaderboard's)")
+    p.add_argument("--perception-noise", default=None, choices=NOISE_NAMES, metavar="LEVEL",
+                   help=f"evaluate a graph policy with perception noise between its detector and its graph, one of "
+                        f"{'/'.join(NOISE_NAMES)} (rows go to a --results file other than the leaderboard's)")
+    p.add_argument("--noise-seed", type=non_negative_int, default=0,
+                   help="--perception-noise: a seed of the noise beside each episode's (default 0)")
     p.add_argument("--results", default=RESULTS,
                    help=f"results log to append to (default {RESULTS}; the leaderboard's is {LEADERBOARD_RESULTS}, "
                         "written only when named)")

@@ -88,6 +88,18 @@ def test_a_frozen_appearance_run_resumes_exactly_loads_and_acts(store, tmp_path)
     action = agent.select_action(obs)
     env.close()
     assert action.shape == env.action_space.shape and np.isfinite(action).all()
+    # the same checkpoint under perception noise: the rows say which, and the noise reaches the graph
+    from sg_bench.bench.results import ResultsLog
+    from sg_bench.cli import main
+
+    ckpt = str(tmp_path / "straight" / "last.pt")
+    for level in ("oracle", "harsh"):
+        assert main(["evaluate", "--checkpoint", ckpt, "--episodes", "1", "--perception-noise", level,
+                     "--results", str(tmp_path / f"{level}.jsonl"), "--quiet"]) == 0
+    clean, harsh = (ResultsLog(tmp_path / f"{lv}.jsonl").rows()[0] for lv in ("oracle", "harsh"))
+    assert (clean["perception_noise"], harsh["perception_noise"]) == ("oracle", "harsh")
+    assert harsh["config"]["graph_kwargs"]["noise"] == "harsh" and "noise" not in clean["config"]["graph_kwargs"]
+    assert "--perception-noise harsh" in harsh["command"] and clean["config_hash"] != harsh["config_hash"]
     # a resumed run whose appearance CNN file was replaced would cache other features: refused
     train(cfg, store, tmp_path / "tampered", progress=False, stop_after=2)
     torch.save({k: v + 1.0 for k, v in saved.items()}, tmp_path / "tampered" / APPEARANCE_FILE)
