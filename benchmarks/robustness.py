@@ -1,0 +1,118 @@
+"""What imperfect perception costs a graph policy: success against the perception-noise level.
+
+    python benchmarks/robustness.py run --checkpoint RUN/snapshots/step_N.pt [--levels oracle,mild,realistic,harsh]
+        [--episodes 50] [--results leaderboard/robustness/results.jsonl]
+    python benchmarks/robustness.py report [--results leaderboard/robustness/results.jsonl]
+        [--out leaderboard/robustness]
+
+``run`` evaluates one checkpoint of a graph method (``scene_graph``, ``visible_objects``, ...) at every level of
+`sg_bench.wrappers.perception.noise.NOISE_LEVELS`, through ``sg-bench evaluate --checkpoint ... --perception-noise
+LEVEL`` on the leaderboard's seeds; the rows are resumable, like every evaluation's. ``report`` writes
+``robustness.csv`` (per task, method, the noise its demos' graphs had in training, and the evaluation's level:
+success with its 95 % Wilson interval) and ``robustness.png`` (success against the level, one panel per task).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+LEVELS = ("oracle", "mild", "realistic", "harsh")
+RESULTS = "leaderboard/robustness/results.jsonl"
+
+
+def run(args) -> int:
+    from sg_bench.cli import main
+
+    levels = args.levels.split(",")
+    Path(args.results).parent.mkdir(parents=True, exist_ok=True)
+    for level in levels:
+        code = main(["evaluate", "--checkpoint", args.checkpoint, "--episodes", str(args.episodes),
+                     "--perception-noise", level, "--results", args.results, "--workers", str(args.workers),
+                     *(["--quiet"] if args.quiet else [])])
+        if code:
+            return code
+    return 0
+
+
+def _trained_noise(row: dict) -> str:
+    cfg = ((row.get("config") or {}).get("policy") or {}).get("agent_config") or {}
+    graph = dict(map(tuple, (cfg.get("obs") or {}).get("graph_kwargs") or []))
+    return graph.get("noise", "oracle")
+
+
+def report(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from sg_bench.bench.results import ResultsLog, wilson
+
+    rows = [r for r in ResultsLog(args.results).rows() if r.get("perception_noise") is not None]
+    if not rows:
+        print(f"{args.results} holds no row of a graph policy under perception noise: run `run` first", file=sys.stderr)
+        return 1
+    df = pd.DataFrame([{"task": r["task"], "scenario": r["scenario"], "method": r["method"],
+                        "train_seed": r.get("train_seed"), "trained_noise": _trained_noise(r),
+                        "noise": r["perception_noise"], "success": bool(r["success"]),
+                        "checkpoint_step": ((r.get("config") or {}).get("policy") or {}).get("checkpoint_step"),
+                        "git_commit": r.get("git_commit"), "machine": r.get("machine")} for r in rows])
+    keys = ["task", "scenario", "method", "trained_noise", "noise"]
+    out = []
+    for key, g in df.groupby(keys, sort=False):
+        k, n = int(g["success"].sum()), len(g)
+        lo, hi = wilson(k, n)
+        out.append({**dict(zip(keys, key, strict=True)), "episodes": n, "successes": k, "success_rate": k / n,
+                    "ci_low": lo, "ci_high": hi, "train_seeds": sorted(set(g["train_seed"].dropna().astype(int))),
+                    "checkpoint_steps": sorted(set(g["checkpoint_step"].dropna().astype(int))),
+                    "git_commits": sorted(set(g["git_commit"].dropna()))})
+    table = pd.DataFrame(out)
+    table["level"] = [LEVELS.index(v) if v in LEVELS else len(LEVELS) for v in table["noise"]]
+    table = table.sort_values(["task", "scenario", "method", "trained_noise", "level"]).drop(columns="level")
+    outdir = Path(args.out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    table.to_csv(outdir / "robustness.csv", index=False)
+    panels = list(table.groupby(["task", "scenario"], sort=True))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.4), squeeze=False)
+    for ax, ((task, scenario), g) in zip(axes[0], panels, strict=True):
+        for (method, trained), h in g.groupby(["method", "trained_noise"], sort=True):
+            x = [LEVELS.index(v) for v in h["noise"]]
+            y = 100 * h["success_rate"].to_numpy()
+            err = [y - 100 * h["ci_low"].to_numpy(), 100 * h["ci_high"].to_numpy() - y]
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=f"{method} (trained {trained})")
+        ax.set_xticks(range(len(LEVELS)), LEVELS)
+        ax.set_ylim(0, 100)
+        ax.set_title(task if scenario == "default" else f"{task} ({scenario})")
+        ax.set_xlabel("perception noise at evaluation")
+        ax.set_ylabel("success (%), 95 % Wilson interval")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(outdir / "robustness.png", dpi=120)
+    print(table.to_string(index=False))
+    print(json.dumps({"wrote": [str(outdir / "robustness.csv"), str(outdir / "robustness.png")]}))
+    return 0
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="verb", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--checkpoint", required=True)
+    r.add_argument("--levels", default=",".join(LEVELS))
+    r.add_argument("--episodes", type=int, default=50)
+    r.add_argument("--results", default=RESULTS)
+    r.add_argument("--workers", type=int, default=1)
+    r.add_argument("--quiet", action="store_true")
+    q = sub.add_parser("report")
+    q.add_argument("--results", default=RESULTS)
+    q.add_argument("--out", default="leaderboard/robustness")
+    args = p.parse_args()
+    return run(args) if args.verb == "run" else report(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
