@@ -7,14 +7,20 @@ store, frame by frame.
 Without --store it collects 2 PineappleBowl demos at 64x64 into a temporary folder. Compared: the number of
 episodes and frames; each episode's rows (``dataset_from_index``/``dataset_to_index``) and, per frame,
 ``episode_index``, ``frame_index``, ``timestamp`` = frame_index / fps; ``observation.state`` and ``action``
-bit for bit with the store's proprio and action; reward, success, per-subtask success, the task string and
-the subtask string; lerobot's own episode-edge padding (``delta_timestamps``: the action after an episode's last
-frame and the state before its first are padding); and every camera's decoded frames against the stored RGB:
-mean absolute error per frame (in 0..255 levels) under --tolerance, and no frame matched better by another
-stored frame of its episode (a frame or episode offset would be). Prints one JSON line (also to --json); exit 1
-when a check fails.
+bit for bit with the store's proprio and action; reward, success, per-subtask success, the task string,
+``subtask_index`` (the subtask being worked on) and the subtask string; lerobot's own episode-edge padding
+(``delta_timestamps``: the action after an episode's last frame and the state before its first are padding); and
+every camera's decoded frames against the stored RGB: mean absolute error per frame (in 0..255 levels) under
+--tolerance, and no frame matched better by another stored frame of its episode (a frame or episode offset would
+be). Prints one JSON line (also to --json); exit 1 when a check fails.
 
-The half that runs under ``--lerobot-python`` (``--load``) imports only lerobot and numpy, never sg_bench.
+The half that runs under ``--lerobot-python`` (``--load``) imports only lerobot, numpy and pandas (a lerobot
+dependency), never sg_bench. It targets lerobot 0.7.1 and keeps reading the older API: where lerobot hands out the
+subtask string itself (``item["subtask"]``, from ``meta.subtasks``), that string is compared; lerobot 0.7 no longer
+loads ``meta/subtasks.parquet`` and hands out only the ``subtask_index`` column, so there the string compared is the
+row ``subtask_index`` of ``meta/subtasks.parquet``, looked up as lerobot looks up ``task`` (``tasks.iloc[i].name``);
+the JSON's ``subtask_source`` says which. The decoder is read from ``video_backend`` or (lerobot 0.7)
+``_video_backend``.
 """
 
 from __future__ import annotations
@@ -38,6 +44,27 @@ SHIFTS = 3
 """Whole-episode offsets tried (frames): the stored frames must fit the decoded ones best unshifted."""
 
 
+def _video_backend(ds) -> str | None:
+    """The decoder a LeRobotDataset uses: ``video_backend`` in older lerobot, ``_video_backend`` in 0.7."""
+    for name in ("video_backend", "_video_backend"):
+        backend = getattr(ds, name, None)
+        if isinstance(backend, str):
+            return backend
+    reader = getattr(ds, "reader", None)
+    return getattr(reader, "_video_backend", None)
+
+
+def _subtask_names(ds, root: str, subtask_index: np.ndarray) -> np.ndarray:
+    """Each frame's subtask string, row `subtask_index` of ``meta/subtasks.parquet`` (``meta.subtasks`` where lerobot
+    still loads it), for a lerobot that does not hand the string out."""
+    table = getattr(ds.meta, "subtasks", None)
+    if table is None:
+        import pandas as pd
+
+        table = pd.read_parquet(Path(root) / "meta" / "subtasks.parquet")
+    return np.array([str(table.iloc[int(i)].name) for i in subtask_index.reshape(-1)])
+
+
 def load_with_lerobot(root: str, dump: str, backend: str | None) -> None:
     """Run under the lerobot Python: everything LeRobotDataset hands out, into `dump` (.npz + .json)."""
     import lerobot
@@ -58,6 +85,13 @@ def load_with_lerobot(root: str, dump: str, backend: str | None) -> None:
             arrays[key] = np.array([it[key] for it in items])
         else:
             arrays[key] = np.stack([it[key].numpy() for it in items])
+    if "subtask" in arrays:
+        subtask_source = "lerobot"
+    elif "subtask_index" in arrays:
+        arrays["subtask"] = _subtask_names(ds, root, arrays["subtask_index"])
+        subtask_source = "meta/subtasks.parquet[subtask_index]"
+    else:
+        subtask_source = None
     eps = ds.meta.episodes
     first = [int(i) for i in eps["dataset_from_index"]]
     last = [int(i) - 1 for i in eps["dataset_to_index"]]
@@ -68,8 +102,9 @@ def load_with_lerobot(root: str, dump: str, backend: str | None) -> None:
     arrays["pad_before_first"] = np.stack([edges[i]["observation.state_is_pad"].numpy() for i in first])
     np.savez(dump + ".npz", **arrays)
     Path(dump + ".json").write_text(json.dumps({
-        "lerobot": lerobot.__version__, "codebase_version": ds.meta.info["codebase_version"],
-        "video_backend": ds.video_backend, "len": len(ds), "num_episodes": ds.num_episodes, "fps": ds.fps,
+        "lerobot": lerobot.__version__, "codebase_version": ds.meta.info.get("codebase_version"),
+        "video_backend": _video_backend(ds), "subtask_source": subtask_source, "len": len(ds),
+        "num_episodes": ds.num_episodes, "fps": ds.fps,
         "from_index": first, "to_index": [i + 1 for i in last], "video_keys": videos,
         "stats_keys": sorted(ds.meta.stats), "load_s": load_s, "read_s": read_s}))
 
@@ -105,7 +140,10 @@ def compare(store_path: Path, loaded: dict, meta: dict, tolerance: float) -> dic
         "success": np.array_equal(loaded["next.success"], done.all(1)),
         "subtask_success": np.array_equal(loaded["next.subtask_success"], done),
         "task": bool((loaded["task"] == instruction).all()),
-        "subtask": loaded["subtask"].tolist() == [subtasks[min(int(p), len(subtasks) - 1)] for p in prev],
+        "subtask_index": "subtask_index" in loaded and np.array_equal(
+            loaded["subtask_index"].reshape(-1), np.minimum(prev, len(subtasks) - 1)),
+        "subtask": "subtask" in loaded and loaded["subtask"].tolist() == [
+            subtasks[min(int(p), len(subtasks) - 1)] for p in prev],
         "pad_after_last": loaded["pad_after_last"].tolist() == [[False, True]] * len(names),
         "pad_before_first": loaded["pad_before_first"].tolist() == [[True, False]] * len(names),
         "stats_cover_features": set(meta["stats_keys"]) >= {"action", "observation.state",
@@ -192,6 +230,7 @@ def main(argv=None) -> int:
         result = compare(store, loaded, meta, args.tolerance)
     result = {"ok": all(result["checks"].values()), **result, "lerobot": meta["lerobot"],
               "codebase_version": meta["codebase_version"], "video_backend": meta["video_backend"],
+              "subtask_source": meta.get("subtask_source"),
               "frames": meta["len"], "episodes": meta["num_episodes"], "pix_fmt": args.pix_fmt, "crf": args.crf,
               "tolerance": args.tolerance, "export_s": round(export_s, 2), "lerobot_load_s": round(meta["load_s"], 2),
               "lerobot_items_per_s": round(meta["len"] / meta["read_s"], 1)}

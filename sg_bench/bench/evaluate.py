@@ -112,11 +112,12 @@ class EvalConfig:
 
     @property
     def hash(self) -> str:
-        """The evaluated configuration's identity: everything but where a checkpoint file lies (its content is in
-        ``policy["checkpoint_sha256"]``), so a run moved to another folder or machine keeps its rows."""
+        """The evaluated configuration's identity: everything but where a checkpoint file lies and what training it
+        cost (both follow from its content, ``policy["checkpoint_sha256"]``), so a run moved to another folder or
+        machine keeps its rows."""
         d = self.to_dict()
         if isinstance(d.get("policy"), dict):
-            d["policy"] = {k: v for k, v in d["policy"].items() if k != "checkpoint"}
+            d["policy"] = {k: v for k, v in d["policy"].items() if k not in ("checkpoint", "checkpoint_cpu_s")}
         return config_hash(d)
 
     def make_env(self, render: bool = False) -> gym.Env:

@@ -289,11 +289,17 @@ def _failures(r) -> str:
     return text
 
 
+def _cost(r) -> str:
+    """A cell's training CPU minutes (where known) and its evaluation's minutes."""
+    train = r.get("train_cpu_minutes")
+    return f"{'-' if train is None or pd.isna(train) else f'{train:.0f}'} / {r['eval_minutes']:.0f}"
+
+
 def _table(summary: pd.DataFrame) -> list[str]:
     names = list(summary["subtask_names"].iloc[0])
     head = ["method", "episodes", "success (95 % Wilson)", *[f"reached {n}" for n in names], "no subtask",
             "failed: perception / policy", "mean steps", "ms/step env / perception / policy", "train seeds",
-            "eval seeds"]
+            "eval seeds", "cost: train CPU / eval min"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
     by_method = {r["method"]: r for _, r in summary.iterrows()}
     for method in method_order(summary["method"]):
@@ -304,7 +310,8 @@ def _table(summary: pd.DataFrame) -> list[str]:
         cells = [label, str(int(r["episodes"])),
                  f"{_pct(r['success_rate'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]",
                  *[_pct(v) for v in r["reached"]], _pct(r["none_done"]), _failures(r), f"{r['mean_steps']:.0f}",
-                 f"{r['env_ms']:.2f} / {r['perception_ms']:.2f} / {r['policy_ms']:.2f}", seeds, f"{lo}-{hi}"]
+                 f"{r['env_ms']:.2f} / {r['perception_ms']:.2f} / {r['policy_ms']:.2f}", seeds, f"{lo}-{hi}",
+                 _cost(r)]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -504,6 +511,28 @@ def _readme_task(td: pd.DataFrame, tt: pd.DataFrame, tier: str, task: str,
     return lines
 
 
+def with_curve_costs(summary: pd.DataFrame, curves: Path) -> pd.DataFrame:
+    """`summary` with the training CPU minutes its rows do not hold taken from the learning curves of the cells'
+    own runs (`benchmarks/learning_curves.py`: each current run's CPU minutes at its last evaluation, summed over
+    the cell's training seeds); ``train_cpu_from`` says where each figure came from."""
+    out = summary.copy()
+    out["train_cpu_from"] = ["rows" if pd.notna(v) else None for v in out["train_cpu_minutes"]]
+    if not curves.exists():
+        return out
+    c = pd.read_csv(curves)
+    c = c[c["current"].astype(bool)]
+    last = c.sort_values("step").groupby(["tier", "task", "scenario", "method", "seed"])["cpu_minutes"].last()
+    for i, r in out.iterrows():
+        if pd.notna(r["train_cpu_minutes"]) or not r["train_seeds"]:
+            continue
+        label = "default" if r["scenario"] == "default" else r["scenario"].replace("=", "")
+        got = [last.get((r["tier"], r["task"], label, r["method"], s)) for s in r["train_seeds"]]
+        if all(v is not None for v in got):
+            out.at[i, "train_cpu_minutes"] = float(sum(got))
+            out.at[i, "train_cpu_from"] = "learning curves"
+    return out
+
+
 def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_REPS) -> dict[str, list[Path]]:
     """Rebuild the tables, every plot and README.md in `out_dir` from the results logs `results`; the aggregate
     intervals use `reps` bootstrap replicates (seed `aggregate.BOOTSTRAP_SEED`)."""
@@ -514,7 +543,7 @@ def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_
                           "`sg-bench sweep` first")
     rows, superseded = current_rows(rows)
     df = to_frame(rows)
-    summary = summarize(df)
+    summary = with_curve_costs(summarize(df), out_dir / "learning_curves" / "curves.csv")
     written = {"tables": write_tables(df, out_dir)}
     flat = summary.copy()
     for col in ("subtask_names", "reached", "reached_ci", "train_seeds", "seed_success", "seed_range", "commits",

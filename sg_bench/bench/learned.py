@@ -236,7 +236,7 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
         image_size=int(ds.get("image_size") or get_tier(cfg.tier).image_size),
         graph_kwargs=graph_wrapper_kwargs(cfg) if cfg.obs.scene_graph else None, train_seed=cfg.train.seed,
         policy={"checkpoint": str(path), "checkpoint_sha256": file_sha256(path),
-                "checkpoint_step": agent.checkpoint_step,
+                "checkpoint_step": agent.checkpoint_step, "checkpoint_cpu_s": agent.checkpoint_cpu_s,
                 "dataset_fingerprint": ds.get("fingerprint"), "agent_config": config_to_dict(cfg)})
 
 

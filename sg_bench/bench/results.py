@@ -37,7 +37,8 @@ COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "sim_unstable", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s",
     "subtask_names", "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure",
-    "perception_fault", "perception_noise", "grasped", "episode_info", "policy_error", "submitted", *STAGE_COLUMNS,
+    "perception_fault", "perception_noise", "train_cpu_s", "grasped", "episode_info", "policy_error", "submitted",
+    *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
@@ -192,6 +193,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
         return (r.get("config") or {}).get("policy") or {}
     extra = [{"perception_fault": had_fault(r.get("perception_errors")),
               "dataset_fingerprint": policy(r).get("dataset_fingerprint"),
+              "train_cpu_s": policy(r).get("checkpoint_cpu_s"),
               "submitted": policy(r) if policy(r).get("submitted") else None}
              for r in rows]
     df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, extra, strict=True)],
@@ -204,6 +206,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     df["episode_info"] = [json.dumps(v, sort_keys=True) if v is not None else None for v in df["episode_info"]]
     df["train_seed"] = df["train_seed"].astype("Int64")
     df["out_of_view_steps"] = df["out_of_view_steps"].astype("Float64")
+    df["train_cpu_s"] = df["train_cpu_s"].astype("Float64")
     return df.sort_values([*CELL_KEYS, "train_seed", "seed"], kind="stable").reset_index(drop=True)
 
 
@@ -228,10 +231,20 @@ def wilson(successes: int, n: int) -> tuple[float, float]:
     return float(ci.low), float(ci.high)
 
 
+def _train_cpu_minutes(g: pd.DataFrame) -> float | None:
+    """The training CPU minutes of a cell's checkpoints, summed over its training seeds (each seed's checkpoint
+    once), or None when a row does not say (rows of experts, and rows logged before the checkpoints' cost was)."""
+    cost = g.dropna(subset=["train_seed"])
+    if cost.empty or cost["train_cpu_s"].isna().any():
+        return None
+    return float(cost.groupby("train_seed")["train_cpu_s"].max().sum()) / 60
+
+
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
     """One row per cell (task, scenario, method, tier): episodes, success with its Wilson interval, the
     fraction reaching each subtask in order (``reached`` = P(subtasks_completed >= k), k = 1..K), the fraction with
-    no subtask done, mean steps and mean ms per step per component."""
+    no subtask done, mean steps, mean ms per step per component, and the cell's cost: the training CPU minutes of
+    its checkpoints (`_train_cpu_minutes`) and the evaluation's minutes (the episodes' wall time)."""
     out = []
     for cell, g in df.groupby(list(CELL_KEYS), sort=True):
         n, k = len(g), int(g["success"].sum())
@@ -261,6 +274,7 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                     **{c: (float(g[c].mean()) if g[c].notna().any() else None) for c in STAGE_COLUMNS},
                     "train_seeds": [s for s, _, _ in per_seed], "seed_success": per_seed,
                     "seed_range": (int(g["seed"].min()), int(g["seed"].max())),
+                    "train_cpu_minutes": _train_cpu_minutes(g), "eval_minutes": float(g["wall_s"].sum()) / 60,
                     "commits": sorted(set(g["git_commit"])), "commands": sorted(set(g["command"].dropna()))})
     return pd.DataFrame(out)
 

@@ -143,6 +143,31 @@ def _rows(method, done, num=2, task="PineappleBowl", scenario="default", tier="q
             for i, d in enumerate(done)]
 
 
+def test_a_cells_cost_is_its_checkpoints_training_cpu_and_its_evaluation_time(tmp_path):
+    import pandas as pd
+
+    from sg_bench.bench.leaderboard import with_curve_costs
+
+    rows = []
+    for seed, cpu_s in ((0, 600.0), (1, 900.0)):
+        for r in _rows("scene_graph", [2, 1, 0]):
+            rows.append(r | {"train_seed": seed, "config": {"policy": {"checkpoint_cpu_s": cpu_s}}})
+    s = summarize(to_frame(rows)).iloc[0]
+    assert s["train_cpu_minutes"] == pytest.approx((600 + 900) / 60), "each seed's checkpoint once"
+    assert s["eval_minutes"] == pytest.approx(6 * 0.5 / 60)
+    older = summarize(to_frame(_rows("rgb", [2, 1]))).iloc[0]
+    assert older["train_cpu_minutes"] is None, "rows that do not say leave it unknown, not zero"
+    # the learning curves of the cells' own runs fill in what the rows do not hold
+    summary = summarize(to_frame([r | {"train_seed": 0} for r in _rows("rgb", [2, 1])]))
+    curves = tmp_path / "curves.csv"
+    pd.DataFrame([{"tier": "quick", "task": "PineappleBowl", "scenario": "default", "method": "rgb", "seed": 0,
+                   "current": c, "step": st, "cpu_minutes": m}
+                  for c, st, m in ((True, 2000, 7.0), (True, 4000, 12.5), (False, 8000, 99.0))]).to_csv(curves)
+    filled = with_curve_costs(summary, curves).iloc[0]
+    assert (filled["train_cpu_minutes"], filled["train_cpu_from"]) == (12.5, "learning curves")
+    assert with_curve_costs(summary, tmp_path / "none.csv").iloc[0]["train_cpu_from"] is None
+
+
 def test_summary_reaches_and_intervals():
     df = to_frame(_rows("scene_graph", [2] * 4 + [1] * 3 + [0] * 3))
     s = summarize(df).iloc[0]

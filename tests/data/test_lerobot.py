@@ -329,6 +329,26 @@ def test_roundtrip_checker_catches_offsets_and_changed_values(export, store):
     assert not rt.compare(store, dict(loaded, action=action), meta, TOLERANCE)["checks"]["action_exact"]
     moved = dict(meta, from_index=[0, bounds[1] + 1])
     assert not rt.compare(store, loaded, moved, TOLERANCE)["checks"]["episode_bounds"]
+    # the subtask worked on, by index and by name: one frame moved on early, or no name handed out at all
+    early = loaded["subtask_index"].copy()
+    early[np.flatnonzero(np.diff(early) == 1)[0]] = 1
+    checks = rt.compare(store, dict(loaded, subtask_index=early), meta, TOLERANCE)["checks"]
+    assert not checks["subtask_index"] and checks["subtask"]
+    nameless = {k: v for k, v in loaded.items() if k != "subtask"}
+    assert not rt.compare(store, nameless, meta, TOLERANCE)["checks"]["subtask"]
+
+
+@pytest.mark.skipif(LEROBOT_PYTHON is None, reason="lerobot is not importable here and LEROBOT_PYTHON is unset")
+def test_roundtrip_names_subtasks_from_the_table_when_lerobot_does_not(export):
+    """lerobot 0.7 hands out `subtask_index` and no `subtask`: the loader half names it from meta/subtasks.parquet."""
+    code = ("import sys, numpy as np; sys.path.insert(0, sys.argv[1]); import lerobot_roundtrip as rt\n"
+            "from lerobot.datasets.lerobot_dataset import LeRobotDataset\n"
+            "ds = LeRobotDataset(rt.REPO_ID, root=sys.argv[2], video_backend='pyav')\n"
+            "print(rt._video_backend(ds), *rt._subtask_names(ds, sys.argv[2], np.array([[0], [1], [0]])))")
+    run = subprocess.run([LEROBOT_PYTHON, "-c", code, str(ROUNDTRIP.parent), str(export)], capture_output=True,
+                         text=True)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.split() == ["pyav", "pick", "place", "pick"]
 
 
 @pytest.mark.skipif(LEROBOT_PYTHON is None, reason="lerobot is not importable here and LEROBOT_PYTHON is unset (or "

@@ -130,6 +130,7 @@ class DiffusionAgent(nn.Module):
             ema.copy_to(agent.parameters())
         agent.dataset = payload["dataset"]
         agent.checkpoint_step = payload.get("step")
+        agent.checkpoint_cpu_s = payload.get("cpu_s")
         return agent.eval()
 
     def with_inference(self, items: list[str] | tuple[str, ...]) -> DiffusionAgent:
