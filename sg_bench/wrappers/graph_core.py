@@ -106,6 +106,11 @@ class SceneGraphConfig:
     on a large object's centre as more of it is seen, leaves a flat object on its surface, and starts again when
     the views say the object moved (``benchmarks/centroid_fusion.py`` measures both)."""
 
+    detector: str = "ground_truth"
+    """Who finds the objects: ``"ground_truth"`` (the simulator's instance segmentation, `GroundTruthDetector`)
+    or ``"learned:PATH"`` (`LearnedDetector`: a segmentation network from RGB alone, saved by
+    `sg_bench.wrappers.perception.segmenter.train_segmenter`). ``"custom"`` marks a detector object given to the
+    wrapper (the offline cache refuses it: it cannot be rebuilt from the config)."""
     noise: str = "oracle"
     """Perception noise between the detector and the graph (`sg_bench.wrappers.perception.noise`): a level of
     ``NOISE_LEVELS`` (``"oracle"``, the default: none; ``"mild"``, ``"realistic"``, ``"harsh"``), seeded per
@@ -127,10 +132,7 @@ class SceneGraphConfig:
             raise ConfigError(f"crop_size={self.crop_size} must be within [8, 224]")
         if self.min_pixels < 1:
             raise ConfigError(f"min_pixels={self.min_pixels} must be at least 1")
-        if not (self.encoder in ("crop", "custom") or (self.encoder.startswith("dinov2:") and len(self.encoder) > 7)):
-            raise ConfigError(f"encoder={self.encoder!r}: use 'crop' or 'dinov2:PATH' (a local DINOv2 checkpoint)")
-        if self.tracker not in TRACKERS:
-            raise ConfigError(f"tracker={self.tracker!r}: choose one of {TRACKERS}")
+        self._check_components()
         if self.warn_after < 1:
             raise ConfigError(f"warn_after={self.warn_after} must be at least 1 step")
         if not 0.0 <= self.edge_hold < 1.0:
@@ -139,14 +141,25 @@ class SceneGraphConfig:
         if self.centroid not in CENTROIDS:
             raise ConfigError(f"centroid={self.centroid!r}: choose one of {CENTROIDS} ('frame': the current view's "
                               f"centroid, 'fused': the centre of every view's points so far)")
-        if self.noise not in NOISE_LEVELS:
-            raise ConfigError(f"noise={self.noise!r}: use one of {list(NOISE_LEVELS)}")
-        if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int) or self.noise_seed < 0:
-            raise ConfigError(f"noise_seed={self.noise_seed!r} must be a non-negative int")
         if self.centroid == "fused" and self.edge_hold > 0:
             raise ConfigError(f"edge_hold={self.edge_hold} holds a frame centroid through cut views; "
                               "centroid='fused' adds a cut view's points to the others instead: use edge_hold=0 "
                               "with it")
+
+    def _check_components(self) -> None:
+        """The perception components the config names: encoder, tracker, detector and noise."""
+        if not (self.encoder in ("crop", "custom") or (self.encoder.startswith("dinov2:") and len(self.encoder) > 7)):
+            raise ConfigError(f"encoder={self.encoder!r}: use 'crop' or 'dinov2:PATH' (a local DINOv2 checkpoint)")
+        if self.tracker not in TRACKERS:
+            raise ConfigError(f"tracker={self.tracker!r}: choose one of {TRACKERS}")
+        if not (self.detector in ("ground_truth", "custom")
+                or (self.detector.startswith("learned:") and len(self.detector) > 8)):
+            raise ConfigError(f"detector={self.detector!r}: use 'ground_truth' or 'learned:PATH' (a file saved by "
+                              "train_segmenter)")
+        if self.noise not in NOISE_LEVELS:
+            raise ConfigError(f"noise={self.noise!r}: use one of {list(NOISE_LEVELS)}")
+        if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int) or self.noise_seed < 0:
+            raise ConfigError(f"noise_seed={self.noise_seed!r} must be a non-negative int")
 
     def memory_graph_fields(self) -> dict[str, Any]:
         """The fields that decide the stored memory graph (all but the modes and the warning)."""
@@ -154,13 +167,28 @@ class SceneGraphConfig:
         for derived in ("memory", "drop", "warn_after"):
             out.pop(derived)
         for late, default in (("encoder", "crop"), ("edge_hold", 0.0), ("centroid", "frame"), ("noise", "oracle"),
-                              ("noise_seed", 0)):
+                              ("noise_seed", 0), ("detector", "ground_truth")):
             if out[late] == default:  # the default before the field existed: caches built then keep their key
                 out.pop(late)
+        if out.get("detector") == "custom":
+            raise ConfigError("a graph built with a detector object has no reproducible config: the offline cache "
+                              "needs detector='ground_truth' or 'learned:PATH'")
         if out.get("encoder") == "custom":
             raise ConfigError("a graph built with an encoder object has no reproducible config: the offline cache "
                               "needs encoder='crop' or 'dinov2:PATH'")
         return out
+
+
+def make_detector(config: SceneGraphConfig):
+    """The detector `config.detector` names (`GroundTruthDetector`, or `LearnedDetector` from its file)."""
+    if config.detector == "ground_truth":
+        return GroundTruthDetector(config.min_pixels)
+    if config.detector.startswith("learned:"):
+        from sg_bench.wrappers.perception.segmenter import LearnedDetector  # torch
+
+        return LearnedDetector(config.detector[len("learned:"):], config.min_pixels)
+    raise ConfigError("detector='custom' names a detector object given to the wrapper: pass it again "
+                      "(an offline graph pass needs detector='ground_truth' or 'learned:PATH')")
 
 
 def make_encoder(config: SceneGraphConfig):
@@ -221,7 +249,7 @@ class SceneGraph:
         self.config, self.source, self.warn_each_entity = config, source, warn_each_entity
         self.instruction = instruction
         self.extractor = extractor or VocabularyExtractor()
-        self.detector = detector or GroundTruthDetector(config.min_pixels)
+        self.detector = detector or make_detector(config)
         if tracker is None and config.tracker != "auto":
             tracker = InstanceTracker() if config.tracker == "instance" else ReprojectionTracker()
         self.tracker = tracker

@@ -64,7 +64,8 @@ class SceneGraphObservation(gym.Wrapper):
         drop: node attributes to zero, a subset of ``("centroid", "bbox")`` (the paper's ablations).
         tau_m: mask-overlap threshold below which a detection starts a new node.
         extractor: entity extractor (default `VocabularyExtractor`; `LLMExtractor` for the paper's LLM).
-        detector: default `GroundTruthDetector` (simulator instance segmentation, `min_pixels`).
+        detector: ``"ground_truth"`` (the default, `GroundTruthDetector`: the simulator's instance segmentation,
+            `min_pixels`), ``"learned:PATH"`` (`LearnedDetector`: RGB alone) or a detector object.
         tracker: an object, or ``"auto"`` (default: `InstanceTracker` when the detector reports instance ids,
             else `ReprojectionTracker`), ``"instance"``, ``"reprojection"``.
         encoder: ``"crop"`` (default), ``"dinov2:PATH"`` (frozen DINOv2 from a local checkpoint folder) or an
@@ -102,15 +103,17 @@ class SceneGraphObservation(gym.Wrapper):
             tau_m=tau_m, crop_size=crop_size, min_pixels=min_pixels,
             tracker=tracker if isinstance(tracker, str) else "auto", image_size=image_size, warn_after=warn_after,
             edge_hold=edge_hold, centroid=centroid, encoder=encoder if isinstance(encoder, str) else "custom",
-            noise=noise, noise_seed=noise_seed)
-        if encoder == "custom":
-            raise ConfigError("encoder='custom' marks an encoder object: pass the object itself")
+            noise=noise, noise_seed=noise_seed,
+            detector=detector if isinstance(detector, str) else ("ground_truth" if detector is None else "custom"))
+        for name, value in (("encoder", encoder), ("detector", detector)):
+            if value == "custom":
+                raise ConfigError(f"{name}='custom' marks a {name} object: pass the object itself")
         self.adapter = make_adapter(env, camera, instruction, image_size)
         self.instruction = self.adapter.instruction
         if self.config.camera is None and hasattr(self.adapter, "camera"):
             self.config = replace(self.config, camera=self.adapter.camera)
         self.graph = scene_graph_for(self.adapter, self.config, env_name(env), extractor=extractor,
-                                     detector=detector, tracker=tracker_obj,
+                                     detector=None if isinstance(detector, str) else detector, tracker=tracker_obj,
                                      encoder=None if isinstance(encoder, str) else encoder)
         self.keep_original = keep_original
         self.observation_space = self._make_space()
