@@ -165,6 +165,15 @@ class LearnedDetector:
             probs = self._torch.softmax(self.net(x)[0], 0)
         return probs.argmax(0).numpy(), probs.numpy()
 
+    def labels(self, rgb: np.ndarray, chunk: int = 64) -> np.ndarray:
+        """(N, H, W) class labels of a batch of frames (N, H, W, 3)."""
+        out = []
+        with self._torch.no_grad():
+            for i in range(0, len(rgb), chunk):
+                x = self._torch.as_tensor(np.ascontiguousarray(rgb[i:i + chunk])).permute(0, 3, 1, 2).float()
+                out.append(self.net(x / 127.5 - 1.0).argmax(1).numpy())
+        return np.concatenate(out) if out else np.zeros((0, *rgb.shape[1:3]), np.int64)
+
     def detect(self, frame: CameraFrame, entities: list[str], entity_objects: dict[str, list[str]]) -> list[Detection]:
         labels, probs = self.predict(frame.rgb)
         out = []
@@ -185,10 +194,10 @@ def detection_quality(detector: LearnedDetector, rgb: np.ndarray, segmentation: 
     matches, and the counts; against the simulator's segmentation of the same frames."""
     truth = labels_of(segmentation, instance_names, detector.classes)
     stats = {n: {"present": 0, "predicted": 0, "matched": 0, "iou_sum": 0.0} for n in detector.classes}
+    predicted = detector.labels(rgb)
     for t in range(len(rgb)):
-        pred, _ = detector.predict(rgb[t])
         for c, name in enumerate(detector.classes, start=1):
-            gt, pr = truth[t] == c, pred == c
+            gt, pr = truth[t] == c, predicted[t] == c
             s = stats[name]
             has_gt, has_pr = gt.sum() >= min_pixels, pr.sum() >= min_pixels
             s["present"] += int(has_gt)
