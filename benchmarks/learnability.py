@@ -13,7 +13,8 @@ an in-training evaluation on 20 validation seeds every ``--steps / 10`` steps. B
 (8k steps, from ``leaderboard/learning_curves/curves.csv``: the committed cells' runs), and writes ``curves.csv``
 (one row per evaluation, with epochs = samples seen / training windows where the run recorded its windows),
 ``summary.csv`` (per scenario and run: best in-training success, where it was reached, the last point) and
-``learnability.png`` (success against CPU minutes, one panel per scenario).
+``learnability.png`` (success against CPU minutes, one panel per scenario), and copies each run's logs
+(`RUN_LOGS`) to ``OUT/runs/<scenario>/``.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import argparse
 import csv
 import json
 import platform
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -38,6 +40,7 @@ SCENARIOS = {
     "HeatUpTeaLong": ("sg_bench/HeatUpTeaLong-v0", {}),
 }
 DEMOS = 200
+RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")
 
 
 def _commit() -> str:
@@ -75,6 +78,16 @@ def _scenario_label(kwargs: dict) -> str:
 
 def _windows(config: dict) -> int | None:
     return (config.get("dataset") or {}).get("train_windows")
+
+
+def copy_run_logs(root: Path, dest_root: Path) -> None:
+    """Each run's own logs (`RUN_LOGS`, small) to ``dest_root/<scenario>/``, beside the tables."""
+    for run in sorted(root.glob("*/oracle_state_*/")):
+        dest = dest_root / run.parent.name
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in RUN_LOGS:
+            if (run / name).exists():
+                shutil.copyfile(run / name, dest / name)
 
 
 def report(args) -> int:
@@ -151,7 +164,9 @@ def report(args) -> int:
     axes[0][0].set_ylabel("in-training success (20 seeds)")
     fig.tight_layout()
     fig.savefig(out / "learnability.png", dpi=110)
-    print(f"wrote {out / 'curves.csv'}, {out / 'summary.csv'}, {out / 'learnability.png'}")
+    copy_run_logs(root, out / "runs")
+    print(f"wrote {out / 'curves.csv'}, {out / 'summary.csv'}, {out / 'learnability.png'} and the runs' logs "
+          f"under {out / 'runs'}")
     return 0
 
 
