@@ -1,6 +1,7 @@
 """A detector that does not read the simulator: trained on a task's own frames, measured against the simulator.
 
-    python benchmarks/learned_detector.py [--store STORE] [--third-party Reacher-v5] [--steps 1500]
+    python benchmarks/learned_detector.py [--store STORE] [--third-party Reacher-v5] [--third-party-size 96]
+        [--steps 1500]
         [--out leaderboard/diagnostics/learned_detector]
 
 For an sg_bench store (default: the quick tier's PineappleBowl demos, which ``--store`` names): `train_segmenter`
@@ -116,6 +117,7 @@ def main() -> int:
     p.add_argument("--store", default="runs/speed/PineappleBowl/data")
     p.add_argument("--third-party", default="Reacher-v5")
     p.add_argument("--instruction", default="move the fingertip to the target")
+    p.add_argument("--third-party-size", type=int, default=96, help="the third-party env's render size")
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--out", default="leaderboard/diagnostics/learned_detector")
     args = p.parse_args()
@@ -133,14 +135,14 @@ def main() -> int:
     rgb_t, seg_t, inst_t = frames_from_store(args.store, episodes=test_eps)
     result = {"task": task, "train": info, "quality": detection_quality(det, rgb_t, seg_t, inst_t),
               "graph": graph_agreement(args.store, names[test_eps], det)}
-    tp_rgb, tp_seg, tp_names = env_frames(args.third_party, args.instruction, range(40), 50, 64)
+    tp_rgb, tp_seg, tp_names = env_frames(args.third_party, args.instruction, range(40), 50, args.third_party_size)
     n_train = 30 * 50
     tp_info = train_segmenter(tp_rgb[:n_train], tp_seg[:n_train], tp_names, out / "segmenter_third_party.pt",
                               steps=args.steps)
     tp_det = LearnedDetector(out / "segmenter_third_party.pt")
     tp_quality = detection_quality(tp_det, tp_rgb[n_train:], tp_seg[n_train:], tp_names)
     env = SceneGraphObservation(gym.make(args.third_party), instruction=args.instruction, camera="free",
-                                image_size=64, detector=tp_det)
+                                image_size=args.third_party_size, detector=tp_det)
     obs, _ = env.reset(seed=100_000)
     nodes = []
     for _ in range(50):
