@@ -43,6 +43,11 @@ def _trained_noise(row: dict) -> str:
     return graph.get("noise", "oracle")
 
 
+def _appearance(row: dict) -> str:
+    cfg = ((row.get("config") or {}).get("policy") or {}).get("agent_config") or {}
+    return (cfg.get("encoder") or {}).get("appearance", "learned")
+
+
 def report(args) -> int:
     import matplotlib
 
@@ -58,10 +63,11 @@ def report(args) -> int:
         return 1
     df = pd.DataFrame([{"task": r["task"], "scenario": r["scenario"], "method": r["method"],
                         "train_seed": r.get("train_seed"), "trained_noise": _trained_noise(r),
+                        "appearance": _appearance(r),
                         "noise": r["perception_noise"], "success": bool(r["success"]),
                         "checkpoint_step": ((r.get("config") or {}).get("policy") or {}).get("checkpoint_step"),
                         "git_commit": r.get("git_commit"), "machine": r.get("machine")} for r in rows])
-    keys = ["task", "scenario", "method", "trained_noise", "noise"]
+    keys = ["task", "scenario", "method", "appearance", "trained_noise", "noise"]
     out = []
     for key, g in df.groupby(keys, sort=False):
         k, n = int(g["success"].sum()), len(g)
@@ -72,18 +78,20 @@ def report(args) -> int:
                     "git_commits": sorted(set(g["git_commit"].dropna()))})
     table = pd.DataFrame(out)
     table["level"] = [LEVELS.index(v) if v in LEVELS else len(LEVELS) for v in table["noise"]]
-    table = table.sort_values(["task", "scenario", "method", "trained_noise", "level"]).drop(columns="level")
+    table = table.sort_values(["task", "scenario", "method", "appearance", "trained_noise", "level"]).drop(
+        columns="level")
     outdir = Path(args.out)
     outdir.mkdir(parents=True, exist_ok=True)
     table.to_csv(outdir / "robustness.csv", index=False)
     panels = list(table.groupby(["task", "scenario"], sort=True))
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.4), squeeze=False)
     for ax, ((task, scenario), g) in zip(axes[0], panels, strict=True):
-        for (method, trained), h in g.groupby(["method", "trained_noise"], sort=True):
+        for (method, appearance, trained), h in g.groupby(["method", "appearance", "trained_noise"], sort=True):
             x = [LEVELS.index(v) for v in h["noise"]]
             y = 100 * h["success_rate"].to_numpy()
             err = [y - 100 * h["ci_low"].to_numpy(), 100 * h["ci_high"].to_numpy() - y]
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=f"{method} (trained {trained})")
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3,
+                        label=f"{method}, {appearance} appearance, trained {trained}")
         ax.set_xticks(range(len(LEVELS)), LEVELS)
         ax.set_ylim(0, 100)
         ax.set_title(task if scenario == "default" else f"{task} ({scenario})")
@@ -92,8 +100,22 @@ def report(args) -> int:
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(outdir / "robustness.png", dpi=120)
+    lines = ["# What imperfect perception costs a graph policy", "",
+             f"Written by `python benchmarks/robustness.py report --results {args.results} --out {args.out}` from "
+             "the rows of `python benchmarks/robustness.py run --checkpoint ...` (`sg-bench evaluate --perception-noise"
+             " LEVEL` on the leaderboard's seeds). Do not edit by hand. The levels are defined in "
+             "[docs/scene_graph.md](../../docs/scene_graph.md#perception-noise-noiseoracle-mild-realistic-or-harsh).",
+             "", "![success against the perception-noise level](robustness.png)", "",
+             "| task | method | node appearance | trained under | evaluated under | episodes | success (95 % Wilson) "
+             "| checkpoint step |", "|---|---|---|---|---|---:|---:|---:|"]
+    for _, r in table.iterrows():
+        lines.append(f"| {r['task']} ({r['scenario']}) | `{r['method']}` | {r['appearance']} | {r['trained_noise']} | "
+                     f"{r['noise']} | "
+                     f"{r['episodes']} | {100 * r['success_rate']:.0f} % [{100 * r['ci_low']:.0f}, "
+                     f"{100 * r['ci_high']:.0f}] | {', '.join(map(str, r['checkpoint_steps']))} |")
+    (outdir / "README.md").write_text("\n".join(lines) + "\n")
     print(table.to_string(index=False))
-    print(json.dumps({"wrote": [str(outdir / "robustness.csv"), str(outdir / "robustness.png")]}))
+    print(json.dumps({"wrote": [str(outdir / n) for n in ("robustness.csv", "robustness.png", "README.md")]}))
     return 0
 
 
