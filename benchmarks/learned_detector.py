@@ -36,6 +36,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import sg_bench  # noqa: E402,F401
+from sg_bench.data.graph_cache import frames_from_store  # noqa: E402
 from sg_bench.data.store import EpisodeStore  # noqa: E402
 from sg_bench.wrappers import SceneGraphObservation  # noqa: E402
 from sg_bench.wrappers.graph_core import SceneGraph, SceneGraphConfig  # noqa: E402
@@ -43,7 +44,6 @@ from sg_bench.wrappers.perception.frame import CameraFrame  # noqa: E402
 from sg_bench.wrappers.perception.segmenter import (  # noqa: E402
     LearnedDetector,
     detection_quality,
-    frames_from_store,
     train_segmenter,
 )
 

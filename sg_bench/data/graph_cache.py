@@ -246,6 +246,20 @@ class _Cache:
 
 
 # ---------------------------------------------------------------------------------------------- public API
+def frames_from_store(store_path, camera: str | None = None, episodes: slice = slice(None)):
+    """(rgb (N, H, W, 3) uint8, segmentation (N, H, W), instance names) of every step of a store's episodes."""
+    store = EpisodeStore(store_path)
+    names = store.episodes()[episodes]
+    if not names:
+        raise StoreError(f"{store_path}: no episode to take frames from")
+    attrs = dict(store.open_episode(names[0]).attrs)
+    camera = camera or next(k[:-4] for k in sorted(store.array_keys(names[0])) if k.endswith("_rgb"))
+    rgb = np.concatenate([store.read_array(n, f"{camera}_rgb") for n in names])
+    seg = np.concatenate([store.read_array(n, f"{camera}_segmentation") for n in names])
+    instance_names = {int(k): v for k, v in (attrs.get("object_names") or {}).items()}
+    return rgb, seg, instance_names
+
+
 def graph_episode(store_path: str | os.PathLike, episode_name: str, config: SceneGraphConfig,
                   split: str = EPISODES) -> dict[str, np.ndarray]:
     """The scene graph of every step of a stored episode, in `config`'s mode, (T, ...) per observation key.

@@ -1,9 +1,10 @@
 """A detector that sees only RGB: a small segmentation network trained on a task's own frames, in CPU minutes.
 
 `train_segmenter` fits `SegmenterNet` (a three-level U-Net, about 0.1 M parameters) to per-pixel object labels
-from (rgb, instance segmentation) pairs: a store's camera frames, or frames gathered from any MuJoCo env through
-its adapter (`frames_from_env`). The classes are the objects' names (the simulator's instance names), so one
-network serves every instruction over the same objects. `LearnedDetector` loads the saved file and plugs into
+from (rgb, instance segmentation) pairs: a store's camera frames (`sg_bench.data.graph_cache.frames_from_store`),
+or frames gathered from any MuJoCo env through its adapter (``benchmarks/learned_detector.py``). The classes are
+the objects' names (the simulator's instance names), so one network serves every instruction over the same
+objects. `LearnedDetector` loads the saved file and plugs into
 the wrapper's detector slot (``SceneGraphObservation(env, detector=LearnedDetector(path))``, or the config's
 ``detector="learned:PATH"``): it reads ``frame.rgb`` alone, never the segmentation, and reports no instance ids,
 so the graph tracks its nodes by reprojection. `detection_quality` measures it against the simulator's masks.
@@ -69,22 +70,6 @@ def labels_of(segmentation: np.ndarray, instance_names: dict[int, str], classes:
             lut[iid] = 1 + classes.index(name)
     seg = np.clip(segmentation, 0, len(lut) - 1)
     return lut[seg]
-
-
-def frames_from_store(store_path, camera: str | None = None, episodes: slice = slice(None)):
-    """(rgb (N, H, W, 3) uint8, segmentation (N, H, W), instance names) of every step of a store's episodes."""
-    from sg_bench.data.store import EpisodeStore
-
-    store = EpisodeStore(store_path)
-    names = store.episodes()[episodes]
-    if not names:
-        raise ConfigError(f"{store_path}: no episode to take frames from")
-    attrs = dict(store.open_episode(names[0]).attrs)
-    camera = camera or next(k[:-4] for k in sorted(store.array_keys(names[0])) if k.endswith("_rgb"))
-    rgb = np.concatenate([store.read_array(n, f"{camera}_rgb") for n in names])
-    seg = np.concatenate([store.read_array(n, f"{camera}_segmentation") for n in names])
-    instance_names = {int(k): v for k, v in (attrs.get("object_names") or {}).items()}
-    return rgb, seg, instance_names
 
 
 def train_segmenter(rgb: np.ndarray, segmentation: np.ndarray, instance_names: dict[int, str], out,
