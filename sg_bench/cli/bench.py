@@ -58,6 +58,8 @@ def run_evaluate(args) -> int:
     if args.set and Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
         raise ConfigError(f"--set evaluates a checkpoint other than its cell's recipe; its rows would stand for "
                           f"the cell in {LEADERBOARD_RESULTS}. Write them elsewhere: --results diagnostics/NAME.jsonl")
+    if args.noise_seed is not None and args.perception_noise is None:
+        raise ConfigError("--noise-seed seeds the perception noise: it needs --perception-noise LEVEL")
     if args.perception_noise is not None and Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
         raise ConfigError(f"--perception-noise evaluates a cell under noise it was not benchmarked with; its rows "
                           f"would stand for the cell in {LEADERBOARD_RESULTS}. Write them elsewhere: --results "
@@ -97,7 +99,7 @@ def run_evaluate(args) -> int:
                          obs_mode=args.obs_mode or "state", policy=expert_policy(args.env, args.expert))
         factory = expert_factory(args.expert)
     if args.perception_noise is not None:
-        cfg = with_perception_noise(cfg, args.perception_noise, args.noise_seed)
+        cfg = with_perception_noise(cfg, args.perception_noise, args.noise_seed or 0)
         if args.policy is not None:
             factory.observation = replace(factory.observation, scene_graph=cfg.graph_kwargs)
     rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed - EVAL_SEED), config=cfg,
@@ -144,7 +146,7 @@ def add_evaluate(sub, func) -> None:
     p.add_argument("--perception-noise", default=None, choices=NOISE_NAMES, metavar="LEVEL",
                    help=f"evaluate a graph policy with perception noise between its detector and its graph, one of "
                         f"{'/'.join(NOISE_NAMES)} (rows go to a --results file other than the leaderboard's)")
-    p.add_argument("--noise-seed", type=non_negative_int, default=0,
+    p.add_argument("--noise-seed", type=non_negative_int, default=None,
                    help="--perception-noise: a seed of the noise beside each episode's (default 0)")
     p.add_argument("--results", default=RESULTS,
                    help=f"results log to append to (default {RESULTS}; the leaderboard's is {LEADERBOARD_RESULTS}, "
