@@ -4,7 +4,7 @@ A `PerceptionNoise` sits between the detector and the graph (`SceneGraphConfig.n
 `NOISE_LEVELS`). Per episode it draws from a generator seeded by the level's name, the wrapper's ``noise_seed``
 and the episode's reset seed, so an evaluation on fixed seeds sees the same noise on every run and machine, and
 the offline graph pass of a stored demo draws what the wrapper drew for it online. What it does to each frame's
-detections, in this order:
+detections:
 
 - **late first detection**: each object is not detected in its first ``late`` frames in view (a per-object
   delay drawn uniformly from ``0 .. late``), as a detector that needs a closer look before it fires;
