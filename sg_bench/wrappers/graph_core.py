@@ -355,7 +355,7 @@ class SceneGraph:
             node.last_seen, node.visible = self.t, True
         if self.fused is not None and visible:
             self._fuse(frame, [(i, seen[i].mask, window) for i, window in zip(visible, windows, strict=True)])
-        if not self.noise.level.is_oracle:
+        if not self.noise.is_oracle:
             for i in visible:
                 self.nodes[i].centroid_offset = self.noise.centroid_offset(self.nodes[i].centroid, frame)
         self._detected.update(d.entity for d in detections)

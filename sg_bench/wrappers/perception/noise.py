@@ -111,6 +111,8 @@ class PerceptionNoise:
         else:
             self.name, self.level = level, noise_level(level)
         self.noise_seed = int(noise_seed)
+        self.is_oracle = self.level.is_oracle
+        """No noise at all: the detections pass through untouched (decided once, not per frame)."""
         self.reset(None)
 
     def reset(self, seed: int | None) -> None:
@@ -124,9 +126,9 @@ class PerceptionNoise:
 
     def detections(self, detections: list[Detection], frame: CameraFrame) -> list[Detection]:
         """The detections an imperfect detector and tracker would report for this frame."""
-        lv, rng = self.level, self.rng
-        if lv.is_oracle:
+        if self.is_oracle:
             return detections
+        lv, rng = self.level, self.rng
         out = []
         for det in detections:
             key = (det.entity, det.instance_id)
