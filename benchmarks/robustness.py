@@ -1,15 +1,17 @@
 """What imperfect perception costs a graph policy: success against the perception-noise level.
 
     python benchmarks/robustness.py run --checkpoint RUN/snapshots/step_N.pt [--levels oracle,mild,realistic,harsh]
-        [--episodes 50] [--results leaderboard/robustness/results.jsonl]
+        [--detector learned:PATH] [--episodes 50] [--results leaderboard/robustness/results.jsonl]
     python benchmarks/robustness.py report [--results leaderboard/robustness/results.jsonl]
         [--out leaderboard/robustness]
 
 ``run`` evaluates one checkpoint of a graph method (``scene_graph``, ``visible_objects``, ...) at every level of
 `sg_bench.wrappers.perception.noise.NOISE_LEVELS`, through ``sg-bench evaluate --checkpoint ... --perception-noise
-LEVEL`` on the leaderboard's seeds; the rows are resumable, like every evaluation's. ``report`` writes
-``robustness.csv`` (per task, method, the noise its demos' graphs had in training, and the evaluation's level:
-success with its 95 % Wilson interval) and ``robustness.png`` (success against the level, one panel per task).
+LEVEL`` on the leaderboard's seeds; with ``--detector learned:PATH`` it also evaluates the checkpoint once with that
+detector building its graph from RGB alone (``sg-bench evaluate --detector``, no added noise). The rows are
+resumable, like every evaluation's. ``report`` writes ``robustness.csv`` (per task, method, the noise its demos'
+graphs had in training, the evaluation's detector and level: success with its 95 % Wilson interval) and
+``robustness.png`` (success against the level, one panel per task; the learned detector is the last point).
 """
 
 from __future__ import annotations
@@ -26,15 +28,27 @@ RESULTS = "leaderboard/robustness/results.jsonl"
 def run(args) -> int:
     from sg_bench.cli import main
 
-    levels = args.levels.split(",")
+    runs = [["--perception-noise", level] for level in args.levels.split(",") if level]
+    if args.detector is not None:
+        runs.append(["--detector", args.detector])
     Path(args.results).parent.mkdir(parents=True, exist_ok=True)
-    for level in levels:
-        code = main(["evaluate", "--checkpoint", args.checkpoint, "--episodes", str(args.episodes),
-                     "--perception-noise", level, "--results", args.results, "--workers", str(args.workers),
-                     *(["--quiet"] if args.quiet else [])])
+    for how in runs:
+        code = main(["evaluate", "--checkpoint", args.checkpoint, "--episodes", str(args.episodes), *how,
+                     "--results", args.results, "--workers", str(args.workers), *(["--quiet"] if args.quiet else [])])
         if code:
             return code
     return 0
+
+
+LEARNED = "learned detector"
+"""The report's name for an evaluation whose graph a learned detector built (from RGB alone, no added noise)."""
+
+
+def _evaluated_under(row: dict) -> str:
+    detector = row.get("perception_detector") or "ground_truth"
+    if detector == "ground_truth":
+        return row["perception_noise"]
+    return LEARNED if row["perception_noise"] == "oracle" else f"{LEARNED} + {row['perception_noise']}"
 
 
 def _trained_noise(row: dict) -> str:
@@ -64,7 +78,7 @@ def report(args) -> int:
     df = pd.DataFrame([{"task": r["task"], "scenario": r["scenario"], "method": r["method"],
                         "train_seed": r.get("train_seed"), "trained_noise": _trained_noise(r),
                         "appearance": _appearance(r),
-                        "noise": r["perception_noise"], "success": bool(r["success"]),
+                        "noise": _evaluated_under(r), "success": bool(r["success"]),
                         "checkpoint_step": ((r.get("config") or {}).get("policy") or {}).get("checkpoint_step"),
                         "git_commit": r.get("git_commit"), "machine": r.get("machine")} for r in rows])
     keys = ["task", "scenario", "method", "appearance", "trained_noise", "noise"]
@@ -77,7 +91,8 @@ def report(args) -> int:
                     "checkpoint_steps": sorted(set(g["checkpoint_step"].dropna().astype(int))),
                     "git_commits": sorted(set(g["git_commit"].dropna()))})
     table = pd.DataFrame(out)
-    table["level"] = [LEVELS.index(v) if v in LEVELS else len(LEVELS) for v in table["noise"]]
+    ticks = (*LEVELS, LEARNED)
+    table["level"] = [ticks.index(v) if v in ticks else len(ticks) for v in table["noise"]]
     table = table.sort_values(["task", "scenario", "method", "appearance", "trained_noise", "level"]).drop(
         columns="level")
     outdir = Path(args.out)
@@ -87,15 +102,16 @@ def report(args) -> int:
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.4), squeeze=False)
     for ax, ((task, scenario), g) in zip(axes[0], panels, strict=True):
         for (method, appearance, trained), h in g.groupby(["method", "appearance", "trained_noise"], sort=True):
-            x = [LEVELS.index(v) for v in h["noise"]]
+            h = h[h["noise"].isin(ticks)]
+            x = [ticks.index(v) for v in h["noise"]]
             y = 100 * h["success_rate"].to_numpy()
             err = [y - 100 * h["ci_low"].to_numpy(), 100 * h["ci_high"].to_numpy() - y]
             ax.errorbar(x, y, yerr=err, marker="o", capsize=3,
                         label=f"{method}, {appearance} appearance, trained {trained}")
-        ax.set_xticks(range(len(LEVELS)), LEVELS)
+        ax.set_xticks(range(len(ticks)), [t.replace(" ", "\n") for t in ticks])
         ax.set_ylim(0, 100)
         ax.set_title(task if scenario == "default" else f"{task} ({scenario})")
-        ax.set_xlabel("perception noise at evaluation")
+        ax.set_xlabel("perception at evaluation (noise level, or the learned detector)")
         ax.set_ylabel("success (%), 95 % Wilson interval")
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -103,7 +119,10 @@ def report(args) -> int:
     lines = ["# What imperfect perception costs a graph policy", "",
              f"Written by `python benchmarks/robustness.py report --results {args.results} --out {args.out}` from "
              "the rows of `python benchmarks/robustness.py run --checkpoint ...` (`sg-bench evaluate --perception-noise"
-             " LEVEL` on the leaderboard's seeds). Do not edit by hand. The levels are defined in "
+             " LEVEL` on the leaderboard's seeds; `learned detector`: `sg-bench evaluate --detector learned:PATH`, "
+             "the graph built from RGB alone by the segmenter of "
+             "[diagnostics/learned_detector](../diagnostics/learned_detector/README.md)). Do not edit by hand. The "
+             "levels are defined in "
              "[docs/scene_graph.md](../../docs/scene_graph.md#perception-noise-noiseoracle-mild-realistic-or-harsh).",
              "", "![success against the perception-noise level](robustness.png)", "",
              "| task | method | node appearance | trained under | evaluated under | episodes | success (95 % Wilson) "
@@ -124,7 +143,8 @@ def main() -> int:
     sub = p.add_subparsers(dest="verb", required=True)
     r = sub.add_parser("run")
     r.add_argument("--checkpoint", required=True)
-    r.add_argument("--levels", default=",".join(LEVELS))
+    r.add_argument("--levels", default=",".join(LEVELS), help="noise levels, comma-separated ('' for none)")
+    r.add_argument("--detector", default=None, help="also evaluate with this detector: learned:PATH")
     r.add_argument("--episodes", type=int, default=50)
     r.add_argument("--results", default=RESULTS)
     r.add_argument("--workers", type=int, default=1)

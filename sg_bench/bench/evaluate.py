@@ -40,6 +40,7 @@ from sg_bench.envs.policy import PolicyError, check_policy
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode, run_episodes
 from sg_bench.errors import ConfigError
 from sg_bench.wrappers import SceneGraphObservation
+from sg_bench.wrappers.graph_core import SceneGraphConfig
 from sg_bench.wrappers.visualize import graph_frame
 
 EVAL_SEED_BASE = EVAL_SEED
@@ -142,6 +143,35 @@ def with_perception_noise(cfg: EvalConfig, level: str, noise_seed: int = 0) -> E
     return replace(cfg, graph_kwargs=kwargs)
 
 
+def with_detector(cfg: EvalConfig, detector: str) -> EvalConfig:
+    """`cfg` with its scene-graph wrapper's detector set to `detector` (``"ground_truth"`` or ``"learned:PATH"``:
+    `sg_bench.wrappers.graph_core.SceneGraphConfig.detector`); a `ConfigError` for a policy that observes no graph,
+    a spec the wrapper does not know, or a learned detector's file that is not there."""
+    if cfg.graph_kwargs is None:
+        raise ConfigError(f"--detector {detector}: {cfg.method} observes no scene graph (the detector builds the "
+                          "graph); evaluate a graph policy (scene_graph, visible_objects, ...)")
+    if detector.startswith("learned:") and not Path(detector[len("learned:"):]).is_file():
+        raise ConfigError(f"--detector {detector}: no file {detector[len('learned:'):]!r}; train one with "
+                          "`python benchmarks/learned_detector.py` (it writes segmenter.pt) and give its path")
+    SceneGraphConfig(detector=detector)  # refuses an unknown spec with the accepted forms
+    kwargs = {k: v for k, v in cfg.graph_kwargs.items() if k != "detector"}
+    if detector != "ground_truth":
+        kwargs["detector"] = detector
+    return replace(cfg, graph_kwargs=kwargs)
+
+
+def detector_label(graph_kwargs: dict | None) -> str | None:
+    """What built a row's graph: ``"ground_truth"`` (the simulator's segmentation), ``"learned:<folder>/<file>"``
+    (the learned detector's file, by its last two path parts), or None for a policy without a graph."""
+    if graph_kwargs is None:
+        return None
+    detector = graph_kwargs.get("detector", "ground_truth")
+    if not detector.startswith("learned:"):
+        return detector
+    path = Path(detector[len("learned:"):])
+    return f"learned:{path.parent.name}/{path.name}"
+
+
 def episode_row(cfg: EvalConfig, rec: EpisodeRecord, command: str | None, prov: dict[str, Any]) -> dict[str, Any]:
     """The results row of one episode (columns: `sg_bench.bench.results.COLUMNS`)."""
     ms = rec.ms_per_step()
@@ -151,6 +181,7 @@ def episode_row(cfg: EvalConfig, rec: EpisodeRecord, command: str | None, prov: 
         "num_subtasks": len(rec.subtask_names), "success": rec.success, "steps": rec.steps,
         "truncated": rec.truncated, "sim_unstable": bool(rec.final_info.get("sim_unstable", False)),
         "perception_noise": (cfg.graph_kwargs or {}).get("noise", "oracle") if cfg.graph_kwargs is not None else None,
+        "perception_detector": detector_label(cfg.graph_kwargs),
         **{k: round(v, 4) for k, v in ms.items()},
         "reset_ms": round(1e3 * rec.reset_s, 3), "wall_s": round(rec.wall_s, 3),
         "subtask_names": list(rec.subtask_names), "subtask_success": list(rec.subtask_success),

@@ -27,6 +27,32 @@ RESULTS = "outputs/results.jsonl"
 
 
 # ------------------------------------------------------------------ evaluate
+def _check_evaluate_args(args) -> None:
+    """Refuse, before any episode runs, a combination of `sg-bench evaluate` flags that does not go together."""
+    if sum(getattr(args, k) is not None for k in ("checkpoint", "expert", "policy")) != 1:
+        raise ConfigError("give exactly one of --checkpoint PATH (a trained agent), --expert "
+                          f"{'|'.join(KNOWLEDGE)} (a reference row) or --policy MODULE:FACTORY (your policy)")
+    if (args.name is not None or args.policy_kwarg) and args.policy is None:
+        raise ConfigError("--name and --policy-kwarg apply to --policy only")
+    if args.set and args.checkpoint is None:
+        raise ConfigError("--set changes a trained agent's sampling; it needs --checkpoint")
+    if args.noise_seed is not None and args.perception_noise is None:
+        raise ConfigError("--noise-seed seeds the perception noise: it needs --perception-noise LEVEL")
+    if Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
+        off_recipe = {"--set": (args.set, "evaluates a checkpoint other than its cell's recipe", "diagnostics/NAME"),
+                      "--perception-noise": (args.perception_noise, "evaluates a cell under noise it was not "
+                                             "benchmarked with", "leaderboard/robustness/results"),
+                      "--detector": (args.detector, "builds the graph with another detector than the cell was "
+                                     "benchmarked with", "leaderboard/robustness/results")}
+        for flag, (given, what, where) in off_recipe.items():
+            if given:
+                raise ConfigError(f"{flag} {what}; its rows would stand for the cell in {LEADERBOARD_RESULTS}. "
+                                  f"Write them elsewhere: --results {where}.jsonl")
+    if args.seed < EVAL_SEED:
+        raise ConfigError(f"--seed {args.seed}: evaluation seeds start at {EVAL_SEED} (below it are the demos' "
+                          f"and the in-training validation's); give --seed {EVAL_SEED} or more")
+
+
 def run_evaluate(args) -> int:
     from dataclasses import replace
 
@@ -37,6 +63,7 @@ def run_evaluate(args) -> int:
         expert_factory,
         expert_method,
         expert_policy,
+        with_detector,
         with_perception_noise,
     )
     from sg_bench.bench.results import summarize, to_frame
@@ -47,26 +74,8 @@ def run_evaluate(args) -> int:
     kind = next((k for k in ("checkpoint", "expert", "policy") if getattr(args, k) is not None), None)
     command = command_line("evaluate", args, ["checkpoint", "expert", "policy", "env", "episodes", "seed", "kwarg",
                                               *own.get(kind, []), "set", "perception_noise", "noise_seed",
-                                              "results"])  # a checkpoint carries its own
-    if sum(getattr(args, k) is not None for k in ("checkpoint", "expert", "policy")) != 1:
-        raise ConfigError("give exactly one of --checkpoint PATH (a trained agent), --expert "
-                          f"{'|'.join(KNOWLEDGE)} (a reference row) or --policy MODULE:FACTORY (your policy)")
-    if (args.name is not None or args.policy_kwarg) and args.policy is None:
-        raise ConfigError("--name and --policy-kwarg apply to --policy only")
-    if args.set and args.checkpoint is None:
-        raise ConfigError("--set changes a trained agent's sampling; it needs --checkpoint")
-    if args.set and Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
-        raise ConfigError(f"--set evaluates a checkpoint other than its cell's recipe; its rows would stand for "
-                          f"the cell in {LEADERBOARD_RESULTS}. Write them elsewhere: --results diagnostics/NAME.jsonl")
-    if args.noise_seed is not None and args.perception_noise is None:
-        raise ConfigError("--noise-seed seeds the perception noise: it needs --perception-noise LEVEL")
-    if args.perception_noise is not None and Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
-        raise ConfigError(f"--perception-noise evaluates a cell under noise it was not benchmarked with; its rows "
-                          f"would stand for the cell in {LEADERBOARD_RESULTS}. Write them elsewhere: --results "
-                          "leaderboard/robustness/results.jsonl")
-    if args.seed < EVAL_SEED:
-        raise ConfigError(f"--seed {args.seed}: evaluation seeds start at {EVAL_SEED} (below it are the demos' "
-                          f"and the in-training validation's); give --seed {EVAL_SEED} or more")
+                                              "detector", "results"])  # a checkpoint carries its own
+    _check_evaluate_args(args)
     if args.checkpoint is not None:
         from sg_bench.bench.learned import checkpoint_eval, checkpoint_factory  # torch, the agents: only here
 
@@ -100,8 +109,10 @@ def run_evaluate(args) -> int:
         factory = expert_factory(args.expert)
     if args.perception_noise is not None:
         cfg = with_perception_noise(cfg, args.perception_noise, args.noise_seed or 0)
-        if args.policy is not None:
-            factory.observation = replace(factory.observation, scene_graph=cfg.graph_kwargs)
+    if args.detector is not None:
+        cfg = with_detector(cfg, args.detector)
+    if (args.perception_noise is not None or args.detector is not None) and args.policy is not None:
+        factory.observation = replace(factory.observation, scene_graph=cfg.graph_kwargs)
     rows = evaluate(factory, cfg.env_id, args.episodes, eval_seeds(args.episodes, args.seed - EVAL_SEED), config=cfg,
                     log=args.results, videos=args.videos, video_dir=args.video_dir, command=command,
                     progress=not args.quiet, workers=args.workers, on_error=args.on_error)
@@ -148,6 +159,10 @@ def add_evaluate(sub, func) -> None:
                         f"{'/'.join(NOISE_NAMES)} (rows go to a --results file other than the leaderboard's)")
     p.add_argument("--noise-seed", type=non_negative_int, default=None,
                    help="--perception-noise: a seed of the noise beside each episode's (default 0)")
+    p.add_argument("--detector", default=None, metavar="SPEC",
+                   help="evaluate a graph policy with another detector building its graph: 'learned:PATH' (a "
+                        "segmenter trained on RGB alone, `benchmarks/learned_detector.py`) or 'ground_truth' (rows "
+                        "go to a --results file other than the leaderboard's)")
     p.add_argument("--results", default=RESULTS,
                    help=f"results log to append to (default {RESULTS}; the leaderboard's is {LEADERBOARD_RESULTS}, "
                         "written only when named)")

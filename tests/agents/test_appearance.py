@@ -100,6 +100,24 @@ def test_a_frozen_appearance_run_resumes_exactly_loads_and_acts(store, tmp_path)
     assert (clean["perception_noise"], harsh["perception_noise"]) == ("oracle", "harsh")
     assert harsh["config"]["graph_kwargs"]["noise"] == "harsh" and "noise" not in clean["config"]["graph_kwargs"]
     assert "--perception-noise harsh" in harsh["command"] and clean["config_hash"] != harsh["config_hash"]
+    # ... and with a detector that reads RGB alone, trained on the store's own frames: the rows say which
+    from sg_bench.data.graph_cache import frames_from_store
+    from sg_bench.wrappers.perception.segmenter import train_segmenter
+
+    net = tmp_path / "det" / "segmenter.pt"
+    net.parent.mkdir()
+    train_segmenter(*frames_from_store(store), net, steps=20, batch_size=8, width=8)
+    learned = tmp_path / "learned.jsonl"
+    assert main(["evaluate", "--checkpoint", ckpt, "--episodes", "1", "--detector", f"learned:{net}",
+                 "--results", str(learned), "--quiet"]) == 0
+    row = ResultsLog(learned).rows()[0]
+    assert (row["perception_detector"], clean["perception_detector"]) == ("learned:det/segmenter.pt", "ground_truth")
+    assert row["config"]["graph_kwargs"]["detector"] == f"learned:{net}" and "--detector" in row["command"]
+    assert row["config_hash"] != clean["config_hash"] and row["perception_noise"] == "oracle"
+    assert main(["evaluate", "--checkpoint", ckpt, "--detector", f"learned:{tmp_path / 'none.pt'}",
+                 "--results", str(learned), "--quiet"]) == 2
+    assert main(["evaluate", "--checkpoint", ckpt, "--detector", "yolo", "--results", str(learned), "--quiet"]) == 2
+    assert len(ResultsLog(learned).rows()) == 1  # the refused runs wrote nothing
     # a resumed run whose appearance CNN file was replaced would cache other features: refused
     train(cfg, store, tmp_path / "tampered", progress=False, stop_after=2)
     torch.save({k: v + 1.0 for k, v in saved.items()}, tmp_path / "tampered" / APPEARANCE_FILE)

@@ -764,8 +764,13 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert main(["evaluate", "--checkpoint", ckpt, "--perception-noise", "mild",
                  "--results", "leaderboard/results.jsonl"]) == 2
     assert "would stand for the cell" in capsys.readouterr().err
+    assert main(["evaluate", "--checkpoint", ckpt, "--detector", "ground_truth", "--results", str(longer)]) == 2
+    assert "observes no scene graph" in capsys.readouterr().err
+    assert main(["evaluate", "--checkpoint", ckpt, "--detector", "ground_truth",
+                 "--results", "leaderboard/results.jsonl"]) == 2
+    assert "would stand for the cell" in capsys.readouterr().err
     assert len(ResultsLog(longer).rows()) == 1  # the refused runs wrote nothing
-    assert row["perception_noise"] is None  # a policy without a graph
+    assert row["perception_noise"] is None and row["perception_detector"] is None  # a policy without a graph
     # a fresh clone: the results are committed, the store and the checkpoint are not; nothing is redone
     shutil.rmtree(ctx.root)
     fresh = run_cell(cell, ctx, LEARNED_STAGES)
