@@ -35,14 +35,6 @@ from sg_bench.errors import ConfigError  # noqa: E402
 ENV = "sg_bench/PineappleBowl-v0"
 
 
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    """Three expert demos at 32x32 (cameras, so every method can train from it)."""
-    path = tmp_path_factory.mktemp("agents") / "pineapple"
-    collect(ENV, 3, path, workers=1, image_size=32, progress=False)
-    return path
-
-
 def smoke(method, **train):
     cfg = make_config(method, "smoke", val_episodes=1, **train)
     return cfg

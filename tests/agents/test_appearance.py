@@ -19,17 +19,9 @@ from sg_bench.agents.config import config_to_dict  # noqa: E402
 from sg_bench.agents.dataset import TrainingData, make_eval_env  # noqa: E402
 from sg_bench.agents.encoders.appearance import APPEARANCE_KEYS, prepare_frozen_appearance  # noqa: E402
 from sg_bench.agents.train import APPEARANCE_FILE, build_agent  # noqa: E402
-from sg_bench.data.collect import collect  # noqa: E402
 from sg_bench.errors import ConfigError  # noqa: E402
 
 ENV = "sg_bench/PineappleBowl-v0"
-
-
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    path = tmp_path_factory.mktemp("appearance") / "pineapple"
-    collect(ENV, 3, path, workers=1, image_size=32, progress=False)
-    return path
 
 
 def frozen(method="scene_graph", **train_fields):
