@@ -32,10 +32,9 @@ import numpy as np  # noqa: E402
 
 import sg_bench  # noqa: E402,F401  (registers the envs)
 from sg_bench.envs import ALL_IDS, task_name  # noqa: E402
-from sg_bench.envs.assets import add_apple  # noqa: E402
 from sg_bench.envs.experts import make_expert  # noqa: E402
 from sg_bench.envs.rollout import run_episode  # noqa: E402
-from sg_bench.envs.tabletop.base import TabletopEnv  # noqa: E402
+from sg_bench.envs.tabletop.many_toys import ManyToysEnv  # noqa: E402
 from sg_bench.wrappers import SceneGraphObservation  # noqa: E402
 from sg_bench.wrappers.scene_graph import env_name, scene_graph_for  # noqa: E402
 
@@ -117,33 +116,6 @@ def accuracy(tasks: list[str], seeds: range, image_size: int) -> dict[str, Recor
         print(f"  {task}: {len(seeds)} episodes ({wins} succeeded), {record.steps} steps, {time.time() - t0:.0f} s",
               flush=True)
     return out
-
-
-class ManyToysEnv(TabletopEnv):
-    """K toy apples on a grid in the start view; no task (the cost scene only)."""
-
-    subtask_names = ("none",)
-    instruction = "look at the toys"
-
-    def __init__(self, num_toys: int = 16, **kwargs):
-        self.num_toys = num_toys
-        self.vocabulary = {f"toy{k}": ("toy",) for k in range(num_toys)}
-        super().__init__(**kwargs)
-
-    def _build_task(self, spec):
-        for k in range(self.num_toys):
-            add_apple(spec.worldbody, f"toy{k}", rgba=(0.2 + 0.05 * k % 0.8, 0.3, 0.6, 1))
-            self._add_object(f"toy{k}")
-
-    def _initialize_episode(self):
-        self._reset_robot()
-        side = int(np.ceil(np.sqrt(self.num_toys)))
-        for k in range(self.num_toys):
-            r, c = divmod(k, side)
-            self._set_free_pose(f"toy{k}", [0.36 + 0.3 * (r + 0.5) / side, -0.22 + 0.44 * (c + 0.5) / side, 0.0])
-
-    def _evaluate(self):
-        return np.array([False])
 
 
 def cost(steps: int, num_toys: int = 16, image_size: int = 128) -> dict[str, float]:

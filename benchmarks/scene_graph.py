@@ -27,39 +27,9 @@ from sg_bench.data.collect import collect  # noqa: E402
 from sg_bench.data.graph_cache import GraphConfig, build_graph_cache, graph_episode  # noqa: E402
 from sg_bench.data.store import EpisodeStore  # noqa: E402
 from sg_bench.envs import ALL_IDS  # noqa: E402
-from sg_bench.envs.assets import add_apple  # noqa: E402
 from sg_bench.envs.experts import expert_episode, make_expert  # noqa: E402
-from sg_bench.envs.tabletop.base import TabletopEnv  # noqa: E402
+from sg_bench.envs.tabletop.many_toys import ManyToysEnv  # noqa: E402
 from sg_bench.wrappers import SceneGraphObservation  # noqa: E402
-
-
-class ManyToysEnv(TabletopEnv):
-    """K toy apples on a grid in the start view; no task (benchmark scene only)."""
-
-    subtask_names = ("none",)
-    instruction = "look at the toys"
-
-    def __init__(self, num_toys: int = 4, **kwargs):
-        self.num_toys = num_toys
-        self.vocabulary = {f"toy{k}": ("toy",) for k in range(num_toys)}
-        super().__init__(**kwargs)
-
-    def _build_task(self, spec):
-        for k in range(self.num_toys):
-            add_apple(spec.worldbody, f"toy{k}", rgba=(0.2 + 0.05 * k % 0.8, 0.3, 0.6, 1))
-            self._add_object(f"toy{k}")
-
-    def _initialize_episode(self):
-        self._reset_robot()
-        side = int(np.ceil(np.sqrt(self.num_toys)))
-        for k in range(self.num_toys):
-            r, c = divmod(k, side)
-            x = 0.36 + 0.3 * (r + 0.5) / side
-            y = -0.22 + 0.44 * (c + 0.5) / side
-            self._set_free_pose(f"toy{k}", [x, y, 0.0])
-
-    def _evaluate(self):
-        return np.array([False])
 
 
 def cost(num_toys: int, steps: int) -> tuple[float, float, int]:
