@@ -181,7 +181,9 @@ class _Mp4Files:
             os.replace(self.pending[0], out)
         else:
             listing = self.scratch / "concat.txt"
-            listing.write_text("".join("file '{}'\n".format(str(p).replace("'", "'\\''")) for p in self.pending))
+            # ffmpeg reads a listing's relative paths from the listing's folder: give it absolute ones
+            listing.write_text("".join("file '{}'\n".format(str(p.resolve()).replace("'", "'\\''"))
+                                       for p in self.pending))
             cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-f", "concat", "-safe", "0", "-i", str(listing),
                    "-c", "copy", str(out)]
             run = subprocess.run(cmd, capture_output=True, text=True)

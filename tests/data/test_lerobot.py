@@ -286,10 +286,12 @@ def test_a_failed_export_leaves_the_old_one_and_no_temporary(tmp_path):
     assert _files(out) == ["keep.txt"] and sorted(p.name for p in tmp_path.iterdir()) == ["dmg", "out"]
 
 
-def test_cli_export(store, tmp_path, capsys):
-    out = tmp_path / "cli"
+def test_cli_export(store, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a relative output folder: its two episodes' videos are joined into one file
+    out = Path("cli")
     assert main(["export-lerobot", str(store), str(out), "--pix-fmt", "yuv444p", "--crf", "10", "--quiet"]) == 0
     assert f"wrote {out}: 2 episodes" in capsys.readouterr().out
+    assert len(list((out / "videos" / "observation.images.wrist").rglob("*.mp4"))) == 1
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["features"]["observation.images.wrist"]["info"]["video.pix_fmt"] == "yuv444p"
     assert info["sg_bench"]["video"] == {"pix_fmt": "yuv444p", "crf": 10, "gop": 2}
