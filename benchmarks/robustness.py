@@ -102,16 +102,20 @@ def report(args) -> int:
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.4), squeeze=False)
     for ax, ((task, scenario), g) in zip(axes[0], panels, strict=True):
         for (method, appearance, trained), h in g.groupby(["method", "appearance", "trained_noise"], sort=True):
-            h = h[h["noise"].isin(ticks)]
-            x = [ticks.index(v) for v in h["noise"]]
-            y = 100 * h["success_rate"].to_numpy()
-            err = [y - 100 * h["ci_low"].to_numpy(), 100 * h["ci_high"].to_numpy() - y]
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3,
-                        label=f"{method}, {appearance} appearance, trained {trained}")
+            colour = None
+            for part, marker, line in ((h[h["noise"].isin(LEVELS)], "o", "-"), (h[h["noise"] == LEARNED], "s", "")):
+                if part.empty:  # the levels are a ladder (a line); the learned detector is a point of its own
+                    continue
+                x = [ticks.index(v) for v in part["noise"]]
+                y = 100 * part["success_rate"].to_numpy()
+                err = [y - 100 * part["ci_low"].to_numpy(), 100 * part["ci_high"].to_numpy() - y]
+                drawn = ax.errorbar(x, y, yerr=err, marker=marker, linestyle=line, capsize=3, color=colour,
+                                    label=None if colour else f"{method}, {appearance} appearance, trained {trained}")
+                colour = drawn[0].get_color()
         ax.set_xticks(range(len(ticks)), [t.replace(" ", "\n") for t in ticks])
         ax.set_ylim(0, 100)
         ax.set_title(task if scenario == "default" else f"{task} ({scenario})")
-        ax.set_xlabel("perception at evaluation (noise level, or the learned detector)")
+        ax.set_xlabel("perception at evaluation")
         ax.set_ylabel("success (%), 95 % Wilson interval")
         ax.legend(fontsize=7)
     fig.tight_layout()
