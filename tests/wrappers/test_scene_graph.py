@@ -320,14 +320,7 @@ def test_parse_entity_list_reads_lists_in_several_forms():
 
 
 def test_dinov2_encoder_with_a_tiny_random_model():
-    torch = pytest.importorskip("torch")
-    transformers = pytest.importorskip("transformers")
-    from sg_bench.wrappers.perception.encoders import DinoV2Encoder
-
-    cfg = transformers.Dinov2Config(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64,
-                                    patch_size=14, image_size=56)
-    torch.manual_seed(0)
-    encoder = DinoV2Encoder(transformers.Dinov2Model(cfg), image_size=56)
+    encoder = tiny_dinov2()
     env = SceneGraphObservation(FakeCameraEnv(), encoder=encoder)
     obs, _ = env.reset(seed=0)
     assert obs["sg_node_embedding"].shape == (8, 32) and obs["sg_root_embedding"].shape == (32,)
