@@ -10,6 +10,10 @@ the seeds beyond that are listed as left out.
 - The probability of improvement of X over Y (`rliable.metrics.probability_of_improvement`) is, per scenario,
   P(X > Y) + 0.5 P(X = Y) over the pairs of X's and Y's runs, averaged over the scenarios both have results on.
 
+A method enters a tier's aggregate with results on at least `MIN_SCENARIOS` scenarios: on one, there is nothing
+to aggregate across (its bootstrap draws the one scenario every time). The page lists the methods left out, whose
+cells stay in the task tables (a policy submitted on one task, for example).
+
 Intervals are percentile 95 % intervals of a stratified bootstrap with a fixed seed. Each replicate draws the
 scenarios with replacement (rliable's ``task_bootstrap``) and, within each drawn scenario, the runs with
 replacement; a pairwise figure draws the same scenarios for both methods and their runs independently. With one
@@ -38,6 +42,8 @@ OURS = "scene_graph"
 SCORES = {"success": "success rate", "subtasks": "fraction of subtasks completed"}
 BOOTSTRAP_REPS = 2000
 BOOTSTRAP_SEED = 0
+MIN_SCENARIOS = 2
+"""The fewest scenarios a method needs results on to enter a tier's aggregate."""
 CONFIDENCE = 0.95
 
 
@@ -112,6 +118,13 @@ def score_matrices(df: pd.DataFrame, tier: str, score: str = "success") -> dict[
     return out
 
 
+def too_few_scenarios(df: pd.DataFrame, tier: str) -> dict[str, int]:
+    """The methods with results at `tier` on fewer than `MIN_SCENARIOS` scenarios, and on how many: left out of
+    the tier's aggregate."""
+    mats = score_matrices(df, tier)
+    return {m: len(mats[m].scenarios) for m in method_order(mats) if len(mats[m].scenarios) < MIN_SCENARIOS}
+
+
 def iqm_batch(samples: np.ndarray) -> np.ndarray:
     """`metrics.aggregate_iqm` of each replicate: samples (R, N, M) -> (R,)."""
     return trim_mean(samples.reshape(len(samples), -1), proportiontocut=0.25, axis=1)
@@ -168,6 +181,8 @@ def aggregate_table(df: pd.DataFrame, **bootstrap_kwargs) -> pd.DataFrame:
             mats = score_matrices(df, tier, score)
             for method in method_order(mats):
                 m = mats[method]
+                if len(m.scenarios) < MIN_SCENARIOS:
+                    continue
                 est = iqm(m, **bootstrap_kwargs)
                 out.append({"tier": tier, "score": score, "method": method, "scenarios": len(m.scenarios),
                             "runs": m.runs, "iqm": est.point, "iqm_low": est.low, "iqm_high": est.high,
@@ -187,7 +202,8 @@ def improvement_table(df: pd.DataFrame, ours: str = OURS, **bootstrap_kwargs) ->
                 continue
             for other in method_order(mats):
                 shared = set(mats[ours].scenarios) & set(mats[other].scenarios)
-                if other == ours or other in EXPERT_METHODS or not shared:
+                if (other == ours or other in EXPERT_METHODS or not shared
+                        or min(len(mats[ours].scenarios), len(mats[other].scenarios)) < MIN_SCENARIOS):
                     continue
                 est, common = improvement(mats[ours], mats[other], **bootstrap_kwargs)
                 out.append({"tier": tier, "score": score, "method": ours, "baseline": other,
@@ -208,12 +224,17 @@ def _ci(point: float, low: float, high: float, fmt) -> str:
 
 
 def aggregate_section(table: pd.DataFrame, improvements: pd.DataFrame, tier: str, reps: int = BOOTSTRAP_REPS,
-                      seed: int = BOOTSTRAP_SEED, over_scenarios: bool = True) -> list[str]:
+                      seed: int = BOOTSTRAP_SEED, over_scenarios: bool = True,
+                      too_few: dict[str, int] | None = None) -> list[str]:
     """The markdown of one tier's aggregate: how to read it, the IQM table and the probability-of-improvement
-    table (`table` and `improvements` from `aggregate_table` and `improvement_table`)."""
+    table (`table` and `improvements` from `aggregate_table` and `improvement_table`; `too_few` from
+    `too_few_scenarios`, the methods left out)."""
     t = table[table["tier"] == tier]
     if t.empty:
         return []
+    out = ["", f"Not in the aggregate (results on fewer than {MIN_SCENARIOS} scenarios; their cells are in the "
+           "task tables): " + "; ".join(f"`{m}` ({n} scenario{'s' if n != 1 else ''})"
+                                       for m, n in too_few.items()) + "."] if too_few else []
     by = {(r["score"], r["method"]): r for _, r in t.iterrows()}
     methods = method_order(t["method"].unique())
     single = [m for m in methods if by[("success", m)]["runs"] == 1]
@@ -245,7 +266,7 @@ def aggregate_section(table: pd.DataFrame, improvements: pd.DataFrame, tier: str
                   f"training seeds are kept): {'; '.join(left)}."]
     imp = improvements[improvements["tier"] == tier]
     if imp.empty:
-        return lines
+        return lines + out
     ours = imp["method"].iloc[0]
     lines += ["", f"Probability of improvement of `{ours}` over each method: per scenario both have results on, "
               f"the chance that a run of `{ours}` scores above a run of the other (ties count half), averaged over "
@@ -265,9 +286,10 @@ def aggregate_section(table: pd.DataFrame, improvements: pd.DataFrame, tier: str
             excluded.append(f"`{other}`: {s['excluded']}")
     if excluded:
         lines += ["", f"Scenarios left out of a comparison (results for one method only): {'; '.join(excluded)}."]
-    return lines
+    return lines + out
 
 
-__all__ = ["BOOTSTRAP_REPS", "BOOTSTRAP_SEED", "OURS", "SCORES", "Estimate", "ScoreMatrix", "aggregate_section",
-           "aggregate_table", "bootstrap", "cell_scores", "improvement", "improvement_batch", "improvement_table",
-           "iqm", "iqm_batch", "method_order", "scenario_label", "score_matrices"]
+__all__ = ["BOOTSTRAP_REPS", "BOOTSTRAP_SEED", "MIN_SCENARIOS", "OURS", "SCORES", "Estimate", "ScoreMatrix",
+           "aggregate_section", "aggregate_table", "bootstrap", "cell_scores", "improvement", "improvement_batch",
+           "improvement_table", "iqm", "iqm_batch", "method_order", "scenario_label", "score_matrices",
+           "too_few_scenarios"]

@@ -33,6 +33,7 @@ from sg_bench.bench.aggregate import (  # noqa: E402
     aggregate_table,
     improvement_table,
     method_order,
+    too_few_scenarios,
 )
 from sg_bench.bench.grid import METHODS, SCENARIOS, Cell  # noqa: E402
 from sg_bench.bench.memory import MEMORY_PROBES  # noqa: E402
@@ -469,7 +470,7 @@ def _readme_tier(df: pd.DataFrame, summary: pd.DataFrame, tier: str, plots: dict
     st = summary[summary["tier"] == tier]
     lines = ["", f"## Tier `{tier}`"]
     if aggregate is not None:
-        section = aggregate_section(aggregate, improvements, tier, reps=reps)
+        section = aggregate_section(aggregate, improvements, tier, reps=reps, too_few=too_few_scenarios(df, tier))
         if section:
             lines += ["", "### Aggregate across scenarios", ""]
             lines += [f"![{tier} aggregate]({path})" for path in plots.get((tier, "aggregate"), [])]

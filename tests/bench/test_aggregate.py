@@ -128,12 +128,16 @@ def test_leaderboard_writes_the_aggregate_section_csv_and_plot(tmp_path):
     assert "**One training run per scenario** for every method here" in section
     # two scenarios: the IQM trims nothing and is the mean; resampling two scenarios gives 0.6, 0.7 or 0.8
     assert "| `scene_graph` | 2 | 1 | 70 % [60 %, 80 %] | 70 % | 85 % [80 %, 90 %] | 85 % |" in section
-    assert "| `visible_objects` | 1 | 1 | 40 % [40 %, 40 %] | 40 % |" in section
-    # over rgb: PineappleBowl won (1), FeedGiraffe tied (0.5); over visible_objects on PineappleBowl alone
+    # over rgb: PineappleBowl won (1), FeedGiraffe tied (0.5)
     assert "| `rgb` | 2 | 1 / 1 | 0.75 [0.50, 1.00] |" in section
-    assert "| `visible_objects` | 1 | 1 / 1 | 1.00 [1.00, 1.00] |" in section
-    assert "left out of a comparison (results for one method only): `visible_objects`: FeedGiraffe." in section
+    # one scenario is nothing to aggregate across: visible_objects stays in its task's table only
+    assert "`visible_objects` |" not in section and "left out of a comparison" not in section
+    assert ("Not in the aggregate (results on fewer than 2 scenarios; their cells are in the task tables): "
+            "`visible_objects` (1 scenario).") in section
+    assert "| `visible_objects` | 5 | 40 % [" in text[text.index("### PineappleBowl"):]
     csv = pd.read_csv(out / "aggregate.csv")
+    assert "visible_objects" not in set(csv["method"])
+    assert "visible_objects" not in set(pd.read_csv(out / "aggregate_improvement.csv")["baseline"])
     sg = csv[(csv["method"] == "scene_graph") & (csv["score"] == "success")].iloc[0]
     assert (sg["scenarios"], sg["runs"]) == (2, 1)
     assert (sg["iqm"], sg["iqm_low"], sg["iqm_high"], sg["mean"]) == pytest.approx((0.7, 0.6, 0.8, 0.7))
