@@ -33,6 +33,9 @@ class Budget:
     """Passes over the training windows (one window per demo step): steps = ceil(epochs x windows / batch)."""
     max_steps: int | None = None
     """The most steps `epochs` may ask for (a CPU cap); None: no cap."""
+    evals: int | None = None
+    """In-training evaluations spread evenly over the schedule (every ceil(steps / evals) steps, whatever the
+    store resolves the steps to); None: the tier's ``eval_every``."""
 
     def __post_init__(self):
         if self.steps < 1:
@@ -41,6 +44,9 @@ class Budget:
             raise ConfigError(f"Budget(epochs={self.epochs}): give a positive number of passes, or None")
         if self.max_steps is not None and self.max_steps < self.steps:
             raise ConfigError(f"Budget(max_steps={self.max_steps}) is below steps={self.steps}")
+        if self.evals is not None and not 1 <= self.evals <= self.steps:
+            raise ConfigError(f"Budget(evals={self.evals}): give between 1 and steps={self.steps} evaluations, "
+                              "or None")
 
     def resolve(self, train_windows: int | None, batch_size: int) -> int:
         """The training steps for a store of `train_windows` training windows (None: not known yet, `steps`)."""
@@ -50,6 +56,10 @@ class Budget:
             raise ConfigError(f"train_windows={train_windows}, batch_size={batch_size}: both must be >= 1")
         steps = max(self.steps, math.ceil(self.epochs * train_windows / batch_size))
         return steps if self.max_steps is None else min(steps, self.max_steps)
+
+    def eval_every(self, steps: int, default: int) -> int:
+        """The in-training evaluation period of a `steps`-step schedule (`default`: the tier's, without `evals`)."""
+        return default if self.evals is None else math.ceil(steps / self.evals)
 
 
 @dataclass(frozen=True)
@@ -75,6 +85,9 @@ class Tier:
     """What this tier sets on top of `diffusion` for the long-context (PTP) transformer head."""
     rgb_resnet_width: int | None = None
     """The image encoder's ResNet width for the camera methods (None: the config's default)."""
+    graph_appearance: str | None = None
+    """Where the graph methods' node appearance comes from (`EncoderConfig.appearance`; None: the config's
+    default, learned end to end)."""
     prediction_type: str | None = None
     """The diffusion target of the camera and graph methods (None: the config's default)."""
     prediction_type_lowdim: str | None = None
@@ -94,6 +107,10 @@ class Tier:
         """The training steps before a store is known (the budget's `steps`)."""
         return self.budget_for(lowdim).steps
 
+    def eval_every_for(self, lowdim: bool, steps: int) -> int:
+        """The in-training evaluation period of a `steps`-step schedule."""
+        return self.budget_for(lowdim).eval_every(steps, int(dict(self.train).get("eval_every", 0)))
+
 
 TIERS: dict[str, Tier] = {
     "smoke": Tier(
@@ -107,7 +124,13 @@ TIERS: dict[str, Tier] = {
         ptp_diffusion=(("n_obs_steps", 3), ("n_past_actions", 3), ("n_candidates", 3)), rgb_resnet_width=16,
     ),
     "quick": Tier(
-        "quick", demos=200, image_size=64, eval_episodes=50, budget=Budget(12_000), budget_lowdim=Budget(8_000),
+        # The training length follows the store: 40 passes over its training windows, at least the 12k / 8k steps
+        # the short tasks were calibrated at (about 38 passes over PineappleBowl's) and at most 30k steps. Measured
+        # with the state policy: ThrowTrash 16 % of 50 after 16 passes -> 64 % after 40; HeatUpTea 0 % -> 38 %
+        # after 26 (the cap); leaderboard/diagnostics/learnability.
+        "quick", demos=200, image_size=64, eval_episodes=50,
+        budget=Budget(12_000, epochs=40, max_steps=30_000, evals=6),
+        budget_lowdim=Budget(8_000, epochs=40, max_steps=30_000, evals=6),
         diffusion=(("down_dims", (32, 64, 128)), ("n_groups", 8), ("step_embed_dim", 64),
                    ("num_inference_steps", 10), ("t_width", 128), ("t_layers", 3)),
         encoder=(("hidden", 256), ("out_dim", 64), ("d_model", 64), ("n_heads", 4), ("n_layers", 2),
@@ -117,7 +140,10 @@ TIERS: dict[str, Tier] = {
         # Measured on PineappleBowl: the state policy learns far faster predicting the clean chunk (sample: 94 % of
         # 50 after 8k steps; epsilon: 62 % after 12k), the camera and graph policies do not (scene_graph, sample:
         # 48 % after 8k; epsilon: 70 % after 12k), so each keeps what worked for it.
-        rgb_resnet_width=16, prediction_type="epsilon", prediction_type_lowdim="sample",
+        # The graph methods' node appearance is pretrained once per run on the demos' crops and frozen (the paper's
+        # e_i is a frozen embedding too): 1.82x the train steps per CPU-second of the learned crop CNN, at 58 % of 50
+        # on PineappleBowl against 70 % [56, 81] (leaderboard/diagnostics/train_step).
+        rgb_resnet_width=16, prediction_type="epsilon", prediction_type_lowdim="sample", graph_appearance="frozen",
     ),
     "paper": Tier(
         "paper", demos=None, image_size=128, eval_episodes=100,

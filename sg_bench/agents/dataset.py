@@ -65,7 +65,8 @@ def with_budget(cfg: AgentConfig, path: str | os.PathLike | None, max_episodes: 
     if budget.epochs is None or path is None or not (Path(path) / "zarr.json").exists():
         return cfg
     steps = budget.resolve(count_train_windows(path, cfg, max_episodes), cfg.train.batch_size)
-    return replace(cfg, train=replace(cfg.train, steps=steps, warmup_steps=min(cfg.train.warmup_steps, steps)))
+    return replace(cfg, train=replace(cfg.train, steps=steps, warmup_steps=min(cfg.train.warmup_steps, steps),
+                                      eval_every=budget.eval_every(steps, cfg.train.eval_every)))
 
 
 def graph_wrapper_kwargs(cfg: AgentConfig) -> dict:

@@ -47,9 +47,12 @@ def _tier(cfg: AgentConfig, tier_name: str) -> AgentConfig:
     e = replace(e, **dict(tier.encoder))
     if e.kind == "rgb" and tier.rgb_resnet_width is not None:
         e = replace(e, resnet_width=tier.rgb_resnet_width)
+    if e.kind == "scene_graph" and tier.graph_appearance is not None:
+        e = replace(e, appearance=tier.graph_appearance)
     if tier_name == "smoke" and ptp:  # no rgb run to freeze in seconds: PTP's encoder starts from its init
         e = replace(e, frozen_from="init")
-    t = replace(t, **dict(tier.train), steps=tier.steps_for(lowdim))
+    steps = tier.steps_for(lowdim)
+    t = replace(t, **(dict(tier.train) | {"steps": steps, "eval_every": tier.eval_every_for(lowdim, steps)}))
     return replace(cfg, tier=tier_name, diffusion=d, encoder=e, train=t)
 
 
@@ -59,7 +62,9 @@ def with_dinov2(cfg: AgentConfig, checkpoint: str) -> AgentConfig:
     if not cfg.obs.scene_graph:
         raise ConfigError(f"{cfg.method} reads no scene graph: DINOv2 node features apply to the graph methods only")
     kwargs = dict(cfg.obs.graph_kwargs) | {"encoder": f"dinov2:{checkpoint}"}
-    return replace(cfg, obs=replace(cfg.obs, graph_kwargs=tuple(sorted(kwargs.items()))))
+    # DINOv2's features are frozen already: no crop CNN to pretrain (a tier's frozen crop appearance gives way)
+    return replace(cfg, obs=replace(cfg.obs, graph_kwargs=tuple(sorted(kwargs.items()))),
+                   encoder=replace(cfg.encoder, appearance="learned"))
 
 
 def make_config(method: str, tier: str = "quick", **train_overrides) -> AgentConfig:
@@ -67,8 +72,10 @@ def make_config(method: str, tier: str = "quick", **train_overrides) -> AgentCon
     if method not in METHODS:
         raise ConfigError(f"method={method!r}: use one of {sorted(METHODS)}")
     cfg = _tier(METHODS[method], tier)
-    if "steps" in train_overrides and "warmup_steps" not in train_overrides:
-        train_overrides["warmup_steps"] = min(cfg.train.warmup_steps, train_overrides["steps"])
+    if "steps" in train_overrides:
+        steps = train_overrides["steps"]
+        train_overrides.setdefault("warmup_steps", min(cfg.train.warmup_steps, steps))
+        train_overrides.setdefault("eval_every", get_tier(tier).eval_every_for(cfg.encoder.kind == "lowdim", steps))
     if train_overrides:
         cfg = replace(cfg, train=replace(cfg.train, **train_overrides))
     return cfg

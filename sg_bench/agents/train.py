@@ -473,8 +473,7 @@ def train_command(args) -> int:
     """``sg-bench train``: the preset of ``--method`` at ``--tier``, with the seed / steps / PTP encoder given."""
     overrides = {"seed": args.train_seed}
     if args.steps:
-        overrides["steps"] = args.steps
-        overrides["warmup_steps"] = min(make_config(args.method, args.tier).train.warmup_steps, args.steps)
+        overrides["steps"] = args.steps  # make_config fits the warm-up and the evaluation period to it
     cfg = make_config(args.method, args.tier, **overrides)
     if not args.steps:  # the tier's budget, resolved for this store (an epoch budget counts its windows)
         cfg = with_budget(cfg, args.data, args.max_episodes)

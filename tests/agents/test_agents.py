@@ -646,8 +646,30 @@ def test_a_budget_follows_the_data_within_its_bounds():
                        (lambda: Budget(10, max_steps=5), "below steps")):
         with pytest.raises(ValueError, match=match):
             bad()
-    assert TIERS["quick"].budget == Budget(12_000) and TIERS["quick"].budget_lowdim == Budget(8_000)
+    for bad, match in ((lambda: Budget(10, evals=0), "between 1 and steps=10"),
+                       (lambda: Budget(10, evals=11), "between 1 and steps=10")):
+        with pytest.raises(ValueError, match=match):
+            bad()
+    assert Budget(500, evals=6).eval_every(12_467, default=2_000) == 2_078, "ceil(12467 / 6)"
+    assert Budget(500).eval_every(12_467, default=2_000) == 2_000, "no evals: the tier's period"
+    quick = TIERS["quick"]
+    assert quick.budget == Budget(12_000, epochs=40, max_steps=30_000, evals=6)
+    assert quick.budget_lowdim == Budget(8_000, epochs=40, max_steps=30_000, evals=6)
     assert TIERS["paper"].budget.epochs == 200
+
+
+def test_the_quick_tier_spreads_six_evaluations_over_any_schedule_and_freezes_the_graphs_appearance():
+    quick = make_config("scene_graph", "quick")
+    assert (quick.train.steps, quick.train.eval_every) == (12_000, 2_000)
+    assert make_config("oracle_state", "quick").train.eval_every == 1_334, "ceil(8000 / 6)"
+    longer = make_config("scene_graph", "quick", steps=30_000)
+    assert (longer.train.eval_every, longer.train.warmup_steps) == (5_000, 200)
+    assert make_config("scene_graph", "quick", steps=30_000, eval_every=7).train.eval_every == 7, "given wins"
+    for method in ("scene_graph", "visible_objects", "sg_no_3d", "sg_no_location"):
+        assert make_config(method, "quick").encoder.appearance == "frozen", method
+    for method in ("rgb", "ptp", "oracle_state"):
+        assert make_config(method, "quick").encoder.appearance == "learned", method
+    assert make_config("scene_graph", "smoke").encoder.appearance == "learned", "smoke keeps the cheap default"
 
 
 def test_an_epoch_budget_counts_the_stores_training_windows(store, tmp_path):
@@ -664,6 +686,9 @@ def test_an_epoch_budget_counts_the_stores_training_windows(store, tmp_path):
         TIERS["smoke"] = epoch_tier
         resolved = with_budget(cfg, store)
         assert resolved.train.steps == -(-3 * windows // cfg.train.batch_size)
+        assert resolved.train.eval_every == cfg.train.eval_every, "no evals in the budget: the tier's period"
+        TIERS["smoke"] = replace(epoch_tier, budget_lowdim=Budget(1, epochs=3, max_steps=10_000, evals=1))
+        assert with_budget(cfg, store).train.eval_every == resolved.train.steps, "one evaluation, at the end"
         assert with_budget(cfg, tmp_path / "not_collected_yet") == cfg
     finally:
         TIERS["smoke"] = original

@@ -135,10 +135,15 @@ def test_the_graph_encoders_dinov2_features_are_not_pretrained_again():
                                                                           "encoder": "dinov2:/x"}.items()))))
     with pytest.raises(ConfigError, match="dinov2"):
         replace(dino, encoder=replace(dino.encoder, appearance="frozen"))
+    from sg_bench.agents.presets import with_dinov2
+
+    quick = with_dinov2(make_config("scene_graph", "quick"), "/x")  # the tier's frozen crop CNN gives way
+    assert quick.encoder.appearance == "learned" and quick.obs.graph["encoder"] == "dinov2:/x"
 
 
 def test_the_learned_default_keeps_every_recorded_recipe_hash():
-    d = config_to_dict(make_config("scene_graph", "quick"))
+    d = config_to_dict(make_config("scene_graph", "smoke"))
     assert "appearance" not in d["encoder"] and "appearance_steps" not in d["encoder"]
+    assert config_to_dict(make_config("scene_graph", "quick"))["encoder"]["appearance"] == "frozen"
     assert config_to_dict(frozen())["encoder"]["appearance"] == "frozen"
     assert set(APPEARANCE_KEYS) == {"sg_node_appearance", "sg_root_appearance"}
