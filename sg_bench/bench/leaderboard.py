@@ -291,16 +291,19 @@ def _failures(r) -> str:
 
 
 def _cost(r) -> str:
-    """A cell's training CPU minutes (where known) and its evaluation's minutes."""
+    """A cell's training steps and CPU minutes (where known) and its evaluation's minutes."""
     train = r.get("train_cpu_minutes")
-    return f"{'-' if train is None or pd.isna(train) else f'{train:.0f}'} / {r['eval_minutes']:.0f}"
+    steps = r.get("train_steps")
+    steps = "-" if steps is None or len(steps) == 0 else ", ".join(f"{s // 1000}k" if s % 1000 == 0 else str(s)
+                                                                   for s in steps)
+    return f"{steps} / {'-' if train is None or pd.isna(train) else f'{train:.0f}'} / {r['eval_minutes']:.0f}"
 
 
 def _table(summary: pd.DataFrame) -> list[str]:
     names = list(summary["subtask_names"].iloc[0])
     head = ["method", "episodes", "success (95 % Wilson)", *[f"reached {n}" for n in names], "no subtask",
             "failed: perception / policy", "mean steps", "ms/step env / perception / policy", "train seeds",
-            "eval seeds", "cost: train CPU / eval min"]
+            "eval seeds", "cost: train steps / train CPU min / eval min"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
     by_method = {r["method"]: r for _, r in summary.iterrows()}
     for method in method_order(summary["method"]):
@@ -548,7 +551,7 @@ def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_
     written = {"tables": write_tables(df, out_dir)}
     flat = summary.copy()
     for col in ("subtask_names", "reached", "reached_ci", "train_seeds", "seed_success", "seed_range", "commits",
-                "commands"):
+                "commands", "train_steps"):
         flat[col] = [json.dumps(list(v)) for v in flat[col]]
     flat.to_csv(out_dir / "summary.csv", index=False, lineterminator="\n", float_format="%.6f")
     written["tables"].append(out_dir / "summary.csv")

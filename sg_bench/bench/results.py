@@ -37,8 +37,8 @@ COLUMNS = (
     "task", "scenario", "method", "tier", "train_seed", "seed", "subtasks_completed", "num_subtasks", "success",
     "steps", "truncated", "sim_unstable", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s",
     "subtask_names", "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure",
-    "perception_fault", "perception_noise", "perception_detector", "train_cpu_s", "grasped", "episode_info",
-    "policy_error", "submitted",
+    "perception_fault", "perception_noise", "perception_detector", "train_cpu_s", "train_steps", "grasped",
+    "episode_info", "policy_error", "submitted",
     *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
@@ -195,6 +195,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     extra = [{"perception_fault": had_fault(r.get("perception_errors")),
               "dataset_fingerprint": policy(r).get("dataset_fingerprint"),
               "train_cpu_s": policy(r).get("checkpoint_cpu_s"),
+              "train_steps": policy(r).get("checkpoint_step"),
               "submitted": policy(r) if policy(r).get("submitted") else None}
              for r in rows]
     df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, extra, strict=True)],
@@ -208,6 +209,7 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     df["train_seed"] = df["train_seed"].astype("Int64")
     df["out_of_view_steps"] = df["out_of_view_steps"].astype("Float64")
     df["train_cpu_s"] = df["train_cpu_s"].astype("Float64")
+    df["train_steps"] = df["train_steps"].astype("Int64")
     return df.sort_values([*CELL_KEYS, "train_seed", "seed"], kind="stable").reset_index(drop=True)
 
 
@@ -241,11 +243,18 @@ def _train_cpu_minutes(g: pd.DataFrame) -> float | None:
     return float(cost.groupby("train_seed")["train_cpu_s"].max().sum()) / 60
 
 
+def _train_steps(g: pd.DataFrame) -> list[int]:
+    """The training steps of a cell's checkpoints, one per distinct value (a cell whose training seeds trained
+    for different lengths shows each), empty for rows without a checkpoint."""
+    return sorted({int(s) for s in g["train_steps"].dropna()})
+
+
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
     """One row per cell (task, scenario, method, tier): episodes, success with its Wilson interval, the
     fraction reaching each subtask in order (``reached`` = P(subtasks_completed >= k), k = 1..K), the fraction with
     no subtask done, mean steps, mean ms per step per component, and the cell's cost: the training CPU minutes of
-    its checkpoints (`_train_cpu_minutes`) and the evaluation's minutes (the episodes' wall time)."""
+    its checkpoints (`_train_cpu_minutes`), their training steps (`_train_steps`) and the evaluation's minutes
+    (the episodes' wall time)."""
     out = []
     for cell, g in df.groupby(list(CELL_KEYS), sort=True):
         n, k = len(g), int(g["success"].sum())
@@ -275,7 +284,8 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                     **{c: (float(g[c].mean()) if g[c].notna().any() else None) for c in STAGE_COLUMNS},
                     "train_seeds": [s for s, _, _ in per_seed], "seed_success": per_seed,
                     "seed_range": (int(g["seed"].min()), int(g["seed"].max())),
-                    "train_cpu_minutes": _train_cpu_minutes(g), "eval_minutes": float(g["wall_s"].sum()) / 60,
+                    "train_steps": _train_steps(g), "train_cpu_minutes": _train_cpu_minutes(g),
+                    "eval_minutes": float(g["wall_s"].sum()) / 60,
                     "commits": sorted(set(g["git_commit"])), "commands": sorted(set(g["command"].dropna()))})
     return pd.DataFrame(out)
 

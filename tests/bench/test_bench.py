@@ -146,17 +146,21 @@ def _rows(method, done, num=2, task="PineappleBowl", scenario="default", tier="q
 def test_a_cells_cost_is_its_checkpoints_training_cpu_and_its_evaluation_time(tmp_path):
     import pandas as pd
 
-    from sg_bench.bench.leaderboard import with_curve_costs
+    from sg_bench.bench.leaderboard import _cost, with_curve_costs
 
     rows = []
-    for seed, cpu_s in ((0, 600.0), (1, 900.0)):
+    for seed, cpu_s, steps in ((0, 600.0, 12_000), (1, 900.0, 29_637)):
         for r in _rows("scene_graph", [2, 1, 0]):
-            rows.append(r | {"train_seed": seed, "config": {"policy": {"checkpoint_cpu_s": cpu_s}}})
+            rows.append(r | {"train_seed": seed,
+                             "config": {"policy": {"checkpoint_cpu_s": cpu_s, "checkpoint_step": steps}}})
     s = summarize(to_frame(rows)).iloc[0]
     assert s["train_cpu_minutes"] == pytest.approx((600 + 900) / 60), "each seed's checkpoint once"
+    assert s["train_steps"] == [12_000, 29_637], "each training length once"
+    assert _cost(s) == "12k, 29637 / 25 / 0"
     assert s["eval_minutes"] == pytest.approx(6 * 0.5 / 60)
     older = summarize(to_frame(_rows("rgb", [2, 1]))).iloc[0]
     assert older["train_cpu_minutes"] is None, "rows that do not say leave it unknown, not zero"
+    assert older["train_steps"] == [] and _cost(older) == "- / - / 0"
     # the learning curves of the cells' own runs fill in what the rows do not hold
     summary = summarize(to_frame([r | {"train_seed": 0} for r in _rows("rgb", [2, 1])]))
     curves = tmp_path / "curves.csv"
