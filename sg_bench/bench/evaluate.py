@@ -40,7 +40,7 @@ from sg_bench.envs.policy import PolicyError, check_policy
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode, run_episodes
 from sg_bench.errors import ConfigError
 from sg_bench.wrappers import SceneGraphObservation
-from sg_bench.wrappers.graph_core import SceneGraphConfig
+from sg_bench.wrappers.graph_core import SceneGraphConfig, learned_detector_path
 from sg_bench.wrappers.visualize import graph_frame
 
 EVAL_SEED_BASE = EVAL_SEED
@@ -131,33 +131,36 @@ class EvalConfig:
         return env
 
 
+def _with_graph(cfg: EvalConfig, flag: str, what: str, set_kwargs: dict[str, Any]) -> EvalConfig:
+    """`cfg` with the keys of `set_kwargs` replaced in its scene-graph wrapper's kwargs (a value None drops the key,
+    the wrapper's default); a `ConfigError` naming `flag` for a policy that observes no graph (`what` says why)."""
+    if cfg.graph_kwargs is None:
+        raise ConfigError(f"{flag}: {cfg.method} observes no scene graph ({what}); evaluate a graph policy "
+                          "(scene_graph, visible_objects, ...)")
+    kwargs = {k: v for k, v in cfg.graph_kwargs.items() if k not in set_kwargs}
+    return replace(cfg, graph_kwargs=kwargs | {k: v for k, v in set_kwargs.items() if v is not None})
+
+
 def with_perception_noise(cfg: EvalConfig, level: str, noise_seed: int = 0) -> EvalConfig:
     """`cfg` with its scene-graph wrapper's perception noise set to `level` (a `ConfigError` for a policy that
     observes no graph: the noise sits between the detector and the graph)."""
-    if cfg.graph_kwargs is None:
-        raise ConfigError(f"--perception-noise {level}: {cfg.method} observes no scene graph (the noise sits between "
-                          "the detector and the graph); evaluate a graph policy (scene_graph, visible_objects, ...)")
-    kwargs = {k: v for k, v in cfg.graph_kwargs.items() if k not in ("noise", "noise_seed")}
-    if level != "oracle" or noise_seed:
-        kwargs |= {"noise": level, "noise_seed": int(noise_seed)}
-    return replace(cfg, graph_kwargs=kwargs)
+    default = level == "oracle" and not noise_seed
+    return _with_graph(cfg, f"--perception-noise {level}", "the noise sits between the detector and the graph",
+                       {"noise": None if default else level, "noise_seed": None if default else int(noise_seed)})
 
 
 def with_detector(cfg: EvalConfig, detector: str) -> EvalConfig:
     """`cfg` with its scene-graph wrapper's detector set to `detector` (``"ground_truth"`` or ``"learned:PATH"``:
     `sg_bench.wrappers.graph_core.SceneGraphConfig.detector`); a `ConfigError` for a policy that observes no graph,
     a spec the wrapper does not know, or a learned detector's file that is not there."""
-    if cfg.graph_kwargs is None:
-        raise ConfigError(f"--detector {detector}: {cfg.method} observes no scene graph (the detector builds the "
-                          "graph); evaluate a graph policy (scene_graph, visible_objects, ...)")
-    if detector.startswith("learned:") and not Path(detector[len("learned:"):]).is_file():
-        raise ConfigError(f"--detector {detector}: no file {detector[len('learned:'):]!r}; train one with "
+    cfg = _with_graph(cfg, f"--detector {detector}", "the detector builds the graph",
+                      {"detector": None if detector == "ground_truth" else detector})
+    path = learned_detector_path(detector)
+    if path is not None and not Path(path).is_file():
+        raise ConfigError(f"--detector {detector}: no file {path!r}; train one with "
                           "`python benchmarks/learned_detector.py` (it writes segmenter.pt) and give its path")
     SceneGraphConfig(detector=detector)  # refuses an unknown spec with the accepted forms
-    kwargs = {k: v for k, v in cfg.graph_kwargs.items() if k != "detector"}
-    if detector != "ground_truth":
-        kwargs["detector"] = detector
-    return replace(cfg, graph_kwargs=kwargs)
+    return cfg
 
 
 def detector_label(graph_kwargs: dict | None) -> str | None:
@@ -166,10 +169,8 @@ def detector_label(graph_kwargs: dict | None) -> str | None:
     if graph_kwargs is None:
         return None
     detector = graph_kwargs.get("detector", "ground_truth")
-    if not detector.startswith("learned:"):
-        return detector
-    path = Path(detector[len("learned:"):])
-    return f"learned:{path.parent.name}/{path.name}"
+    path = learned_detector_path(detector)
+    return detector if path is None else f"learned:{Path(path).parent.name}/{Path(path).name}"
 
 
 def episode_row(cfg: EvalConfig, rec: EpisodeRecord, command: str | None, prov: dict[str, Any]) -> dict[str, Any]:

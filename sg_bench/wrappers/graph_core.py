@@ -152,8 +152,7 @@ class SceneGraphConfig:
             raise ConfigError(f"encoder={self.encoder!r}: use 'crop' or 'dinov2:PATH' (a local DINOv2 checkpoint)")
         if self.tracker not in TRACKERS:
             raise ConfigError(f"tracker={self.tracker!r}: choose one of {TRACKERS}")
-        if not (self.detector in ("ground_truth", "custom")
-                or (self.detector.startswith("learned:") and len(self.detector) > 8)):
+        if not (self.detector in ("ground_truth", "custom") or learned_detector_path(self.detector) is not None):
             raise ConfigError(f"detector={self.detector!r}: use 'ground_truth' or 'learned:PATH' (a file saved by "
                               "train_segmenter)")
         if self.noise not in NOISE_LEVELS:
@@ -179,14 +178,22 @@ class SceneGraphConfig:
         return out
 
 
+LEARNED = "learned:"
+
+
+def learned_detector_path(detector: str) -> str | None:
+    """The file of a ``"learned:PATH"`` detector spec (None for any other spec)."""
+    return detector[len(LEARNED):] if detector.startswith(LEARNED) and len(detector) > len(LEARNED) else None
+
+
 def make_detector(config: SceneGraphConfig):
     """The detector `config.detector` names (`GroundTruthDetector`, or `LearnedDetector` from its file)."""
     if config.detector == "ground_truth":
         return GroundTruthDetector(config.min_pixels)
-    if config.detector.startswith("learned:"):
+    if (path := learned_detector_path(config.detector)) is not None:
         from sg_bench.wrappers.perception.segmenter import LearnedDetector  # torch
 
-        return LearnedDetector(config.detector[len("learned:"):], config.min_pixels)
+        return LearnedDetector(path, config.min_pixels)
     raise ConfigError("detector='custom' names a detector object given to the wrapper: pass it again "
                       "(an offline graph pass needs detector='ground_truth' or 'learned:PATH')")
 
