@@ -6,8 +6,8 @@ many episodes evaluate a cell, how long training runs and how big the agent is. 
 demos, image size and evaluation episodes from here. Adding a tier is one `Tier` in `TIERS`.
 
 - ``smoke``: tiny nets and tens of steps, for tests and CI (seconds).
-- ``quick``: one method on one task within about an hour of one CPU core, train and evaluate: the committed
-  leaderboard.
+- ``quick``: one method on one task within about an hour of one CPU core on a short task and three on a long one
+  (the training length follows the store, capped), train and evaluate: the committed leaderboard.
 - ``paper``: the paper's sizes (U-Net [256, 512, 1024], DDIM 16, 200 epochs of the demos, batch 64): GPU work.
 """
 
