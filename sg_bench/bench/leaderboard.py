@@ -421,7 +421,10 @@ def _readme_intro(df: pd.DataFrame, sources: list[str]) -> list[str]:
             "against; `nothing held in` counts the failed episodes whose gripper never took hold of a task object, "
             "from rows that record it; `physics unstable in` counts episodes the env truncated because MuJoCo "
             "reset a diverging simulation); a "
-            "policy without a perception stage has only policy failures. Times are mean milliseconds per step on "
+            "policy without a perception stage has only policy failures. `cost` gives a learned cell's training "
+            "steps (a tier's budget can follow the store, so the same tier trains longer on longer demos), the "
+            "training CPU minutes of its checkpoints and the evaluation's minutes. "
+            "Times are mean milliseconds per step on "
             "the machine named below; they depend on its load "
             "(compare them within one run, not against `benchmarks/`).", ""]
 
