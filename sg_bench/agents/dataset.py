@@ -59,12 +59,15 @@ def count_train_windows(path: str | os.PathLike, cfg: AgentConfig, max_episodes:
 
 def with_budget(cfg: AgentConfig, path: str | os.PathLike | None, max_episodes: int | None = None) -> AgentConfig:
     """`cfg` with its tier's training budget resolved for the store at `path` (an epoch budget counts its
-    training windows; a fixed one, or no store yet, keeps the tier's steps)."""
+    training windows; a fixed one, no store yet, or a store without a training window keeps the tier's steps)."""
     tier = get_tier(cfg.tier)
     budget = tier.budget_for(cfg.encoder.kind == "lowdim")
     if budget.epochs is None or path is None or not (Path(path) / "zarr.json").exists():
         return cfg
-    steps = budget.resolve(count_train_windows(path, cfg, max_episodes), cfg.train.batch_size)
+    windows = count_train_windows(path, cfg, max_episodes)
+    if windows < 1:  # too few episodes to hold some out: `TrainingData` refuses the store and says why
+        return cfg
+    steps = budget.resolve(windows, cfg.train.batch_size)
     return replace(cfg, train=replace(cfg.train, steps=steps, warmup_steps=min(cfg.train.warmup_steps, steps),
                                       eval_every=budget.eval_every(steps, cfg.train.eval_every)))
 

@@ -674,6 +674,7 @@ def test_the_quick_tier_spreads_six_evaluations_over_any_schedule_and_freezes_th
 
 def test_an_epoch_budget_counts_the_stores_training_windows(store, tmp_path):
     from sg_bench.agents.dataset import count_train_windows, with_budget
+    from sg_bench.data.store import EpisodeStore
     from sg_bench.tiers import TIERS, Budget
 
     cfg = smoke("oracle_state")
@@ -690,5 +691,7 @@ def test_an_epoch_budget_counts_the_stores_training_windows(store, tmp_path):
         TIERS["smoke"] = replace(epoch_tier, budget_lowdim=Budget(1, epochs=3, max_steps=10_000, evals=1))
         assert with_budget(cfg, store).train.eval_every == resolved.train.steps, "one evaluation, at the end"
         assert with_budget(cfg, tmp_path / "not_collected_yet") == cfg
+        held_out = replace(cfg, train=replace(cfg.train, val_episodes=len(EpisodeStore(store).episodes())))
+        assert with_budget(held_out, store) == held_out, "no training window: TrainingData refuses it, not this"
     finally:
         TIERS["smoke"] = original
