@@ -142,7 +142,8 @@ TIERS: dict[str, Tier] = {
         # 48 % after 8k; epsilon: 70 % after 12k), so each keeps what worked for it.
         # The graph methods' node appearance is pretrained once per run on the demos' crops and frozen (the paper's
         # e_i is a frozen embedding too): 1.82x the train steps per CPU-second of the learned crop CNN, at 58 % of 50
-        # on PineappleBowl against 70 % [56, 81] (leaderboard/diagnostics/train_step).
+        # on PineappleBowl against 70 % [56, 81] for scene_graph and 22 % against 22 % for visible_objects
+        # (leaderboard/diagnostics/train_step, leaderboard/robustness).
         rgb_resnet_width=16, prediction_type="epsilon", prediction_type_lowdim="sample", graph_appearance="frozen",
     ),
     "paper": Tier(
