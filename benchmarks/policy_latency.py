@@ -14,7 +14,6 @@ into a temporary folder at 64x64.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time
@@ -29,6 +28,7 @@ import torch  # noqa: E402
 from sg_bench.agents import METHODS, make_config  # noqa: E402  (torch and an optimiser before any render)
 from sg_bench.agents.dataset import TrainingData, make_eval_env  # noqa: E402
 from sg_bench.agents.train import build_agent  # noqa: E402
+from sg_bench.bench.results import ResultsLog  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 from sg_bench.envs.rollout import EVAL_SEED, run_episode  # noqa: E402
 
@@ -127,9 +127,9 @@ def main() -> None:
     for r in rows:
         print("| " + " | ".join(str(r[c]) for c in cols) + " |")
     if args.out:
-        with open(args.out, "a") as f:
-            for r in rows:
-                f.write(json.dumps(r) + "\n")
+        log = ResultsLog(args.out)  # one locked line per row, as every benchmark record
+        for r in rows:
+            log.append(r)
 
 
 if __name__ == "__main__":

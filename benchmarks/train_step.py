@@ -16,7 +16,6 @@ Without ``--data`` a 3-demo PineappleBowl store is collected into a temporary fo
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
@@ -35,6 +34,7 @@ from sg_bench.agents import make_config  # noqa: E402  (torch and an optimiser b
 from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.encoders.appearance import prepare_frozen_appearance  # noqa: E402
 from sg_bench.agents.train import build_agent  # noqa: E402
+from sg_bench.bench.results import ResultsLog  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 
 _WARM = torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
@@ -123,9 +123,9 @@ def main() -> None:
         print(f"| {r['variant']} | {r['cpu_ms_per_step']} | {r['steps_per_cpu_s']} | {speed}x | {r['setup_cpu_s']} | "
               f"{top} |")
     if args.out:
-        with open(args.out, "a") as f:
-            for r in rows:
-                f.write(json.dumps(r) + "\n")
+        log = ResultsLog(args.out)  # one locked line per row, as every benchmark record
+        for r in rows:
+            log.append(r)
 
 
 if __name__ == "__main__":
