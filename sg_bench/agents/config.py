@@ -51,6 +51,10 @@ class ObsConfig:
     """Low-dimensional observation keys fed to the encoder (normalised per dimension to [-1, 1])."""
     image_keys: tuple[str, ...] = ()
     """Camera keys fed to the image encoder (``wrist_rgb``...); empty means every ``*_rgb`` camera of the task."""
+    proprio_drop: tuple[str, ...] = _added(())
+    """Parts of ``proprio`` the agent does not see, by the env's names (`MujocoTaskEnv.proprio_parts`, e.g. Spot's
+    ``("base_velocity", "legs")``): they normalise to 0 in training and at test, so the agent keeps its input
+    size and cannot read them."""
 
     def __post_init__(self):
         _check(self.obs_mode in OBS_MODES, f"obs_mode={self.obs_mode!r}: use one of {OBS_MODES}")
@@ -61,6 +65,10 @@ class ObsConfig:
         _check(not (self.graph_kwargs and not self.scene_graph), "graph_kwargs given but scene_graph=False")
         _check(len(self.lowdim_keys) > 0 or self.scene_graph or self.obs_mode == "rgbd",
                "the agent needs at least one observation key")
+        _check(len(set(self.proprio_drop)) == len(self.proprio_drop),
+               f"proprio_drop {list(self.proprio_drop)} names a part twice")
+        _check(not self.proprio_drop or "proprio" in self.lowdim_keys,
+               f"proprio_drop {list(self.proprio_drop)} but 'proprio' is not in lowdim_keys {list(self.lowdim_keys)}")
 
     @property
     def graph(self) -> dict[str, Any]:

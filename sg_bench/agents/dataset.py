@@ -31,6 +31,7 @@ from sg_bench.agents.config import AgentConfig
 from sg_bench.agents.encoders.scene_graph import graph_keys
 from sg_bench.data.graph_cache import SceneGraphConfig, graph_episode
 from sg_bench.data.store import EpisodeStore
+from sg_bench.errors import ConfigError
 from sg_bench.tiers import get_tier
 from sg_bench.wrappers import SceneGraphObservation
 
@@ -227,12 +228,34 @@ class TrainingData:
         for key in ("action", *self.cfg.obs.lowdim_keys):
             data = np.concatenate([e[key].reshape(len(e[key]), -1) for e in self.train_eps]).astype(np.float64)
             out[key] = {"min": data.min(0).reshape(self.shapes[key]), "max": data.max(0).reshape(self.shapes[key])}
+        if self.cfg.obs.proprio_drop:
+            out["proprio"]["keep"] = self.proprio_keep()
         if self.cfg.encoder.kind == "scene_graph":
             pts = np.concatenate([e["sg_node_centroid"][e["sg_node_mask"] > 0] for e in self.train_eps])
             if len(pts) == 0:
                 raise ValueError(f"{self.path}: no graph node was ever present; the graph is empty")
             out["sg_node_centroid"] = {"min": pts.min(0), "max": pts.max(0)}
         return out
+
+    def proprio_keep(self) -> np.ndarray:
+        """(D,) bool: the ``proprio`` dimensions the agent sees, all but the env's parts named in ``obs.proprio_drop``."""
+        env = replay_env(self.store)
+        named = getattr(env.unwrapped, "proprio_parts", None)
+        parts = named() if named is not None else None
+        env.close()
+        if parts is None:
+            raise ConfigError(f"obs.proprio_drop: {self.env_id} does not name the parts of its proprio "
+                              "(`proprio_parts()`); drop none for it")
+        drop = self.cfg.obs.proprio_drop
+        unknown = sorted(set(drop) - {name for name, _ in parts})
+        if unknown:
+            raise ConfigError(f"obs.proprio_drop names {unknown}, not parts of {self.env_id}'s proprio; its parts are "
+                              f"{[name for name, _ in parts]}")
+        keep = np.concatenate([np.full(size, name not in drop) for name, size in parts])
+        if keep.shape != self.shapes["proprio"]:
+            raise ValueError(f"{self.env_id}'s proprio parts add up to {keep.shape}, the store's proprio is "
+                             f"{self.shapes['proprio']}: collect the dataset again")
+        return keep
 
     # --------------------------------------------------------------- windows
     def window_index(self, split: str = "train") -> np.ndarray:

@@ -196,8 +196,22 @@ class MujocoTaskEnv(gym.Env):
     def _evaluate(self) -> np.ndarray:
         raise NotImplementedError
 
-    def _proprio(self) -> np.ndarray:
+    def _proprio_parts(self) -> list[tuple[str, np.ndarray]]:
+        """The robot's proprioception as named parts, in order (``proprio`` is their concatenation)."""
         raise NotImplementedError
+
+    def _proprio(self) -> np.ndarray:
+        return np.concatenate([np.atleast_1d(np.asarray(v, dtype=np.float64)) for _, v in self._proprio_parts()])
+
+    def proprio_parts(self) -> tuple[tuple[str, int], ...]:
+        """(name, size) of each part of ``obs["proprio"]`` in order, e.g. Spot's ``("base_velocity", 3)``: what
+        an agent's ``obs.proprio_drop`` names."""
+        mujoco.mj_forward(self.model, self.data)
+        try:
+            parts = self._proprio_parts()
+        except NotImplementedError:  # a suite that builds `_proprio` whole: one part
+            return (("proprio", len(self._proprio())),)
+        return tuple((name, int(np.size(v))) for name, v in parts)
 
     def _simulate(self) -> None:
         """Advance the physics by one control period (suites may interpolate controls over the substeps)."""

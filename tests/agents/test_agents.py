@@ -695,3 +695,62 @@ def test_an_epoch_budget_counts_the_stores_training_windows(store, tmp_path):
         assert with_budget(held_out, store) == held_out, "no training window: TrainingData refuses it, not this"
     finally:
         TIERS["smoke"] = original
+
+
+# ------------------------------------------------------------------------------ proprioception parts hidden
+
+
+def test_a_keep_mask_hides_dimensions_whatever_their_value():
+    norm = Normalizer({"proprio": {"min": np.zeros(3), "max": np.ones(3), "keep": np.array([True, False, True])}})
+    x = torch.tensor([[0.0, 0.3, 1.0], [1.0, 57.0, 0.5]])
+    np.testing.assert_allclose(norm.normalize("proprio", x), [[-1, 0, 1], [1, 0, 0]])
+    assert norm.stats()["proprio"]["keep"].tolist() == [True, False, True]
+    with pytest.raises(ValueError, match="cannot be unnormalised"):
+        norm.unnormalize("proprio", x)
+    with pytest.raises(ValueError, match="keep mask for 'proprio' has shape"):
+        Normalizer({"proprio": {"min": np.zeros(3), "max": np.ones(3), "keep": np.ones(2, bool)}})
+
+
+def test_the_proprio_parts_are_the_proprio_in_order():
+    import gymnasium as gym
+
+    for env_id, names in (("sg_bench/ThrowTrash-v0", ["arm", "gripper", "base_velocity", "base_pose", "legs",
+                                                      "manipulating"]),
+                          (ENV, ["joint_pos", "joint_vel", "gripper_width", "tcp_pos", "tcp_quat"])):
+        env = gym.make(env_id, obs_mode="state")
+        obs, _ = env.reset(seed=3)
+        obs, *_ = env.step(env.action_space.sample())
+        parts = env.unwrapped.proprio_parts()
+        env.close()
+        assert [n for n, _ in parts] == names and sum(s for _, s in parts) == obs["proprio"].shape[0]
+        got = np.concatenate([np.atleast_1d(v) for _, v in env.unwrapped._proprio_parts()]).astype(np.float32)
+        np.testing.assert_array_equal(got, obs["proprio"])
+
+
+def test_a_dropped_proprio_part_cannot_move_the_trained_policy(store, tmp_path):
+    cfg = make_config("oracle_state", "smoke", val_episodes=1, steps=3, checkpoint_every=3)
+    cfg = override_config(cfg, ['obs.proprio_drop=["joint_vel", "tcp_quat"]'])
+    train(cfg, store, tmp_path, progress=False)
+    agent = Agent.from_checkpoint(tmp_path / "last.pt")
+    assert agent.cfg.obs.proprio_drop == ("joint_vel", "tcp_quat")
+    keep = agent.normalizer.stats()["proprio"]["keep"]
+    assert keep.tolist() == [True] * 7 + [False] * 7 + [True] * 4 + [False] * 4
+    env = make_eval_env(agent.cfg, ENV)
+    obs, _ = env.reset(seed=100_001)
+    env.close()
+    moved = dict(obs, proprio=obs["proprio"] + np.where(keep, 0.0, 3.0).astype(np.float32))
+    seen = dict(obs, proprio=obs["proprio"] + np.where(keep, 0.3, 0.0).astype(np.float32))
+    acts = []
+    for o in (obs, moved, seen):
+        agent.reset(seed=5)
+        acts.append(agent.select_action(o))
+    np.testing.assert_array_equal(acts[0], acts[1])
+    assert not np.allclose(acts[0], acts[2])
+
+
+def test_an_unknown_proprio_part_is_refused_with_the_envs_parts(store):
+    cfg = override_config(smoke("oracle_state"), ['obs.proprio_drop=["legs"]'])
+    with pytest.raises(ConfigError, match=r"names \['legs'\], not parts of sg_bench/PineappleBowl-v0.*'joint_pos'"):
+        TrainingData(store, cfg).stats()
+    with pytest.raises(ConfigError, match="'proprio' is not in lowdim_keys"):
+        ObsConfig(lowdim_keys=("state",), obs_mode="state", proprio_drop=("legs",))

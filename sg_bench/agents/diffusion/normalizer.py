@@ -1,7 +1,8 @@
 """Per-dimension min-max normalisation to [-1, 1], kept in the module's state dict (Diffusion Policy's scheme).
 
 A key without statistics is an error, never an identity transform. Dimensions whose range is below `eps`
-(constant in the data) map to 0 (centred on their value, unit scale).
+(constant in the data) map to 0 (centred on their value, unit scale). A key's optional ``keep`` mask hides
+dimensions from the agent: those normalise to 0 whatever their value (an agent's ``obs.proprio_drop``).
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ from torch import nn
 
 class Normalizer(nn.Module):
     """Args:
-        stats: ``{key: {"min": (D,), "max": (D,)}}``; arrays may have more trailing dims (normalised per element
-            of the trailing shape, e.g. centroids (3,) shared by every node).
+        stats: ``{key: {"min": (D,), "max": (D,)}}``, optionally ``"keep"`` (D,) bool; arrays may have more
+            trailing dims (normalised per element of the trailing shape, e.g. centroids (3,) shared by every node).
     """
 
     def __init__(self, stats: dict[str, dict[str, np.ndarray]], eps: float = 1e-4):
@@ -29,6 +30,12 @@ class Normalizer(nn.Module):
                                  "differ")
             self.register_buffer(self._name(key, "min"), lo)
             self.register_buffer(self._name(key, "max"), hi)
+            if "keep" in stats[key]:
+                keep = torch.as_tensor(np.asarray(stats[key]["keep"], dtype=bool))
+                if keep.shape != lo.shape:
+                    raise ValueError(f"normaliser keep mask for {key!r} has shape {tuple(keep.shape)}, its min "
+                                     f"{tuple(lo.shape)}")
+                self.register_buffer(self._name(key, "keep"), keep)
 
     @staticmethod
     def _name(key: str, what: str) -> str:
@@ -48,13 +55,21 @@ class Normalizer(nn.Module):
     def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
         """x (..., *D) in data units -> (..., *D) in [-1, 1] over the training data."""
         scale, offset = self._params(key)
+        keep = getattr(self, self._name(key, "keep"), None)
+        if keep is not None:
+            return torch.where(keep, x * scale + offset, torch.zeros((), dtype=x.dtype))
         return x * scale + offset
 
     def unnormalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        if hasattr(self, self._name(key, "keep")):
+            raise ValueError(f"{key!r} hides dimensions from the agent (a keep mask): it cannot be unnormalised")
         scale, offset = self._params(key)
         return (x - offset) / scale
 
     def stats(self) -> dict[str, dict[str, np.ndarray]]:
-        """The min/max this normaliser was built from (for checkpoints)."""
-        return {k: {"min": getattr(self, self._name(k, "min")).numpy().copy(),
-                    "max": getattr(self, self._name(k, "max")).numpy().copy()} for k in self.keys}
+        """The min/max (and keep masks) this normaliser was built from (for checkpoints)."""
+        out = {}
+        for k in self.keys:
+            out[k] = {what: getattr(self, self._name(k, what)).numpy().copy() for what in ("min", "max", "keep")
+                      if hasattr(self, self._name(k, what))}
+        return out

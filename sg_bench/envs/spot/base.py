@@ -205,7 +205,8 @@ class SpotEnv(MujocoTaskEnv):
     def grip_position(self) -> np.ndarray:
         return self.data.site_xpos[self._grip_site].copy()
 
-    def _proprio(self) -> np.ndarray:
+    def _proprio_parts(self) -> list[tuple[str, np.ndarray]]:
         d = self.data
-        return np.concatenate([d.qpos[self.arm_qpos], [d.qpos[self.gripper_qpos]], self.base.velocity(d),
-                               self.base.pose(d), d.qpos[self.leg_qpos], [float(self.manipulating)]])
+        return [("arm", d.qpos[self.arm_qpos]), ("gripper", d.qpos[[self.gripper_qpos]]),
+                ("base_velocity", self.base.velocity(d)), ("base_pose", self.base.pose(d)),
+                ("legs", d.qpos[self.leg_qpos]), ("manipulating", np.array([float(self.manipulating)]))]

@@ -129,14 +129,13 @@ class TabletopEnv(MujocoTaskEnv):
     def gripper_width(self) -> float:
         return self.controller.gripper_width(self.data)
 
-    def _proprio(self) -> np.ndarray:
+    def _proprio_parts(self) -> list[tuple[str, np.ndarray]]:
         ctrl = self.controller
-        pos = self.data.site_xpos[ctrl.tcp_site]
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, self.data.site_xmat[ctrl.tcp_site])
-        return np.concatenate([
-            self.data.qpos[ctrl.qpos_idx], self.data.qvel[ctrl.dof_idx], [ctrl.gripper_width(self.data)], pos, quat,
-        ])
+        return [("joint_pos", self.data.qpos[ctrl.qpos_idx]), ("joint_vel", self.data.qvel[ctrl.dof_idx]),
+                ("gripper_width", np.array([ctrl.gripper_width(self.data)])),
+                ("tcp_pos", self.data.site_xpos[ctrl.tcp_site].copy()), ("tcp_quat", quat)]
 
     # ------------------------------------------------------------- helpers
     def holding(self, body: str) -> bool:
