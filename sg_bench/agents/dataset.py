@@ -238,7 +238,7 @@ class TrainingData:
         return out
 
     def proprio_keep(self) -> np.ndarray:
-        """(D,) bool: the ``proprio`` dimensions the agent sees, all but the env's parts named in ``obs.proprio_drop``."""
+        """(D,) bool: the ``proprio`` dimensions the agent sees: all but the parts named in ``obs.proprio_drop``."""
         env = replay_env(self.store)
         named = getattr(env.unwrapped, "proprio_parts", None)
         parts = named() if named is not None else None
