@@ -6,7 +6,8 @@
         [--out leaderboard/robustness]
 
 ``run`` evaluates one checkpoint of a graph method (``scene_graph``, ``visible_objects``, ...) at every level of
-`sg_bench.wrappers.perception.noise.NOISE_LEVELS`, through ``sg-bench evaluate --checkpoint ... --perception-noise
+`sg_bench.wrappers.perception.noise.NOISE_LEVELS` (or at the ``--levels`` given: ``mild:miss`` keeps one kind of a
+level's errors, an ablation of what each kind costs), through ``sg-bench evaluate --checkpoint ... --perception-noise
 LEVEL`` on the leaderboard's seeds; with ``--detector learned:PATH`` it also evaluates the checkpoint once with that
 detector building its graph from RGB alone (``sg-bench evaluate --detector``, no added noise). The rows are
 resumable, like every evaluation's. ``report`` writes ``robustness.csv`` (per task, method, the noise its demos'

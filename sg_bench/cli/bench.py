@@ -18,7 +18,7 @@ from sg_bench.envs.experts import KNOWLEDGE
 from sg_bench.envs.rollout import EVAL_SEED
 from sg_bench.errors import ConfigError
 from sg_bench.tiers import TIER_NAMES
-from sg_bench.wrappers.perception.noise import NOISE_LEVELS
+from sg_bench.wrappers.perception.noise import NOISE_KINDS, NOISE_LEVELS, noise_level
 
 NOISE_NAMES = tuple(NOISE_LEVELS)
 
@@ -38,6 +38,8 @@ def _check_evaluate_args(args) -> None:
         raise ConfigError("--set changes a trained agent's sampling; it needs --checkpoint")
     if args.noise_seed is not None and args.perception_noise is None:
         raise ConfigError("--noise-seed seeds the perception noise: it needs --perception-noise LEVEL")
+    if args.perception_noise is not None:
+        noise_level(args.perception_noise)  # a ConfigError naming the levels and kinds
     if Path(args.results).resolve() == Path(LEADERBOARD_RESULTS).resolve():
         off_recipe = {"--set": (args.set, "evaluates a checkpoint other than its cell's recipe", "diagnostics/NAME"),
                       "--perception-noise": (args.perception_noise, "evaluates a cell under noise it was not "
@@ -154,9 +156,11 @@ def add_evaluate(sub, func) -> None:
     p.add_argument("--set", action="append", default=[], metavar="diffusion.FIELD=VALUE",
                    help="a checkpoint's inference-time field, e.g. --set diffusion.n_action_steps=15 (rows go to a "
                         "--results file other than the leaderboard's)")
-    p.add_argument("--perception-noise", default=None, choices=NOISE_NAMES, metavar="LEVEL",
+    p.add_argument("--perception-noise", default=None, metavar="LEVEL",
                    help=f"evaluate a graph policy with perception noise between its detector and its graph, one of "
-                        f"{'/'.join(NOISE_NAMES)} (rows go to a --results file other than the leaderboard's)")
+                        f"{'/'.join(NOISE_NAMES)}, or LEVEL:KIND for one kind of its errors "
+                        f"({'/'.join(NOISE_KINDS)}, joined by '+') (rows go to a --results file other than the "
+                        "leaderboard's)")
     p.add_argument("--noise-seed", type=non_negative_int, default=None,
                    help="--perception-noise: a seed of the noise beside each episode's (default 0)")
     p.add_argument("--detector", default=None, metavar="SPEC",

@@ -34,7 +34,7 @@ from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_e
 from sg_bench.wrappers.perception.frame import CameraFrame
 from sg_bench.wrappers.perception.fusion import FusedCentres
 from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid, touches_border
-from sg_bench.wrappers.perception.noise import NOISE_LEVELS, PerceptionNoise
+from sg_bench.wrappers.perception.noise import PerceptionNoise, noise_level
 from sg_bench.wrappers.perception.tracking import InstanceTracker, Node, ReprojectionTracker, mask_overlap
 
 CENTROIDS = ("frame", "fused")
@@ -155,8 +155,7 @@ class SceneGraphConfig:
         if not (self.detector in ("ground_truth", "custom") or learned_detector_path(self.detector) is not None):
             raise ConfigError(f"detector={self.detector!r}: use 'ground_truth' or 'learned:PATH' (a file saved by "
                               "train_segmenter)")
-        if self.noise not in NOISE_LEVELS:
-            raise ConfigError(f"noise={self.noise!r}: use one of {list(NOISE_LEVELS)}")
+        noise_level(self.noise)  # a ConfigError naming the levels and kinds
         if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int) or self.noise_seed < 0:
             raise ConfigError(f"noise_seed={self.noise_seed!r} must be a non-negative int")
 

@@ -765,6 +765,8 @@ def test_learned_cell_smoke_end_to_end_and_checkpoint_evaluate(tmp_path, capsys)
     assert "would stand for the cell" in capsys.readouterr().err
     assert main(["evaluate", "--checkpoint", ckpt, "--perception-noise", "mild", "--results", str(longer)]) == 2
     assert "observes no scene graph" in capsys.readouterr().err
+    assert main(["evaluate", "--checkpoint", ckpt, "--perception-noise", "mild:blur", "--results", str(longer)]) == 2
+    assert "kinds of error joined by '+'" in capsys.readouterr().err
     assert main(["evaluate", "--checkpoint", ckpt, "--perception-noise", "mild",
                  "--results", "leaderboard/results.jsonl"]) == 2
     assert "would stand for the cell" in capsys.readouterr().err

@@ -131,3 +131,25 @@ def test_the_ladder_rises_and_bad_levels_are_refused():
         SceneGraphConfig(noise="mild", noise_seed=-1)
     with pytest.raises(ConfigError, match="probability"):
         NoiseLevel(miss=1.5)
+
+
+def test_one_kind_of_a_levels_errors_keeps_its_rate_and_turns_the_others_off():
+    from sg_bench.wrappers.perception.noise import NOISE_KINDS, noise_level
+
+    real = NOISE_LEVELS["realistic"]
+    assert noise_level("realistic:miss") == NoiseLevel(miss=real.miss)
+    assert noise_level("harsh:swap+centroid") == NoiseLevel(swap=NOISE_LEVELS["harsh"].swap,
+                                                            centroid_m=NOISE_LEVELS["harsh"].centroid_m,
+                                                            centroid_rel=NOISE_LEVELS["harsh"].centroid_rel)
+    # every kind of a level together is the level
+    assert noise_level("realistic:" + "+".join(NOISE_KINDS)) == real
+    # a kind alone draws its own errors: here only drops, never a moved mask
+    noise = PerceptionNoise("realistic:miss")
+    noise.reset(0)
+    kept = [d for _ in range(200) for d in noise.detections(dets(), frame())]
+    assert 0 < 400 - len(kept) < 120 and all(d.mask.sum() == 400 for d in kept)
+    assert SceneGraphConfig(noise="mild:late").noise == "mild:late"
+    for bad, match in (("realistic:blur", r"kinds of error joined by '\+'"), ("realistic:miss+miss", "distinct"),
+                       ("loud:miss", "LEVEL:KIND"), ("realistic:", "distinct kinds")):
+        with pytest.raises(ConfigError, match=match):
+            SceneGraphConfig(noise=bad)

@@ -19,6 +19,7 @@ metres (z: the centre's distance from the camera), redrawn at each view and kept
 
 The levels (`NOISE_LEVELS`): ``oracle`` (none), ``mild``, ``realistic``, ``harsh``. ``realistic`` is set near
 published figures for open-vocabulary detection and tracking, and consumer depth (docs/scene_graph.md cites them).
+``LEVEL:KIND`` (``realistic:miss``) keeps one kind of a level's errors, for an ablation of what each one costs.
 """
 
 from __future__ import annotations
@@ -74,12 +75,32 @@ NOISE_LEVELS: dict[str, NoiseLevel] = {
 }
 
 
+NOISE_KINDS: dict[str, tuple[str, ...]] = {"miss": ("miss",), "late": ("late",), "swap": ("swap",),
+                                           "partial": ("partial",), "jitter": ("jitter",),
+                                           "centroid": ("centroid_m", "centroid_rel")}
+"""The kinds of error a level combines, each by the `NoiseLevel` fields it sets (``LEVEL:KIND`` keeps only it)."""
+
+
 def noise_level(name: str) -> NoiseLevel:
-    """The level called `name`, or a `ConfigError` listing the levels."""
-    try:
-        return NOISE_LEVELS[name]
-    except KeyError:
-        raise ConfigError(f"noise={name!r}: use one of {list(NOISE_LEVELS)}") from None
+    """The level called `name` (``"realistic"``), or one level's errors of some kinds only (``"realistic:miss"``,
+    ``"harsh:swap+late"``: the kinds of `NOISE_KINDS` joined by ``+``, every other kind off); else a `ConfigError`
+    saying what can be named."""
+    if not isinstance(name, str):
+        raise ConfigError(f"noise={name!r}: name a level, one of {list(NOISE_LEVELS)}")
+    level, _, kinds = name.partition(":")
+    if level not in NOISE_LEVELS:
+        raise ConfigError(f"noise={name!r}: use one of {list(NOISE_LEVELS)}, or LEVEL:KIND to keep one kind of "
+                          f"error (kinds: {'/'.join(NOISE_KINDS)})")
+    if not _:
+        return NOISE_LEVELS[level]
+    chosen = kinds.split("+")
+    unknown = [k for k in chosen if k not in NOISE_KINDS]
+    if unknown or len(set(chosen)) != len(chosen):
+        raise ConfigError(f"noise={name!r}: after '{level}:' name distinct kinds of error joined by '+', from "
+                          f"{list(NOISE_KINDS)}")
+    keep = {f for k in chosen for f in NOISE_KINDS[k]}
+    full = NOISE_LEVELS[level]
+    return NoiseLevel(**{f: getattr(full, f) for f in keep})
 
 
 def _episode_rng(level: str, noise_seed: int, episode_seed: int | None) -> np.random.Generator:
