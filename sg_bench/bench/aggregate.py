@@ -289,7 +289,85 @@ def aggregate_section(table: pd.DataFrame, improvements: pd.DataFrame, tier: str
     return lines + out
 
 
-__all__ = ["BOOTSTRAP_REPS", "BOOTSTRAP_SEED", "MIN_SCENARIOS", "OURS", "SCORES", "Estimate", "ScoreMatrix",
-           "aggregate_section", "aggregate_table", "bootstrap", "cell_scores", "improvement", "improvement_batch",
-           "improvement_table", "iqm", "iqm_batch", "method_order", "scenario_label", "score_matrices",
-           "too_few_scenarios"]
+LEAD_BASELINES = ("visible_objects", "rgb")
+"""The methods the scene graph's per-scenario lead is read against: memory without the graph, and the camera."""
+
+
+def verdict(low: float, high: float, other_low: float, other_high: float) -> str:
+    """``leads`` when the whole interval (low, high) lies above the other's, ``trails`` when below, else
+    ``no difference shown``."""
+    if low > other_high:
+        return "leads"
+    if high < other_low:
+        return "trails"
+    return "no difference shown"
+
+
+def lead_table(summary: pd.DataFrame, ours: str = OURS, baselines: tuple[str, ...] = LEAD_BASELINES) -> pd.DataFrame:
+    """Per tier, scenario and baseline both have a cell on: `ours`' success and the baseline's with their Wilson
+    95 % intervals (a cell pools the episodes of its training runs) and the `verdict` of the two intervals."""
+    rows = []
+    cells = {(r["tier"], r["task"], r["scenario"], r["method"]): r for _, r in summary.iterrows()}
+    for (tier, task, scenario, method), r in sorted(cells.items()):
+        if method != ours:
+            continue
+        for other in baselines:
+            b = cells.get((tier, task, scenario, other))
+            if b is None:
+                continue
+            rows.append({"tier": tier, "task": task, "scenario": scenario, "baseline": other,
+                         "success": r["success_rate"], "low": r["ci_low"], "high": r["ci_high"],
+                         "episodes": int(r["episodes"]), "baseline_success": b["success_rate"],
+                         "baseline_low": b["ci_low"], "baseline_high": b["ci_high"],
+                         "baseline_episodes": int(b["episodes"]),
+                         "verdict": verdict(r["ci_low"], r["ci_high"], b["ci_low"], b["ci_high"])})
+    columns = ["tier", "task", "scenario", "baseline", "success", "low", "high", "episodes", "baseline_success",
+               "baseline_low", "baseline_high", "baseline_episodes", "verdict"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def lead_section(leads: pd.DataFrame, improvements: pd.DataFrame, tier: str, ours: str = OURS) -> list[str]:
+    """The markdown of where `ours` beats each baseline of `leads` (`lead_table`), per scenario and across them
+    (the probability of improvement of `improvements`)."""
+    t = leads[leads["tier"] == tier]
+    if t.empty:
+        return []
+    baselines = [b for b in LEAD_BASELINES if b in set(t["baseline"])]
+    lines = [f"Where `{ours}` beats {' and '.join(f'`{b}`' for b in baselines)}: per scenario, *leads* when its "
+             "success interval (Wilson 95 %, the episodes of all its training runs) lies wholly above the "
+             "other's, *trails* when wholly below, otherwise no difference is shown (intervals that overlap; a "
+             "conservative reading). Across scenarios: the probability of improvement's interval above 0.5 "
+             "(*leads*), below it (*trails*) or across it.", ""]
+    head = ["scenario", *[f"`{ours}` vs `{b}`" for b in baselines]]
+    lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
+    for (task, scenario), g in t.groupby(["task", "scenario"], sort=False):
+        by = {r["baseline"]: r for _, r in g.iterrows()}
+        cells = [scenario_label(task, scenario)]
+        for b in baselines:
+            r = by.get(b)
+            cells.append("-" if r is None else f"{r['verdict']}: {_pct(r['success'])} [{_pct(r['low'])}, "
+                         f"{_pct(r['high'])}] vs {_pct(r['baseline_success'])} [{_pct(r['baseline_low'])}, "
+                         f"{_pct(r['baseline_high'])}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    imp = improvements[(improvements["tier"] == tier) & (improvements["score"] == "success")]
+    agg = []
+    for b in baselines:
+        lead = t[t["baseline"] == b]
+        won = [scenario_label(r["task"], r["scenario"]) for _, r in lead.iterrows() if r["verdict"] == "leads"]
+        lost = [scenario_label(r["task"], r["scenario"]) for _, r in lead.iterrows() if r["verdict"] == "trails"]
+        text = (f"over `{b}`: leads on {len(won)} of {len(lead)} scenarios" + (f" ({', '.join(won)})" if won else "")
+                + (f", trails on {len(lost)} ({', '.join(lost)})" if lost else ""))
+        p = imp[imp["baseline"] == b]
+        if not p.empty:
+            r = p.iloc[0]
+            across = "leads" if r["low"] > 0.5 else ("trails" if r["high"] < 0.5 else "no lead shown")
+            text += (f"; across scenarios {across} (P(improvement) {r['probability']:.2f} [{r['low']:.2f}, "
+                     f"{r['high']:.2f}])")
+        agg.append(f"- {text}.")
+    return [*lines, "", f"In short, `{ours}`:", "", *agg]
+
+
+__all__ = ["BOOTSTRAP_REPS", "BOOTSTRAP_SEED", "LEAD_BASELINES", "MIN_SCENARIOS", "OURS", "SCORES", "Estimate",
+           "ScoreMatrix", "aggregate_section", "aggregate_table", "bootstrap", "cell_scores", "improvement",
+           "improvement_batch", "improvement_table", "iqm", "iqm_batch", "lead_section", "lead_table",
+           "method_order", "scenario_label", "score_matrices", "too_few_scenarios", "verdict"]

@@ -32,6 +32,8 @@ from sg_bench.bench.aggregate import (  # noqa: E402
     aggregate_section,
     aggregate_table,
     improvement_table,
+    lead_section,
+    lead_table,
     method_order,
     too_few_scenarios,
 )
@@ -395,14 +397,16 @@ def submitted_policies(df: pd.DataFrame) -> list[str]:
 
 def readme(df: pd.DataFrame, summary: pd.DataFrame, plots: dict[tuple[str, str], list[str]], sources: list[str],
            superseded: dict[tuple, int] | None = None, aggregate: pd.DataFrame | None = None,
-           improvements: pd.DataFrame | None = None, reps: int = BOOTSTRAP_REPS) -> str:
+           improvements: pd.DataFrame | None = None, reps: int = BOOTSTRAP_REPS,
+           leads: pd.DataFrame | None = None) -> str:
     """The leaderboard page (markdown) from the tidy rows and their summary; `aggregate` and `improvements`
     (from `aggregate.aggregate_table` and `aggregate.improvement_table`, bootstrapped with `reps` replicates) give
-    each tier's aggregate section, its plot under `plots[(tier, "aggregate")]`."""
+    each tier's aggregate section, its plot under `plots[(tier, "aggregate")]`; `leads` (`aggregate.lead_table`)
+    where the scene graph beats its baselines."""
     lines = [*_readme_intro(df, sources), *_readme_commands(df, superseded), *_readme_submitted(df),
              *_readme_provenance(df)]
     for tier in sorted(summary["tier"].unique()):
-        lines += _readme_tier(df, summary, tier, plots, aggregate, improvements, reps)
+        lines += _readme_tier(df, summary, tier, plots, aggregate, improvements, reps, leads)
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -471,10 +475,16 @@ def _task_rank(task: str) -> int:
 
 
 def _readme_tier(df: pd.DataFrame, summary: pd.DataFrame, tier: str, plots: dict[tuple[str, str], list[str]],
-                 aggregate: pd.DataFrame | None, improvements: pd.DataFrame | None, reps: int) -> list[str]:
-    """One tier's section: its aggregate, a subsection per task, then the cells it still lacks."""
+                 aggregate: pd.DataFrame | None, improvements: pd.DataFrame | None, reps: int,
+                 leads: pd.DataFrame | None = None) -> list[str]:
+    """One tier's section: where the scene graph leads, its aggregate, a subsection per task, then the cells it
+    still lacks."""
     st = summary[summary["tier"] == tier]
     lines = ["", f"## Tier `{tier}`"]
+    if leads is not None and improvements is not None:
+        section = lead_section(leads, improvements, tier)
+        if section:
+            lines += ["", "### Where the scene graph leads", "", *section]
     if aggregate is not None:
         section = aggregate_section(aggregate, improvements, tier, reps=reps, too_few=too_few_scenarios(df, tier))
         if section:
@@ -560,7 +570,9 @@ def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_
     written["tables"].append(out_dir / "summary.csv")
     aggregate = aggregate_table(df, reps=reps, seed=BOOTSTRAP_SEED)
     improvements = improvement_table(df, reps=reps, seed=BOOTSTRAP_SEED)
-    for frame, name in ((aggregate, "aggregate.csv"), (improvements, "aggregate_improvement.csv")):
+    leads = lead_table(summary)
+    for frame, name in ((aggregate, "aggregate.csv"), (improvements, "aggregate_improvement.csv"),
+                        (leads, "leads.csv")):
         frame.to_csv(out_dir / name, index=False, lineterminator="\n", float_format="%.6f")
         written["tables"].append(out_dir / name)
     plots: dict[tuple[str, str], list[str]] = {}
@@ -586,7 +598,7 @@ def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_
             written["plots"].append(out_dir / rel)
     sources = sorted({Path(r).name for r in results})
     (out_dir / "README.md").write_text(readme(df, summary, plots, sources, superseded, aggregate,
-                                                         improvements, reps))
+                                                         improvements, reps, leads))
     written["readme"] = [out_dir / "README.md"]
     return written
 

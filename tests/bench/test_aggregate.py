@@ -146,3 +146,37 @@ def test_leaderboard_writes_the_aggregate_section_csv_and_plot(tmp_path):
     assert (rgb["probability"], rgb["low"], rgb["high"]) == pytest.approx((0.75, 0.5, 1.0))
     png = imageio.imread(out / "plots" / "quick_aggregate.png")
     assert png.shape[1] > 600 and png.std() > 0  # two panels, drawn
+
+
+def test_where_the_scene_graph_leads_reads_the_wilson_intervals(tmp_path):
+    # 20 episodes a cell. Wilson 95 % by hand (z = 1.96): 18/20 [0.699, 0.972], 17/20 [0.640, 0.948],
+    # 5/20 [0.112, 0.469], 2/20 [0.028, 0.301], 15/20 [0.531, 0.888]
+    assert ag.verdict(0.699, 0.972, 0.112, 0.469) == "leads"
+    assert ag.verdict(0.028, 0.301, 0.531, 0.888) == "trails"
+    assert ag.verdict(0.699, 0.972, 0.640, 0.948) == "no difference shown"
+    log = ResultsLog(tmp_path / "results.jsonl")
+    for row in (_rows("scene_graph", "PineappleBowl", 18, n=20) + _rows("visible_objects", "PineappleBowl", 5, n=20)
+                + _rows("rgb", "PineappleBowl", 17, n=20) + _rows("scene_graph", "FeedGiraffe", 2, n=20)
+                + _rows("visible_objects", "FeedGiraffe", 15, n=20)):
+        log.append(row)
+    out = tmp_path / "lb"
+    assert main(["leaderboard", "--results", str(log.path), "--out", str(out)]) == 0
+    leads = pd.read_csv(out / "leads.csv")
+    got = {(r["task"], r["baseline"]): r for _, r in leads.iterrows()}
+    assert set(got) == {("PineappleBowl", "visible_objects"), ("PineappleBowl", "rgb"),
+                        ("FeedGiraffe", "visible_objects")}  # no rgb cell on FeedGiraffe: nothing to compare
+    pb = got[("PineappleBowl", "visible_objects")]
+    assert (pb["low"], pb["high"], pb["baseline_low"], pb["baseline_high"]) == pytest.approx(
+        (0.699, 0.972, 0.112, 0.469), abs=1e-3)
+    assert pb["verdict"] == "leads" and got[("PineappleBowl", "rgb")]["verdict"] == "no difference shown"
+    fg = got[("FeedGiraffe", "visible_objects")]
+    assert (fg["low"], fg["high"], fg["baseline_low"]) == pytest.approx((0.028, 0.301, 0.531), abs=1e-3)
+    assert fg["verdict"] == "trails"
+    text = (out / "README.md").read_text()
+    section = text[text.index("### Where the scene graph leads"):text.index("### Aggregate across scenarios")]
+    assert "| PineappleBowl | leads: 90 % [70 %, 97 %] vs 25 % [11 %, 47 %] | no difference shown: 90 % [70 %, " \
+           "97 %] vs 85 % [64 %, 95 %] |" in section
+    assert "| FeedGiraffe | trails: 10 % [3 %, 30 %] vs 75 % [53 %, 89 %] | - |" in section
+    # across the two scenarios over visible_objects one won, one lost: P(improvement) 0.5, no lead
+    assert ("over `visible_objects`: leads on 1 of 2 scenarios (PineappleBowl), trails on 1 (FeedGiraffe); across "
+            "scenarios no lead shown (P(improvement) 0.50 [") in section
