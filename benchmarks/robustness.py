@@ -121,6 +121,9 @@ def report(args) -> int:
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(outdir / "robustness.png", dpi=120)
+    written = ["robustness.csv", "robustness.png", "README.md"]
+    if _kinds_figure(table, outdir / "robustness_kinds.png"):
+        written.insert(2, "robustness_kinds.png")
     lines = ["# What imperfect perception costs a graph policy", "",
              f"Written by `python benchmarks/robustness.py report --results {args.results} --out {args.out}` from "
              "the rows of `python benchmarks/robustness.py run --checkpoint ...` (`sg-bench evaluate --perception-noise"
@@ -130,6 +133,11 @@ def report(args) -> int:
              "levels are defined in "
              "[docs/scene_graph.md](../../docs/scene_graph.md#perception-noise-noiseoracle-mild-realistic-or-harsh).",
              "", "![success against the perception-noise level](robustness.png)", "",
+             *(["![success with one kind of a level's errors at a time](robustness_kinds.png)", "",
+                "`LEVEL:KIND` rows keep one kind of the level's errors and turn the others off "
+                "(`sg-bench evaluate --perception-noise mild:miss`): what each kind costs alone, beside the "
+                "checkpoint with no noise and with the whole level (dashed lines).", ""]
+               if "robustness_kinds.png" in written else []),
              "| task | method | node appearance | trained under | evaluated under | episodes | success (95 % Wilson) "
              "| checkpoint step |", "|---|---|---|---|---|---:|---:|---:|"]
     for _, r in table.iterrows():
@@ -139,8 +147,40 @@ def report(args) -> int:
                      f"{100 * r['ci_high']:.0f}] | {', '.join(map(str, r['checkpoint_steps']))} |")
     (outdir / "README.md").write_text("\n".join(lines) + "\n")
     print(table.to_string(index=False))
-    print(json.dumps({"wrote": [str(outdir / n) for n in ("robustness.csv", "robustness.png", "README.md")]}))
+    print(json.dumps({"wrote": [str(outdir / n) for n in written]}))
     return 0
+
+
+def _kinds_figure(table, path: Path) -> bool:
+    """Success with one kind of a level's errors at a time (``LEVEL:KIND`` rows), a bar per kind with its Wilson
+    interval, beside the same checkpoint's oracle and whole-level success; False when no such row exists."""
+    import matplotlib.pyplot as plt
+
+    kinds = table[table["noise"].str.contains(":", regex=False)]
+    if kinds.empty:
+        return False
+    groups = list(kinds.groupby(["task", "scenario", "method", "appearance", "trained_noise"], sort=True))
+    fig, axes = plt.subplots(1, len(groups), figsize=(5.0 * len(groups), 3.4), squeeze=False)
+    for ax, ((task, scenario, method, appearance, trained), g) in zip(axes[0], groups, strict=True):
+        same = table[(table["task"] == task) & (table["scenario"] == scenario) & (table["method"] == method)
+                     & (table["appearance"] == appearance) & (table["trained_noise"] == trained)]
+        y = 100 * g["success_rate"].to_numpy()
+        err = [y - 100 * g["ci_low"].to_numpy(), 100 * g["ci_high"].to_numpy() - y]
+        ax.bar(range(len(g)), y, yerr=err, capsize=3, color="tab:blue", alpha=0.8)
+        ax.set_xticks(range(len(g)), [v.partition(":")[2] for v in g["noise"]])
+        for ref, colour in (("oracle", "tab:green"), *((lvl, "tab:red") for lvl in sorted(
+                {v.partition(":")[0] for v in g["noise"]}))):
+            row = same[same["noise"] == ref]
+            if not row.empty:
+                ax.axhline(100 * row["success_rate"].iloc[0], color=colour, linestyle="--", label=f"{ref}, whole")
+        ax.set_ylim(0, 100)
+        ax.set_title(f"{task}: {method}, trained {trained}", fontsize=9)
+        ax.set_xlabel(f"the one kind of {'/'.join(sorted({v.partition(':')[0] for v in g['noise']}))} kept")
+        ax.set_ylabel("success (%), 95 % Wilson interval")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return True
 
 
 def main() -> int:
