@@ -20,7 +20,7 @@ import json
 import shutil
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,13 +40,12 @@ from sg_bench.agents.checkpoint import (  # noqa: E402
     read_checkpoint,
     save_checkpoint,
 )
-from sg_bench.agents.config import AgentConfig, config_to_dict, override_config  # noqa: E402
-from sg_bench.agents.dataset import TrainingData, with_budget  # noqa: E402
+from sg_bench.agents.config import AgentConfig, config_to_dict  # noqa: E402
+from sg_bench.agents.dataset import TrainingData  # noqa: E402
 from sg_bench.agents.diffusion import DiffusionAgent, make_ema  # noqa: E402
 from sg_bench.agents.diffusion.agent import FROZEN_FEATURES  # noqa: E402
 from sg_bench.agents.encoders.appearance import prepare_frozen_appearance  # noqa: E402
 from sg_bench.agents.evaluate import children_cpu_s, evaluate  # noqa: E402
-from sg_bench.agents.presets import make_config, with_dinov2  # noqa: E402
 from sg_bench.data.lock import LOCK_FILES, WriterLock  # noqa: E402
 from sg_bench.data.store import EpisodeStore  # noqa: E402
 from sg_bench.envs.rollout import VALIDATION_SEED  # noqa: E402
@@ -469,41 +468,9 @@ class _Run:
                 self.bar.update(1)
 
 
-def train_command(args) -> int:
-    """``sg-bench train``: the preset of ``--method`` at ``--tier``, with the seed / steps / PTP encoder given."""
-    overrides = {"seed": args.train_seed}
-    if args.steps:
-        overrides["steps"] = args.steps  # make_config fits the warm-up and the evaluation period to it
-    cfg = make_config(args.method, args.tier, **overrides)
-    if not args.steps:  # the tier's budget, resolved for this store (an epoch budget counts its windows)
-        cfg = with_budget(cfg, args.data, args.max_episodes)
-    cfg = override_config(cfg, getattr(args, "set", None) or [])
-    if getattr(args, "dinov2", None):
-        if not Path(args.dinov2).is_dir():
-            raise ConfigError(f"--dinov2 {args.dinov2}: not a folder; give a local transformers DINOv2 checkpoint "
-                              "(e.g. a save_pretrained copy of facebook/dinov2-small)")
-        try:
-            cfg = with_dinov2(cfg, str(Path(args.dinov2).resolve()))
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from exc
-    if args.frozen_from:
-        cfg = replace(cfg, encoder=replace(cfg.encoder, frozen_from=args.frozen_from))
-    elif cfg.encoder.frozen_from == "" and cfg.diffusion.n_past_actions and args.tier != "paper":
-        raise ConfigError(f"{args.method} at tier {args.tier} freezes a short-context encoder: train the rgb method "
-                          "first and pass its checkpoint with --frozen-from RUN/last.pt")
-    summary = train(cfg, args.data, args.out, threads=args.threads, eval_workers=getattr(args, "eval_workers", None),
-                    evaluations=not getattr(args, "no_evaluations", False), max_episodes=args.max_episodes,
-                    progress=not args.quiet)
-    print(f"{args.out}: {cfg.method}/{cfg.tier} at step {summary['step']} of {cfg.train.steps}, "
-          f"{summary['minutes']:.1f} training minutes, {summary['steps_per_s']:.2f} steps/s in this call; "
-          f"dataset {summary['path']} ({summary['train_episodes']} train / {summary['val_episodes']} held-out "
-          f"episodes, fingerprint {summary['fingerprint']})")
-    return 0
-
-
 def resume_config(out) -> AgentConfig:
     """The config a run directory was started with (to continue it without naming the preset again)."""
     return config_of(read_checkpoint(Path(out) / "last.pt"))
 
 
-__all__ = ["build_agent", "plot_losses", "resume_config", "train", "train_command"]
+__all__ = ["build_agent", "plot_losses", "resume_config", "train"]

@@ -2,14 +2,49 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+from pathlib import Path
+
 from sg_bench.argtypes import non_negative_int, positive_int
+from sg_bench.errors import ConfigError
 from sg_bench.tiers import TIER_NAMES
 
 
 def cmd_train(args) -> int:
-    from sg_bench.agents.train import train_command  # torch: only this verb needs it
+    """``sg-bench train``: the preset of ``--method`` at ``--tier``, with the seed / steps / PTP encoder given."""
+    # torch: only this verb needs it
+    from sg_bench.agents.config import override_config
+    from sg_bench.agents.dataset import with_budget
+    from sg_bench.agents.presets import make_config, with_dinov2
+    from sg_bench.agents.train import train
 
-    return train_command(args)
+    overrides = {"seed": args.train_seed}
+    if args.steps:
+        overrides["steps"] = args.steps  # make_config fits the warm-up and the evaluation period to it
+    cfg = make_config(args.method, args.tier, **overrides)
+    if not args.steps:  # the tier's budget, resolved for this store (an epoch budget counts its windows)
+        cfg = with_budget(cfg, args.data, args.max_episodes)
+    cfg = override_config(cfg, args.set)
+    if args.dinov2:
+        if not Path(args.dinov2).is_dir():
+            raise ConfigError(f"--dinov2 {args.dinov2}: not a folder; give a local transformers DINOv2 checkpoint "
+                              "(e.g. a save_pretrained copy of facebook/dinov2-small)")
+        try:
+            cfg = with_dinov2(cfg, str(Path(args.dinov2).resolve()))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+    if args.frozen_from:
+        cfg = replace(cfg, encoder=replace(cfg.encoder, frozen_from=args.frozen_from))
+    elif cfg.encoder.frozen_from == "" and cfg.diffusion.n_past_actions and args.tier != "paper":
+        raise ConfigError(f"{args.method} at tier {args.tier} freezes a short-context encoder: train the rgb method "
+                          "first and pass its checkpoint with --frozen-from RUN/last.pt")
+    summary = train(cfg, args.data, args.out, threads=args.threads, eval_workers=args.eval_workers,
+                    evaluations=not args.no_evaluations, max_episodes=args.max_episodes, progress=not args.quiet)
+    print(f"{args.out}: {cfg.method}/{cfg.tier} at step {summary['step']} of {cfg.train.steps}, "
+          f"{summary['minutes']:.1f} training minutes, {summary['steps_per_s']:.2f} steps/s in this call; "
+          f"dataset {summary['path']} ({summary['train_episodes']} train / {summary['val_episodes']} held-out "
+          f"episodes, fingerprint {summary['fingerprint']})")
+    return 0
 
 
 def add_parsers(sub) -> None:
