@@ -92,6 +92,9 @@ class Tier:
     """The diffusion target of the camera and graph methods (None: the config's default)."""
     prediction_type_lowdim: str | None = None
     """The diffusion target of the privileged-state method (None: the config's default)."""
+    hidden_proprio: tuple[str, ...] = ()
+    """Parts of the robot's proprioception (the env's `proprio_parts` names) the camera and graph methods do not
+    read, on every task whose robot has them (`sg_bench.agents.presets.with_task`)."""
 
     def __post_init__(self):
         if self.demos is not None and self.demos < 1:
@@ -144,7 +147,12 @@ TIERS: dict[str, Tier] = {
         # e_i is a frozen embedding too): 1.82x the train steps per CPU-second of the learned crop CNN, at 58 % of 50
         # on PineappleBowl against 70 % [56, 81] for scene_graph and 22 % against 22 % for visible_objects
         # (leaderboard/diagnostics/train_step, leaderboard/robustness).
+        # Spot's base velocity and leg joints are hidden from the camera and graph policies: with them the graph
+        # policy on ThrowTrash repeats its own motion (a copycat shortcut) and turns back before the trash can is
+        # in view in 5 of 8 seeds; without them it searches until it sees the can in 8 of 8, picks the box in 36 %
+        # of 50 against 2 % and succeeds in 8 % against 0 % (leaderboard/diagnostics/ThrowTrash_proprio_drop).
         rgb_resnet_width=16, prediction_type="epsilon", prediction_type_lowdim="sample", graph_appearance="frozen",
+        hidden_proprio=("base_velocity", "legs"),
     ),
     "paper": Tier(
         "paper", demos=None, image_size=128, eval_episodes=100,

@@ -8,6 +8,7 @@ the scene-graph preset, never copies.
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import cache
 
 from sg_bench.agents.config import AgentConfig, DiffusionConfig, EncoderConfig, ObsConfig
 from sg_bench.errors import ConfigError
@@ -65,6 +66,33 @@ def with_dinov2(cfg: AgentConfig, checkpoint: str) -> AgentConfig:
     # DINOv2's features are frozen already: no crop CNN to pretrain (a tier's frozen crop appearance gives way)
     return replace(cfg, obs=replace(cfg.obs, graph_kwargs=tuple(sorted(kwargs.items()))),
                    encoder=replace(cfg.encoder, appearance="learned"))
+
+
+@cache
+def proprio_part_names(env_id: str) -> tuple[str, ...]:
+    """The names of `env_id`'s proprioception parts (its `proprio_parts`), read once per process."""
+    import gymnasium as gym
+
+    import sg_bench  # noqa: F401  (registers the env ids)
+
+    env = gym.make(env_id, obs_mode="state")
+    try:
+        named = getattr(env.unwrapped, "proprio_parts", None)
+        return tuple(name for name, _ in named()) if named is not None else ()
+    finally:
+        env.close()
+
+
+def with_task(cfg: AgentConfig, env_id: str) -> AgentConfig:
+    """`cfg` with its tier's rules for the task `env_id`: the proprioception parts a camera or graph method does
+    not read there (`Tier.hidden_proprio`, those of them the task's robot has). The privileged-state method, the
+    tiers without such a rule and the tasks whose robot has none of those parts keep `cfg` as it is."""
+    hidden = get_tier(cfg.tier).hidden_proprio
+    if not hidden or cfg.encoder.kind == "lowdim" or "proprio" not in cfg.obs.lowdim_keys:
+        return cfg
+    parts = proprio_part_names(env_id)
+    drop = tuple(p for p in hidden if p in parts)
+    return replace(cfg, obs=replace(cfg.obs, proprio_drop=drop)) if drop else cfg
 
 
 def make_config(method: str, tier: str = "quick", **train_overrides) -> AgentConfig:

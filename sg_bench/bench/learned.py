@@ -26,6 +26,7 @@ import torch
 from sg_bench.agents import Agent, make_config, train
 from sg_bench.agents.config import config_to_dict
 from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, store_fingerprint, with_budget
+from sg_bench.agents.presets import with_task
 from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate
 from sg_bench.bench.grid import Cell
 from sg_bench.bench.results import config_hash
@@ -61,11 +62,12 @@ def short_context_cell(cell: Cell) -> Cell:
 
 
 def agent_config(cell: Cell, ctx: SweepContext | None = None):
-    """The cell's resolved agent config: the preset at the cell's tier, its training budget resolved for the
-    cell's demo store once it is collected (`with_budget`). PTP below the paper tier freezes the short-context
-    encoder of its `rgb` cell (that cell's final snapshot, under `ctx`'s root), as `sg-bench train --frozen-from`
-    does by hand."""
-    cfg = with_budget(make_config(cell.method, cell.tier, seed=cell.seed), data_dir(cell, ctx or SweepContext()))
+    """The cell's resolved agent config: the preset at the cell's tier with the tier's rules for the cell's task
+    (`with_task`), its training budget resolved for the cell's demo store once it is collected (`with_budget`).
+    PTP below the paper tier freezes the short-context encoder of its `rgb` cell (that cell's final snapshot,
+    under `ctx`'s root), as `sg-bench train --frozen-from` does by hand."""
+    cfg = with_task(make_config(cell.method, cell.tier, seed=cell.seed), cell.env_id)
+    cfg = with_budget(cfg, data_dir(cell, ctx or SweepContext()))
     if cfg.diffusion.n_past_actions and not cfg.encoder.frozen_from and cell.tier != "paper":
         src = final_snapshot(short_context_cell(cell), ctx or SweepContext())
         cfg = replace(cfg, encoder=replace(cfg.encoder, frozen_from=str(src)))

@@ -15,13 +15,16 @@ def cmd_train(args) -> int:
     # torch: only this verb needs it
     from sg_bench.agents.config import override_config
     from sg_bench.agents.dataset import with_budget
-    from sg_bench.agents.presets import make_config, with_dinov2
+    from sg_bench.agents.presets import make_config, with_dinov2, with_task
     from sg_bench.agents.train import train
+    from sg_bench.data.store import EpisodeStore
 
     overrides = {"seed": args.train_seed}
     if args.steps:
         overrides["steps"] = args.steps  # make_config fits the warm-up and the evaluation period to it
     cfg = make_config(args.method, args.tier, **overrides)
+    if (Path(args.data) / "zarr.json").exists():  # the tier's rules for the store's task (no store: refused below)
+        cfg = with_task(cfg, EpisodeStore(args.data).meta["env_id"])
     if not args.steps:  # the tier's budget, resolved for this store (an epoch budget counts its windows)
         cfg = with_budget(cfg, args.data, args.max_episodes)
     cfg = override_config(cfg, args.set)

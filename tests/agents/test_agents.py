@@ -754,3 +754,21 @@ def test_an_unknown_proprio_part_is_refused_with_the_envs_parts(store):
         TrainingData(store, cfg).stats()
     with pytest.raises(ConfigError, match="'proprio' is not in lowdim_keys"):
         ObsConfig(lowdim_keys=("state",), obs_mode="state", proprio_drop=("legs",))
+
+
+def test_the_quick_tier_hides_spots_velocity_and_legs_from_the_camera_and_graph_methods(tmp_path):
+    from sg_bench.agents.config import config_to_dict
+    from sg_bench.agents.presets import with_task
+    from sg_bench.bench.grid import Cell
+    from sg_bench.bench.learned import agent_config
+    from sg_bench.bench.sweep import SweepContext
+
+    spot, franka = "sg_bench/ThrowTrash-v0", ENV
+    for method in ("scene_graph", "visible_objects", "rgb", "ptp", "sg_no_3d"):
+        cfg = make_config(method, "quick")
+        assert with_task(cfg, spot).obs.proprio_drop == ("base_velocity", "legs")
+        assert config_to_dict(with_task(cfg, franka)) == config_to_dict(cfg)  # no such part: the recipe as it was
+    assert with_task(make_config("oracle_state", "quick"), spot).obs.proprio_drop == ()  # the reference keeps all
+    assert with_task(make_config("scene_graph", "smoke"), spot).obs.proprio_drop == ()  # a quick-tier rule
+    cell = agent_config(Cell(spot, "scene_graph", "quick"), SweepContext(root=str(tmp_path)))
+    assert cell.obs.proprio_drop == ("base_velocity", "legs")
