@@ -168,14 +168,15 @@ def _kinds_figure(table, path: Path) -> bool:
         err = [y - 100 * g["ci_low"].to_numpy(), 100 * g["ci_high"].to_numpy() - y]
         ax.bar(range(len(g)), y, yerr=err, capsize=3, color="tab:blue", alpha=0.8)
         ax.set_xticks(range(len(g)), [v.partition(":")[2] for v in g["noise"]])
-        for ref, colour in (("oracle", "tab:green"), *((lvl, "tab:red") for lvl in sorted(
-                {v.partition(":")[0] for v in g["noise"]}))):
+        levels = sorted({v.partition(":")[0] for v in g["noise"]})
+        for ref, colour, label in (("oracle", "tab:green", "no noise"),
+                                   *((lvl, "tab:red", f"{lvl}, every kind") for lvl in levels)):
             row = same[same["noise"] == ref]
             if not row.empty:
-                ax.axhline(100 * row["success_rate"].iloc[0], color=colour, linestyle="--", label=f"{ref}, whole")
+                ax.axhline(100 * row["success_rate"].iloc[0], color=colour, linestyle="--", label=label)
         ax.set_ylim(0, 100)
         ax.set_title(f"{task}: {method}, trained {trained}", fontsize=9)
-        ax.set_xlabel(f"the one kind of {'/'.join(sorted({v.partition(':')[0] for v in g['noise']}))} kept")
+        ax.set_xlabel(f"the one kind of {'/'.join(levels)}'s errors kept")
         ax.set_ylabel("success (%), 95 % Wilson interval")
         ax.legend(fontsize=7)
     fig.tight_layout()
