@@ -31,6 +31,7 @@ from sg_bench.agents.config import AgentConfig
 from sg_bench.agents.encoders.scene_graph import graph_keys
 from sg_bench.data.graph_cache import SceneGraphConfig, graph_episode
 from sg_bench.data.store import EpisodeStore
+from sg_bench.envs import proprio_parts
 from sg_bench.errors import ConfigError
 from sg_bench.tiers import get_tier
 from sg_bench.wrappers import SceneGraphObservation
@@ -239,10 +240,7 @@ class TrainingData:
 
     def proprio_keep(self) -> np.ndarray:
         """(D,) bool: the ``proprio`` dimensions the agent sees: all but the parts named in ``obs.proprio_drop``."""
-        env = replay_env(self.store)
-        named = getattr(env.unwrapped, "proprio_parts", None)
-        parts = named() if named is not None else None
-        env.close()
+        parts = proprio_parts(self.env_id, self.env_kwargs)
         if parts is None:
             raise ConfigError(f"obs.proprio_drop: {self.env_id} does not name the parts of its proprio "
                               "(`proprio_parts()`); drop none for it")

@@ -70,17 +70,10 @@ def with_dinov2(cfg: AgentConfig, checkpoint: str) -> AgentConfig:
 
 @cache
 def proprio_part_names(env_id: str) -> tuple[str, ...]:
-    """The names of `env_id`'s proprioception parts (its `proprio_parts`), read once per process."""
-    import gymnasium as gym
+    """The names of `env_id`'s proprioception parts (`sg_bench.envs.proprio_parts`), read once per process."""
+    from sg_bench.envs import proprio_parts
 
-    import sg_bench  # noqa: F401  (registers the env ids)
-
-    env = gym.make(env_id, obs_mode="state")
-    try:
-        named = getattr(env.unwrapped, "proprio_parts", None)
-        return tuple(name for name, _ in named()) if named is not None else ()
-    finally:
-        env.close()
+    return tuple(name for name, _ in proprio_parts(env_id) or ())
 
 
 def with_task(cfg: AgentConfig, env_id: str) -> AgentConfig:

@@ -58,5 +58,18 @@ def scenarios(env_id: str) -> tuple[dict, ...]:
     return tuple({key: v} for v in values) or ({},)
 
 
-__all__ = ["ALL_IDS", "SCENARIO_VALUES", "SPOT_IDS", "TABLETOP_IDS", "make", "resolve_env_id", "scenario_kwarg",
-           "scenarios", "task_name"]
+def proprio_parts(env_id: str, env_kwargs: dict | None = None) -> tuple[tuple[str, int], ...] | None:
+    """(name, size) of each part of `env_id`'s ``proprio`` (`MujocoTaskEnv.proprio_parts`), from a state-mode
+    instance; None for an env that does not name them."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, obs_mode="state", **dict(env_kwargs or {}))
+    try:
+        named = getattr(env.unwrapped, "proprio_parts", None)
+        return named() if named is not None else None
+    finally:
+        env.close()
+
+
+__all__ = ["ALL_IDS", "SCENARIO_VALUES", "SPOT_IDS", "TABLETOP_IDS", "make", "proprio_parts", "resolve_env_id",
+           "scenario_kwarg", "scenarios", "task_name"]
