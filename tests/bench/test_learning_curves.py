@@ -1,21 +1,12 @@
 """benchmarks/learning_curves.py keeps the curves of runs that are no longer on disk (runs/ is not committed)."""
 
 import csv
-import importlib.util
 import json
 from pathlib import Path
 
 from sg_bench.agents.config import config_to_dict, override_config
 from sg_bench.agents.presets import make_config
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "learning_curves.py"
-
-
-def _module():
-    spec = importlib.util.spec_from_file_location("learning_curves", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.bench import benchmark_script
 
 
 def _run(root: Path, method: str, run: str, points: list[tuple[int, float]]) -> None:
@@ -36,7 +27,7 @@ def _read(path: Path) -> list[dict]:
 
 
 def test_curves_survive_deleted_runs_and_a_rerun_replaces_its_rows(tmp_path):
-    lc = _module()
+    lc = benchmark_script("learning_curves")
     out = tmp_path / "curves.csv"
     first = tmp_path / "first"
     _run(first, "oracle_state", "train-aaaa", [(2000, 0.5), (4000, 0.9)])
@@ -69,7 +60,7 @@ def test_curves_survive_deleted_runs_and_a_rerun_replaces_its_rows(tmp_path):
 
 
 def test_a_changed_preset_marks_old_rows_not_current(tmp_path, monkeypatch):
-    lc = _module()
+    lc = benchmark_script("learning_curves")
     root = tmp_path / "runs"
     _run(root, "oracle_state", "train-aaaa", [(2000, 0.5)])
     rows, _ = lc.merged(list(lc.runs(root, "quick")), tmp_path / "none.csv", "quick")

@@ -1,22 +1,13 @@
 """benchmarks/robustness.py report: success per perception level and per kind of error, with Wilson intervals."""
 
 import argparse
-import importlib.util
 import json
-from pathlib import Path
 
 import imageio.v2 as imageio
 import pandas as pd
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "robustness.py"
-
-
-def _module():
-    spec = importlib.util.spec_from_file_location("robustness", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.bench import benchmark_script
 
 
 def _rows(noise: str, successes: int, n: int = 10) -> list[dict]:
@@ -29,7 +20,7 @@ def _rows(noise: str, successes: int, n: int = 10) -> list[dict]:
 
 
 def test_the_report_gives_each_level_and_each_kind_its_interval(tmp_path, capsys):
-    rb = _module()
+    rb = benchmark_script("robustness")
     log = tmp_path / "results.jsonl"
     rows = _rows("oracle", 8) + _rows("mild", 3) + _rows("mild:miss", 7) + _rows("mild:swap", 2)
     log.write_text("".join(json.dumps(r) + "\n" for r in rows))
