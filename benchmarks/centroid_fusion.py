@@ -7,10 +7,12 @@ episodes of every task, against the simulator's object centres; and what each co
 Accuracy: each episode runs once, behind `SceneGraphObservation` with ``centroid="frame"``; a second `SceneGraph`
 with ``centroid="fused"`` reads the same camera frame after the reset and after every step (the experts act on
 the simulator's state, so both see one trajectory). On every step, for every visible node, the error is the
-distance from its centroid to the centre of its object's drawn geometry (``env.unwrapped.object_centers()``, the
-middle of its world-frame bounding box, as ``benchmarks/scene_graph.py`` measures). The table gives the median and
-90th percentile per task and object over the visible node-steps; ``held`` is the share of them with the object in
-the gripper (a carried object keeps moving, so its fused points restart often).
+distance from its centroid to the centre of its object's drawn geometry (``env.unwrapped.object_boxes()``, its
+world-frame bounding box, whose middle ``benchmarks/scene_graph.py`` measures against). The table gives the median
+and 90th percentile per task and object over the visible node-steps, and the fused median over the steps when the
+object is not held; ``held`` is the share of them with the object in the gripper (a carried object keeps moving, so
+its fused points restart often). ``never seen``: how far the object's box reaches beyond the fused points' box on
+its least-seen side (the median over the node-steps): a part that no view has shown, which no fusion can place.
 
 Cost: the graph's own update per step (detection, tracking, crops, centroids) for each estimator, against the task
 env's step: over the accuracy episodes (wall time), and in a tabletop scene with 16 toy apples in the start view,
@@ -44,10 +46,11 @@ TARGET_M = 0.03
 
 
 class Record:
-    """Per task and object: each visible node-step's errors (frame, fused) and whether the object was held."""
+    """Per task and object: each visible node-step's errors (frame, fused), whether the object was held, and
+    how far the object reaches beyond the fused points on its least-seen side."""
 
     def __init__(self):
-        self.errors: dict[tuple[str, str], list[tuple[float, float, bool]]] = defaultdict(list)
+        self.errors: dict[tuple[str, str], list[tuple[float, float, bool, float]]] = defaultdict(list)
         self.graph_s = {"frame": 0.0, "fused": 0.0}
         self.env_s = 0.0
         self.steps = 0
@@ -74,18 +77,22 @@ def episode(env: SceneGraphObservation, fused_graph, seed: int, record: Record, 
         t0 = time.perf_counter()
         fused_graph.update(frame)
         record.graph_s["fused"] += time.perf_counter() - t0
-        centres = base.object_centers()
-        fused_by_id = {n.instance_id: n for n in fused_graph.nodes if n.visible}
+        boxes = base.object_boxes()
+        fused_by_id = {n.instance_id: k for k, n in enumerate(fused_graph.nodes) if n.visible}
         for i in np.flatnonzero(obs["sg_node_visible"]):
             node = env.nodes[i]
-            other = fused_by_id.get(node.instance_id)
-            if other is None:  # identities come from the simulator's instance ids: both graphs see the same nodes
+            k = fused_by_id.get(node.instance_id)
+            if k is None:  # identities come from the simulator's instance ids: both graphs see the same nodes
                 raise RuntimeError(f"{task}: the fused graph has no visible node for instance {node.instance_id}")
-            truth = centres[node.instance_id - 1]
+            lo, hi = boxes[node.instance_id - 1]
+            truth = (lo + hi) / 2
             name = names[node.instance_id]
+            f = fused_graph.fused
+            # how far the object reaches beyond the fused points on its least-seen side (0 once seen all round)
+            unseen = np.nanmax(np.maximum(np.r_[f.lo[k] - lo, hi - f.hi[k]], 0.0), initial=0.0)
             record.errors[(task, name)].append((float(np.linalg.norm(obs["sg_node_centroid"][i] - truth)),
-                                                float(np.linalg.norm(other.centroid - truth)),
-                                                bool(base.holding(name))))
+                                                float(np.linalg.norm(fused_graph.nodes[k].centroid - truth)),
+                                                bool(base.holding(name)), float(unseen)))
 
     def on_reset(obs, info):
         fused_graph.reset()
@@ -161,16 +168,19 @@ def main() -> None:
           f"CleanTable with num_toys=3; error: centroid to the object's centre (cm)")
     records = accuracy(tasks, seeds, args.image_size)
     print("\n| task | object | visible node-steps | held | frame median | frame p90 | fused median | fused p90 | "
-          "fused restarts |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+          "fused median, not held | never seen | fused restarts |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     missed = []
     for task, record in records.items():
         for (_, name), rows in sorted(record.errors.items()):
             e = np.array(rows)
             med = np.median(e[:, :2], axis=0) * 100
             p90 = np.percentile(e[:, :2], 90, axis=0) * 100
+            free = e[e[:, 2] == 0, 1]
+            free_med = f"{np.median(free) * 100:.1f}" if len(free) else "-"
             print(f"| {task} | {name} | {len(e)} | {e[:, 2].mean():.0%} | {med[0]:.1f} | {p90[0]:.1f} | "
-                  f"{med[1]:.1f} | {p90[1]:.1f} | {record.restarts[(task, name)]} |")
+                  f"{med[1]:.1f} | {p90[1]:.1f} | {free_med} | {np.median(e[:, 3]) * 100:.1f} | "
+                  f"{record.restarts[(task, name)]} |")
             if med[1] >= TARGET_M * 100:
                 missed.append(f"{task}/{name} ({med[1]:.1f} cm)")
     print(f"\nfused median under {TARGET_M * 100:.0f} cm: "

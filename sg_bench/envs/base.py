@@ -464,9 +464,9 @@ class MujocoTaskEnv(gym.Env):
                         break
         return out
 
-    def object_centers(self) -> np.ndarray:
-        """(K, 3) world centre of each object's drawn geometry (the middle of its world-frame bounding box)."""
-        out = np.zeros((len(self._object_bodies), 3))
+    def object_boxes(self) -> np.ndarray:
+        """(K, 2, 3) world-frame bounding box (low corner, high corner) of each object's drawn geometry."""
+        out = np.zeros((len(self._object_bodies), 2, 3))
         signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
         for k, geoms in enumerate(self._object_geoms):
             drawn = geoms[self.model.geom_group[geoms] <= 2]
@@ -477,8 +477,12 @@ class MujocoTaskEnv(gym.Env):
                 local = center + signs * half
                 corners.append(local @ self.data.geom_xmat[g].reshape(3, 3).T + self.data.geom_xpos[g])
             pts = np.concatenate(corners)
-            out[k] = (pts.min(axis=0) + pts.max(axis=0)) / 2
+            out[k] = pts.min(axis=0), pts.max(axis=0)
         return out
+
+    def object_centers(self) -> np.ndarray:
+        """(K, 3) world centre of each object's drawn geometry (the middle of its world-frame bounding box)."""
+        return self.object_boxes().mean(axis=1)
 
     def scene_state(self) -> dict[str, Any]:
         """Ground truth: object names, world poses and centres and, per camera, which objects are in view."""

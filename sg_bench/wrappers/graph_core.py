@@ -32,6 +32,7 @@ from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetecto
 from sg_bench.wrappers.perception.encoders import CropStore
 from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_entities
 from sg_bench.wrappers.perception.frame import CameraFrame
+from sg_bench.wrappers.perception import fusion
 from sg_bench.wrappers.perception.fusion import FusedCentres
 from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid, touches_border
 from sg_bench.wrappers.perception.noise import PerceptionNoise, noise_level
@@ -168,6 +169,8 @@ class SceneGraphConfig:
                               ("noise_seed", 0), ("detector", "ground_truth")):
             if out[late] == default:  # the default before the field existed: caches built then keep their key
                 out.pop(late)
+        if out.get("centroid") == "fused":
+            out["fusion_version"] = fusion.VERSION  # what the estimator reports changes with it
         if out.get("detector") == "custom":
             raise ConfigError("a graph built with a detector object has no reproducible config: the offline cache "
                               "needs detector='ground_truth' or 'learned:PATH'")
@@ -397,7 +400,11 @@ class SceneGraph:
                 continue
             centroid = robust_centroid(frame.depth, mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
                                        window=window)
-            if centroid is not None and not self.fused.holds(i, centroid):
+            if centroid is None:
+                continue
+            if self.fused.centre(i) is None:
+                node.centroid = centroid
+            elif not self.fused.holds(i, centroid, cut=touches_border(mask, window)):
                 self.fused.forget([i])
                 node.centroid = centroid
 

@@ -80,6 +80,13 @@ def test_fused_centroids_offline_equal_the_online_wrapper_under_their_own_key(st
             np.testing.assert_array_equal(frame[key], offline[key], err_msg=key)
 
 
+def test_a_new_version_of_the_fused_estimator_gets_its_own_cache(store, monkeypatch):
+    fused, frame = cache_dir(store, GraphConfig(centroid="fused")), cache_dir(store, GraphConfig())
+    monkeypatch.setattr("sg_bench.wrappers.perception.fusion.VERSION", 999)
+    assert cache_dir(store, GraphConfig(centroid="fused")) != fused, "graphs of the old estimator are not served"
+    assert cache_dir(store, GraphConfig()) == frame, "the frame estimator's caches keep their key"
+
+
 def test_noisy_graphs_offline_equal_the_online_wrapper_drawn_from_the_episode_seed(store):
     noisy = GraphConfig(noise="realistic")
     assert cache_dir(store, GraphConfig(noise="oracle", noise_seed=0)) == cache_dir(store, GraphConfig()), \

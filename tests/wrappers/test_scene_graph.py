@@ -664,3 +664,108 @@ def test_an_instruction_that_names_no_object_warns_with_the_objects(capsys, tmp_
                      "--out", str(tmp_path / "v.png")]) != 0
     assert "names none of the objects" in capsys.readouterr().err
     assert not (tmp_path / "v.png").exists()
+
+
+# ------------------------------------------------------------------ fused centres: motion evidence
+# A synthetic camera 1 m above the floor looking straight down (64 x 64 px, f = 64 px): pixel (row, col) at depth d
+# is the world point (cam_x + (col + 0.5 - 32) / 64 * d, -(row + 0.5 - 32) / 64 * d, 1 - d).
+K64 = np.array([[64.0, 0, 32], [0, 64.0, 32], [0, 0, 1]])
+
+
+def down_camera(x: float) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    t[:3, 3] = [x, 0.0, 1.0]
+    return t
+
+
+def column_x(cam_x: float, depth: float = 1.0) -> np.ndarray:
+    """World x of each of the 64 columns' rays at `depth`."""
+    return cam_x + (np.arange(64) + 0.5 - 32) / 64 * depth
+
+
+def fuse(fused: FusedCentres, depth: np.ndarray, mask: np.ndarray, cam_x: float) -> list[int]:
+    return list(fused.update(depth.astype(np.float32), K64, down_camera(cam_x), 10.0,
+                             [(0, mask, mask_window(mask))]))
+
+
+def test_fused_centre_of_a_grille_does_not_restart_at_its_depth_edges(monkeypatch):
+    # A static grille (bars 1.6 cm wide at 1 m, about a pixel; gaps showing its back 40 cm further), one object,
+    # seen from a camera sliding under half a pixel a step: every bar's edge is a depth edge, where a voxel's point
+    # falls into the pixel beside it.
+    def run():
+        fused = FusedCentres(max_nodes=1)
+        mask = np.zeros((64, 64), bool)
+        mask[16:48, 12:52] = True
+        for step in range(12):
+            cam_x = 0.007 * step
+            bar = np.floor(column_x(cam_x) / 0.016).astype(int) % 2 == 0
+            depth = np.full((64, 64), 5.0)
+            depth[16:48, 12:52] = np.where(bar, 1.0, 1.4)[12:52]
+            fuse(fused, depth, mask, cam_x)
+        return fused
+
+    assert run().restarts[0] == 0, "a static object never starts again"
+    monkeypatch.setattr("sg_bench.wrappers.perception.fusion.EDGE_SLOPE", 1e9)  # depth edges judged like any pixel
+    assert run().restarts[0] > 0, "the setup: judged at its depth edges, the grille seems to move"
+
+
+def test_a_view_too_thin_to_fuse_still_sees_through_an_object_that_moved_away():
+    whole = np.zeros((64, 64), bool)
+    whole[20:44, 20:44] = True
+    sliver = np.zeros((64, 64), bool)
+    sliver[20:44, 50:52] = True  # 2 px wide: no interior points
+    for old_place_depth, moved in ((3.0, True), (0.5, False)):  # the floor seen there now; or an occluder
+        fused = FusedCentres(max_nodes=1)
+        depth = np.full((64, 64), 3.0)
+        depth[whole] = 1.0
+        assert fuse(fused, depth, whole, 0.0) == [0]
+        depth = np.full((64, 64), 3.0)
+        depth[20:44, 20:44] = old_place_depth
+        depth[sliver] = 1.0
+        assert fuse(fused, depth, sliver, 0.0) == [], "the sliver adds no points"
+        assert fused.restarts[0] == int(moved) and (fused.centre(0) is None) == moved
+
+
+def test_a_cut_view_far_from_the_box_restarts_a_small_object_but_not_a_fixture():
+    # The first view: the object's part x in [0, width] (cut by the frame's right edge when the object is long).
+    # The second: only its far end in view, cut by the frame's left edge, 0.5 m further along.
+    for width, restarted in ((0.08, True), (0.4, False)):
+        fused = FusedCentres(max_nodes=1)
+        cols = np.flatnonzero((column_x(0.0) >= 0.0) & (column_x(0.0) <= width))
+        mask = np.zeros((64, 64), bool)
+        mask[28:36, cols] = True  # 12 cm across y
+        depth = np.where(mask, 1.0, 3.0)
+        fuse(fused, depth, mask, 0.0)
+        far = np.zeros((64, 64), bool)
+        far[28:36, :6] = True  # at the frame's left edge, x about 0.5 + width
+        cam_x = 0.5 + width + 0.45
+        fuse(fused, np.where(far, 1.0, 3.0), far, cam_x)
+        assert fused.restarts[0] == int(restarted), f"width {width}"
+        if not restarted:
+            assert fused.hi[0, 0] > 0.85, "the fixture's box grows to the part now in view"
+
+
+def test_fused_centre_of_a_cup_seen_from_one_side_lies_on_its_axis():
+    # A cylinder (r 3.5 cm, 9 cm tall, like the tea cup) 0.4 m in front of a camera looking along +x at half its
+    # height: only its near half is in view, whose box's middle lies r / 2 short of the axis.
+    r, height, axis_x = 0.035, 0.09, 0.4
+    t = np.eye(4)
+    t[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera x, y, z: -y, -z, +x
+    t[:3, 3] = [0.0, 0.0, height / 2]
+    rows, cols = np.mgrid[0:64, 0:64]
+    d = np.stack([(cols + 0.5 - 32) / 64, (rows + 0.5 - 32) / 64, np.ones((64, 64))], axis=-1) @ t[:3, :3].T
+    # the ray (0, 0, h/2) + s d meets (x - axis_x)^2 + y^2 = r^2 at the smaller root s (= z-depth: d's camera z is 1)
+    a, b, c = d[..., 0] ** 2 + d[..., 1] ** 2, -2 * axis_x * d[..., 0], axis_x ** 2 - r ** 2
+    disc = b ** 2 - 4 * a * c
+    s = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
+    z = height / 2 + s * d[..., 2]
+    mask = (disc > 0) & (z >= 0) & (z <= height)
+    depth = np.where(mask, s, 5.0).astype(np.float32)
+    fused = FusedCentres(max_nodes=1)
+    assert list(fused.update(depth, K64, t, 10.0, [(0, mask, mask_window(mask))])) == [0]
+    truth = np.array([axis_x, 0.0, height / 2])
+    box_error = np.linalg.norm((fused.lo[0] + fused.hi[0]) / 2 - truth)
+    error = np.linalg.norm(fused.centre(0) - truth)
+    assert box_error > 0.015, f"the setup: the box of the near half lies {box_error:.3f} m short of the axis"
+    assert error < 0.01 and error < box_error / 2, f"completed: {error:.3f} m off (the box: {box_error:.3f})"

@@ -15,7 +15,8 @@ old depth at that pixel lies behind the point), or an old point where the new vi
 static object. When more than `MOVED_SHARE` of the points that the views can judge say so, or the new points all
 lie far outside the node's box (`FusedCentres.margin`), the node forgets its points and starts again from the new
 view. Points that fall on the rim of the other view's mask (`RIM_PX`) are not judged: a pixel's misalignment there
-is not motion. The old points are the node's voxels (`VOXEL_M`: the first point of every voxel occupied since the
+is not motion; nor are points near a depth edge of the other view (a thin wall seen edge-on, the rim of an
+opening), where a pixel's misalignment crosses from one surface to another. The old points are the node's voxels (`VOXEL_M`: the first point of every voxel occupied since the
 last start), so a drift too slow to see from one frame to the next still shows once it exceeds the tolerance.
 
 Memory per node is bounded: its box, at most `MAX_VOXELS` voxels (past that its voxel side doubles and its voxels
@@ -30,8 +31,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sg_bench.wrappers.perception.geometry import CROSS
+from sg_bench.wrappers.perception.geometry import CROSS, touches_border
 
+VERSION = 2
+"""Bump when what the estimator reports changes: the offline graphs of ``centroid="fused"`` key it."""
 VOXEL_M = 0.015
 """Side of a node's voxels (m) until the node outgrows `MAX_VOXELS`."""
 MAX_VOXELS = 2048
@@ -45,6 +48,9 @@ MIN_POINTS = 3
 DEPTH_BAND = 1.0
 """A view's points lie within this many apparent sizes of the object (at least 0.1 m) of its median depth: a
 stray pixel where segmentation and depth (separate render passes) disagree holds the depth of something else."""
+COARSE_VOXELS = 2.0
+"""A pixel wider than this many of a node's voxels at a point's depth does not judge the point on the node's own
+mask (`judge`)."""
 MOVED_SHARE = 0.2
 """Share of the judged points contradicting free space above which the object has moved."""
 MIN_JUDGED = 8
@@ -52,10 +58,21 @@ MIN_JUDGED = 8
 FREE_TOL_M = 0.005
 """Depth tolerance of the free-space test (m), plus one pixel's footprint at the point's depth."""
 RIM_PX = 2
-"""Pixels round a view's mask whose points are not judged."""
+"""Pixels round a view's mask, and round its depth edges, whose points are not judged."""
+EDGE_SLOPE = 2.0
+"""Depth change per lateral metre (a surface at 63 degrees to the view) above which a view's depth has an edge."""
 APART_M = 0.05
 """A view whose points all lie further outside a node's box than this, and than the box's longest side, shows the
 object somewhere else."""
+COMPACT_M = 0.12
+"""A node whose box is at most this long is compact (a cup, a toy, a small box): `FusedCentres.centre` completes
+its unseen back."""
+FLAT_SHARE = 0.25
+"""A box whose height is under this share of its plan's longest side is flat: no completion."""
+LARGE_M = 0.2
+"""A node whose box is longer than this is a fixture's size (a cabinet, an oven, a shelf): a view of it cut by the
+frame's edge can show any part of it, far outside the part seen so far, so such a view's place is no evidence of
+motion (free space still is). Objects that are carried are smaller."""
 _AXIS_BITS = 18
 """Bits of each voxel index in a key (the node's index above them): +-2**17 voxels from the origin."""
 _NODE_SHIFT = 3 * _AXIS_BITS
@@ -77,28 +94,46 @@ class NodeView:
     """fx, fy, cx, cy of the camera, then the window's row0, col0, height, width."""
 
     @classmethod
-    def of(cls, depth: np.ndarray, mask: np.ndarray, window: tuple[int, int, int, int], intrinsics: np.ndarray,
-           extrinsics: np.ndarray) -> NodeView:
+    def of(cls, depth: np.ndarray, mask: np.ndarray, window: tuple[int, int, int, int] | None,
+           intrinsics: np.ndarray, extrinsics: np.ndarray, edges: np.ndarray) -> NodeView:
+        """The view over the mask's `window`, grown; over the whole frame with `window` None. `edges`: the
+        frame's `depth_edges`."""
         h, w = mask.shape
-        r0, r1, c0, c1 = window
-        grow_r, grow_c = max(2 * RIM_PX, (r1 - r0) // 2), max(2 * RIM_PX, (c1 - c0) // 2)
-        r0, c0, r1, c1 = max(r0 - grow_r, 0), max(c0 - grow_c, 0), min(r1 + grow_r, h), min(c1 + grow_c, w)
+        if window is None:
+            r0, c0, r1, c1 = 0, 0, h, w
+        else:
+            r0, r1, c0, c1 = window
+            grow_r, grow_c = max(2 * RIM_PX, (r1 - r0) // 2), max(2 * RIM_PX, (c1 - c0) // 2)
+            r0, c0, r1, c1 = max(r0 - grow_r, 0), max(c0 - grow_c, 0), min(r1 + grow_r, h), min(c1 + grow_c, w)
         m = mask[r0:r1, c0:c1].view(np.uint8)
         labels = cv2.dilate(m, _RIM_KERNEL, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         labels += m
+        labels[edges[r0:r1, c0:c1]] = 1
         k = intrinsics
         params = (k[0, 0], k[1, 1], k[0, 2], k[1, 2], r0, c0, r1 - r0, c1 - c0)
         return cls(np.array(depth[r0:r1, c0:c1], np.float32), labels, extrinsics, params)
 
 
-def judge(views: list[NodeView], owner: np.ndarray, points: np.ndarray,
-          slack: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def depth_edges(depth: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels within `RIM_PX` of a depth edge of the frame (a thin wall seen edge-on, the rim of
+    an opening), where the depth within `RIM_PX` spans more than a surface at `EDGE_SLOPE` would. A pixel's
+    misalignment there crosses from one surface to another, so the free-space test treats them as a rim."""
+    d = np.asarray(depth, np.float32)
+    span = (cv2.dilate(d, _RIM_KERNEL, borderType=cv2.BORDER_REPLICATE)
+            - cv2.erode(d, _RIM_KERNEL, borderType=cv2.BORDER_REPLICATE))
+    return span > FREE_TOL_M + EDGE_SLOPE * 2 * RIM_PX * d / float(intrinsics[0, 0])
+
+
+def judge(views: list[NodeView], owner: np.ndarray, points: np.ndarray, slack: np.ndarray | float = 0.0,
+          coarse_m: np.ndarray | float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """Per world point of `points` (N, 3), against the view ``views[owner[i]]`` of its node: (past, agree).
 
     A point is past where the view saw beyond it (the view's depth there lies behind it by more than the
     tolerance) off the mask's rim: free space then, so not a static object's surface now. It agrees where it lies
     on the mask at the view's depth. Anything else (out of the window, behind the camera, hidden behind something
-    nearer, on the rim) is neither. Views of one frame share their camera arrays, and are projected together."""
+    nearer, on the rim) is neither; so is a point on the node's own mask where a pixel is wider than `coarse_m` at
+    its depth (such a pixel can span an opening of the object, seen farther than its rim). Views of one frame
+    share their camera arrays, and are projected together."""
     frames: dict[int, int] = {}
     group = np.array([frames.setdefault(id(v.extrinsics), len(frames)) for v in views])
     table = np.array([v.params for v in views])
@@ -124,7 +159,9 @@ def judge(views: list[NodeView], owner: np.ndarray, points: np.ndarray,
     flat = np.where(inside, base[owner] + (row * p[:, 7] + col).astype(np.intp), 0)
     seen = np.concatenate([v.depth.ravel() for v in views])[flat]
     label = np.concatenate([v.labels.ravel() for v in views])[flat] * inside
-    tol = FREE_TOL_M + slack + z / p[:, 0]
+    pixel = z / p[:, 0]
+    label[(label == 2) & (pixel > coarse_m)] = 1
+    tol = FREE_TOL_M + slack + pixel
     past = inside & (seen > z + tol) & (label != 1)
     agree = (label == 2) & (np.abs(seen - z) <= tol)
     return past, agree
@@ -158,6 +195,14 @@ def interior_points(depth: np.ndarray, mask: np.ndarray, max_depth: float, windo
             keep = good & ((rows + pr0) % s == 0) & ((cols + pc0) % s == 0)
         good = keep
     return rows, cols, z, good
+
+
+def _contradicted(which: np.ndarray, past: np.ndarray, agree: np.ndarray, n: int) -> np.ndarray:
+    """Per node 0..n-1 of the judged points (node `which`, `past` / `agree` each): whether free space
+    contradicts more than `MOVED_SHARE` of those judged, `MIN_JUDGED` of them at least."""
+    n_past = np.bincount(which, weights=past, minlength=n)
+    n_judged = np.bincount(which, weights=past | agree, minlength=n)
+    return (n_judged >= MIN_JUDGED) & (n_past > MOVED_SHARE * n_judged)
 
 
 def spread(sizes: np.ndarray, most: int) -> np.ndarray:
@@ -213,12 +258,28 @@ class FusedCentres:
         self.hi = np.full((n, 3), np.nan)
         self.voxel = np.full(n, self.base_voxel)
         self.restarts = np.zeros(n, np.int64)
+        self.look = np.zeros((n, 2))
         self.last_view: list[NodeView | None] = [None] * n
 
     # ------------------------------------------------------------------ queries
     def centre(self, node: int) -> np.ndarray | None:
-        """World-frame centre of the node's box, or None before any point."""
-        return None if np.isnan(self.lo[node, 0]) else (self.lo[node] + self.hi[node]) / 2
+        """World-frame centre of the node's box, or None before any point. A compact node (box at most
+        `COMPACT_M` long, not flat) is taken to be as deep as it is wide in plan: seen from one side, so that its box
+        is shallower along the views' mean horizontal direction than across it, its centre lies that much further
+        back along that direction."""
+        if np.isnan(self.lo[node, 0]):
+            return None
+        size = self.hi[node] - self.lo[node]
+        c = self.lo[node] + size / 2
+        look = self.look[node]
+        norm = np.hypot(*look)
+        if np.max(size) > COMPACT_M or size[2] < FLAT_SHARE * np.max(size[:2]) or norm == 0.0:
+            return c  # large, or flat (a flat object's box is its plan, seen from above), or never seen aside
+        v = look / norm
+        deep, wide = abs(v) @ size[:2], abs(v[::-1]) @ size[:2]  # the box's widths along and across v
+        if wide > deep:
+            c[:2] += (wide - deep) / 2 * v
+        return c
 
     def voxel_count(self, node: int) -> int:
         lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
@@ -229,11 +290,18 @@ class FusedCentres:
         longest side (a view of a large object's unseen part lies outside its box, but not that far)."""
         return np.maximum(APART_M, np.max(self.hi[nodes] - self.lo[nodes], axis=-1))
 
-    def holds(self, node: int, point: np.ndarray) -> bool:
-        """Whether `point` lies within `margin` of the node's box (a view too small to fuse, such as a sliver at
-        the frame's edge, can still say that the object is elsewhere)."""
+    def large(self, nodes) -> np.ndarray:
+        """Whether the boxes of `nodes` are longer than `LARGE_M` (False before any point)."""
+        return np.max(self.hi[nodes] - self.lo[nodes], axis=-1) > LARGE_M  # NaN compares False
+
+    def holds(self, node: int, point: np.ndarray, cut: bool = False) -> bool:
+        """Whether `point`, from a view too small to fuse (`cut`: reaching the frame's edge), is consistent with
+        the node's box: within `margin` of it, or anywhere for a cut view of a `large` node. A small view can still
+        say that the object is elsewhere."""
         if np.isnan(self.lo[node, 0]):
             return False
+        if cut and self.large(node):
+            return True
         m = self.margin(node)
         return bool(np.all(point >= self.lo[node] - m) and np.all(point <= self.hi[node] + m))
 
@@ -247,6 +315,7 @@ class FusedCentres:
         self.lo[nodes] = self.hi[nodes] = np.nan
         self.voxel[nodes] = self.base_voxel
         self.restarts[nodes] += 1
+        self.look[nodes] = 0.0
         for i in nodes:
             self.last_view[i] = None
 
@@ -257,14 +326,22 @@ class FusedCentres:
         the motion check; returns the indices of the nodes whose view had points enough to add."""
         intrinsics, extrinsics = np.array(intrinsics, np.float64), np.array(extrinsics, np.float64)
         per_px = 1.0 / (intrinsics[0, 0] + intrinsics[1, 1])
-        nodes, found, offsets, views = [], [], [], []
+        nodes, found, offsets, views, cut, thin, thin_views = [], [], [], [], [], [], []
+        edges = depth_edges(depth, intrinsics)
         for i, mask, (r0, r1, c0, c1) in seen:
             pts = interior_points(depth, mask, max_depth, (r0, r1, c0, c1), (r1 - r0 + c1 - c0) * per_px)
             if np.count_nonzero(pts[3]) >= MIN_POINTS:
                 nodes.append(i)
                 found.append(pts)
+                cut.append(touches_border(mask, (r0, r1, c0, c1)))
                 offsets.append((max(r0 - 1, 0), max(c0 - 1, 0)))
-                views.append(NodeView.of(depth, mask, (r0, r1, c0, c1), intrinsics, extrinsics))
+                views.append(NodeView.of(depth, mask, (r0, r1, c0, c1), intrinsics, extrinsics, edges))
+            elif not np.isnan(self.lo[i, 0]):  # judged over the whole frame: the old points lie beyond the sliver
+                thin.append(i)
+                thin_views.append(NodeView.of(depth, mask, None, intrinsics, extrinsics, edges))
+        if thin:
+            thin = np.array(thin, np.int64)
+            self.forget(thin[self._gone(thin, thin_views)])
         if not nodes:
             return np.zeros(0, np.int64)
         nodes = np.array(nodes, np.int64)
@@ -276,42 +353,60 @@ class FusedCentres:
         sizes = np.bincount(owner, minlength=len(nodes))
         starts = np.cumsum(sizes) - sizes
         p_lo, p_hi = np.minimum.reduceat(points, starts), np.maximum.reduceat(points, starts)
-        self.forget(nodes[self._moved(nodes, owner, points, p_lo, p_hi, views)])
+        self.forget(nodes[self._moved(nodes, owner, points, p_lo, p_hi, views, np.array(cut))])
         self._add(nodes[owner], points)
         self.lo[nodes] = np.fmin(self.lo[nodes], p_lo)  # NaN (no box yet) gives way
         self.hi[nodes] = np.fmax(self.hi[nodes], p_hi)
         for i, view in zip(nodes, views, strict=True):
             self.last_view[i] = view
+        ray = np.add.reduceat(points, starts)[:, :2] / sizes[:, None] - extrinsics[:2, 3]
+        self.look[nodes] += ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
         return nodes
 
     def _moved(self, nodes: np.ndarray, owner: np.ndarray, points: np.ndarray, p_lo: np.ndarray,
-               p_hi: np.ndarray, views: list[NodeView]) -> np.ndarray:
+               p_hi: np.ndarray, views: list[NodeView], cut: np.ndarray) -> np.ndarray:
         """Per node of `nodes`: whether its new points (`points` of ``nodes[owner]``, boxes `p_lo`, `p_hi`, seen
-        in `views`) say that its object moved."""
+        in `views`; `cut`: reaching the frame's edge) say that its object moved."""
         known = ~np.isnan(self.lo[nodes, 0])
         if not known.any():
             return known
         m = self.margin(nodes)[:, None]
-        apart = known & (np.any(p_hi < self.lo[nodes] - m, axis=1) | np.any(p_lo > self.hi[nodes] + m, axis=1))
+        apart = (known & ~(cut & self.large(nodes))
+                 & (np.any(p_hi < self.lo[nodes] - m, axis=1) | np.any(p_lo > self.hi[nodes] + m, axis=1)))
         n = len(nodes)
         # The new points against each node's last view (views n.. of the judged list) ...
         pick = known[owner] & spread(np.bincount(owner, minlength=n), JUDGED_POINTS)
-        # ... and the node's voxels against its new view (views 0..n-1); JUDGED_POINTS of each, evenly spread.
+        # ... and the node's voxels against its new view (views 0..n-1).
+        idx, own = self._judged_voxels(nodes, known)
+        old_views = [self.last_view[i] if k else views[j] for j, (i, k) in enumerate(zip(nodes, known, strict=True))]
+        voxel = np.concatenate([self.voxel[nodes[own]], self.voxel[nodes[owner[pick]]]])
+        past, agree = judge(views + old_views, np.concatenate([own, n + owner[pick]]),
+                            np.concatenate([self.points[idx], points[pick]]),
+                            slack=np.concatenate([0.5 * self.voxel[nodes[own]], np.zeros(int(pick.sum()))]),
+                            coarse_m=COARSE_VOXELS * voxel)
+        return apart | (known & _contradicted(np.concatenate([own, owner[pick]]), past, agree, n))
+
+    def _judged_voxels(self, nodes: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The voxels the motion check projects of each node of `nodes` with `known` points: `JUDGED_POINTS` of
+        each at most, evenly spread; (their indices in ``points``, their node's position in `nodes`)."""
         node_of = self.keys >> _NODE_SHIFT
         first = np.searchsorted(node_of, nodes)
         count = np.where(known, np.searchsorted(node_of, nodes, side="right") - first, 0)
-        own = np.repeat(np.arange(n), count)
+        own = np.repeat(np.arange(len(nodes)), count)
         idx = np.arange(len(own)) - np.repeat(np.cumsum(count) - count, count) + first[own]
-        thin = spread(count, JUDGED_POINTS)
-        idx, own = idx[thin], own[thin]
-        old_views = [self.last_view[i] if k else views[j] for j, (i, k) in enumerate(zip(nodes, known, strict=True))]
-        past, agree = judge(views + old_views, np.concatenate([own, n + owner[pick]]),
-                            np.concatenate([self.points[idx], points[pick]]),
-                            slack=np.concatenate([0.5 * self.voxel[nodes[own]], np.zeros(int(pick.sum()))]))
-        which = np.concatenate([own, owner[pick]])
-        n_past = np.bincount(which, weights=past, minlength=n)
-        n_judged = np.bincount(which, weights=past | agree, minlength=n)
-        return apart | (known & (n_judged >= MIN_JUDGED) & (n_past > MOVED_SHARE * n_judged))
+        keep = spread(count, JUDGED_POINTS)
+        return idx[keep], own[keep]
+
+    def _gone(self, nodes: np.ndarray, views: list[NodeView]) -> np.ndarray:
+        """Per node of `nodes` seen in `views` too thinly to add points (a door seen edge-on, a sliver): whether
+        the view sees through the node's voxels, so that its object has moved away from them."""
+        known = ~np.isnan(self.lo[nodes, 0])
+        if not known.any():
+            return known
+        idx, own = self._judged_voxels(nodes, known)
+        voxel = self.voxel[nodes[own]]
+        past, agree = judge(views, own, self.points[idx], slack=0.5 * voxel, coarse_m=COARSE_VOXELS * voxel)
+        return known & _contradicted(own, past, agree, len(nodes))
 
     def _add(self, node: np.ndarray, points: np.ndarray) -> None:
         """Add the points (N, 3) of nodes `node` (N,) whose voxels are new; coarsen the nodes past `MAX_VOXELS`."""
