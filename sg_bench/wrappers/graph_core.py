@@ -28,11 +28,11 @@ from typing import Any
 import numpy as np
 
 from sg_bench.errors import ConfigError
+from sg_bench.wrappers.perception import fusion
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.perception.encoders import CropStore
 from sg_bench.wrappers.perception.entities import VocabularyExtractor, resolve_entities
 from sg_bench.wrappers.perception.frame import CameraFrame
-from sg_bench.wrappers.perception import fusion
 from sg_bench.wrappers.perception.fusion import FusedCentres
 from sg_bench.wrappers.perception.geometry import mask_bbox, mask_window, robust_centroid, touches_border
 from sg_bench.wrappers.perception.noise import PerceptionNoise, noise_level

@@ -4,7 +4,9 @@ One frame shows only the near side of an object, and of a large one often only a
 frame's surface points is off the object's centre by up to half its size. `FusedCentres` keeps, per node, the box
 of the world-frame surface points of every view so far and reports its centre, which approaches the object's
 centre as more of it comes into view and stays put while it is out of view. Nothing is pushed along the viewing
-ray, so a flat object stays on its surface.
+ray, so a flat object stays on its surface. A compact object (a cup, a toy) seen from one side is completed: it is
+taken to be as deep as it is wide in plan, so its centre lies behind the middle of the surface seen
+(`FusedCentres.centre`). What no view shows of a large object (the top of a shelf above the frame) stays unknown.
 
 Points come from a mask's interior only (`interior_points`): a mask's edge pixels can hold the depth of what lies
 beside or behind the object, and one such point would stretch the box for good.
@@ -14,14 +16,19 @@ what the node holds, both ways, by free space (`judge`): a new point where the n
 old depth at that pixel lies behind the point), or an old point where the new view sees past it, cannot belong to a
 static object. When more than `MOVED_SHARE` of the points that the views can judge say so, or the new points all
 lie far outside the node's box (`FusedCentres.margin`), the node forgets its points and starts again from the new
-view. Points that fall on the rim of the other view's mask (`RIM_PX`) are not judged: a pixel's misalignment there
-is not motion; nor are points near a depth edge of the other view (a thin wall seen edge-on, the rim of an
-opening), where a pixel's misalignment crosses from one surface to another. The old points are the node's voxels (`VOXEL_M`: the first point of every voxel occupied since the
-last start), so a drift too slow to see from one frame to the next still shows once it exceeds the tolerance.
+view. A view too thin to add points (a door seen edge-on) is still checked against the old points, over the whole
+frame. Not judged, since a pixel's misalignment there is not motion: points on the rim of the other view's mask or
+near a depth edge of it (`RIM_PX`, `depth_edges`: a thin wall seen edge-on, the rim of an opening), and points on
+the node's own mask where a pixel is wider than `COARSE_VOXELS` voxels (a far oven's few pixels each span its
+opening). A view cut by the frame's edge of a fixture-sized node (`LARGE_M`) can show any part of it, so its place
+far from the box is no evidence either. The old points are the node's voxels (`VOXEL_M`: the first point of every
+voxel occupied since the last start), so a drift too slow to see from one frame to the next still shows once it
+exceeds the tolerance.
 
 Memory per node is bounded: its box, at most `MAX_VOXELS` voxels (past that its voxel side doubles and its voxels
-merge) and its last view (`NodeView`: depth and mask over a window of the frame). A view adds at most `MAX_POINTS`
-points (a regular subsample of the mask). Every node seen in a frame is updated in one vectorised pass.
+merge), the sum of its views' horizontal directions and its last view (`NodeView`: depth and mask over a window of
+the frame). A view adds at most `MAX_POINTS` points (a regular subsample of the mask). Every node seen in a frame is
+updated in one vectorised pass.
 """
 
 from __future__ import annotations
