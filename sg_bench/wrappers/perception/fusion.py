@@ -266,26 +266,30 @@ class FusedCentres:
         self.voxel = np.full(n, self.base_voxel)
         self.restarts = np.zeros(n, np.int64)
         self.look = np.zeros((n, 2))
+        self._centre = np.full((n, 3), np.nan)
         self.last_view: list[NodeView | None] = [None] * n
 
     # ------------------------------------------------------------------ queries
     def centre(self, node: int) -> np.ndarray | None:
-        """World-frame centre of the node's box, or None before any point. A compact node (box at most
-        `COMPACT_M` long, not flat) is taken to be as deep as it is wide in plan: seen from one side, so that its box
-        is shallower along the views' mean horizontal direction than across it, its centre lies that much further
-        back along that direction."""
-        if np.isnan(self.lo[node, 0]):
-            return None
-        size = self.hi[node] - self.lo[node]
-        c = self.lo[node] + size / 2
-        look = self.look[node]
-        norm = np.hypot(*look)
-        if np.max(size) > COMPACT_M or size[2] < FLAT_SHARE * np.max(size[:2]) or norm == 0.0:
-            return c  # large, or flat (a flat object's box is its plan, seen from above), or never seen aside
-        v = look / norm
-        deep, wide = abs(v) @ size[:2], abs(v[::-1]) @ size[:2]  # the box's widths along and across v
-        if wide > deep:
-            c[:2] += (wide - deep) / 2 * v
+        """World-frame centre of the node (`centres`), or None before any point."""
+        return None if np.isnan(self._centre[node, 0]) else self._centre[node].copy()
+
+    def centres(self, nodes: np.ndarray) -> np.ndarray:
+        """(len(nodes), 3) centres of the boxes of `nodes`. A compact node (box at most `COMPACT_M` long, not
+        flat) is taken to be as deep as it is wide in plan: seen from one side, so that its box is shallower along
+        the views' mean horizontal direction than across it, its centre lies that much further back along that
+        direction. A flat object's box is its plan, seen from above: no completion."""
+        size = self.hi[nodes] - self.lo[nodes]
+        c = self.lo[nodes] + size / 2
+        look = self.look[nodes]
+        norm = np.hypot(look[:, 0], look[:, 1])
+        v = look / np.maximum(norm, 1e-12)[:, None]
+        deep = (np.abs(v) * size[:, :2]).sum(axis=1)  # the box's widths along and across v
+        wide = (np.abs(v[:, ::-1]) * size[:, :2]).sum(axis=1)
+        plan = np.max(size[:, :2], axis=1)
+        complete = ((np.max(size, axis=1) <= COMPACT_M) & (size[:, 2] >= FLAT_SHARE * plan) & (norm > 0)
+                    & (wide > deep))
+        c[complete, :2] += ((wide - deep) / 2)[complete, None] * v[complete]
         return c
 
     def voxel_count(self, node: int) -> int:
@@ -323,6 +327,7 @@ class FusedCentres:
         self.voxel[nodes] = self.base_voxel
         self.restarts[nodes] += 1
         self.look[nodes] = 0.0
+        self._centre[nodes] = np.nan
         for i in nodes:
             self.last_view[i] = None
 
@@ -368,6 +373,7 @@ class FusedCentres:
             self.last_view[i] = view
         ray = np.add.reduceat(points, starts)[:, :2] / sizes[:, None] - extrinsics[:2, 3]
         self.look[nodes] += ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
+        self._centre[nodes] = self.centres(nodes)
         return nodes
 
     def _moved(self, nodes: np.ndarray, owner: np.ndarray, points: np.ndarray, p_lo: np.ndarray,
