@@ -3,6 +3,7 @@ current view's centroid) and ``"fused"`` (the centre of the box of every view's 
 episodes of every task, against the simulator's object centres; and what each costs per step.
 
     python benchmarks/centroid_fusion.py [--seeds 3] [--image-size 64] [--tasks PineappleBowl,...] [--cost-steps 150]
+        [--out leaderboard/diagnostics/centroid_fusion.md]
 
 Accuracy: each episode runs once, behind `SceneGraphObservation` with ``centroid="frame"``; a second `SceneGraph`
 with ``centroid="fused"`` reads the same camera frame after the reset and after every step (the experts act on
@@ -23,9 +24,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from collections import defaultdict
 from dataclasses import replace
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -37,6 +40,7 @@ from sg_bench.envs import ALL_IDS, task_name  # noqa: E402
 from sg_bench.envs.experts import make_expert  # noqa: E402
 from sg_bench.envs.rollout import run_episode  # noqa: E402
 from sg_bench.envs.tabletop.many_toys import ManyToysEnv  # noqa: E402
+from sg_bench.provenance import provenance  # noqa: E402
 from sg_bench.wrappers import SceneGraphObservation  # noqa: E402
 from sg_bench.wrappers.scene_graph import env_name, scene_graph_for  # noqa: E402
 
@@ -161,15 +165,23 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, default=64)
     ap.add_argument("--tasks", default="", help="comma-separated task names (default: all seven)")
     ap.add_argument("--cost-steps", type=int, default=150, help="steps of the 16-object cost scene (0: skip)")
+    ap.add_argument("--out", default="", help="also write the report to this markdown file, with its provenance")
     args = ap.parse_args()
     tasks = [i for i in ALL_IDS if not args.tasks or task_name(i) in args.tasks.split(",")]
     seeds = range(args.seeds)
-    print(f"expert episodes, seeds {seeds.start}-{seeds.stop - 1}, {args.image_size}x{args.image_size}, "
-          f"CleanTable with num_toys=3; error: centroid to the object's centre (cm)")
+    lines = []
+
+    def say(line: str = "") -> None:
+        print(line, flush=True)
+        lines.append(line)
+
+    say(f"expert episodes, seeds {seeds.start}-{seeds.stop - 1}, {args.image_size}x{args.image_size}, "
+        f"CleanTable with num_toys=3; error: centroid to the object's centre (cm)")
     records = accuracy(tasks, seeds, args.image_size)
-    print("\n| task | object | visible node-steps | held | frame median | frame p90 | fused median | fused p90 | "
-          "fused median, not held | never seen | fused restarts |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    say()
+    say("| task | object | visible node-steps | held | frame median | frame p90 | fused median | fused p90 | "
+        "fused median, not held | never seen | fused restarts |")
+    say("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     missed = []
     for task, record in records.items():
         for (_, name), rows in sorted(record.errors.items()):
@@ -178,23 +190,35 @@ def main() -> None:
             p90 = np.percentile(e[:, :2], 90, axis=0) * 100
             free = e[e[:, 2] == 0, 1]
             free_med = f"{np.median(free) * 100:.1f}" if len(free) else "-"
-            print(f"| {task} | {name} | {len(e)} | {e[:, 2].mean():.0%} | {med[0]:.1f} | {p90[0]:.1f} | "
-                  f"{med[1]:.1f} | {p90[1]:.1f} | {free_med} | {np.median(e[:, 3]) * 100:.1f} | "
-                  f"{record.restarts[(task, name)]} |")
+            say(f"| {task} | {name} | {len(e)} | {e[:, 2].mean():.0%} | {med[0]:.1f} | {p90[0]:.1f} | "
+                f"{med[1]:.1f} | {p90[1]:.1f} | {free_med} | {np.median(e[:, 3]) * 100:.1f} | "
+                f"{record.restarts[(task, name)]} |")
             if med[1] >= TARGET_M * 100:
                 missed.append(f"{task}/{name} ({med[1]:.1f} cm)")
-    print(f"\nfused median under {TARGET_M * 100:.0f} cm: "
-          + ("every object" if not missed else "all but " + ", ".join(missed)))
-    print("\n| task | env step ms | frame graph ms | frame / env | fused graph ms | fused / env |")
-    print("|---|---:|---:|---:|---:|---:|")
+    say()
+    say(f"fused median under {TARGET_M * 100:.0f} cm: "
+        + ("every object" if not missed else "all but " + ", ".join(missed)))
+    say()
+    say("| task | env step ms | frame graph ms | frame / env | fused graph ms | fused / env |")
+    say("|---|---:|---:|---:|---:|---:|")
     for task, r in records.items():
         env_ms, fr, fu = (1e3 * v / r.steps for v in (r.env_s, r.graph_s["frame"], r.graph_s["fused"]))
-        print(f"| {task} | {env_ms:.2f} | {fr:.2f} | {fr / env_ms:.1%} | {fu:.2f} | {fu / env_ms:.1%} |")
+        say(f"| {task} | {env_ms:.2f} | {fr:.2f} | {fr / env_ms:.1%} | {fu:.2f} | {fu / env_ms:.1%} |")
     if args.cost_steps:
         c = cost(args.cost_steps)
-        print(f"\n16 toys in view, 128x128, {args.cost_steps} steps, CPU time: env step {c['env']:.2f} ms; "
-              f"frame {c['frame']:.2f} ms ({c['frame'] / c['env']:.1%} of the env step); "
-              f"fused {c['fused']:.2f} ms ({c['fused'] / c['env']:.1%})")
+        say()
+        say(f"16 toys in view, 128x128, {args.cost_steps} steps, CPU time: env step {c['env']:.2f} ms; "
+            f"frame {c['frame']:.2f} ms ({c['frame'] / c['env']:.1%} of the env step); "
+            f"fused {c['fused']:.2f} ms ({c['fused'] / c['env']:.1%})")
+    if args.out:
+        prov = provenance()
+        head = ["# Node centres: the frame and fused estimators on expert episodes", "",
+                f"Written by `python benchmarks/centroid_fusion.py {' '.join(sys.argv[1:])}` at commit "
+                f"{prov['git_commit'][:10]}{' (dirty)' if prov['git_dirty'] else ''} on {prov['machine']}, "
+                f"{time.strftime('%Y-%m-%d')}. Do not edit by hand; the columns are explained in the script's "
+                "docstring.", ""]
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(head + lines) + "\n")
 
 
 if __name__ == "__main__":
