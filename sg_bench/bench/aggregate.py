@@ -303,11 +303,36 @@ def verdict(low: float, high: float, other_low: float, other_high: float) -> str
     return "no difference shown"
 
 
-def lead_table(summary: pd.DataFrame, ours: str = OURS, baselines: tuple[str, ...] = LEAD_BASELINES) -> pd.DataFrame:
-    """Per tier, scenario and baseline both have a cell on: `ours`' success and the baseline's with their Wilson
-    95 % intervals (a cell pools the episodes of its training runs) and the `verdict` of the two intervals."""
+def cell_interval(seed_success, low: float, high: float, reps: int = BOOTSTRAP_REPS,
+                  seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """A cell's 95 % success interval for comparing it with another: the Wilson interval (`low`, `high`) of its
+    pooled episodes, widened, when it has two or more training runs (`seed_success`: [training seed, successes,
+    episodes] each), to the percentile interval of a two-stage bootstrap: the runs drawn with replacement, then
+    each drawn run's episodes (its successes redrawn from its own rate). Runs that disagree widen it, which the
+    pooled interval alone would hide."""
+    runs = np.array([[k, n] for _, k, n in (seed_success or [])], float).reshape(-1, 2)
+    if len(runs) < 2:
+        return low, high
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, len(runs), size=(reps, len(runs)))
+    n = runs[pick, 1]
+    k = rng.binomial(n.astype(np.int64), runs[pick, 0] / n)
+    rates = k.sum(axis=1) / n.sum(axis=1)
+    b_low, b_high = np.percentile(rates, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)])
+    return min(low, float(b_low)), max(high, float(b_high))
+
+
+def lead_table(summary: pd.DataFrame, ours: str = OURS, baselines: tuple[str, ...] = LEAD_BASELINES,
+               reps: int = BOOTSTRAP_REPS, seed: int = BOOTSTRAP_SEED) -> pd.DataFrame:
+    """Per tier, scenario and baseline both have a cell on: `ours`' success and the baseline's with their 95 %
+    intervals (`cell_interval`: Wilson over the pooled episodes, widened by the spread of a cell's training runs)
+    and the `verdict` of the two intervals."""
     rows = []
     cells = {(r["tier"], r["task"], r["scenario"], r["method"]): r for _, r in summary.iterrows()}
+
+    def interval(r):
+        return cell_interval(r.get("seed_success"), r["ci_low"], r["ci_high"], reps, seed)
+
     for (tier, task, scenario, method), r in sorted(cells.items()):
         if method != ours:
             continue
@@ -315,14 +340,15 @@ def lead_table(summary: pd.DataFrame, ours: str = OURS, baselines: tuple[str, ..
             b = cells.get((tier, task, scenario, other))
             if b is None:
                 continue
+            (low, high), (b_low, b_high) = interval(r), interval(b)
             rows.append({"tier": tier, "task": task, "scenario": scenario, "baseline": other,
-                         "success": r["success_rate"], "low": r["ci_low"], "high": r["ci_high"],
-                         "episodes": int(r["episodes"]), "baseline_success": b["success_rate"],
-                         "baseline_low": b["ci_low"], "baseline_high": b["ci_high"],
-                         "baseline_episodes": int(b["episodes"]),
-                         "verdict": verdict(r["ci_low"], r["ci_high"], b["ci_low"], b["ci_high"])})
-    columns = ["tier", "task", "scenario", "baseline", "success", "low", "high", "episodes", "baseline_success",
-               "baseline_low", "baseline_high", "baseline_episodes", "verdict"]
+                         "success": r["success_rate"], "low": low, "high": high, "episodes": int(r["episodes"]),
+                         "runs": max(len(r.get("seed_success") or []), 1), "baseline_success": b["success_rate"],
+                         "baseline_low": b_low, "baseline_high": b_high, "baseline_episodes": int(b["episodes"]),
+                         "baseline_runs": max(len(b.get("seed_success") or []), 1),
+                         "verdict": verdict(low, high, b_low, b_high)})
+    columns = ["tier", "task", "scenario", "baseline", "success", "low", "high", "episodes", "runs",
+               "baseline_success", "baseline_low", "baseline_high", "baseline_episodes", "baseline_runs", "verdict"]
     return pd.DataFrame(rows, columns=columns)
 
 
@@ -334,10 +360,11 @@ def lead_section(leads: pd.DataFrame, improvements: pd.DataFrame, tier: str, our
         return []
     baselines = [b for b in LEAD_BASELINES if b in set(t["baseline"])]
     lines = [f"Where `{ours}` beats {' and '.join(f'`{b}`' for b in baselines)}: per scenario, *leads* when its "
-             "success interval (Wilson 95 %, the episodes of all its training runs) lies wholly above the "
-             "other's, *trails* when wholly below, otherwise no difference is shown (intervals that overlap; a "
-             "conservative reading). Across scenarios: the probability of improvement's interval above 0.5 "
-             "(*leads*), below it (*trails*) or across it.", ""]
+             "success interval (95 %: Wilson over the episodes of all its training runs; for a cell of two or "
+             "more runs, widened to a bootstrap over its runs and their episodes, so runs that disagree show) lies "
+             "wholly above the other's, *trails* when wholly below, otherwise no difference is shown (intervals "
+             "that overlap; a conservative reading). Across scenarios: the probability of improvement's interval "
+             "above 0.5 (*leads*), below it (*trails*) or across it.", ""]
     head = ["scenario", *[f"`{ours}` vs `{b}`" for b in baselines]]
     lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
     for (task, scenario), g in t.groupby(["task", "scenario"], sort=False):
@@ -368,6 +395,6 @@ def lead_section(leads: pd.DataFrame, improvements: pd.DataFrame, tier: str, our
 
 
 __all__ = ["BOOTSTRAP_REPS", "BOOTSTRAP_SEED", "LEAD_BASELINES", "MIN_SCENARIOS", "OURS", "SCORES", "Estimate",
-           "ScoreMatrix", "aggregate_section", "aggregate_table", "bootstrap", "cell_scores", "improvement",
-           "improvement_batch", "improvement_table", "iqm", "iqm_batch", "lead_section", "lead_table",
+           "ScoreMatrix", "aggregate_section", "aggregate_table", "bootstrap", "cell_interval", "cell_scores",
+           "improvement", "improvement_batch", "improvement_table", "iqm", "iqm_batch", "lead_section", "lead_table",
            "method_order", "scenario_label", "score_matrices", "too_few_scenarios", "verdict"]

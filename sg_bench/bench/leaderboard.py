@@ -570,7 +570,7 @@ def build(results: list[str | Path], out_dir: str | Path, reps: int = BOOTSTRAP_
     written["tables"].append(out_dir / "summary.csv")
     aggregate = aggregate_table(df, reps=reps, seed=BOOTSTRAP_SEED)
     improvements = improvement_table(df, reps=reps, seed=BOOTSTRAP_SEED)
-    leads = lead_table(summary)
+    leads = lead_table(summary, reps=reps, seed=BOOTSTRAP_SEED)
     for frame, name in ((aggregate, "aggregate.csv"), (improvements, "aggregate_improvement.csv"),
                         (leads, "leads.csv")):
         frame.to_csv(out_dir / name, index=False, lineterminator="\n", float_format="%.6f")

@@ -180,3 +180,26 @@ def test_where_the_scene_graph_leads_reads_the_wilson_intervals(tmp_path):
     # across the two scenarios over visible_objects one won, one lost: P(improvement) 0.5, no lead
     assert ("over `visible_objects`: leads on 1 of 2 scenarios (PineappleBowl), trails on 1 (FeedGiraffe); across "
             "scenarios no lead shown (P(improvement) 0.50 [") in section
+
+
+def test_a_lead_of_pooled_runs_that_disagree_is_not_shown(tmp_path):
+    # scene_graph: two training runs of 20 episodes. Pooled, 20/40 (Wilson [0.352, 0.648]) lies above
+    # visible_objects' 4/40 (one run; Wilson [0.040, 0.231]) either way; but runs of 20/20 and 0/20 say nothing
+    # about which one the next run resembles, runs of 10/20 and 10/20 do.
+    for runs, lead in (((10, 10), "leads"), ((20, 0), "no difference shown")):
+        log = ResultsLog(tmp_path / f"{runs}.jsonl")
+        for row in (_rows("scene_graph", "PineappleBowl", runs[0], n=20, train_seed=0)
+                    + _rows("scene_graph", "PineappleBowl", runs[1], n=20, train_seed=1)
+                    + _rows("visible_objects", "PineappleBowl", 4, n=40, train_seed=0)):
+            log.append(row)
+        out = tmp_path / f"lb{runs[0]}"
+        assert main(["leaderboard", "--results", str(log.path), "--out", str(out)]) == 0
+        r = pd.read_csv(out / "leads.csv").iloc[0]
+        assert r["success"] == 0.5 and r["runs"] == 2 and r["baseline_runs"] == 1
+        assert (r["baseline_low"], r["baseline_high"]) == pytest.approx((0.040, 0.231), abs=1e-3), "one run: Wilson"
+        assert r["low"] <= 0.352 + 1e-3 and r["high"] >= 0.648 - 1e-3, "never narrower than the pooled Wilson"
+        assert r["verdict"] == lead
+        if lead != "leads":
+            assert r["low"] == 0.0 and r["high"] == 1.0, "half the draws take one run twice: all or nothing"
+    low, high = ag.cell_interval([[0, 7, 20]], 0.181, 0.567)
+    assert (low, high) == (0.181, 0.567), "a cell of one run keeps its Wilson interval"
