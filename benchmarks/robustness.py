@@ -11,7 +11,8 @@ level's errors, an ablation of what each kind costs), through ``sg-bench evaluat
 LEVEL`` on the leaderboard's seeds; with ``--detector learned:PATH`` it also evaluates the checkpoint once with that
 detector building its graph from RGB alone (``sg-bench evaluate --detector``, no added noise). The rows are
 resumable, like every evaluation's. ``report`` writes ``robustness.csv`` (per task, method, the noise its demos'
-graphs had in training, the evaluation's detector and level: success with its 95 % Wilson interval) and
+graphs had in training, the evaluation's detector and level: success with its 95 % Wilson interval, the share of
+episodes that reached the first subtask and the success of those) and
 ``robustness.png`` (success against the level, one panel per task; the learned detector is the last point).
 """
 
@@ -80,6 +81,8 @@ def report(args) -> int:
                         "train_seed": r.get("train_seed"), "trained_noise": _trained_noise(r),
                         "appearance": _appearance(r),
                         "noise": _evaluated_under(r), "success": bool(r["success"]),
+                        "first": (r.get("subtasks_completed") or 0) >= 1,
+                        "first_name": (r.get("subtask_names") or ["the first subtask"])[0],
                         "checkpoint_step": ((r.get("config") or {}).get("policy") or {}).get("checkpoint_step"),
                         "git_commit": r.get("git_commit"), "machine": r.get("machine")} for r in rows])
     keys = ["task", "scenario", "method", "appearance", "trained_noise", "noise"]
@@ -87,8 +90,11 @@ def report(args) -> int:
     for key, g in df.groupby(keys, sort=False):
         k, n = int(g["success"].sum()), len(g)
         lo, hi = wilson(k, n)
+        first = int(g["first"].sum())
         out.append({**dict(zip(keys, key, strict=True)), "episodes": n, "successes": k, "success_rate": k / n,
-                    "ci_low": lo, "ci_high": hi, "train_seeds": sorted(set(g["train_seed"].dropna().astype(int))),
+                    "ci_low": lo, "ci_high": hi, "first_subtask": g["first_name"].iloc[0],
+                    "reached_first": first / n, "success_given_first": k / first if first else None,
+                    "train_seeds": sorted(set(g["train_seed"].dropna().astype(int))),
                     "checkpoint_steps": sorted(set(g["checkpoint_step"].dropna().astype(int))),
                     "git_commits": sorted(set(g["git_commit"].dropna()))})
     table = pd.DataFrame(out)
@@ -138,13 +144,18 @@ def report(args) -> int:
                 "(`sg-bench evaluate --perception-noise mild:miss`): what each kind costs alone, beside the "
                 "checkpoint with no noise and with the whole level (dashed lines).", ""]
                if "robustness_kinds.png" in written else []),
+             "Where the errors bite: `reached first subtask` is the share of episodes that completed the task's "
+             "first subtask, `success once reached` the share of those that went on to succeed.", "",
              "| task | method | node appearance | trained under | evaluated under | episodes | success (95 % Wilson) "
-             "| checkpoint step |", "|---|---|---|---|---|---:|---:|---:|"]
+             "| reached first subtask | success once reached | checkpoint step |",
+             "|---|---|---|---|---|---:|---:|---:|---:|---:|"]
     for _, r in table.iterrows():
+        once = "-" if pd.isna(r["success_given_first"]) else f"{100 * r['success_given_first']:.0f} %"
         lines.append(f"| {r['task']} ({r['scenario']}) | `{r['method']}` | {r['appearance']} | {r['trained_noise']} | "
                      f"{r['noise']} | "
                      f"{r['episodes']} | {100 * r['success_rate']:.0f} % [{100 * r['ci_low']:.0f}, "
-                     f"{100 * r['ci_high']:.0f}] | {', '.join(map(str, r['checkpoint_steps']))} |")
+                     f"{100 * r['ci_high']:.0f}] | {r['first_subtask']}: {100 * r['reached_first']:.0f} % | {once} | "
+                     f"{', '.join(map(str, r['checkpoint_steps']))} |")
     (outdir / "README.md").write_text("\n".join(lines) + "\n")
     print(table.to_string(index=False))
     print(json.dumps({"wrote": [str(outdir / n) for n in written]}))
