@@ -13,7 +13,8 @@ detector building its graph from RGB alone (``sg-bench evaluate --detector``, no
 resumable, like every evaluation's. ``report`` writes ``robustness.csv`` (per task, method, the noise its demos'
 graphs had in training, the evaluation's detector and level: success with its 95 % Wilson interval, the share of
 episodes that reached the first subtask and the success of those) and
-``robustness.png`` (success against the level, one panel per task; the learned detector is the last point).
+``robustness.png`` (success against the level, one panel per task; the learned detector is the last point, a
+diamond where a level's noise was added on top of it).
 """
 
 from __future__ import annotations
@@ -110,10 +111,12 @@ def report(args) -> int:
     for ax, ((task, scenario), g) in zip(axes[0], panels, strict=True):
         for (method, appearance, trained), h in g.groupby(["method", "appearance", "trained_noise"], sort=True):
             colour = None
-            for part, marker, line in ((h[h["noise"].isin(LEVELS)], "o", "-"), (h[h["noise"] == LEARNED], "s", "")):
+            noisy_learned = h["noise"].str.startswith(f"{LEARNED} + ")
+            for part, marker, line in ((h[h["noise"].isin(LEVELS)], "o", "-"), (h[h["noise"] == LEARNED], "s", ""),
+                                       (h[noisy_learned], "D", "")):
                 if part.empty:  # the levels are a ladder (a line); the learned detector is a point of its own
-                    continue
-                x = [ticks.index(v) for v in part["noise"]]
+                    continue  # (a diamond: the learned detector with a level's noise on top)
+                x = [ticks.index(v) if v in ticks else ticks.index(LEARNED) for v in part["noise"]]
                 y = 100 * part["success_rate"].to_numpy()
                 err = [y - 100 * part["ci_low"].to_numpy(), 100 * part["ci_high"].to_numpy() - y]
                 drawn = ax.errorbar(x, y, yerr=err, marker=marker, linestyle=line, capsize=3, color=colour,
