@@ -6,7 +6,7 @@ of the world-frame surface points of every view so far and reports its centre, w
 centre as more of it comes into view and stays put while it is out of view. Nothing is pushed along the viewing
 ray, so a flat object stays on its surface. A compact object (a cup, a toy) seen from one side is completed: it is
 taken to be as deep as it is wide in plan, so its centre lies behind the middle of the surface seen
-(`FusedCentres.centre`). What no view shows of a large object (the top of a shelf above the frame) stays unknown.
+(`FusedCentres.centres`). What no view shows of a large object (the top of a shelf above the frame) stays unknown.
 
 Points come from a mask's interior only (`interior_points`): a mask's edge pixels can hold the depth of what lies
 beside or behind the object, and one such point would stretch the box for good.
@@ -72,7 +72,7 @@ APART_M = 0.05
 """A view whose points all lie further outside a node's box than this, and than the box's longest side, shows the
 object somewhere else."""
 COMPACT_M = 0.12
-"""A node whose box is at most this long is compact (a cup, a toy, a small box): `FusedCentres.centre` completes
+"""A node whose box is at most this long is compact (a cup, a toy, a small box): `FusedCentres.centres` completes
 its unseen back."""
 FLAT_SHARE = 0.25
 """A box whose height is under this share of its plan's longest side is flat: no completion."""
