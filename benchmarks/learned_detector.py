@@ -185,9 +185,9 @@ def main() -> int:
 
 def readme(result: dict, train_eps: slice, commit: str) -> list[str]:
     task, info, g, tp = result["task"], result["train"], result["graph"], result.get("third_party")
-    trained = (f"`{info['from']}`, trained on {info['frames']} frames of demos {train_eps.start}-{train_eps.stop - 1}"
-               if "from" in info else f"trained on {info['frames']} frames of demos {train_eps.start}-"
-               f"{train_eps.stop - 1}")
+    trained = f"trained on {info['frames']} frames of demos {train_eps.start}-{train_eps.stop - 1}"
+    if "from" in info:  # measured only: the training ran before, in this script without --segmenter
+        trained = f"`{info['from']}` ({trained} by this script without `--segmenter`; its .json says how)"
     title = f"{task}, {tp['env_id']}" if tp else task
     lines = [f"# A learned detector against the simulator's segmentation ({title})", "",
              f"Written by `{result['command']}` at commit {commit[:10]} on {result['machine']}. Do not edit by hand.",
