@@ -18,7 +18,14 @@ from sg_bench.wrappers.adapters import name_words
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.perception.entities import LLMExtractor, VocabularyExtractor, parse_entity_list, resolve_entities
 from sg_bench.wrappers.perception.fusion import MAX_POINTS, FusedCentres
-from sg_bench.wrappers.perception.geometry import crop_resize, erode, mask_window, resize
+from sg_bench.wrappers.perception.geometry import (
+    backproject,
+    crop_resize,
+    erode,
+    mask_window,
+    mean_point,
+    resize,
+)
 from tests.fake_camera_env import FakeCameraEnv
 
 
@@ -33,6 +40,21 @@ def test_entities_come_from_the_instruction():
     assert env.entities == ["cube", "plate"], "the lamp is not in the instruction"
     assert info["sg_num_nodes"] == 1, "only the cube is in the first view"
     assert env.observation_space.contains(obs)
+
+
+def test_mean_point_is_the_mean_of_the_back_projected_points():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.3, 2.0, (20, 30)).astype(np.float32)
+    mask = rng.random((20, 30)) < 0.3
+    k = np.array([[40.0, 0, 15.5], [0, 42.0, 9.0], [0, 0, 1]], np.float32)
+    t = np.eye(4)
+    t[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    t[:3, 3] = (0.4, -1.0, 0.7)
+    rows, cols = np.nonzero(mask)
+    expected = backproject(depth, mask, k, t, offset=(5, 7)).mean(axis=0)
+    got = mean_point(rows + 5, cols + 7, depth[rows, cols], k, t)
+    assert np.allclose(got, expected, atol=1e-9)
+    assert not np.allclose(got, backproject(depth, mask, k, t).mean(axis=0), atol=1e-3)  # the offset counts
 
 
 def test_memory_keeps_centroid_and_zeroes_box_out_of_view():

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sg_bench.wrappers.perception.geometry import CROSS, touches_border
+from sg_bench.wrappers.perception.geometry import CROSS, backproject_pixels, touches_border
 
 VERSION = 2
 """Bump when what the estimator reports changes: the offline graphs of ``centroid="fused"`` key it."""
@@ -218,19 +218,6 @@ def spread(sizes: np.ndarray, most: int) -> np.ndarray:
     stride = -(-sizes // most)
     run = np.repeat(np.arange(len(sizes)), sizes)
     return (np.arange(len(run)) - starts[run]) % np.maximum(stride, 1)[run] == 0
-
-
-def backproject_pixels(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, intrinsics: np.ndarray,
-                       extrinsics: np.ndarray) -> np.ndarray:
-    """World points (N, 3) float64 of pixels (rows, cols) at z-depths `z`."""
-    k = np.asarray(intrinsics, dtype=np.float64)
-    z = z.astype(np.float64)
-    pts = np.empty((len(z), 3))
-    pts[:, 0] = (cols + 0.5 - k[0, 2]) / k[0, 0] * z
-    pts[:, 1] = (rows + 0.5 - k[1, 2]) / k[1, 1] * z
-    pts[:, 2] = z
-    t = np.asarray(extrinsics, dtype=np.float64)
-    return pts @ t[:3, :3].T + t[:3, 3]
 
 
 def _voxel_keys(points: np.ndarray, voxel: np.ndarray, node: np.ndarray) -> np.ndarray:

@@ -61,18 +61,39 @@ def continuous_with_outside(depth: np.ndarray, mask: np.ndarray, focal: float) -
     return out
 
 
+def backproject_pixels(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, intrinsics: np.ndarray,
+                       extrinsics: np.ndarray) -> np.ndarray:
+    """World points (N, 3) float64 of pixels (rows, cols) at z-depths `z`."""
+    k = np.asarray(intrinsics, dtype=np.float64)
+    z = z.astype(np.float64)
+    pts = np.empty((len(z), 3))
+    pts[:, 0] = (cols + 0.5 - k[0, 2]) / k[0, 0] * z
+    pts[:, 1] = (rows + 0.5 - k[1, 2]) / k[1, 1] * z
+    pts[:, 2] = z
+    t = np.asarray(extrinsics, dtype=np.float64)
+    return pts @ t[:3, :3].T + t[:3, 3]
+
+
 def backproject(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray,
                 offset: tuple[int, int] = (0, 0)) -> np.ndarray:
     """World points (N, 3) of the masked pixels; `depth`/`mask` may be a window whose top-left pixel is `offset`."""
     rows, cols = np.nonzero(mask)
-    z = depth[rows, cols].astype(np.float64)
-    rows, cols = rows + offset[0], cols + offset[1]
-    k = np.asarray(intrinsics, dtype=np.float64)
-    x = (cols + 0.5 - k[0, 2]) / k[0, 0] * z
-    y = (rows + 0.5 - k[1, 2]) / k[1, 1] * z
-    pts = np.stack([x, y, z], axis=1)
+    return backproject_pixels(rows + offset[0], cols + offset[1], depth[rows, cols], intrinsics, extrinsics)
+
+
+def mean_point(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, intrinsics: np.ndarray,
+               extrinsics: np.ndarray) -> np.ndarray:
+    """The mean of `backproject_pixels`' points (3,), float64, without forming them: back-projection is affine in
+    the pixel coordinates times depth, so the mean point is the back-projection of the depth-weighted mean pixel.
+    Give at least one pixel."""
+    z = z.astype(np.float64)
+    n = len(z)
+    mz = z.sum() / n
+    (fx, _, cx), (_, fy, cy), _ = np.asarray(intrinsics).tolist()
+    mx = (np.dot(cols, z) / n + (0.5 - cx) * mz) / fx
+    my = (np.dot(rows, z) / n + (0.5 - cy) * mz) / fy
     t = np.asarray(extrinsics, dtype=np.float64)
-    return pts @ t[:3, :3].T + t[:3, 3]
+    return t[:3, :3] @ (mx, my, mz) + t[:3, 3]
 
 
 SURFACE_TO_CENTRE = 0.7
@@ -110,11 +131,11 @@ def robust_centroid(depth: np.ndarray, mask: np.ndarray, intrinsics: np.ndarray,
         valid = clean if clean.any() else m & good
     if not valid.any():
         return None
-    zs = d[valid]
+    rows, cols = np.nonzero(valid)
+    zs = d[rows, cols]
     z = float(np.partition(zs, len(zs) // 2)[len(zs) // 2])
-    near = np.abs(d - z) < max(0.1, 0.5 * z * (c1 - c0 + r1 - r0) / (intrinsics[0, 0] + intrinsics[1, 1]))
-    points = backproject(d, valid & near, intrinsics, extrinsics, offset=(pr0, pc0))
-    centre = points.mean(axis=0)
+    near = np.abs(zs - z) < max(0.1, 0.5 * z * (c1 - c0 + r1 - r0) / (intrinsics[0, 0] + intrinsics[1, 1]))
+    centre = mean_point(rows[near] + pr0, cols[near] + pc0, zs[near], intrinsics, extrinsics)
     if to_centre:
         radius = 0.5 * min((c1 - c0) / intrinsics[0, 0], (r1 - r0) / intrinsics[1, 1]) * z
         if radius <= COMPACT_RADIUS:
