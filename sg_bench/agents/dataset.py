@@ -69,6 +69,12 @@ def with_budget(cfg: AgentConfig, path: str | os.PathLike | None, max_episodes: 
     windows = count_train_windows(path, cfg, max_episodes)
     if windows < 1:  # too few episodes to hold some out: `TrainingData` refuses the store and says why
         return cfg
+    return with_windows(cfg, windows)
+
+
+def with_windows(cfg: AgentConfig, windows: int) -> AgentConfig:
+    """`cfg` with its tier's training budget resolved for a store of `windows` training windows (>= 1)."""
+    budget = get_tier(cfg.tier).budget_for(cfg.encoder.kind == "lowdim")
     steps = budget.resolve(windows, cfg.train.batch_size)
     return replace(cfg, train=replace(cfg.train, steps=steps, warmup_steps=min(cfg.train.warmup_steps, steps),
                                       eval_every=budget.eval_every(steps, cfg.train.eval_every)))

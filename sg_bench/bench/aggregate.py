@@ -36,6 +36,7 @@ from rliable import metrics
 from scipy.stats import trim_mean
 
 from sg_bench.bench.grid import EXPERT_METHODS, METHODS
+from sg_bench.bench.recipe import EARLIER, UNVERIFIED, worst
 from sg_bench.errors import ConfigError
 
 OURS = "scene_graph"
@@ -346,10 +347,16 @@ def lead_table(summary: pd.DataFrame, ours: str = OURS, baselines: tuple[str, ..
                          "runs": max(len(r.get("seed_success") or []), 1), "baseline_success": b["success_rate"],
                          "baseline_low": b_low, "baseline_high": b_high, "baseline_episodes": int(b["episodes"]),
                          "baseline_runs": max(len(b.get("seed_success") or []), 1),
-                         "verdict": verdict(low, high, b_low, b_high)})
+                         "verdict": verdict(low, high, b_low, b_high),
+                         "recipe": worst([r.get("recipe"), b.get("recipe")])})
     columns = ["tier", "task", "scenario", "baseline", "success", "low", "high", "episodes", "runs",
-               "baseline_success", "baseline_low", "baseline_high", "baseline_episodes", "baseline_runs", "verdict"]
+               "baseline_success", "baseline_low", "baseline_high", "baseline_episodes", "baseline_runs", "verdict",
+               "recipe"]
     return pd.DataFrame(rows, columns=columns)
+
+
+def _earlier(lead) -> str:
+    return {EARLIER: " (earlier recipe)", UNVERIFIED: " (length unverified)"}.get(lead.get("recipe"), "")
 
 
 def lead_section(leads: pd.DataFrame, improvements: pd.DataFrame, tier: str, ours: str = OURS) -> list[str]:
@@ -364,7 +371,10 @@ def lead_section(leads: pd.DataFrame, improvements: pd.DataFrame, tier: str, our
              "more runs, widened to a bootstrap over its runs and their episodes, so runs that disagree show) lies "
              "wholly above the other's, *trails* when wholly below, otherwise no difference is shown (intervals "
              "that overlap; a conservative reading). Across scenarios: the probability of improvement's interval "
-             "above 0.5 (*leads*), below it (*trails*) or across it.", ""]
+             "above 0.5 (*leads*), below it (*trails*) or across it. A comparison marked (earlier recipe) "
+             "includes a cell trained under an earlier recipe of the tier (its table's `recipe` column): read it "
+             "as a comparison of two recipes, not of two observations; (length unverified): a cell whose training "
+             "length is not known to be the current budget's.", ""]
     head = ["scenario", *[f"`{ours}` vs `{b}`" for b in baselines]]
     lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
     for (task, scenario), g in t.groupby(["task", "scenario"], sort=False):
@@ -374,14 +384,16 @@ def lead_section(leads: pd.DataFrame, improvements: pd.DataFrame, tier: str, our
             r = by.get(b)
             cells.append("-" if r is None else f"{r['verdict']}: {_pct(r['success'])} [{_pct(r['low'])}, "
                          f"{_pct(r['high'])}] vs {_pct(r['baseline_success'])} [{_pct(r['baseline_low'])}, "
-                         f"{_pct(r['baseline_high'])}]")
+                         f"{_pct(r['baseline_high'])}]{_earlier(r)}")
         lines.append("| " + " | ".join(cells) + " |")
     imp = improvements[(improvements["tier"] == tier) & (improvements["score"] == "success")]
     agg = []
     for b in baselines:
         lead = t[t["baseline"] == b]
-        won = [scenario_label(r["task"], r["scenario"]) for _, r in lead.iterrows() if r["verdict"] == "leads"]
-        lost = [scenario_label(r["task"], r["scenario"]) for _, r in lead.iterrows() if r["verdict"] == "trails"]
+        won = [scenario_label(r["task"], r["scenario"]) + _earlier(r) for _, r in lead.iterrows()
+               if r["verdict"] == "leads"]
+        lost = [scenario_label(r["task"], r["scenario"]) + _earlier(r) for _, r in lead.iterrows()
+                if r["verdict"] == "trails"]
         text = (f"over `{b}`: leads on {len(won)} of {len(lead)} scenarios" + (f" ({', '.join(won)})" if won else "")
                 + (f", trails on {len(lost)} ({', '.join(lost)})" if lost else ""))
         p = imp[imp["baseline"] == b]

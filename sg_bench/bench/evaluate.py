@@ -45,6 +45,8 @@ from sg_bench.wrappers.visualize import graph_frame
 
 EVAL_SEED_BASE = EVAL_SEED
 VIDEO_MIN_HEIGHT = 256
+HASH_FREE_POLICY = ("checkpoint", "checkpoint_cpu_s", "train_windows")
+"""Fields of a checkpoint policy's info that are not part of the evaluated configuration's identity."""
 
 
 def eval_seeds(episodes: int, start: int = 0) -> tuple[int, ...]:
@@ -113,12 +115,12 @@ class EvalConfig:
 
     @property
     def hash(self) -> str:
-        """The evaluated configuration's identity: everything but where a checkpoint file lies and what training it
-        cost (both follow from its content, ``policy["checkpoint_sha256"]``), so a run moved to another folder or
-        machine keeps its rows."""
+        """The evaluated configuration's identity: everything but where a checkpoint file lies, what training it
+        cost and how many windows its store held (all follow from its content, ``policy["checkpoint_sha256"]``),
+        so a run moved to another folder or machine, or evaluated by a version that records more, keeps its rows."""
         d = self.to_dict()
         if isinstance(d.get("policy"), dict):
-            d["policy"] = {k: v for k, v in d["policy"].items() if k not in ("checkpoint", "checkpoint_cpu_s")}
+            d["policy"] = {k: v for k, v in d["policy"].items() if k not in HASH_FREE_POLICY}
         return config_hash(d)
 
     def make_env(self, render: bool = False) -> gym.Env:

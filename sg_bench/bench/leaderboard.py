@@ -39,6 +39,7 @@ from sg_bench.bench.aggregate import (  # noqa: E402
 )
 from sg_bench.bench.grid import METHODS, SCENARIOS, Cell  # noqa: E402
 from sg_bench.bench.memory import MEMORY_PROBES  # noqa: E402
+from sg_bench.bench.recipe import RECIPES  # noqa: E402
 from sg_bench.bench.results import (  # noqa: E402
     STAGES,
     current_rows,
@@ -305,7 +306,7 @@ def _table(summary: pd.DataFrame) -> list[str]:
     names = list(summary["subtask_names"].iloc[0])
     head = ["method", "episodes", "success (95 % Wilson)", *[f"reached {n}" for n in names], "no subtask",
             "failed: perception / policy", "mean steps", "ms/step env / perception / policy", "train seeds",
-            "eval seeds", "cost: train steps / train CPU min / eval min"]
+            "eval seeds", "cost: train steps / train CPU min / eval min", "recipe"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
     by_method = {r["method"]: r for _, r in summary.iterrows()}
     for method in method_order(summary["method"]):
@@ -317,7 +318,7 @@ def _table(summary: pd.DataFrame) -> list[str]:
                  f"{_pct(r['success_rate'])} [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]",
                  *[_pct(v) for v in r["reached"]], _pct(r["none_done"]), _failures(r), f"{r['mean_steps']:.0f}",
                  f"{r['env_ms']:.2f} / {r['perception_ms']:.2f} / {r['policy_ms']:.2f}", seeds, f"{lo}-{hi}",
-                 _cost(r)]
+                 _cost(r), r["recipe"] if isinstance(r.get("recipe"), str) else "-"]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -427,7 +428,11 @@ def _readme_intro(df: pd.DataFrame, sources: list[str]) -> list[str]:
             "reset a diverging simulation); a "
             "policy without a perception stage has only policy failures. `cost` gives a learned cell's training "
             "steps (a tier's budget can follow the store, so the same tier trains longer on longer demos), the "
-            "training CPU minutes of its checkpoints and the evaluation's minutes. "
+            "training CPU minutes of its checkpoints and the evaluation's minutes. `recipe` says whether a learned "
+            "cell was trained with the config its tier trains now (`sg_bench.bench.recipe`): *current*; *earlier* "
+            "(another preset, budget or task rule: the cell predates a change of the tier's recipe, and compares "
+            "with current cells only with that said); *unverified* (all but the training length agrees; its rows "
+            "predate the record of the store's size the length follows from). "
             "Times are mean milliseconds per step on "
             "the machine named below; they depend on its load "
             "(compare them within one run, not against `benchmarks/`).", ""]
@@ -474,13 +479,23 @@ def _task_rank(task: str) -> int:
     return order.index(task) if task in order else 99
 
 
+def recipe_counts(st: pd.DataFrame) -> list[str]:
+    """How many of a tier's learned cells were trained under its current recipe (nothing: no learned cell)."""
+    recipes = [r for r in st.get("recipe", []) if isinstance(r, str)]
+    if not recipes:
+        return []
+    counts = {r: recipes.count(r) for r in RECIPES if r in recipes}
+    return ["", f"Of its {len(recipes)} learned cells, " + ", ".join(f"{n} {r}" for r, n in counts.items())
+            + " (the tables' `recipe` column). The aggregate counts every cell, whatever its recipe."]
+
+
 def _readme_tier(df: pd.DataFrame, summary: pd.DataFrame, tier: str, plots: dict[tuple[str, str], list[str]],
                  aggregate: pd.DataFrame | None, improvements: pd.DataFrame | None, reps: int,
                  leads: pd.DataFrame | None = None) -> list[str]:
     """One tier's section: where the scene graph leads, its aggregate, a subsection per task, then the cells it
     still lacks."""
     st = summary[summary["tier"] == tier]
-    lines = ["", f"## Tier `{tier}`"]
+    lines = ["", f"## Tier `{tier}`", *recipe_counts(st)]
     if leads is not None and improvements is not None:
         section = lead_section(leads, improvements, tier)
         if section:

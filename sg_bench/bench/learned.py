@@ -239,7 +239,8 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
         graph_kwargs=graph_wrapper_kwargs(cfg) if cfg.obs.scene_graph else None, train_seed=cfg.train.seed,
         policy={"checkpoint": str(path), "checkpoint_sha256": file_sha256(path),
                 "checkpoint_step": agent.checkpoint_step, "checkpoint_cpu_s": agent.checkpoint_cpu_s,
-                "dataset_fingerprint": ds.get("fingerprint"), "agent_config": config_to_dict(cfg)})
+                "dataset_fingerprint": ds.get("fingerprint"), "train_windows": ds.get("train_windows"),
+                "agent_config": config_to_dict(cfg)})
 
 
 @dataclass(frozen=True)

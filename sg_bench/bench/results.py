@@ -22,6 +22,7 @@ import pandas as pd
 from scipy.stats import binomtest
 
 from sg_bench.bench.attribution import had_fault
+from sg_bench.bench.recipe import row_recipes, worst
 from sg_bench.envs import scenario_kwarg, task_name
 from sg_bench.errors import ConfigError
 from sg_bench.provenance import provenance
@@ -38,7 +39,7 @@ COLUMNS = (
     "steps", "truncated", "sim_unstable", "env_ms", "perception_ms", "policy_ms", "reset_ms", "wall_s",
     "subtask_names", "subtask_success", "memory_subtask", "memory_object", "out_of_view_steps", "failure",
     "perception_fault", "perception_noise", "perception_detector", "train_cpu_s", "train_steps", "grasped",
-    "episode_info", "policy_error", "submitted",
+    "episode_info", "policy_error", "submitted", "recipe",
     *STAGE_COLUMNS,
     "env_id", "env_kwargs",
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
@@ -192,12 +193,12 @@ def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
             {"entity_extraction_ms": ms.get("entity_extraction_once")}
     def policy(r):
         return (r.get("config") or {}).get("policy") or {}
-    extra = [{"perception_fault": had_fault(r.get("perception_errors")),
+    extra = [{"perception_fault": had_fault(r.get("perception_errors")), "recipe": recipe,
               "dataset_fingerprint": policy(r).get("dataset_fingerprint"),
               "train_cpu_s": policy(r).get("checkpoint_cpu_s"),
               "train_steps": policy(r).get("checkpoint_step"),
               "submitted": policy(r) if policy(r).get("submitted") else None}
-             for r in rows]
+             for r, recipe in zip(rows, row_recipes(rows), strict=True)]
     df = pd.DataFrame([{c: r.get(c) for c in COLUMNS} | stages(r) | f for r, f in zip(rows, extra, strict=True)],
                       columns=list(COLUMNS))
     df["perception_fault"] = df["perception_fault"].astype("boolean")
@@ -285,7 +286,7 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                     "train_seeds": [s for s, _, _ in per_seed], "seed_success": per_seed,
                     "seed_range": (int(g["seed"].min()), int(g["seed"].max())),
                     "train_steps": _train_steps(g), "train_cpu_minutes": _train_cpu_minutes(g),
-                    "eval_minutes": float(g["wall_s"].sum()) / 60,
+                    "eval_minutes": float(g["wall_s"].sum()) / 60, "recipe": worst(g["recipe"]),
                     "commits": sorted(set(g["git_commit"])), "commands": sorted(set(g["command"].dropna()))})
     return pd.DataFrame(out)
 
