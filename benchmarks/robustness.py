@@ -107,10 +107,12 @@ def report(args) -> int:
     outdir.mkdir(parents=True, exist_ok=True)
     table.to_csv(outdir / "robustness.csv", index=False)
     panels = list(table.groupby(["task", "scenario"], sort=True))
+    curves = sorted(set(zip(table["method"], table["appearance"], table["trained_noise"], strict=True)))
+    colours = {c: f"C{i % 10}" for i, c in enumerate(curves)}  # one colour per curve on every panel
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.4), squeeze=False)
     for ax, ((task, scenario), g) in zip(axes[0], panels, strict=True):
         for (method, appearance, trained), h in g.groupby(["method", "appearance", "trained_noise"], sort=True):
-            colour = None
+            colour, labelled = colours[(method, appearance, trained)], False
             noisy_learned = h["noise"].str.startswith(f"{LEARNED} + ")
             for part, marker, line in ((h[h["noise"].isin(LEVELS)], "o", "-"), (h[h["noise"] == LEARNED], "s", ""),
                                        (h[noisy_learned], "D", "")):
@@ -119,9 +121,9 @@ def report(args) -> int:
                 x = [ticks.index(v) if v in ticks else ticks.index(LEARNED) for v in part["noise"]]
                 y = 100 * part["success_rate"].to_numpy()
                 err = [y - 100 * part["ci_low"].to_numpy(), 100 * part["ci_high"].to_numpy() - y]
-                drawn = ax.errorbar(x, y, yerr=err, marker=marker, linestyle=line, capsize=3, color=colour,
-                                    label=None if colour else f"{method}, {appearance} appearance, trained {trained}")
-                colour = drawn[0].get_color()
+                ax.errorbar(x, y, yerr=err, marker=marker, linestyle=line, capsize=3, color=colour,
+                            label=None if labelled else f"{method}, {appearance} appearance, trained {trained}")
+                labelled = True
         ax.set_xticks(range(len(ticks)), [t.replace(" ", "\n") for t in ticks])
         ax.set_ylim(0, 100)
         ax.set_title(task if scenario == "default" else f"{task} ({scenario})")
