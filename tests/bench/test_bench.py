@@ -196,9 +196,9 @@ def test_a_cell_pooling_training_seeds_shows_each_seeds_success():
     assert s.iloc[0]["seed_success"] == [[0, 1, 10], [1, 6, 10]]
     assert (s.iloc[0]["episodes"], s.iloc[0]["successes"]) == (20, 7)
     line = _table(s)[2]
-    assert line.split(" | ")[-3] == "0: 1/10, 1: 6/10"  # the columns end: train seeds, eval seeds, cost
+    assert line.split(" | ")[-4] == "0: 1/10, 1: 6/10"  # the columns end: train seeds, eval seeds, cost, recipe
     one = summarize(to_frame(a))
-    assert _table(one)[2].split(" | ")[-3] == "0"
+    assert _table(one)[2].split(" | ")[-4] == "0"
 
 
 def test_perception_blame_is_reported_with_its_base_rate_in_successes():
