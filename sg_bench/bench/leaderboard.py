@@ -39,7 +39,7 @@ from sg_bench.bench.aggregate import (  # noqa: E402
 )
 from sg_bench.bench.grid import METHODS, SCENARIOS, Cell  # noqa: E402
 from sg_bench.bench.memory import MEMORY_PROBES  # noqa: E402
-from sg_bench.bench.recipe import RECIPES  # noqa: E402
+from sg_bench.bench.recipe import EARLIER, RECIPES  # noqa: E402
 from sg_bench.bench.results import (  # noqa: E402
     STAGES,
     current_rows,
@@ -515,7 +515,24 @@ def _readme_tier(df: pd.DataFrame, summary: pd.DataFrame, tier: str, plots: dict
         lines += [f"- {label}: {', '.join(f'`{m}`' for m in methods)}" for label, methods in miss.items()]
     else:
         lines.append("None.")
+    rerun = cells_to_rerun(st)
+    if rerun:
+        lines += ["", f"### Cells of an earlier recipe at tier `{tier}`", "",
+                  f"Trained before a change of the tier's recipe (`recipe` earlier); `sg-bench sweep --tier {tier} "
+                  "--tasks TASK --methods ...` trains them again:", "",
+                  *[f"- {label}: {', '.join(f'`{m}`' for m in methods)}" for label, methods in rerun.items()]]
     return lines
+
+
+def cells_to_rerun(st: pd.DataFrame) -> dict[str, list[str]]:
+    """The methods per scenario label (in page order) whose cell is of an earlier recipe."""
+    if "recipe" not in st:
+        return {}
+    old = st[st["recipe"] == EARLIER]
+    out = {}
+    for (task, scen), g in sorted(old.groupby(["task", "scenario"]), key=lambda kv: (_task_rank(kv[0][0]), kv[0])):
+        out[task if scen == "default" else f"{task} ({scen})"] = method_order(g["method"].unique())
+    return out
 
 
 def _readme_task(td: pd.DataFrame, tt: pd.DataFrame, tier: str, task: str,

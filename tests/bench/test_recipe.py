@@ -89,3 +89,5 @@ def test_the_leaderboard_says_which_comparison_includes_an_earlier_recipe(tmp_pa
     assert "vs 25 % [11 %, 47 %] (earlier recipe) |" in section
     assert "over `rgb`: leads on 1 of 1 scenarios (PineappleBowl)." in section
     assert "over `visible_objects`: leads on 1 of 1 scenarios (PineappleBowl (earlier recipe))." in section
+    rerun = text[text.index("### Cells of an earlier recipe at tier `quick`"):]
+    assert "- PineappleBowl: `visible_objects`\n" in rerun and "`scene_graph`" not in rerun
