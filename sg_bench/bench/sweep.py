@@ -174,7 +174,9 @@ def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage],
              on_stage: Callable[[Cell, Stage], None] | None = None) -> CellOutcome:
     """Run every stage of `stages` that applies to `cell` and is not done yet; a failing stage stops the cell
     (its error is in the outcome and the cell's ``state.json``; later stages need its outputs). A cell whose
-    last stage is done is done as a whole (its results are logged), even where earlier outputs are gone.
+    last stage is done is done as a whole (its results are logged), even where earlier outputs are gone, and so is
+    one whose last stage turns out done once an earlier stage ran (a demo store collected again on a fresh clone
+    resolves the training budget, and with it the recipe, of the results committed for it).
     `on_stage(cell, stage)` is called as each stage starts (a progress line)."""
     t0 = time.perf_counter()
     out = CellOutcome(cell, "done")
@@ -188,7 +190,10 @@ def run_cell(cell: Cell, ctx: SweepContext, stages: Sequence[Stage],
                           "for learned methods)")
     if todo[-1].done(cell, ctx):  # the last stage's outputs are the cell's result: nothing before it is needed
         out.skipped, todo = [s.name for s in todo], []
-    for stage in todo:
+    for k, stage in enumerate(todo):
+        if k and todo[-1].done(cell, ctx):  # what a stage made (a store collected again) can resolve the recipe
+            out.skipped += [s.name for s in todo[k:]]  # whose result is logged already
+            break
         if stage.done(cell, ctx):
             out.skipped.append(stage.name)
             continue

@@ -580,6 +580,41 @@ def test_a_failing_stage_fails_its_cell_and_says_why(tmp_path):
         run_cell(grid((PB,), ("rgb",), "quick", 1)[0], ctx, EXPERT_STAGES)
 
 
+@dataclass(frozen=True)
+class Marker:
+    """A stage whose output is a file; `needs` is the marker whose presence makes this stage's result known."""
+    name: str
+    needs: str | None = None
+    ran: list = None
+
+    def applies(self, cell):
+        return True
+
+    def done(self, cell, ctx):
+        return (Path(ctx.root) / self.name).exists() or bool(self.needs and (Path(ctx.root) / self.needs).exists())
+
+    def run(self, cell, ctx):
+        self.ran.append(self.name)
+        Path(ctx.root).mkdir(parents=True, exist_ok=True)
+        (Path(ctx.root) / self.name).touch()
+
+
+def test_a_cell_whose_result_a_stage_resolves_skips_the_rest(tmp_path):
+    # a store collected again on a fresh clone resolves the recipe whose evaluation is logged already: the cell
+    # then neither trains nor evaluates again
+    ctx = _ctx(tmp_path)
+    cell = grid((PB,), ("rgb",), "quick", 1)[0]
+    ran = []
+    stages = (Marker("collect", ran=ran), Marker("train", ran=ran), Marker("evaluate", needs="collect", ran=ran))
+    out = run_cell(cell, ctx, stages)
+    assert out.status == "done" and out.ran == ["collect"] and out.skipped == ["train", "evaluate"]
+    assert ran == ["collect"]
+    fresh = SweepContext(root=str(tmp_path / "other"), results=ctx.results, episodes=2, command="test")
+    ran.clear()
+    plain = (Marker("collect", ran=ran), Marker("train", ran=ran), Marker("evaluate", ran=ran))
+    assert run_cell(cell, fresh, plain).ran == ["collect", "train", "evaluate"] == ran  # nothing logged: all run
+
+
 def test_a_cell_folder_refuses_a_second_results_log(tmp_path):
     ctx = _ctx(tmp_path)
     cells = grid((PB,), ("expert_privileged",), "quick", 1)
