@@ -17,7 +17,7 @@ from sg_bench.wrappers import SceneGraphObservation, to_graph_instance
 from sg_bench.wrappers.adapters import name_words
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.perception.entities import LLMExtractor, VocabularyExtractor, parse_entity_list, resolve_entities
-from sg_bench.wrappers.perception.fusion import MAX_POINTS, FusedCentres
+from sg_bench.wrappers.perception.fusion import MAX_POINTS, FrameView, FusedCentres, interior_points
 from sg_bench.wrappers.perception.geometry import (
     backproject,
     crop_resize,
@@ -747,6 +747,57 @@ def test_a_view_too_thin_to_fuse_still_sees_through_an_object_that_moved_away():
         depth[sliver] = 1.0
         assert fuse(fused, depth, sliver, 0.0) == [], "the sliver adds no points"
         assert fused.restarts[0] == int(moved) and (fused.centre(0) is None) == moved
+
+
+def test_an_old_point_beside_the_new_mask_is_evidence_too():
+    # A 75 cm panel seen whole, then swung away about its left end (a door): the new view shows only that end, 4 px
+    # wide. Where the panel was, the view now sees the floor (it moved) or an occluder in front (no evidence).
+    whole = np.zeros((64, 64), bool)
+    whole[20:44, 8:56] = True
+    hinge = np.zeros((64, 64), bool)
+    hinge[20:44, 8:12] = True
+    for old_place_depth, moved in ((3.0, True), (0.5, False)):
+        fused = FusedCentres(max_nodes=1)
+        assert fuse(fused, np.where(whole, 1.0, 3.0), whole, 0.0) == [0]
+        depth = np.full((64, 64), 3.0)
+        depth[20:44, 12:56] = old_place_depth
+        depth[hinge] = 1.0
+        assert fuse(fused, depth, hinge, 0.0) == [0], "the hinge end adds points"
+        assert fused.restarts[0] == int(moved), f"the old place at {old_place_depth} m"
+        if moved:
+            assert fused.hi[0, 0] < -0.1, "started again from the hinge end alone"
+
+
+def test_a_frames_interior_points_are_each_masks_even_where_masks_overlap():
+    depth = np.full((64, 64), 2.0, np.float32)
+    depth[30:40, 5:25] = 1.0
+    depth[0, :] = np.nan  # no depth
+    a = np.zeros((64, 64), bool)
+    a[0:16, 0:24] = True  # cut by the frame's top and left edges
+    b = np.zeros((64, 64), bool)
+    b[28:44, 4:26] = True  # a band of two depths: the outliers of the median's band drop
+    c = np.zeros((64, 64), bool)
+    c[10:30, 20:40] = True  # overlaps a
+    per_px = 1 / 128.0
+
+    def each(seen):
+        out = []
+        for _, mask, (r0, r1, c0, c1) in seen:
+            rows, cols, z, good = interior_points(depth, mask, 10.0, (r0, r1, c0, c1), (r1 - r0 + c1 - c0) * per_px)
+            out.append({(r + max(r0 - 1, 0), q + max(c0 - 1, 0)) for r, q in zip(rows[good], cols[good])})
+        return out
+
+    for masks in ((a, b), (a, b, c)):
+        seen = [(2 * k + 1, m, mask_window(m)) for k, m in enumerate(masks)]
+        view = FrameView.of(depth, K64, down_camera(0.0), seen)
+        assert view.overlap == (len(masks) == 3)
+        rows, cols, z, owner, counts = view.interior_points(seen, 10.0, per_px)
+        got = [{(r, q) for r, q, o in zip(rows, cols, owner) if o == k} for k in range(len(masks))]
+        assert got == each(seen) and list(counts) == [len(g) for g in got]
+        assert np.array_equal(z, depth[rows, cols]) and np.all(np.diff(owner) >= 0)
+        assert all(len(g) > 20 for g in got) and all(depth[r, q] == 1.0 for r, q in got[1])
+    shared = {(r, q) for r in range(11, 15) for q in range(21, 23)}  # both masks' interiors
+    assert shared <= got[0] and shared <= got[2], "a pixel of two masks counts for both"
 
 
 def test_a_cut_view_far_from_the_box_restarts_a_small_object_but_not_a_fixture():

@@ -12,23 +12,25 @@ Points come from a mask's interior only (`interior_points`): a mask's edge pixel
 beside or behind the object, and one such point would stretch the box for good.
 
 An object that moves (carried, pushed, dropped) makes the old points wrong. Each view of a node is checked against
-what the node holds, both ways, by free space (`judge`): a new point where the node's last view saw past it (the
-old depth at that pixel lies behind the point), or an old point where the new view sees past it, cannot belong to a
-static object. When more than `MOVED_SHARE` of the points that the views can judge say so, or the new points all
-lie far outside the node's box (`FusedCentres.margin`), the node forgets its points and starts again from the new
-view. A view too thin to add points (a door seen edge-on) is still checked against the old points, over the whole
-frame. Not judged, since a pixel's misalignment there is not motion: points on the rim of the other view's mask or
-near a depth edge of it (`RIM_PX`, `depth_edges`: a thin wall seen edge-on, the rim of an opening), and points on
-the node's own mask where a pixel is wider than `COARSE_VOXELS` voxels (a far oven's few pixels each span its
-opening). A view cut by the frame's edge of a fixture-sized node (`LARGE_M`) can show any part of it, so its place
-far from the box is no evidence either. The old points are the node's voxels (`VOXEL_M`: the first point of every
-voxel occupied since the last start), so a drift too slow to see from one frame to the next still shows once it
-exceeds the tolerance.
+what the node holds, both ways, by free space (`judge`): a new point where the node's last view saw past it (the old
+depth at that pixel lies behind the point), or an old point where the new view sees past it, cannot belong to a
+static object. When more than `MOVED_SHARE` of the points that the views can judge say so, or the new points all lie
+far outside the node's box (`FusedCentres.margin`), the node forgets its points and starts again from the new view.
+Both checks read the whole frame (`FrameView`): an old point that now projects beside the node's mask, where the
+view sees past it, is as much evidence as one on it (a door swung open while out of view, seen again only near its
+hinge). A view too thin to add points (a door seen edge-on) is still checked against the old points. Not judged,
+since a pixel's misalignment there is not motion: points within `RIM_PX` of any mask's edge of the other view, on
+two of its masks, or near a depth edge of it (`depth_edges`: a thin wall seen edge-on, the rim of an opening), and
+points on the node's own mask where a pixel is wider than `COARSE_VOXELS` voxels (a far oven's few pixels each span
+its opening). A view cut by the frame's edge of a fixture-sized node (`LARGE_M`) can show any part of it, so its
+place far from the box is no evidence either. The old points are the node's voxels (`VOXEL_M`: the first point of
+every voxel occupied since the last start), so a drift too slow to see from one frame to the next still shows once
+it exceeds the tolerance.
 
 Memory per node is bounded: its box, at most `MAX_VOXELS` voxels (past that its voxel side doubles and its voxels
-merge), the sum of its views' horizontal directions and its last view (`NodeView`: depth and mask over a window of
-the frame). A view adds at most `MAX_POINTS` points (a regular subsample of the mask). Every node seen in a frame is
-updated in one vectorised pass.
+merge), the sum of its views' horizontal directions and its last view, a `FrameView` that every node seen in that
+frame shares (8 bytes a pixel), so at most one frame per node and the current one are held. A view adds at most
+`MAX_POINTS` points (a regular subsample of the mask). Every node seen in a frame is updated in one vectorised pass.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ import numpy as np
 
 from sg_bench.wrappers.perception.geometry import CROSS, backproject_pixels, touches_border
 
-VERSION = 2
+VERSION = 3
 """Bump when what the estimator reports changes: the offline graphs of ``centroid="fused"`` key it."""
 VOXEL_M = 0.015
 """Side of a node's voxels (m) until the node outgrows `MAX_VOXELS`."""
@@ -87,38 +89,90 @@ _RIM_KERNEL = np.ones((2 * RIM_PX + 1,) * 2, np.uint8)
 
 
 @dataclass
-class NodeView:
-    """A node's view as the free-space test reads it: depth and mask labels over a window of the frame (the mask's
-    window grown by half its size, at least by ``2 * RIM_PX``), and the camera."""
+class FrameView:
+    """One frame as the free-space test reads it, shared by every node seen in it: its depth, which node's mask
+    each pixel lies on, where a pixel's misalignment crosses from one surface to another, and the camera."""
 
     depth: np.ndarray
-    """(h, w) z-depth (m) over the window; pixels at the far plane saw nothing."""
-    labels: np.ndarray
-    """(h, w) uint8: 2 on the node's mask, 1 within `RIM_PX` of it, 0 elsewhere."""
+    """(H, W) z-depth (m), float32; pixels at the far plane saw nothing."""
+    label: np.ndarray
+    """(H, W) uint16: 1 + the index of the node whose mask holds the pixel (the last of them where masks overlap);
+    0 on none."""
+    rim: np.ndarray
+    """(H, W) bool: within `RIM_PX` of a mask's edge (either side), or on two masks."""
+    edge: np.ndarray
+    """(H, W) bool: the frame's `depth_edges`."""
     extrinsics: np.ndarray
-    """(4, 4) world-from-camera, float64; the views of one frame share these arrays (`judge` groups by them)."""
+    """(4, 4) world-from-camera, float64."""
     params: tuple[float, ...]
-    """fx, fy, cx, cy of the camera, then the window's row0, col0, height, width."""
+    """fx, fy, cx, cy of the camera."""
+    overlap: bool = False
+    """Whether two masks share a pixel (`label` then holds one of them there)."""
+
+    def interior_points(self, seen: list[tuple[int, np.ndarray, tuple[int, int, int, int]]], max_depth: float,
+                        per_px: float) -> tuple[np.ndarray, ...]:
+        """`interior_points` of every mask of `seen` (the frame's, in increasing node index) at once: the trusted
+        points' frame (rows, cols), depths and positions in `seen` (grouped by position, each group in the order
+        `interior_points` gives), and each view's count of them. `per_px`: metres per metre of depth of a pixel's
+        side (``1 / (fx + fy)``). Where masks overlap they are taken one by one, so that a pixel of two masks
+        counts for both."""
+        if self.overlap:
+            return _interior_points_each(self.depth, seen, max_depth, per_px)
+        label, n = self.label, len(seen)
+        # a pixel is interior where it and its four neighbours lie on one mask (outside the frame: on none)
+        inner = label > 0
+        inner[1:] &= label[1:] == label[:-1]
+        inner[:-1] &= label[:-1] == label[1:]
+        inner[:, 1:] &= label[:, 1:] == label[:, :-1]
+        inner[:, :-1] &= label[:, :-1] == label[:, 1:]
+        inner[0] = inner[-1] = inner[:, 0] = inner[:, -1] = False
+        inner &= (self.depth > 1e-4) & (self.depth < 0.999 * max_depth)  # a valid depth (NaN fails both)
+        rows, cols = np.nonzero(inner)
+        node = label[rows, cols]
+        order = np.argsort(node, kind="stable")
+        rows, cols = rows[order], cols[order]
+        owner = np.searchsorted(np.array([i for i, _, _ in seen]) + 1, node[order])
+        z = self.depth[rows, cols]
+        n_valid = np.bincount(owner, minlength=n)
+        ok = n_valid >= MIN_POINTS
+        median = np.zeros(n)
+        by_depth = np.argsort(owner + z / max_depth)  # each group's depths in order (0 <= z / max_depth < 1)
+        median[ok] = z[by_depth][(np.cumsum(n_valid) - n_valid + n_valid // 2)[ok]]
+        windows = np.array([window for _, _, window in seen], np.float64)
+        apparent = (windows[:, 1] - windows[:, 0] + windows[:, 3] - windows[:, 2]) * per_px
+        band = np.maximum(0.1, DEPTH_BAND * apparent * median)
+        good = ok[owner] & (np.abs(z - median[owner]) < band[owner])
+        for k in np.flatnonzero(n_valid > MAX_POINTS):  # a large view: a regular subsample of its points
+            run = np.flatnonzero(owner == k)
+            s, keep = int(np.sqrt(n_valid[k] / MAX_POINTS)), good[run]
+            while np.count_nonzero(keep) > MAX_POINTS:
+                s += 1
+                keep = good[run] & (rows[run] % s == 0) & (cols[run] % s == 0)
+            good[run] = keep
+        owner = owner[good]
+        return rows[good], cols[good], z[good], owner, np.bincount(owner, minlength=n)
 
     @classmethod
-    def of(cls, depth: np.ndarray, mask: np.ndarray, window: tuple[int, int, int, int] | None,
-           intrinsics: np.ndarray, extrinsics: np.ndarray, edges: np.ndarray) -> NodeView:
-        """The view over the mask's `window`, grown; over the whole frame with `window` None. `edges`: the
-        frame's `depth_edges`."""
-        h, w = mask.shape
-        if window is None:
-            r0, c0, r1, c1 = 0, 0, h, w
-        else:
-            r0, r1, c0, c1 = window
-            grow_r, grow_c = max(2 * RIM_PX, (r1 - r0) // 2), max(2 * RIM_PX, (c1 - c0) // 2)
-            r0, c0, r1, c1 = max(r0 - grow_r, 0), max(c0 - grow_c, 0), min(r1 + grow_r, h), min(c1 + grow_c, w)
-        m = mask[r0:r1, c0:c1].view(np.uint8)
-        labels = cv2.dilate(m, _RIM_KERNEL, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-        labels += m
-        labels[edges[r0:r1, c0:c1]] = 1
+    def of(cls, depth: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray,
+           seen: list[tuple[int, np.ndarray, tuple[int, int, int, int]]]) -> FrameView:
+        """The frame of `depth` with the masks of `seen` ((node index, mask, window) each)."""
+        h, w = depth.shape
+        label = np.zeros((h, w), np.uint16)
+        area = 0
+        for i, mask, (r0, r1, c0, c1) in seen:
+            m = mask[r0:r1, c0:c1]
+            np.copyto(label[r0:r1, c0:c1], i + 1, where=m)
+            area += np.count_nonzero(m)
+        rim = cv2.dilate(label, _RIM_KERNEL) != cv2.erode(label, _RIM_KERNEL)
+        overlap = area > np.count_nonzero(label)
+        if overlap:  # the pixels of two masks
+            count = np.zeros((h, w), np.uint8)
+            for _, mask, (r0, r1, c0, c1) in seen:
+                count[r0:r1, c0:c1] += mask[r0:r1, c0:c1]
+            rim |= count > 1
         k = intrinsics
-        params = (k[0, 0], k[1, 1], k[0, 2], k[1, 2], r0, c0, r1 - r0, c1 - c0)
-        return cls(np.array(depth[r0:r1, c0:c1], np.float32), labels, extrinsics, params)
+        return cls(np.array(depth, np.float32), label, rim, depth_edges(depth, intrinsics), extrinsics,
+                   (k[0, 0], k[1, 1], k[0, 2], k[1, 2]), bool(overlap))
 
 
 def depth_edges(depth: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
@@ -131,46 +185,43 @@ def depth_edges(depth: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
     return span > FREE_TOL_M + EDGE_SLOPE * 2 * RIM_PX * d / float(intrinsics[0, 0])
 
 
-def judge(views: list[NodeView], owner: np.ndarray, points: np.ndarray, slack: np.ndarray | float = 0.0,
-          coarse_m: np.ndarray | float = np.inf) -> tuple[np.ndarray, np.ndarray]:
-    """Per world point of `points` (N, 3), against the view ``views[owner[i]]`` of its node: (past, agree).
+def judge(views: list[FrameView], frame: np.ndarray, node: np.ndarray, points: np.ndarray,
+          slack: np.ndarray | float = 0.0, coarse_m: np.ndarray | float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+    """Per world point of `points` (N, 3) of node ``node[i]``, against the view ``views[frame[i]]``: (past, agree).
 
     A point is past where the view saw beyond it (the view's depth there lies behind it by more than the
-    tolerance) off the mask's rim: free space then, so not a static object's surface now. It agrees where it lies
-    on the mask at the view's depth. Anything else (out of the window, behind the camera, hidden behind something
-    nearer, on the rim) is neither; so is a point on the node's own mask where a pixel is wider than `coarse_m` at
-    its depth (such a pixel can span an opening of the object, seen farther than its rim). Views of one frame
-    share their camera arrays, and are projected together."""
-    frames: dict[int, int] = {}
-    group = np.array([frames.setdefault(id(v.extrinsics), len(frames)) for v in views])
-    table = np.array([v.params for v in views])
-    sizes = table[:, 6] * table[:, 7]
-    base = (np.cumsum(sizes) - sizes).astype(np.intp)
-    if len(frames) == 1:
-        t = views[0].extrinsics
-        cam = (points - t[:3, 3]) @ t[:3, :3]
-    else:
-        cam = np.empty_like(points)
-        point_group = group[owner]
-        for g in range(len(frames)):
-            t = views[int(np.argmax(group == g))].extrinsics
-            pick = point_group == g
-            cam[pick] = (points[pick] - t[:3, 3]) @ t[:3, :3]
-    p = table[owner]
-    z = cam[:, 2]
-    front = z > 1e-3
-    z = np.where(front, z, 1.0)
-    col = np.floor(p[:, 0] * cam[:, 0] / z + p[:, 2]) - p[:, 5]
-    row = np.floor(p[:, 1] * cam[:, 1] / z + p[:, 3]) - p[:, 4]
-    inside = front & (row >= 0) & (row < p[:, 6]) & (col >= 0) & (col < p[:, 7])
-    flat = np.where(inside, base[owner] + (row * p[:, 7] + col).astype(np.intp), 0)
-    seen = np.concatenate([v.depth.ravel() for v in views])[flat]
-    label = np.concatenate([v.labels.ravel() for v in views])[flat] * inside
-    pixel = z / p[:, 0]
-    label[(label == 2) & (pixel > coarse_m)] = 1
-    tol = FREE_TOL_M + slack + pixel
-    past = inside & (seen > z + tol) & (label != 1)
-    agree = (label == 2) & (np.abs(seen - z) <= tol)
+    tolerance) off the view's rims and depth edges: free space then, so not a static object's surface now. It
+    agrees where it lies on the node's mask in that view at the view's depth. Anything else (out of the frame,
+    behind the camera, hidden behind something nearer, on a rim) is neither; so is a point on the node's own mask
+    where a pixel is wider than `coarse_m` at its depth (such a pixel can span an opening of the object, seen
+    farther than its rim)."""
+    past, agree = np.zeros(len(points), bool), np.zeros(len(points), bool)
+    slack = np.broadcast_to(slack, len(points))
+    coarse_m = np.broadcast_to(coarse_m, len(points))
+    for g, v in enumerate(views):
+        pick = np.flatnonzero(frame == g)
+        if not len(pick):
+            continue
+        t = v.extrinsics
+        cam = (points[pick] - t[:3, 3]) @ t[:3, :3]
+        fx, fy, cx, cy = v.params
+        h, w = v.depth.shape
+        z = cam[:, 2]
+        front = z > 1e-3
+        z = np.where(front, z, 1.0)
+        col = np.floor(fx * cam[:, 0] / z + cx)
+        row = np.floor(fy * cam[:, 1] / z + cy)
+        inside = front & (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        flat = np.where(inside, row * w + col, 0).astype(np.intp)
+        seen = v.depth.ravel()[flat]
+        own = inside & (v.label.ravel()[flat] == node[pick] + 1)
+        pixel = z / fx
+        edge = v.edge.ravel()[flat]
+        on_own = own & ~edge & (pixel <= coarse_m[pick])
+        judged_off = ~own & ~edge & ~v.rim.ravel()[flat]  # off the node's mask, clear of rims and depth edges
+        tol = FREE_TOL_M + slack[pick] + pixel
+        past[pick] = inside & (seen > z + tol) & (on_own | judged_off)
+        agree[pick] = on_own & (np.abs(seen - z) <= tol)
     return past, agree
 
 
@@ -202,6 +253,20 @@ def interior_points(depth: np.ndarray, mask: np.ndarray, max_depth: float, windo
             keep = good & ((rows + pr0) % s == 0) & ((cols + pc0) % s == 0)
         good = keep
     return rows, cols, z, good
+
+
+def _interior_points_each(depth: np.ndarray, seen: list[tuple[int, np.ndarray, tuple[int, int, int, int]]],
+                          max_depth: float, per_px: float) -> tuple[np.ndarray, ...]:
+    """`FrameView.interior_points` view by view (`interior_points`)."""
+    parts = []
+    for k, (_, mask, (r0, r1, c0, c1)) in enumerate(seen):
+        rows, cols, z, good = interior_points(depth, mask, max_depth, (r0, r1, c0, c1), (r1 - r0 + c1 - c0) * per_px)
+        if np.count_nonzero(good) < MIN_POINTS:
+            good = good & False
+        parts.append((rows[good] + max(r0 - 1, 0), cols[good] + max(c0 - 1, 0), z[good],
+                      np.full(np.count_nonzero(good), k, np.intp)))
+    return (*(np.concatenate([p[j] for p in parts]) for j in range(4)),
+            np.bincount(np.concatenate([p[3] for p in parts]), minlength=len(seen)))
 
 
 def _contradicted(which: np.ndarray, past: np.ndarray, agree: np.ndarray, n: int) -> np.ndarray:
@@ -254,7 +319,7 @@ class FusedCentres:
         self.restarts = np.zeros(n, np.int64)
         self.look = np.zeros((n, 2))
         self._centre = np.full((n, 3), np.nan)
-        self.last_view: list[NodeView | None] = [None] * n
+        self.last_view: list[FrameView | None] = [None] * n
 
     # ------------------------------------------------------------------ queries
     def centre(self, node: int) -> np.ndarray | None:
@@ -325,38 +390,33 @@ class FusedCentres:
         the motion check; returns the indices of the nodes whose view had points enough to add."""
         intrinsics, extrinsics = np.array(intrinsics, np.float64), np.array(extrinsics, np.float64)
         per_px = 1.0 / (intrinsics[0, 0] + intrinsics[1, 1])
-        nodes, found, offsets, views, cut, thin, thin_views = [], [], [], [], [], [], []
-        edges = depth_edges(depth, intrinsics)
-        for i, mask, (r0, r1, c0, c1) in seen:
-            pts = interior_points(depth, mask, max_depth, (r0, r1, c0, c1), (r1 - r0 + c1 - c0) * per_px)
-            if np.count_nonzero(pts[3]) >= MIN_POINTS:
+        nodes, cut, thin = [], [], []
+        view = FrameView.of(depth, intrinsics, extrinsics, seen)
+        rows, cols, z, owner, counts = view.interior_points(seen, max_depth, per_px)
+        enough = counts >= MIN_POINTS
+        for (i, mask, window), fuse in zip(seen, enough, strict=True):
+            if fuse:
                 nodes.append(i)
-                found.append(pts)
-                cut.append(touches_border(mask, (r0, r1, c0, c1)))
-                offsets.append((max(r0 - 1, 0), max(c0 - 1, 0)))
-                views.append(NodeView.of(depth, mask, (r0, r1, c0, c1), intrinsics, extrinsics, edges))
-            elif not np.isnan(self.lo[i, 0]):  # judged over the whole frame: the old points lie beyond the sliver
+                cut.append(touches_border(mask, window))
+            elif not np.isnan(self.lo[i, 0]):  # checked all the same: the old points may lie beyond the sliver
                 thin.append(i)
-                thin_views.append(NodeView.of(depth, mask, None, intrinsics, extrinsics, edges))
         if thin:
             thin = np.array(thin, np.int64)
-            self.forget(thin[self._gone(thin, thin_views)])
+            self.forget(thin[self._gone(thin, view)])
         if not nodes:
             return np.zeros(0, np.int64)
         nodes = np.array(nodes, np.int64)
-        rows, cols, z, good = (np.concatenate([f[k] for f in found]) for k in range(4))
-        each = np.repeat(np.arange(len(nodes)), [len(f[0]) for f in found])
-        offsets = np.array(offsets)[each]
-        rows, cols, z, owner = rows + offsets[:, 0], cols + offsets[:, 1], z[good], each[good]
-        points = backproject_pixels(rows[good], cols[good], z, intrinsics, extrinsics)
+        keep = enough[owner]
+        owner = (np.cumsum(enough) - 1)[owner[keep]]
+        points = backproject_pixels(rows[keep], cols[keep], z[keep], intrinsics, extrinsics)
         sizes = np.bincount(owner, minlength=len(nodes))
         starts = np.cumsum(sizes) - sizes
         p_lo, p_hi = np.minimum.reduceat(points, starts), np.maximum.reduceat(points, starts)
-        self.forget(nodes[self._moved(nodes, owner, points, p_lo, p_hi, views, np.array(cut))])
+        self.forget(nodes[self._moved(nodes, owner, points, p_lo, p_hi, view, np.array(cut))])
         self._add(nodes[owner], points)
         self.lo[nodes] = np.fmin(self.lo[nodes], p_lo)  # NaN (no box yet) gives way
         self.hi[nodes] = np.fmax(self.hi[nodes], p_hi)
-        for i, view in zip(nodes, views, strict=True):
+        for i in nodes:
             self.last_view[i] = view
         ray = np.add.reduceat(points, starts)[:, :2] / sizes[:, None] - extrinsics[:2, 3]
         self.look[nodes] += ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
@@ -364,9 +424,9 @@ class FusedCentres:
         return nodes
 
     def _moved(self, nodes: np.ndarray, owner: np.ndarray, points: np.ndarray, p_lo: np.ndarray,
-               p_hi: np.ndarray, views: list[NodeView], cut: np.ndarray) -> np.ndarray:
+               p_hi: np.ndarray, view: FrameView, cut: np.ndarray) -> np.ndarray:
         """Per node of `nodes`: whether its new points (`points` of ``nodes[owner]``, boxes `p_lo`, `p_hi`, seen
-        in `views`; `cut`: reaching the frame's edge) say that its object moved."""
+        in `view`; `cut`: reaching the frame's edge) say that its object moved."""
         known = ~np.isnan(self.lo[nodes, 0])
         if not known.any():
             return known
@@ -374,13 +434,20 @@ class FusedCentres:
         apart = (known & ~(cut & self.large(nodes))
                  & (np.any(p_hi < self.lo[nodes] - m, axis=1) | np.any(p_lo > self.hi[nodes] + m, axis=1)))
         n = len(nodes)
-        # The new points against each node's last view (views n.. of the judged list) ...
-        pick = known[owner] & spread(np.bincount(owner, minlength=n), JUDGED_POINTS)
-        # ... and the node's voxels against its new view (views 0..n-1).
+        # The node's voxels against the new view (view 0) ...
         idx, own = self._judged_voxels(nodes, known)
-        old_views = [self.last_view[i] if k else views[j] for j, (i, k) in enumerate(zip(nodes, known, strict=True))]
+        # ... and the new points against each node's last view (views 1..).
+        pick = known[owner] & spread(np.bincount(owner, minlength=n), JUDGED_POINTS)
+        views, slot, last = [view], {}, np.zeros(n, np.intp)
+        for j in np.flatnonzero(known):  # a node with points has a last view; nodes seen together share it
+            v = self.last_view[nodes[j]]
+            if id(v) not in slot:
+                slot[id(v)] = len(views)
+                views.append(v)
+            last[j] = slot[id(v)]
         voxel = np.concatenate([self.voxel[nodes[own]], self.voxel[nodes[owner[pick]]]])
-        past, agree = judge(views + old_views, np.concatenate([own, n + owner[pick]]),
+        past, agree = judge(views, np.concatenate([np.zeros(len(own), np.intp), last[owner[pick]]]),
+                            np.concatenate([nodes[own], nodes[owner[pick]]]),
                             np.concatenate([self.points[idx], points[pick]]),
                             slack=np.concatenate([0.5 * self.voxel[nodes[own]], np.zeros(int(pick.sum()))]),
                             coarse_m=COARSE_VOXELS * voxel)
@@ -397,26 +464,30 @@ class FusedCentres:
         keep = spread(count, JUDGED_POINTS)
         return idx[keep], own[keep]
 
-    def _gone(self, nodes: np.ndarray, views: list[NodeView]) -> np.ndarray:
-        """Per node of `nodes` seen in `views` too thinly to add points (a door seen edge-on, a sliver): whether
-        the view sees through the node's voxels, so that its object has moved away from them."""
+    def _gone(self, nodes: np.ndarray, view: FrameView) -> np.ndarray:
+        """Per node of `nodes` seen in `view` too thinly to add points (a door seen edge-on, a sliver): whether the
+        view sees through the node's voxels, so that its object has moved away from them."""
         known = ~np.isnan(self.lo[nodes, 0])
         if not known.any():
             return known
         idx, own = self._judged_voxels(nodes, known)
         voxel = self.voxel[nodes[own]]
-        past, agree = judge(views, own, self.points[idx], slack=0.5 * voxel, coarse_m=COARSE_VOXELS * voxel)
+        past, agree = judge([view], np.zeros(len(own), np.intp), nodes[own], self.points[idx], slack=0.5 * voxel,
+                            coarse_m=COARSE_VOXELS * voxel)
         return known & _contradicted(own, past, agree, len(nodes))
 
     def _add(self, node: np.ndarray, points: np.ndarray) -> None:
         """Add the points (N, 3) of nodes `node` (N,) whose voxels are new; coarsen the nodes past `MAX_VOXELS`."""
-        keys, first = np.unique(_voxel_keys(points, self.voxel[node], node), return_index=True)
+        keys = _voxel_keys(points, self.voxel[node], node)
+        if len(self.keys):  # only the points of voxels not held yet (most of a static object's are)
+            new = self.keys[np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)] != keys
+            if not new.any():
+                return
+            keys, points = keys[new], points[new]
+        keys, first = np.unique(keys, return_index=True)
         at = np.searchsorted(self.keys, keys)
-        new = self.keys[np.minimum(at, len(self.keys) - 1)] != keys if len(self.keys) else np.ones(len(keys), bool)
-        if not new.any():
-            return
-        self.keys = np.insert(self.keys, at[new], keys[new])
-        self.points = np.insert(self.points, at[new], points[first[new]], axis=0)
+        self.keys = np.insert(self.keys, at, keys)
+        self.points = np.insert(self.points, at, points[first], axis=0)
         node_of = self.keys >> _NODE_SHIFT
         big = np.flatnonzero(np.bincount(node_of, minlength=self.max_nodes) > self.max_voxels)
         while len(big):
