@@ -17,8 +17,8 @@ depth at that pixel lies behind the point), or an old point where the new view s
 static object. When more than `MOVED_SHARE` of the points that the views can judge say so, or the new points all lie
 far outside the node's box (`FusedCentres.margin`), the node forgets its points and starts again from the new view.
 Both checks read the whole frame (`FrameView`): an old point that now projects beside the node's mask, where the
-view sees past it, is as much evidence as one on it (a door swung open while out of view, seen again only near its
-hinge). A view too thin to add points (a door seen edge-on) is still checked against the old points. Not judged,
+view sees past it, is as much evidence as one on it (a panel swung about one end, seen again only near that
+end). A view too thin to add points (a door seen edge-on) is still checked against the old points. Not judged,
 since a pixel's misalignment there is not motion: points within `RIM_PX` of any mask's edge of the other view, on
 two of its masks, or near a depth edge of it (`depth_edges`: a thin wall seen edge-on, the rim of an opening), and
 points on the node's own mask where a pixel is wider than `COARSE_VOXELS` voxels (a far oven's few pixels each span
