@@ -784,7 +784,7 @@ def test_a_frames_interior_points_are_each_masks_even_where_masks_overlap():
         out = []
         for _, mask, (r0, r1, c0, c1) in seen:
             rows, cols, z, good = interior_points(depth, mask, 10.0, (r0, r1, c0, c1), (r1 - r0 + c1 - c0) * per_px)
-            out.append({(r + max(r0 - 1, 0), q + max(c0 - 1, 0)) for r, q in zip(rows[good], cols[good])})
+            out.append({(r + max(r0 - 1, 0), q + max(c0 - 1, 0)) for r, q in zip(rows[good], cols[good], strict=True)})
         return out
 
     for masks in ((a, b), (a, b, c)):
@@ -792,12 +792,13 @@ def test_a_frames_interior_points_are_each_masks_even_where_masks_overlap():
         view = FrameView.of(depth, K64, down_camera(0.0), seen)
         assert view.overlap == (len(masks) == 3)
         rows, cols, z, owner, counts = view.interior_points(seen, 10.0, per_px)
-        got = [{(r, q) for r, q, o in zip(rows, cols, owner) if o == k} for k in range(len(masks))]
+        got = [{(r, q) for r, q, o in zip(rows, cols, owner, strict=True) if o == k} for k in range(len(masks))]
         assert got == each(seen) and list(counts) == [len(g) for g in got]
         assert np.array_equal(z, depth[rows, cols]) and np.all(np.diff(owner) >= 0)
         assert all(len(g) > 20 for g in got) and all(depth[r, q] == 1.0 for r, q in got[1])
     shared = {(r, q) for r in range(11, 15) for q in range(21, 23)}  # both masks' interiors
     assert shared <= got[0] and shared <= got[2], "a pixel of two masks counts for both"
+    assert len(FusedCentres(max_nodes=1).update(depth, K64, down_camera(0.0), 10.0, [])) == 0, "a frame of no node"
 
 
 def test_a_cut_view_far_from_the_box_restarts_a_small_object_but_not_a_fixture():

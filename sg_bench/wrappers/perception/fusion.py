@@ -261,8 +261,6 @@ def _interior_points_each(depth: np.ndarray, seen: list[tuple[int, np.ndarray, t
     parts = []
     for k, (_, mask, (r0, r1, c0, c1)) in enumerate(seen):
         rows, cols, z, good = interior_points(depth, mask, max_depth, (r0, r1, c0, c1), (r1 - r0 + c1 - c0) * per_px)
-        if np.count_nonzero(good) < MIN_POINTS:
-            good = good & False
         parts.append((rows[good] + max(r0 - 1, 0), cols[good] + max(c0 - 1, 0), z[good],
                       np.full(np.count_nonzero(good), k, np.intp)))
     return (*(np.concatenate([p[j] for p in parts]) for j in range(4)),
@@ -390,6 +388,8 @@ class FusedCentres:
         the motion check; returns the indices of the nodes whose view had points enough to add."""
         intrinsics, extrinsics = np.array(intrinsics, np.float64), np.array(extrinsics, np.float64)
         per_px = 1.0 / (intrinsics[0, 0] + intrinsics[1, 1])
+        if not seen:
+            return np.zeros(0, np.int64)
         nodes, cut, thin = [], [], []
         view = FrameView.of(depth, intrinsics, extrinsics, seen)
         rows, cols, z, owner, counts = view.interior_points(seen, max_depth, per_px)
