@@ -16,8 +16,10 @@ def cmd_collect(args) -> int:
     episodes = default_episodes(args.env) if args.episodes is None else args.episodes
     workers = args.workers or os.cpu_count() or 1
     summary = collect(args.env, episodes, args.out, seed=args.seed, workers=workers,
-                      env_kwargs=parse_kwargs(args.kwarg), image_size=args.size, overwrite=args.overwrite,
-                      progress=not args.quiet, action_noise=args.action_noise)
+                      env_kwargs=parse_kwargs(args.kwarg), image_size=args.size, obs_mode=args.obs_mode,
+                      overwrite=args.overwrite,
+                      progress=not args.quiet, action_noise=args.action_noise,
+                      expert_options=parse_kwargs(args.expert_option))
     if summary["took_over_lock"]:
         old = summary["took_over_lock"]
         print(f"took over the lock left by pid {old.get('pid')} on {old.get('host')} (no longer running)")
@@ -114,11 +116,16 @@ def add_parsers(sub) -> None:
     p.add_argument("--seed", type=non_negative_int, default=0, help="first seed; episode k uses seed + k")
     p.add_argument("--workers", type=positive_int, default=None, help="processes (default: one per core)")
     p.add_argument("--size", type=positive_int, default=128, help="camera image size")
+    p.add_argument("--obs-mode", choices=("rgbd", "state"), default="rgbd",
+                   help="state: no camera frames (for the privileged-state policy; collection skips rendering)")
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store at --out")
     p.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
                    help="tabletop: execute the expert's actions with correlated noise of this std (normalised "
                         "units) and record its corrections (DART-style demos); 0: clean")
+    p.add_argument("--expert-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a script option of the task's expert (CleanTable: toy_order=nearest|listed); recorded in "
+                        "the store's metadata")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_collect)
 

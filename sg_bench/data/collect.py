@@ -74,13 +74,15 @@ def default_episodes(env_id: str) -> int:
 
 
 def dataset_meta(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd",
-                 action_noise: float = 0.0) -> dict[str, Any]:
-    """What must match for episodes to belong to one dataset (``action_noise`` only when there is some, so the
-    stores collected before it existed keep their metadata)."""
+                 action_noise: float = 0.0, expert_options: dict | None = None) -> dict[str, Any]:
+    """What must match for episodes to belong to one dataset (``action_noise`` and ``expert_options`` only when
+    there are some, so the stores collected before they existed keep their metadata)."""
     meta = {"env_id": env_id, "env_version": env_id.rsplit("-", 1)[-1], "env_kwargs": env_kwargs,
             "image_size": int(image_size), "obs_mode": obs_mode}
     if action_noise:
         meta["action_noise"] = float(action_noise)
+    if expert_options:
+        meta["expert_options"] = dict(sorted(expert_options.items()))
     return meta
 
 
@@ -155,10 +157,10 @@ class _Worker:
     """One env, its expert and a handle on the store (the parent holds the lock), built from `config`."""
 
     def __init__(self, config: tuple):
-        env_id, env_kwargs, image_size, obs_mode, self.action_noise, path = config
+        env_id, env_kwargs, image_size, obs_mode, self.action_noise, expert_options, path = config
         self.config = config
         self.env = make_env(env_id, env_kwargs, image_size, obs_mode)
-        self.expert = make_expert(self.env)
+        self.expert = make_expert(self.env, **dict(expert_options))
         self.store = EpisodeStore(path, mode="a", lock=False)
 
     def collect(self, seed: int) -> tuple[int, bool, int]:
@@ -179,7 +181,7 @@ def _collect_one(seed: int, config: tuple) -> tuple[int, bool, int]:
 
 
 def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: str = "rgbd",
-                    action_noise: float = 0.0) -> None:
+                    action_noise: float = 0.0, expert_options: dict | None = None) -> None:
     """Build the env (and its expert) once with the given settings, so a bad id, kwarg, size or noise fails here
     with its own message, before any store is touched or worker started."""
     gym.spec(env_id)
@@ -192,7 +194,7 @@ def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: st
                           "fails at 0.2; benchmarks/expert_noise.py)")
     env = make_env(env_id, env_kwargs, image_size, obs_mode)
     try:
-        make_expert(env)
+        make_expert(env, **(expert_options or {}))
     finally:
         env.close()
 
@@ -200,7 +202,7 @@ def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: st
 def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, workers: int = 1,
             env_kwargs: dict | None = None, image_size: int = 128, obs_mode: str = "rgbd", overwrite: bool = False,
             max_seeds: int | None = None, progress: bool = True, git_commit: str | None = None,
-            action_noise: float = 0.0) -> dict[str, Any]:
+            action_noise: float = 0.0, expert_options: dict | None = None) -> dict[str, Any]:
     """Collect until the store at `out` holds `episodes` successful demos (or `max_seeds` seeds were tried).
 
     Order: a live writer of `out` is refused at once (with its pid); the env config is validated (nothing
@@ -208,6 +210,8 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
     half-written episodes are removed and the missing seeds collected. Returns the store's summary plus this
     run's counts (``took_over_lock``: the record of a killed holder whose stale lock was taken over). The store
     records `git_commit` (by default the commit this process runs, as `sg_bench.provenance` read it).
+    `expert_options`: the scripted expert's script options (`sg_bench.envs.experts.make_expert`), recorded in the
+    store's metadata; a store collected with other options is refused.
     """
     if episodes < 1:
         raise ValueError(f"episodes={episodes}: ask for at least 1 successful demo")
@@ -215,13 +219,19 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
         raise ValueError(f"workers={workers}: use at least 1 process")
     env_kwargs = dict(env_kwargs or {})
     WriterLock(out).refuse_if_held()  # a running collector is named before the seconds of building an env
-    validate_config(env_id, env_kwargs, image_size, obs_mode, action_noise)
-    meta = dataset_meta(env_id, env_kwargs, image_size, obs_mode, action_noise)
+    expert_options = dict(sorted((expert_options or {}).items()))
+    validate_config(env_id, env_kwargs, image_size, obs_mode, action_noise, expert_options)
+    meta = dataset_meta(env_id, env_kwargs, image_size, obs_mode, action_noise, expert_options)
     with EpisodeStore(out, meta=meta, mode="w" if overwrite else "a", overwrite=overwrite) as store:
         had = float(store.meta.get("action_noise", 0.0))
         if had != float(action_noise):  # a clean request on a noisy store: the store only compares asked keys
             raise StoreError(f"{out} was collected with action_noise={had}, not {action_noise}; collect into "
                              "another --out, or pass --overwrite to replace it")
+        had_options = dict(store.meta.get("expert_options") or {})
+        if had_options != expert_options:  # likewise: a request without options on a store with some
+            raise StoreError(f"{out} was collected with expert options {had_options or 'none'}, not "
+                             f"{expert_options or 'none'}; collect into another --out, or pass --overwrite to "
+                             "replace it")
         wait_for_workers(out)
         if "package_version" not in store.meta:
             prov = provenance()
@@ -231,7 +241,7 @@ def collect(env_id: str, episodes: int, out: str | Path, *, seed: int = 0, worke
             store.root.attrs.update(extra)
             store.meta.update(extra)
         stale = store.remove_in_flight()
-        config = (env_id, env_kwargs, image_size, obs_mode, action_noise, str(out))
+        config = (env_id, env_kwargs, image_size, obs_mode, action_noise, tuple(expert_options.items()), str(out))
         counts = _run(store, env_id, episodes, seed, workers, config,
                       max_seeds if max_seeds is not None else 3 * episodes + 20, progress)
         took_over = store.lock.took_over

@@ -12,6 +12,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from sg_bench.envs.experts.belief import KNOWLEDGE, Belief, check_knowledge
+from sg_bench.errors import ConfigError
 
 
 def _expert_class(env_cls: type):
@@ -26,11 +27,25 @@ def _expert_class(env_cls: type):
                      f"{sorted(c.__name__ for c in experts)}")
 
 
-def make_expert(env: gym.Env, knowledge: str = "privileged"):
+def make_expert(env: gym.Env, knowledge: str = "privileged", **options):
     """The scripted expert of `env`'s task (any wrapper stack around an sg_bench env) at knowledge level
-    `knowledge` (one of `KNOWLEDGE`)."""
+    `knowledge` (one of `KNOWLEDGE`), with the script `options` its class offers (``OPTIONS``: each option's
+    choices, the first the default); an option it does not offer, or a value not among the choices, is a
+    `ConfigError` that lists them."""
     base = env.unwrapped
-    return _expert_class(type(base))(base, check_knowledge(knowledge))
+    cls = _expert_class(type(base))
+    check_options(cls, options)
+    return cls(base, check_knowledge(knowledge), **options)
+
+
+def check_options(cls: type, options: dict) -> None:
+    offered: dict[str, tuple] = getattr(cls, "OPTIONS", {})
+    for key, value in options.items():
+        if key not in offered:
+            raise ConfigError(f"expert option {key}={value!r}: {cls.__name__} offers "
+                              + (", ".join(f"{k} ({'/'.join(map(str, v))})" for k, v in offered.items()) or "none"))
+        if value not in offered[key]:
+            raise ConfigError(f"expert option {key}={value!r}: choose one of {offered[key]}")
 
 
 def expert_revision(env_id: str) -> int:

@@ -255,10 +255,10 @@ class FeedGiraffeExpert(TabletopExpert):
 
 
 class CleanTableExpert(TabletopExpert):
-    """Reads from the belief: which toys lie on the table (known, not parked under it, not inside the drawer) and
-    their poses (pick), the drawer's position (placing slots and the push that closes it). It stores the nearest
-    toy on the table until none is left, then closes the drawer; it chooses only among toys that have been in
-    view (`Belief.noticed`), at every knowledge level but memoryless.
+    """Reads from the belief: which toys lie on the table (known, not parked under it, not inside the drawer) and their
+    poses (pick), the drawer's position (placing slots and the push that closes it). It stores the nearest toy on the
+    table (``toy_order="listed"``: the first of `TOYS` there) until none is left, then closes the drawer; it chooses
+    only among toys that have been in view (`Belief.noticed`), at every knowledge level but memoryless.
 
     It looks first, as a teleoperator would: the start view misses a toy lying near the table's edge on the side
     away from the cabinet in about 1 episode in 10 with three toys (21 of 200 seeds), and an expert that never
@@ -268,6 +268,13 @@ class CleanTableExpert(TabletopExpert):
     revision = 2  # 2: the survey at the start; 1 went straight to the nearest toy it had seen
     slots = (-0.09, 0.0, 0.09)  # drawer y offsets for the stored toys
     survey_steps = 3  # held at the survey pose
+    OPTIONS = {"toy_order": ("nearest", "listed")}
+    """``toy_order``: which toy on the table it stores next: the nearest to the gripper (the default), or the first
+    of `TOYS` (pineapple, apple, banana: one order of kinds in every episode)."""
+
+    def __init__(self, env, knowledge: str = "privileged", toy_order: str = "nearest"):
+        super().__init__(env, knowledge)
+        self.toy_order = toy_order
 
     def survey(self) -> Iterator[np.ndarray]:
         """Move the wrist camera over the middle of the toy area (the side of the table away from the believed
@@ -291,7 +298,8 @@ class CleanTableExpert(TabletopExpert):
         k = 0
         while remaining := self.on_table():
             tcp = env.tcp_pose()[0]
-            toy = min(remaining, key=lambda t: np.linalg.norm(b.pos(t)[:2] - tcp[:2]))
+            toy = remaining[0] if self.toy_order == "listed" else \
+                min(remaining, key=lambda t: np.linalg.norm(b.pos(t)[:2] - tcp[:2]))
             yield from self.pick(toy, grasp_z=GRASP_Z[toy], lift_to=0.3)
             slot = self.slots[k % len(self.slots)]
 
