@@ -292,6 +292,51 @@ def test_noisy_execution_records_the_experts_corrections(tmp_path):
         collect("sg_bench/ThrowTrash-v0", 1, tmp_path / "spot", obs_mode="state", action_noise=0.1, progress=False)
 
 
+def test_expert_options_choose_the_script_and_travel_with_the_store(tmp_path):
+    """CleanTable's expert stores the nearest toy first, or with toy_order=listed the first of its kinds
+    (pineapple, apple, banana); the option is checked, recorded in the store, and a store of other options is
+    refused either way."""
+    from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.rollout import run_episode
+
+    ct = "sg_bench/CleanTable-v0"
+    env = gym.make(ct, obs_mode="state", num_toys=2)
+    base = env.unwrapped
+    stored = {}
+    for order in ("nearest", "listed"):
+        seq: list[str] = []
+
+        def on_step(step, seq=seq):
+            seq.extend(t for t in base.active_toys if base.in_drawer(t) and t not in seq)
+        assert run_episode(env, make_expert(env, toy_order=order), 0, on_step=on_step).final_info["is_success"]
+        stored[order] = seq
+    assert stored == {"nearest": ["banana", "pineapple"], "listed": ["pineapple", "banana"]}
+    with pytest.raises(ConfigError, match=r"toy_order='random': choose one of \('nearest', 'listed'\)"):
+        make_expert(env, toy_order="random")
+    with pytest.raises(ConfigError, match=r"offers toy_order \(nearest/listed\)"):
+        make_expert(env, order="listed")
+    with pytest.raises(ConfigError, match="PineappleBowlExpert offers none"):
+        make_expert(gym.make(ENV, obs_mode="state"), toy_order="listed")
+
+    path = tmp_path / "listed"
+    assert main(["collect", "--env", ct, "--kwarg", "num_toys=2", "--episodes", "1", "--out", str(path),
+                 "--obs-mode", "state", "--workers", "1", "--expert-option", "toy_order=listed", "--quiet"]) == 0
+    store = EpisodeStore(path)
+    assert store.meta["expert_options"] == {"toy_order": "listed"} and store.meta["obs_mode"] == "state"
+    assert "expert_options" not in dataset_meta(ct, {}, 128, "state")  # stores without options keep their metadata
+    with pytest.raises(StoreError, match=r"expert options \{'toy_order': 'listed'\}, not none"):
+        collect(ct, 2, path, env_kwargs={"num_toys": 2}, obs_mode="state", progress=False)
+    plain = tmp_path / "nearest"
+    collect(ct, 1, plain, env_kwargs={"num_toys": 2}, obs_mode="state", progress=False)
+    with pytest.raises(StoreError, match=r"expert_options=None, not \{'toy_order': 'listed'\}"):
+        collect(ct, 2, plain, env_kwargs={"num_toys": 2}, obs_mode="state", progress=False,
+                expert_options={"toy_order": "listed"})
+    assert len(EpisodeStore(path).episodes()) == len(EpisodeStore(plain).episodes()) == 1, "refused runs wrote nothing"
+    with pytest.raises(ConfigError, match="choose one of"):
+        collect(ct, 1, tmp_path / "bad", obs_mode="state", progress=False, expert_options={"toy_order": "far"})
+    assert not (tmp_path / "bad").exists()
+
+
 def test_corrupt_store_is_rejected_with_the_fix(dataset, tmp_path):
     import shutil
 
