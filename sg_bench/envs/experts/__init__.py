@@ -39,6 +39,7 @@ def make_expert(env: gym.Env, knowledge: str = "privileged", **options):
 
 
 def check_options(cls: type, options: dict) -> None:
+    """Refuse (`ConfigError`, listing the choices) an option `cls` does not offer or a value it does not take."""
     offered: dict[str, tuple] = getattr(cls, "OPTIONS", {})
     for key, value in options.items():
         if key not in offered:
