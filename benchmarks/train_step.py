@@ -3,8 +3,9 @@
     python benchmarks/train_step.py [--data STORE] [--variants scene_graph,scene_graph:frozen,...] [--rounds 8]
         [--out leaderboard/diagnostics/train_step.jsonl]
 
-Each variant is a method preset at the quick tier, with ``:frozen`` for ``encoder.appearance=frozen`` (the graph's
-crop CNN pretrained on the demos' crops, frozen, its features cached). Every variant trains on the same batches of
+Each variant is a method preset at the quick tier, with recipe flags after a colon, joined by ``+``: ``frozen`` for
+``encoder.appearance=frozen`` (the graph's crop CNN pretrained on the demos' crops, frozen, its features cached),
+``bf16`` for ``train.bf16`` (bf16 autocast over the training forward). Every variant trains on the same batches of
 real windows from the store, one torch thread, and the variants take turns step by step (round robin), so that a
 busy machine slows them alike: the ratios are measured side by side. Printed per variant: CPU milliseconds per
 step (median; process time, what one free core would take), steps per CPU-second, the ratio to the first variant
@@ -38,6 +39,9 @@ from sg_bench.bench.results import ResultsLog  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 
 _WARM = torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
+RECIPES = {"frozen", "bf16"}
+"""Recipe flags of a variant: ``frozen`` (``encoder.appearance=frozen``), ``bf16`` (``train.bf16``: bf16 autocast
+over the training forward)."""
 DEFAULT = "scene_graph,scene_graph:frozen,visible_objects,visible_objects:frozen,rgb,oracle_state"
 
 
@@ -46,17 +50,21 @@ class Variant:
 
     def __init__(self, name: str, store: str, tmp: str):
         method, _, recipe = name.partition(":")
+        flags = set(recipe.split("+")) - {""}
+        if flags - RECIPES:
+            raise SystemExit(f"variant {name!r}: {sorted(flags - RECIPES)} is not a recipe flag; the flags are "
+                             f"{sorted(RECIPES)}, joined with '+' (scene_graph:frozen+bf16)")
         cfg = make_config(method, "quick", val_episodes=1)
-        if recipe == "frozen":
+        if "frozen" in flags:
             cfg = replace(cfg, encoder=replace(cfg.encoder, appearance="frozen"))
-        elif recipe:
-            raise SystemExit(f"variant {name!r}: the recipes are '' and ':frozen'")
+        if "bf16" in flags:
+            cfg = replace(cfg, train=replace(cfg.train, bf16=True))
         self.name, self.method, self.cfg = name, method, cfg
         self.data = TrainingData(store, cfg)
         torch.manual_seed(0)
         self.agent = build_agent(cfg, self.data)
         self.setup_cpu_s = 0.0
-        if recipe == "frozen":
+        if "frozen" in flags:
             eps = [*self.data.train_eps, *self.data.val_eps]
             self.setup_cpu_s = prepare_frozen_appearance(self.agent.encoder, cfg, eps,
                                                          os.path.join(tmp, f"{method}_appearance.pt"))

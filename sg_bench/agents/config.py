@@ -261,7 +261,8 @@ class TrainConfig:
     """Episodes per in-training evaluation (validation seeds ``VALIDATION_SEED + k``: disjoint from the demos' seeds
     and from the leaderboard's evaluation seeds ``EVAL_SEED + k``)."""
     bf16: bool = False
-    """bf16 autocast on the CPU for forward and loss."""
+    """bf16 autocast on the CPU over the training forward (encoder and action head); the loss, the optimiser and
+    evaluation stay in float32."""
     seed: int = 0
     """Seed of batches, noise, augmentation and initialisation."""
 

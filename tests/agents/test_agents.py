@@ -89,6 +89,28 @@ def test_loss_falls_when_overfitting(store):
     assert np.mean(losses[-15:]) < 0.5 * np.mean(losses[:15]), (losses[:15], losses[-15:])
 
 
+def test_bf16_autocast_covers_the_encoder_and_keeps_the_loss_and_weights_in_float32(store):
+    cfg = smoke("rgb")
+    data = TrainingData(store, replace(cfg, train=replace(cfg.train, val_episodes=0)), max_episodes=1)
+    batch = data.batch(data.window_index()[:8])
+    losses = {}
+    for bf16 in (False, True):
+        cfg_b = replace(cfg, train=replace(cfg.train, bf16=bf16))
+        torch.manual_seed(0)
+        agent = DiffusionAgent(cfg_b, data.stats(), data.shapes)
+        agent.generator = torch.Generator().manual_seed(0)
+        seen = []
+        conv = next(m for m in agent.encoder.modules() if isinstance(m, torch.nn.Conv2d))
+        conv.register_forward_hook(lambda _m, _i, out, seen=seen: seen.append(out.dtype))
+        loss, _ = agent(batch)
+        loss.backward()
+        assert seen == [torch.bfloat16 if bf16 else torch.float32]
+        assert loss.dtype == torch.float32 and conv.weight.grad.dtype == torch.float32
+        assert torch.isfinite(conv.weight.grad).all() and conv.weight.grad.abs().sum() > 0
+        losses[bf16] = float(loss.detach())
+    assert losses[True] == pytest.approx(losses[False], rel=0.05)
+
+
 def test_save_load_gives_identical_actions_for_a_seed(store, tmp_path):
     train(smoke("scene_graph", steps=2, checkpoint_every=2), store, tmp_path, progress=False)
     a, b = (Agent.from_checkpoint(tmp_path / "last.pt") for _ in range(2))

@@ -189,7 +189,8 @@ class DiffusionAgent(nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """batch: observations (B, To, ...) and ``action`` (B, W, A) in data units -> (loss, logs)."""
-        cond = self.encode(batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):
+            cond = self.encode(batch)
         actions = self.normalizer.normalize("action", batch["action"].float())
         if self.cfg.diffusion.head == "chunk":
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):
