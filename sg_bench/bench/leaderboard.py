@@ -489,13 +489,32 @@ def recipe_counts(st: pd.DataFrame) -> list[str]:
             + " (the tables' `recipe` column). The aggregate counts every cell, whatever its recipe."]
 
 
+def cost_summary(st: pd.DataFrame) -> list[str]:
+    """What a tier's committed cells cost: the learned cells' training CPU hours (over those that record them), every
+    cell's evaluation hours, and the dearest learned cell (training CPU plus evaluation)."""
+    learned = st[st["train_seeds"].map(lambda s: len(s) > 0)] if "train_seeds" in st else st.iloc[:0]
+    if learned.empty:
+        return []
+    known = learned[learned["train_cpu_minutes"].notna()]
+    train_h = known["train_cpu_minutes"].sum() / 60
+    cost = known["train_cpu_minutes"] + known["eval_minutes"]
+    line = (f"What these cells cost: training {train_h:.1f} CPU hours over the {len(known)} of {len(learned)} learned "
+            f"cells that record it, evaluation {st['eval_minutes'].sum() / 60:.1f} hours over all {len(st)} cells "
+            "(in-training evaluations not included; each run's `evals.csv` has them)")
+    if not known.empty:
+        r = known.loc[cost.idxmax()]
+        label = r["task"] if r["scenario"] == "default" else f"{r['task']} ({r['scenario']})"
+        line += f"; the dearest learned cell, {label} `{r['method']}`, {cost.max() / 60:.1f} hours"
+    return ["", line + "."]
+
+
 def _readme_tier(df: pd.DataFrame, summary: pd.DataFrame, tier: str, plots: dict[tuple[str, str], list[str]],
                  aggregate: pd.DataFrame | None, improvements: pd.DataFrame | None, reps: int,
                  leads: pd.DataFrame | None = None) -> list[str]:
     """One tier's section: where the scene graph leads, its aggregate, a subsection per task, then the cells it
     still lacks."""
     st = summary[summary["tier"] == tier]
-    lines = ["", f"## Tier `{tier}`", *recipe_counts(st)]
+    lines = ["", f"## Tier `{tier}`", *recipe_counts(st), *cost_summary(st)]
     if leads is not None and improvements is not None:
         section = lead_section(leads, improvements, tier)
         if section:

@@ -172,6 +172,22 @@ def test_a_cells_cost_is_its_checkpoints_training_cpu_and_its_evaluation_time(tm
     assert with_curve_costs(summary, tmp_path / "none.csv").iloc[0]["train_cpu_from"] is None
 
 
+def test_a_tiers_cost_sums_the_cells_that_record_it_and_names_the_dearest():
+    from sg_bench.bench.leaderboard import cost_summary
+
+    rows = [r | {"train_seed": seed, "config": {"policy": {"checkpoint_cpu_s": cpu_s, "checkpoint_step": 12_000}}}
+            for seed, cpu_s in ((0, 1800.0), (1, 3600.0)) for r in _rows("scene_graph", [2, 1, 0])]
+    rows += [r | {"train_seed": 0} for r in _rows("rgb", [2, 1])]  # a learned cell whose rows predate its cost
+    rows += _rows("expert_observed", [2, 2, 2, 2])
+    st = summarize(to_frame(rows))
+    (line,) = [x for x in cost_summary(st) if x]
+    # scene_graph: 30 + 60 CPU minutes of training, 6 episodes of 0.5 s; rgb 2, the expert 4: 12 episodes, 6 s
+    assert line.startswith("What these cells cost: training 1.5 CPU hours over the 1 of 2 learned cells")
+    assert "evaluation 0.0 hours over all 3 cells" in line
+    assert line.endswith("the dearest learned cell, PineappleBowl `scene_graph`, 1.5 hours.")
+    assert cost_summary(summarize(to_frame(_rows("expert_observed", [2])))) == [], "no learned cell, no line"
+
+
 def test_summary_reaches_and_intervals():
     df = to_frame(_rows("scene_graph", [2] * 4 + [1] * 3 + [0] * 3))
     s = summarize(df).iloc[0]
