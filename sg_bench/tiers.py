@@ -144,8 +144,9 @@ TIERS: dict[str, Tier] = {
         # 50 after 8k steps; epsilon: 62 % after 12k), the camera and graph policies do not (scene_graph, sample:
         # 48 % after 8k; epsilon: 70 % after 12k), so each keeps what worked for it.
         # The graph methods' node appearance is pretrained once per run on the demos' crops and frozen (the paper's
-        # e_i is a frozen embedding too): 1.82x the train steps per CPU-second of the learned crop CNN, at 58 % of 50
-        # on PineappleBowl against 70 % [56, 81] for scene_graph and 22 % against 22 % for visible_objects
+        # e_i is a frozen embedding too): 1.2-1.8x the train steps per CPU-second of the learned crop CNN (the more,
+        # the busier the machine), at 58 % of 50 on PineappleBowl against 70 % [56, 81] for scene_graph and 22 %
+        # against 22 % for visible_objects
         # (leaderboard/diagnostics/train_step, leaderboard/robustness).
         # Spot's base velocity and leg joints are hidden from the camera and graph policies: with them the graph
         # policy on ThrowTrash repeats its own motion (a copycat shortcut) and turns back before the trash can is
