@@ -491,20 +491,21 @@ def recipe_counts(st: pd.DataFrame) -> list[str]:
 
 def cost_summary(st: pd.DataFrame) -> list[str]:
     """What a tier's committed cells cost: the learned cells' training CPU hours (over those that record them), every
-    cell's evaluation hours, and the dearest learned cell (training CPU plus evaluation)."""
+    cell's evaluation hours, and the dearest learned cell per training seed (training CPU plus evaluation)."""
     learned = st[st["train_seeds"].map(lambda s: len(s) > 0)] if "train_seeds" in st else st.iloc[:0]
     if learned.empty:
         return []
     known = learned[learned["train_cpu_minutes"].notna()]
     train_h = known["train_cpu_minutes"].sum() / 60
-    cost = known["train_cpu_minutes"] + known["eval_minutes"]
+    cost = (known["train_cpu_minutes"] + known["eval_minutes"]) / known["train_seeds"].map(len)
     line = (f"What these cells cost: training {train_h:.1f} CPU hours over the {len(known)} of {len(learned)} learned "
             f"cells that record it, evaluation {st['eval_minutes'].sum() / 60:.1f} hours over all {len(st)} cells "
             "(in-training evaluations not included; each run's `evals.csv` has them)")
     if not known.empty:
         r = known.loc[cost.idxmax()]
         label = r["task"] if r["scenario"] == "default" else f"{r['task']} ({r['scenario']})"
-        line += f"; the dearest learned cell, {label} `{r['method']}`, {cost.max() / 60:.1f} hours"
+        line += (f"; the dearest learned cell, {label} `{r['method']}`, {cost.max() / 60:.1f} hours per training seed "
+                 "(its training and evaluation)")
     return ["", line + "."]
 
 

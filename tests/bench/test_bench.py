@@ -184,7 +184,8 @@ def test_a_tiers_cost_sums_the_cells_that_record_it_and_names_the_dearest():
     # scene_graph: 30 + 60 CPU minutes of training, 6 episodes of 0.5 s; rgb 2, the expert 4: 12 episodes, 6 s
     assert line.startswith("What these cells cost: training 1.5 CPU hours over the 1 of 2 learned cells")
     assert "evaluation 0.0 hours over all 3 cells" in line
-    assert line.endswith("the dearest learned cell, PineappleBowl `scene_graph`, 1.5 hours.")
+    assert line.endswith("the dearest learned cell, PineappleBowl `scene_graph`, 0.8 hours per training seed (its "
+                         "training and evaluation).")
     assert cost_summary(summarize(to_frame(_rows("expert_observed", [2])))) == [], "no learned cell, no line"
 
 
