@@ -14,7 +14,8 @@ an in-training evaluation on 20 validation seeds every ``--steps / 10`` steps. B
 (one row per evaluation, with epochs = samples seen / training windows where the run recorded its windows),
 ``summary.csv`` (per scenario and run: best in-training success, where it was reached, the last point) and
 ``learnability.png`` (success against CPU minutes, one panel per scenario), and copies each run's logs
-(`RUN_LOGS`) to ``OUT/runs/<scenario>/``.
+(`RUN_LOGS`) to ``OUT/runs/<scenario>/<run>/``. The runs it reads are those under ``--root`` and those whose logs an
+earlier report copied there, so a machine without the earlier runs writes the whole report.
 """
 
 from __future__ import annotations
@@ -81,13 +82,24 @@ def _windows(config: dict) -> int | None:
 
 
 def copy_run_logs(root: Path, dest_root: Path) -> None:
-    """Each run's own logs (`RUN_LOGS`, small) to ``dest_root/<scenario>/``, beside the tables."""
+    """Each run's own logs (`RUN_LOGS`, small) to ``dest_root/<scenario>/<run>/``, beside the tables."""
     for run in sorted(root.glob("*/oracle_state_*/")):
-        dest = dest_root / run.parent.name
+        dest = dest_root / run.parent.name / run.name
         dest.mkdir(parents=True, exist_ok=True)
         for name in RUN_LOGS:
             if (run / name).exists():
                 shutil.copyfile(run / name, dest / name)
+
+
+def run_dirs(root: Path, copies: Path) -> list[Path]:
+    """Every run's folder with an ``evals.csv``: those under `root` (the working runs), then the logs that an earlier
+    ``report`` copied to `copies` (``<scenario>/<run>/``) of runs no longer under `root`: the report is whole on a
+    machine that has only some of the runs, or none."""
+    live = sorted(e.parent for e in root.glob("*/oracle_state_*/evals.csv"))
+    have = {(d.parent.name, d.name) for d in live}
+    kept = [e.parent for e in sorted(copies.glob("*/oracle_state_*/evals.csv"))
+            if (e.parent.parent.name, e.parent.name) not in have]
+    return live + kept
 
 
 def report(args) -> int:
@@ -99,9 +111,10 @@ def report(args) -> int:
     root, out = Path(args.root), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for evals in sorted(root.glob("*/oracle_state_*/evals.csv")):
-        scenario, run_name = evals.parent.parent.name, evals.parent.name
-        config = json.loads((evals.parent / "config.json").read_text())
+    for run_dir in run_dirs(root, out / "runs"):
+        evals = run_dir / "evals.csv"
+        scenario, run_name = run_dir.parent.name, run_dir.name
+        config = json.loads((run_dir / "config.json").read_text())
         batch = config["config"]["train"]["batch_size"]
         windows = _windows(config)
         for r in csv.DictReader(open(evals)):
@@ -123,7 +136,8 @@ def report(args) -> int:
                              "cpu_minutes": r["cpu_minutes"], "episodes": r["episodes"],
                              "success_rate": r["success_rate"], "mean_subtasks": r["mean_subtasks"]})
     if not rows:
-        print(f"no evals.csv under {root}/*/oracle_state_*/: run `learnability.py run` first", file=sys.stderr)
+        print(f"no evals.csv under {root}/*/oracle_state_*/ or {out / 'runs'}/*/oracle_state_*/: run "
+              "`learnability.py run` first", file=sys.stderr)
         return 1
     fields = list(rows[0])
     with open(out / "curves.csv", "w", newline="") as f:
