@@ -5,12 +5,14 @@
 
 Each variant is a method preset at the quick tier, with recipe flags after a colon, joined by ``+``: ``frozen`` for
 ``encoder.appearance=frozen`` (the graph's crop CNN pretrained on the demos' crops, frozen, its features cached),
-``bf16`` for ``train.bf16`` (bf16 autocast over the training forward). Every variant trains on the same batches of
-real windows from the store, one torch thread, and the variants take turns step by step (round robin), so that a
-busy machine slows them alike: the ratios are measured side by side. Printed per variant: CPU milliseconds per
-step (median; process time, what one free core would take), steps per CPU-second, the ratio to the first variant
-of the same method, and the five ops that took most of the step's CPU time (torch.profiler). A frozen variant's
-one-off cost (pretraining its appearance CNN and encoding every crop) is printed beside it, from the same run.
+``bf16`` for ``train.bf16`` (bf16 autocast over the training forward), ``channels_last`` for
+``encoder.channels_last`` (the camera ResNet's weights and images in channels-last layout). Every variant trains on
+the same batches of real windows from the store, one torch thread, and the variants take turns step by step (round
+robin), so that a busy machine slows them alike: the ratios are measured side by side. Printed per variant: CPU
+milliseconds per step (median; process time, what one free core would take), steps per CPU-second, the ratio to the
+first variant of the same method, and the five ops that took most of the step's CPU time (torch.profiler). A frozen
+variant's one-off cost (pretraining its appearance CNN and encoding every crop) is printed beside it, from the same
+run.
 Without ``--data`` a 3-demo PineappleBowl store is collected into a temporary folder at 64x64.
 """
 
@@ -39,9 +41,9 @@ from sg_bench.bench.results import ResultsLog  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 
 _WARM = torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
-RECIPES = {"frozen", "bf16"}
+RECIPES = {"frozen", "bf16", "channels_last"}
 """Recipe flags of a variant: ``frozen`` (``encoder.appearance=frozen``), ``bf16`` (``train.bf16``: bf16 autocast
-over the training forward)."""
+over the training forward), ``channels_last`` (``encoder.channels_last``: the ResNet in channels-last layout)."""
 DEFAULT = "scene_graph,scene_graph:frozen,visible_objects,visible_objects:frozen,rgb,oracle_state"
 
 
@@ -59,6 +61,8 @@ class Variant:
             cfg = replace(cfg, encoder=replace(cfg.encoder, appearance="frozen"))
         if "bf16" in flags:
             cfg = replace(cfg, train=replace(cfg.train, bf16=True))
+        if "channels_last" in flags:
+            cfg = replace(cfg, encoder=replace(cfg.encoder, channels_last=True))
         self.name, self.method, self.cfg = name, method, cfg
         self.data = TrainingData(store, cfg)
         torch.manual_seed(0)

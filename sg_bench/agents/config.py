@@ -99,6 +99,9 @@ class EncoderConfig:
     leave 2x2, too coarse for keypoints)."""
     keypoints: int = _added(32)
     """Keypoints of the spatial softmax (each gives an expected x and y)."""
+    channels_last: bool = _added(False)
+    """The ResNet's weights and images in channels-last memory format, the layout oneDNN's CPU convolutions run
+    fastest in: the same network and function, a cheaper step (``leaderboard/diagnostics/train_step``)."""
     # scene graph
     d_model: int = 64
     """Token width of the graph transformer."""

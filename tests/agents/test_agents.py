@@ -111,6 +111,34 @@ def test_bf16_autocast_covers_the_encoder_and_keeps_the_loss_and_weights_in_floa
     assert losses[True] == pytest.approx(losses[False], rel=0.05)
 
 
+def test_channels_last_is_the_same_rgb_network_in_another_layout(store, tmp_path):
+    cfg = smoke("rgb")
+    data = TrainingData(store, replace(cfg, train=replace(cfg.train, val_episodes=0)), max_episodes=1)
+    batch = data.batch(data.window_index()[:4])
+    agents = []
+    for channels_last in (False, True):
+        torch.manual_seed(0)
+        agents.append(DiffusionAgent(replace(cfg, encoder=replace(cfg.encoder, channels_last=channels_last)),
+                                     data.stats(), data.shapes))
+    plain, fast = agents
+    conv = next(m for m in fast.encoder.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    assert not next(m for m in plain.encoder.modules() if isinstance(m, torch.nn.Conv2d)).weight.is_contiguous(
+        memory_format=torch.channels_last)
+    for agent in agents:
+        agent.eval()
+    with torch.no_grad():
+        a, b = plain.encode(batch), fast.encode(batch)
+    assert torch.allclose(a, b, atol=1e-5), float((a - b).abs().max())
+    # it trains, saves and loads in that layout
+    summary = train(replace(fast.cfg, train=replace(fast.cfg.train, steps=2, checkpoint_every=2)), store,
+                    tmp_path / "run", progress=False)
+    assert summary["step"] == 2
+    loaded = Agent.from_checkpoint(tmp_path / "run" / "last.pt", env_id=ENV)
+    conv = next(m for m in loaded.encoder.modules() if isinstance(m, torch.nn.Conv2d))
+    assert loaded.cfg.encoder.channels_last and conv.weight.is_contiguous(memory_format=torch.channels_last)
+
+
 def test_save_load_gives_identical_actions_for_a_seed(store, tmp_path):
     train(smoke("scene_graph", steps=2, checkpoint_every=2), store, tmp_path, progress=False)
     a, b = (Agent.from_checkpoint(tmp_path / "last.pt") for _ in range(2))

@@ -82,6 +82,9 @@ class RgbEncoder(nn.Module):
         self.random_crop, self.center_crop = v2.RandomCrop(self.crop), v2.CenterCrop(self.crop)
         nets = {k: resnet18_gn(cfg.resnet_width, cfg.stages, cfg.pool, cfg.keypoints) for k in self.image_keys}
         self.nets = nn.ModuleDict({k: net for k, (net, _) in nets.items()})
+        self.channels_last = cfg.channels_last
+        if self.channels_last:
+            self.nets.to(memory_format=torch.channels_last)
         d_low = flat_dim(shapes, self.lowdim_keys) if self.lowdim_keys else 0
         self.out_dim = cfg.out_dim
         self.head = mlp(sum(f for _, f in nets.values()) + d_low, cfg.hidden, cfg.out_dim)
@@ -89,9 +92,8 @@ class RgbEncoder(nn.Module):
     def _prepare(self, images: torch.Tensor) -> torch.Tensor:
         """(N, H, W, 3) uint8 -> (N, 3, crop, crop) float in [0, 1]."""
         x = images.permute(0, 3, 1, 2).float() / 255.0
-        if self.training:
-            return torch.stack([self.random_crop(img) for img in x])
-        return self.center_crop(x)
+        x = torch.stack([self.random_crop(img) for img in x]) if self.training else self.center_crop(x)
+        return x.contiguous(memory_format=torch.channels_last) if self.channels_last else x
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         feats = []
