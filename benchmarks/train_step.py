@@ -6,13 +6,13 @@
 Each variant is a method preset at the quick tier, with recipe flags after a colon, joined by ``+``: ``frozen`` for
 ``encoder.appearance=frozen`` (the graph's crop CNN pretrained on the demos' crops, frozen, its features cached),
 ``bf16`` for ``train.bf16`` (bf16 autocast over the training forward), ``channels_last`` for
-``encoder.channels_last`` (the camera ResNet's weights and images in channels-last layout). Every variant trains on
-the same batches of real windows from the store, one torch thread, and the variants take turns step by step (round
-robin), so that a busy machine slows them alike: the ratios are measured side by side. Printed per variant: CPU
-milliseconds per step (median; process time, what one free core would take), steps per CPU-second, the ratio to the
-first variant of the same method, and the five ops that took most of the step's CPU time (torch.profiler). A frozen
-variant's one-off cost (pretraining its appearance CNN and encoding every crop) is printed beside it, from the same
-run.
+``encoder.channels_last`` (the camera ResNet's weights and images in channels-last layout), ``compile`` for the
+action head under ``torch.compile``. Every variant trains on the same batches of real windows from the store, one
+torch thread, and the variants take turns step by step (round robin), so that a busy machine slows them alike: the
+ratios are measured side by side. Printed per variant: CPU milliseconds per step (median; process time, what one
+free core would take), steps per CPU-second, the ratio to the first variant of the same method, and the five ops
+that took most of the step's CPU time (torch.profiler). A frozen variant's one-off cost (pretraining its appearance
+CNN and encoding every crop) is printed beside it, from the same run.
 Without ``--data`` a 3-demo PineappleBowl store is collected into a temporary folder at 64x64.
 """
 
@@ -41,9 +41,11 @@ from sg_bench.bench.results import ResultsLog  # noqa: E402
 from sg_bench.data.collect import collect  # noqa: E402
 
 _WARM = torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
-RECIPES = {"frozen", "bf16", "channels_last"}
+RECIPES = {"frozen", "bf16", "channels_last", "compile"}
 """Recipe flags of a variant: ``frozen`` (``encoder.appearance=frozen``), ``bf16`` (``train.bf16``: bf16 autocast
-over the training forward), ``channels_last`` (``encoder.channels_last``: the ResNet in channels-last layout)."""
+over the training forward), ``channels_last`` (``encoder.channels_last``: the ResNet in channels-last layout),
+``compile`` (the action head under ``torch.compile``, its compile time in the one-off column; not a config of the
+agent)."""
 DEFAULT = "scene_graph,scene_graph:frozen,visible_objects,visible_objects:frozen,rgb,oracle_state"
 
 
@@ -68,6 +70,9 @@ class Variant:
         torch.manual_seed(0)
         self.agent = build_agent(cfg, self.data)
         self.setup_cpu_s = 0.0
+        self.compile = "compile" in flags
+        if self.compile:
+            self.agent.denoiser = torch.compile(self.agent.denoiser)
         if "frozen" in flags:
             eps = [*self.data.train_eps, *self.data.val_eps]
             self.setup_cpu_s = prepare_frozen_appearance(self.agent.encoder, cfg, eps,
@@ -88,6 +93,8 @@ class Variant:
         self.opt.step()
         if timed:
             self.cpu.append(time.process_time() - c0)
+        elif self.compile:  # the untimed first steps compile the graph: its one-off cost
+            self.setup_cpu_s += time.process_time() - c0
 
     def top_ops(self, n: int = 5) -> list[tuple[str, float]]:
         with profile(activities=[ProfilerActivity.CPU]) as prof:
