@@ -19,12 +19,14 @@ Without ``--data`` a 3-demo PineappleBowl store is collected into a temporary fo
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import subprocess
 import tempfile
 import time
 from dataclasses import replace
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -75,8 +77,11 @@ class Variant:
             self.agent.denoiser = torch.compile(self.agent.denoiser)
         if "frozen" in flags:
             eps = [*self.data.train_eps, *self.data.val_eps]
-            self.setup_cpu_s = prepare_frozen_appearance(self.agent.encoder, cfg, eps,
-                                                         os.path.join(tmp, f"{method}_appearance.pt"))
+            path = Path(tmp) / f"{method}_appearance.pt"
+            shared = path.exists()  # an earlier variant of the method pretrained it: the same CNN for both
+            self.setup_cpu_s = prepare_frozen_appearance(self.agent.encoder, cfg, eps, path)
+            if shared:  # its pretraining is this variant's one-off cost too, not only the encoding
+                self.setup_cpu_s += json.loads(path.with_suffix(".json").read_text())["cpu_s"]
         params = [p for p in self.agent.parameters() if p.requires_grad]
         self.opt = torch.optim.AdamW(params, lr=cfg.train.lr)
         self.index = self.data.window_index()

@@ -189,20 +189,21 @@ class DiffusionAgent(nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """batch: observations (B, To, ...) and ``action`` (B, W, A) in data units -> (loss, logs)."""
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):
+        chunk = self.cfg.diffusion.head == "chunk"
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):  # matmuls and convolutions
             cond = self.encode(batch)
-        actions = self.normalizer.normalize("action", batch["action"].float())
-        if self.cfg.diffusion.head == "chunk":
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):
+            actions = self.normalizer.normalize("action", batch["action"].float())
+            if chunk:
                 pred = self._chunk(cond)
-            err = F.l1_loss(pred.float(), actions, reduction="none")
-            return self._loss_logs(err)
-        b = actions.shape[0]
-        noise = torch.randn(actions.shape, generator=self.generator)
-        steps = torch.randint(0, self.noise_scheduler.config.num_train_timesteps, (b,), generator=self.generator)
-        noisy = self.noise_scheduler.add_noise(actions, noise, steps)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.train.bf16):
-            pred = self.denoiser(noisy, steps, cond)
+            else:
+                b = actions.shape[0]
+                noise = torch.randn(actions.shape, generator=self.generator)
+                steps = torch.randint(0, self.noise_scheduler.config.num_train_timesteps, (b,),
+                                      generator=self.generator)
+                noisy = self.noise_scheduler.add_noise(actions, noise, steps)
+                pred = self.denoiser(noisy, steps, cond)
+        if chunk:
+            return self._loss_logs(F.l1_loss(pred.float(), actions, reduction="none"))
         target = noise if self.cfg.diffusion.prediction_type == "epsilon" else actions
         return self._loss_logs(F.mse_loss(pred.float(), target, reduction="none"))
 
