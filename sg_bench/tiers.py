@@ -83,6 +83,11 @@ class Tier:
     """`TrainConfig` fields this tier sets for every method (besides ``steps``)."""
     ptp_diffusion: Overrides = ()
     """What this tier sets on top of `diffusion` for the long-context (PTP) transformer head."""
+    rgb_encoder: Overrides = ()
+    """What this tier sets on top of `encoder` for the camera method (`rgb`) alone; PTP, whose frozen image
+    encoder is an `rgb` run's, keeps `encoder`."""
+    rgb_train: Overrides = ()
+    """What this tier sets on top of `train` for the camera method (`rgb`) alone."""
     rgb_resnet_width: int | None = None
     """The image encoder's ResNet width for the camera methods (None: the config's default)."""
     graph_appearance: str | None = None
@@ -152,7 +157,11 @@ TIERS: dict[str, Tier] = {
         # policy on ThrowTrash repeats its own motion (a copycat shortcut) and turns back before the trash can is
         # in view in 5 of 8 seeds; without them it searches until it sees the can in 8 of 8, picks the box in 36 %
         # of 50 against 2 % and succeeds in 8 % against 0 % (leaderboard/diagnostics/ThrowTrash_proprio_drop).
-        rgb_resnet_width=16, prediction_type="epsilon", prediction_type_lowdim="sample", graph_appearance="frozen",
+        # The camera policy trains in bf16 autocast with its ResNet in channels-last layout: 1.33x the train steps
+        # per CPU-second of float32 in the default layout, side by side on the same batches, and on FeedGiraffe
+        # 44 % [31, 58] of 50 against 36 % [24, 50] (leaderboard/diagnostics/train_step, rgb_fast_step).
+        rgb_resnet_width=16, rgb_encoder=(("channels_last", True),), rgb_train=(("bf16", True),),
+        prediction_type="epsilon", prediction_type_lowdim="sample", graph_appearance="frozen",
         hidden_proprio=("base_velocity", "legs"),
     ),
     "paper": Tier(

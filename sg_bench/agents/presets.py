@@ -48,12 +48,16 @@ def _tier(cfg: AgentConfig, tier_name: str) -> AgentConfig:
     e = replace(e, **dict(tier.encoder))
     if e.kind == "rgb" and tier.rgb_resnet_width is not None:
         e = replace(e, resnet_width=tier.rgb_resnet_width)
+    camera = e.kind == "rgb" and not ptp
+    if camera:
+        e = replace(e, **dict(tier.rgb_encoder))
     if e.kind == "scene_graph" and tier.graph_appearance is not None:
         e = replace(e, appearance=tier.graph_appearance)
     if tier_name == "smoke" and ptp:  # no rgb run to freeze in seconds: PTP's encoder starts from its init
         e = replace(e, frozen_from="init")
     steps = tier.steps_for(lowdim)
-    t = replace(t, **(dict(tier.train) | {"steps": steps, "eval_every": tier.eval_every_for(lowdim, steps)}))
+    t = replace(t, **(dict(tier.train) | (dict(tier.rgb_train) if camera else {})
+                      | {"steps": steps, "eval_every": tier.eval_every_for(lowdim, steps)}))
     return replace(cfg, tier=tier_name, diffusion=d, encoder=e, train=t)
 
 

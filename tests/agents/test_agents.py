@@ -722,6 +722,17 @@ def test_the_quick_tier_spreads_six_evaluations_over_any_schedule_and_freezes_th
     assert make_config("scene_graph", "smoke").encoder.appearance == "learned", "smoke keeps the cheap default"
 
 
+def test_the_quick_tier_trains_the_camera_method_alone_in_bf16_and_channels_last():
+    rgb, ptp = make_config("rgb", "quick"), make_config("ptp", "quick")
+    assert (rgb.train.bf16, rgb.encoder.channels_last) == (True, True)
+    assert (ptp.train.bf16, ptp.encoder.channels_last) == (False, False), "PTP keeps the tier's encoder and train"
+    for method in ("scene_graph", "visible_objects", "oracle_state"):
+        cfg = make_config(method, "quick")
+        assert (cfg.train.bf16, cfg.encoder.channels_last) == (False, False), method
+    plain = make_config("rgb", "smoke")
+    assert (plain.train.bf16, plain.encoder.channels_last) == (False, False), "only a tier that says so"
+
+
 def test_an_epoch_budget_counts_the_stores_training_windows(store, tmp_path):
     from sg_bench.agents.dataset import count_train_windows, with_budget
     from sg_bench.data.store import EpisodeStore
