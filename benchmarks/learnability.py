@@ -1,13 +1,15 @@
 """How long each scenario's cheapest learner (``oracle_state``) needs: its in-training success against steps, epochs
 and CPU minutes, on a longer budget than the quick tier's.
 
-    python benchmarks/learnability.py run --scenario ThrowTrash --steps 40000 [--root runs/learnability]
+    python benchmarks/learnability.py run --scenario ThrowTrash --steps 40000 [--demos 400] [--root runs/learnability]
     python benchmarks/learnability.py report [--root runs/learnability] [--out leaderboard/diagnostics/learnability]
 
 ``run`` collects the scenario's quick-tier demos (the same 200 successful demos from seed 0 as the sweep's store,
 in ``obs_mode="state"``: the privileged state policy needs no camera, so collection skips rendering) and trains the
 quick ``oracle_state`` recipe with ``train.steps`` raised to ``--steps`` (the cosine schedule stretches with it) and
 an in-training evaluation on 20 validation seeds every ``--steps / 10`` steps. Both stages resume where they stopped.
+``--demos N`` trains on N demos instead (seeds 0 on, so the first 200 are the default store's; its own store
+``data_demosN`` and run ``..._demosN``): with the steps held, it separates the data from the budget.
 
 ``report`` reads every run's ``evals.csv`` and ``config.json``, and the quick tier's own ``oracle_state`` curves
 (8k steps, from ``leaderboard/learning_curves/curves.csv``: the committed cells' runs), and writes ``curves.csv``
@@ -52,19 +54,27 @@ def _commit() -> str:
         return "unknown"
 
 
+def run_paths(root: Path, scenario: str, steps: int, seed: int, demos: int = DEMOS) -> tuple[Path, Path]:
+    """The demo store and the run folder of a run: the default count's store is ``data``, another count's
+    ``data_demosN`` (and its run's name ends in ``_demosN``), so runs on different demo counts never share either."""
+    suffix = "" if demos == DEMOS else f"_demos{demos}"
+    return root / scenario / f"data{suffix}", root / scenario / f"oracle_state_steps{steps}_seed{seed}{suffix}"
+
+
 def run(args) -> int:
     from sg_bench.agents import make_config, train
     from sg_bench.data.collect import collect
 
     env_id, kwargs = SCENARIOS[args.scenario]
-    root = Path(args.root) / args.scenario
-    store = root / "data"
-    collect(env_id, DEMOS, store, seed=0, workers=args.workers, env_kwargs=kwargs, obs_mode="state",
+    if args.demos < 1:
+        print(f"--demos {args.demos}: give at least 1 demo (the quick tier's count is {DEMOS})", file=sys.stderr)
+        return 2
+    store, out = run_paths(Path(args.root), args.scenario, args.steps, args.seed, args.demos)
+    collect(env_id, args.demos, store, seed=0, workers=args.workers, env_kwargs=kwargs, obs_mode="state",
             progress=not args.quiet)
     every = max(args.steps // 10, 1)
     cfg = make_config("oracle_state", "quick", steps=args.steps, eval_every=every, checkpoint_every=every,
                       seed=args.seed)
-    out = root / f"oracle_state_steps{args.steps}_seed{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "command.json").write_text(json.dumps({"argv": sys.argv, "commit": _commit(),
                                                    "machine": platform.node(), "processor": platform.processor()}))
@@ -191,6 +201,7 @@ def main(argv=None) -> int:
     r.add_argument("--scenario", required=True, choices=sorted(SCENARIOS))
     r.add_argument("--steps", type=int, default=40_000)
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--demos", type=int, default=DEMOS, help=f"successful demos to train on (default {DEMOS})")
     r.add_argument("--root", default="runs/learnability")
     r.add_argument("--threads", type=int, default=1)
     r.add_argument("--workers", type=int, default=1, help="collection processes")

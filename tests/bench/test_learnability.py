@@ -51,3 +51,13 @@ def test_a_report_with_no_run_says_what_to_run(tmp_path, capsys):
                              "quick_curves": str(tmp_path / "none.csv")})
     assert learnability.report(args) == 1
     assert "run `learnability.py run` first" in capsys.readouterr().err
+
+
+def test_a_run_on_another_demo_count_has_its_own_store_and_name(tmp_path, capsys):
+    assert learnability.run_paths(tmp_path, "ThrowTrash", 30000, 0) == (
+        tmp_path / "ThrowTrash" / "data", tmp_path / "ThrowTrash" / "oracle_state_steps30000_seed0")
+    store, out = learnability.run_paths(tmp_path, "ThrowTrash", 30000, 0, demos=400)
+    assert (store.name, out.name) == ("data_demos400", "oracle_state_steps30000_seed0_demos400")
+    assert learnability.main(["run", "--scenario", "ThrowTrash", "--demos", "0", "--root", str(tmp_path)]) == 2
+    assert "--demos 0: give at least 1 demo" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir()), "a refused run writes nothing"
