@@ -41,6 +41,9 @@ SCENARIOS = {
     "ThrowTrash": ("sg_bench/ThrowTrash-v0", {}),
     "HeatUpTea": ("sg_bench/HeatUpTea-v0", {}),
     "HeatUpTeaLong": ("sg_bench/HeatUpTeaLong-v0", {}),
+    # the same Spot tasks with the grip point's world position in the proprioception (the representation probe)
+    "ThrowTrashGrip": ("sg_bench/ThrowTrash-v0", {"grip_in_proprio": True}),
+    "HeatUpTeaGrip": ("sg_bench/HeatUpTea-v0", {"grip_in_proprio": True}),
 }
 DEMOS = 200
 RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")

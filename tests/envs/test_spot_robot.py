@@ -73,6 +73,25 @@ def test_locomotion_mode_moves_the_base_and_freezes_the_arm():
     np.testing.assert_allclose(env.data.qpos[env.arm_qpos], arm_before, atol=0.05)
 
 
+def test_grip_in_proprio_appends_the_grip_points_world_position_and_follows_the_arm():
+    plain, env = SpotPlayground(obs_mode="state"), SpotPlayground(obs_mode="state", grip_in_proprio=True)
+    p0, _ = plain.reset(seed=0)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space["proprio"].shape == (29,) and obs["proprio"].shape == (29,)
+    assert env.proprio_parts()[-1] == ("grip", 3) and [n for n, _ in env.proprio_parts()[:-1]] == [
+        n for n, _ in plain.proprio_parts()]
+    np.testing.assert_array_equal(obs["proprio"][:26], p0["proprio"])  # the other parts are unchanged
+    before = obs["proprio"][26:].copy()
+    target = env.data.ctrl[env.arm_act].copy()
+    target[1] = -2.0  # swing the shoulder: the hand moves with it
+    for _ in range(20):
+        obs, *_ = env.step(action(env, arm=target, mode=1.0))
+    np.testing.assert_allclose(obs["proprio"][26:], env.grip_position(), atol=1e-5)
+    assert np.linalg.norm(obs["proprio"][26:] - before) > 0.1
+    with pytest.raises(ConfigError, match="grip_in_proprio='yes': give True or False"):
+        SpotPlayground(obs_mode="state", grip_in_proprio="yes")
+
+
 def test_manipulation_mode_holds_the_base_and_moves_the_arm():
     env = SpotPlayground(obs_mode="state")
     env.reset(seed=0)

@@ -13,7 +13,8 @@ Action (11,):
     10    mode: > 0.5 manipulation (base held still, arm and gripper follow the action), otherwise
           locomotion (arm and gripper frozen at their last targets, base follows the command)
 Proprio (26,): arm joints (6), gripper (1), base velocity (3, body frame), odometry pose (x, y, yaw) (3),
-leg joints (12), mode flag (1).
+leg joints (12), mode flag (1); with ``grip_in_proprio=True`` (29,): the grip point's position in the world frame
+(3) after them, as the real robot's frame tree reports its hand in the odometry frame.
 """
 
 from __future__ import annotations
@@ -73,6 +74,8 @@ class SpotEnv(MujocoTaskEnv):
         robot_visual: draw Spot's ``"collision"`` meshes (fast) or its ``"visual"`` ones.
         locomotion_policy: path of an exported ``.npz`` policy for the learned base (default: the shipped
             `SHIPPED_POLICY`); checked at construction (a missing or unusable file is refused with the reason).
+        grip_in_proprio: append the grip point's world position to the proprioception (part ``grip``): the
+            arm's reach without forward kinematics from the joints, as the Franka's ``tcp_pos`` gives it.
     """
 
     camera_names = ("front", "hand")
@@ -85,14 +88,17 @@ class SpotEnv(MujocoTaskEnv):
 
     def __init__(self, *, base_controller: str = "holonomic", grasp_mode: str = "assisted",
                  robot_visual: str = "collision", locomotion_policy: str | os.PathLike | None = None,
-                 **kwargs):
+                 grip_in_proprio: bool = False, **kwargs):
         if base_controller not in BASES:
             raise ConfigError(f"base_controller={base_controller!r} is not supported; choose one of {BASES}")
         if grasp_mode not in GRASP_MODES:
             raise ConfigError(f"grasp_mode={grasp_mode!r} is not supported; choose one of {GRASP_MODES}")
         if robot_visual not in ROBOT_VISUALS:
             raise ConfigError(f"robot_visual={robot_visual!r} is not supported; choose one of {ROBOT_VISUALS}")
+        if not isinstance(grip_in_proprio, bool):
+            raise ConfigError(f"grip_in_proprio={grip_in_proprio!r}: give True or False")
         self.base_name, self.grasp_mode, self.robot_visual = base_controller, grasp_mode, robot_visual
+        self.grip_in_proprio = grip_in_proprio
         self._policy: LocomotionPolicy | None = None
         if locomotion_policy is not None and not isinstance(locomotion_policy, (str, os.PathLike)):
             raise ConfigError(f"locomotion_policy={locomotion_policy!r} must be the path of an exported .npz policy")
@@ -209,4 +215,5 @@ class SpotEnv(MujocoTaskEnv):
         d = self.data
         return [("arm", d.qpos[self.arm_qpos]), ("gripper", d.qpos[[self.gripper_qpos]]),
                 ("base_velocity", self.base.velocity(d)), ("base_pose", self.base.pose(d)),
-                ("legs", d.qpos[self.leg_qpos]), ("manipulating", np.array([float(self.manipulating)]))]
+                ("legs", d.qpos[self.leg_qpos]), ("manipulating", np.array([float(self.manipulating)])),
+                *([("grip", self.grip_position())] if self.grip_in_proprio else [])]
