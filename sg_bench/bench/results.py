@@ -45,12 +45,16 @@ COLUMNS = (
     "config_hash", "dataset_fingerprint", "command", "git_commit", "git_dirty", "machine", "python", "sg_bench_version",
 )
 def scenario_of(env_id: str, env_kwargs: dict) -> str:
-    """The scenario label of an env config: ``num_toys=2`` for CleanTable, ``default`` otherwise."""
+    """The scenario label of an env config: ``num_toys=2`` for CleanTable, ``default`` otherwise; any other kwarg
+    given joins it (``grip_in_proprio=True``, ``num_toys=2,grasp_mode=physical``), so that rows of an env built
+    otherwise never share a cell with the task's own scenarios."""
     key = scenario_kwarg(env_id)
-    if key is None:
-        return "default"
-    value = env_kwargs.get(key)
-    return f"{key}={value}" if value is not None else f"{key}=random"
+    parts = []
+    if key is not None:
+        value = env_kwargs.get(key)
+        parts.append(f"{key}={value}" if value is not None else f"{key}=random")
+    parts += [f"{k}={env_kwargs[k]}" for k in sorted(env_kwargs) if k != key]
+    return ",".join(parts) or "default"
 
 
 def config_hash(config: dict[str, Any]) -> str:

@@ -541,6 +541,18 @@ def test_grid_keeps_only_the_chosen_scenarios():
         resolve_scenarios("num_toys2", resolve_tasks("PineappleBowl"))
 
 
+def test_an_env_built_otherwise_gets_its_own_scenario_label():
+    of = results_mod.scenario_of
+    assert of("sg_bench/ThrowTrash-v0", {}) == "default"
+    assert of("sg_bench/CleanTable-v0", {"num_toys": 2}) == "num_toys=2"
+    assert of("sg_bench/CleanTable-v0", {}) == "num_toys=random"
+    # any other kwarg joins the label: such rows never share a leaderboard cell with the task's own scenarios
+    assert of("sg_bench/ThrowTrash-v0", {"grip_in_proprio": True}) == "grip_in_proprio=True"
+    assert of("sg_bench/CleanTable-v0", {"robot_visual": "visual", "num_toys": 2}) == "num_toys=2,robot_visual=visual"
+    assert of("sg_bench/ThrowTrash-v0", {"grasp_mode": "physical", "base_controller": "learned"}) == \
+        "base_controller=learned,grasp_mode=physical"
+
+
 def test_learned_methods_are_the_agents_presets():
     from sg_bench.agents import METHODS
 
