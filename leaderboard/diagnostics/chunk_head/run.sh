@@ -15,4 +15,13 @@ sg-bench train --method oracle_state --tier quick --data runs/learnability/Throw
 cp $R/evals.csv $D/ThrowTrash_evals.csv
 cp $R/config.json $D/ThrowTrash_config.json
 sg-bench evaluate --checkpoint $R/snapshots/step_0030000.pt --episodes 50 --results $D/ThrowTrash.jsonl --quiet
+# the same head against the diffusion head on FeedGiraffe's state policy, 3000 steps each (does the head learn at all?)
+sg-bench collect --env sg_bench/FeedGiraffe-v0 --episodes 200 --seed 0 --size 128 --obs-mode state --workers 1 \
+  --out runs/learnability/FeedGiraffe/data --quiet
+for head in chunk diffusion; do
+  sg-bench train --method oracle_state --tier quick --data runs/learnability/FeedGiraffe/data \
+    --out runs/diag/chunk_head/FeedGiraffe_$head --steps 3000 --set train.eval_every=1500 \
+    --set train.checkpoint_every=1500 --set diffusion.head=$head --threads 1 --quiet
+  cp runs/diag/chunk_head/FeedGiraffe_$head/evals.csv $D/FeedGiraffe_${head}_evals.csv
+done
 echo DONE
