@@ -269,6 +269,20 @@ def recipe_logged(cell: Cell, ctx: SweepContext) -> bool:
     cell's recipe: the same final-snapshot path and resolved agent config, whichever collection of the demo
     store it was trained on (a store collected again can have another fingerprint: the quick FeedGiraffe store
     collected on two machines did). A sweep on a fresh clone so skips the cells whose results are committed."""
+    want = set(eval_seeds(ctx.episodes_for(cell)))
+    return any(want <= seeds for seeds in _recipe_seeds(cell, ctx).values())
+
+
+def recipe_episodes(cell: Cell, ctx: SweepContext) -> int:
+    """How many of `cell`'s evaluation seeds one evaluated configuration in the results log covers with the cell's
+    recipe (as `recipe_logged` matches rows): the status table's count, beside the rows of earlier recipes."""
+    want = set(eval_seeds(ctx.episodes_for(cell)))
+    return max((len(want & seeds) for seeds in _recipe_seeds(cell, ctx).values()), default=0)
+
+
+def _recipe_seeds(cell: Cell, ctx: SweepContext) -> dict[str, set[int]]:
+    """The evaluation seeds logged for `cell` with its final snapshot's path and resolved agent config, per
+    evaluation config hash."""
     want_ckpt, want_cfg = str(final_snapshot(cell, ctx)), config_hash(config_to_dict(agent_config(cell, ctx)))
     seeds_by_hash: dict[str, set[int]] = {}
     for r in ctx.log().rows():
@@ -278,8 +292,7 @@ def recipe_logged(cell: Cell, ctx: SweepContext) -> bool:
             continue
         if config_hash(policy.get("agent_config") or {}) == want_cfg:
             seeds_by_hash.setdefault(r.get("config_hash"), set()).add(r.get("seed"))
-    want = set(eval_seeds(ctx.episodes_for(cell)))
-    return any(want <= seeds for seeds in seeds_by_hash.values())
+    return seeds_by_hash
 
 
 @dataclass(frozen=True)
@@ -291,6 +304,10 @@ class CheckpointEvaluate:
 
     def config(self, cell: Cell, ctx: SweepContext) -> tuple[Agent, EvalConfig]:
         return checkpoint_eval(final_snapshot(cell, ctx), cell.env_id, cell.kwargs, threads=ctx.workers())
+
+    def logged(self, cell: Cell, ctx: SweepContext) -> int:
+        """The cell's evaluation seeds logged with its current recipe (`recipe_episodes`), for the status table."""
+        return recipe_episodes(cell, ctx)
 
     def done(self, cell: Cell, ctx: SweepContext) -> bool:
         """The final snapshot's evaluation is logged; or, where the snapshot is not on this machine (results

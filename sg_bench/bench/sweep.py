@@ -251,9 +251,11 @@ def run_in_process(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[C
 
 def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell], Sequence[Stage]]) -> str:
     """The progress view: one line per cell with its state (done: its last stage's outputs are there; running /
-    stopped: a state file of a live / dead process; failed, with the error; partial: some outputs; pending;
-    foreign: the folder belongs to another results log, with the reason), the stages done and the episodes logged
-    for it."""
+    stopped: a state file of a live / dead process; failed, with the error; earlier: rows in the log, none of the
+    cell's current recipe, so it runs again; partial: some outputs; pending; foreign: the folder belongs to another
+    results log, with the reason), the stages done and the episodes logged for it: those of its current recipe
+    where the last stage can say (a ``logged(cell, ctx)`` method), with the count of the cell's other rows (earlier
+    recipes, other trainings) beside them."""
     rows = ctx.log().rows()
     lines = [f"{'cell':58s} {'state':9s} {'stages done':34s} episodes"]
     for cell in cells:
@@ -268,17 +270,25 @@ def cell_table(cells: Sequence[Cell], ctx: SweepContext, stages: Callable[[Cell]
         n = sum(1 for r in rows if r.get("env_id") == cell.env_id and r.get("env_kwargs") == cell.kwargs
                 and r.get("method") == cell.method and r.get("tier") == cell.tier
                 and r.get("train_seed") in (None if cell.is_expert else cell.seed,))
+        logged = getattr(applicable[-1], "logged", None) if applicable else None
+        try:
+            current = logged(cell, ctx) if logged else n
+        except ValueError:  # its recipe cannot be resolved yet: count every row
+            current = n
         if complete:
             status = "done"
         elif state.get("status") == "running":  # a state file's "done" may be for fewer episodes than asked now
             status = "running" if _alive(state.get("pid")) else "stopped"
         elif state.get("status") == "failed":
             status = "failed"
+        elif n and not current:
+            status = "earlier"
         else:
             status = "partial" if (n or names) else "pending"
         if conflict := results_conflict(cell, ctx):  # a sweep with these paths would refuse the cell
             status, state = "foreign", {"error": conflict}
-        line = f"{cell.name:58s} {status:9s} {','.join(names) or '-':34s} {n}/{ctx.episodes_for(cell)}"
+        episodes = f"{current}/{ctx.episodes_for(cell)}" + (f" (+{n - current} other rows)" if n > current else "")
+        line = f"{cell.name:58s} {status:9s} {','.join(names) or '-':34s} {episodes}"
         if status in ("failed", "foreign") and state.get("error"):
             line += f"  {state['error']}"
         elif status in ("running", "stopped"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -731,6 +732,31 @@ def test_the_quick_tier_trains_the_camera_method_alone_in_bf16_and_channels_last
         assert (cfg.train.bf16, cfg.encoder.channels_last) == (False, False), method
     plain = make_config("rgb", "smoke")
     assert (plain.train.bf16, plain.encoder.channels_last) == (False, False), "only a tier that says so"
+
+
+def test_the_budget_remembers_checked_lengths_until_an_episode_changes(store, tmp_path, monkeypatch):
+    import shutil
+
+    from sg_bench.agents.dataset import count_train_windows
+    from sg_bench.data.store import EpisodeStore, StoreError
+
+    copy = tmp_path / "store"
+    shutil.copytree(store, copy)
+    cfg = smoke("oracle_state")
+    windows = count_train_windows(copy, cfg)
+    opened = []
+    real = EpisodeStore.open_episode
+    monkeypatch.setattr(EpisodeStore, "open_episode", lambda self, name, split="episodes": (
+        opened.append(name), real(self, name, split))[1])
+    assert count_train_windows(copy, cfg) == windows and opened == [], "unchanged episodes are not opened again"
+    first = EpisodeStore(copy).episodes()[0]
+    meta = copy / "episodes" / first / "zarr.json"
+    doc = json.loads(meta.read_text())
+    doc["attributes"]["steps"] += 5  # edited behind the store's back: its checksum no longer matches
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(StoreError, match="changed since it was written"):
+        count_train_windows(copy, cfg)
+    assert opened == [first], "only the changed episode is read again"
 
 
 def test_an_epoch_budget_counts_the_stores_training_windows(store, tmp_path):

@@ -866,11 +866,22 @@ def test_a_learned_cell_whose_recipe_is_logged_is_done_without_its_checkpoint(tm
                  "config_hash": fingerprint, "seed": s, "config": {"policy": policy}} for s in seeds]
 
     recipe, seeds = config_to_dict(agent_config(cell, ctx)), eval_seeds(3)
+    other = dict(recipe, train={**recipe["train"], "steps": recipe["train"]["steps"] + 1})
+
+    def line(c):
+        return cell_table([cell], c, lambda _: LEARNED_STAGES).splitlines()[1]
+
+    stale = SweepContext(root=ctx.root, results=str(tmp_path / "stale.jsonl"), episodes=3, command="test")
+    for r in rows(other, seeds):
+        stale.log().append(r)
+    assert line(stale).split()[1] == "earlier" and line(stale).endswith("0/3 (+3 other rows)")
+    for r in rows(recipe, seeds[:2]):
+        stale.log().append(r)
+    assert line(stale).split()[1] == "partial" and line(stale).endswith("2/3 (+3 other rows)")
     log = ctx.log()
     for r in rows(recipe, seeds[:2]) + rows(recipe, seeds[2:], fingerprint="b" * 16):
         log.append(r)  # three seeds, but split over two trainings: neither covers the cell
     assert not recipe_logged(cell, ctx)
-    other = dict(recipe, train={**recipe["train"], "steps": recipe["train"]["steps"] + 1})
     for r in rows(other, seeds) + rows(recipe, seeds, fingerprint="c" * 16, train_seed=1):
         log.append(r)
     assert not recipe_logged(cell, ctx)
@@ -880,7 +891,7 @@ def test_a_learned_cell_whose_recipe_is_logged_is_done_without_its_checkpoint(tm
     out = run_cell(cell, ctx, LEARNED_STAGES)
     assert out.status == "done" and out.ran == [] and out.skipped == ["collect", "features", "train", "evaluate"]
     assert not Path(ctx.root, "data").exists()
-    assert cell_table([cell], ctx, lambda c: LEARNED_STAGES).splitlines()[1].split()[1] == "done"
+    assert line(ctx).split()[1] == "done" and line(ctx).endswith("3/3 (+6 other rows)")
 
 
 def test_the_progress_view_says_how_far_a_running_learned_stage_has_got(tmp_path):
