@@ -72,10 +72,14 @@ def run(args) -> int:
     if args.demos < 1:
         print(f"--demos {args.demos}: give at least 1 demo (the quick tier's count is {DEMOS})", file=sys.stderr)
         return 2
+    if not 1 <= args.evals <= args.steps:
+        print(f"--evals {args.evals}: give 1 to --steps ({args.steps}) in-training evaluations (default 10)",
+              file=sys.stderr)
+        return 2
     store, out = run_paths(Path(args.root), args.scenario, args.steps, args.seed, args.demos)
     collect(env_id, args.demos, store, seed=0, workers=args.workers, env_kwargs=kwargs, obs_mode="state",
             progress=not args.quiet)
-    every = max(args.steps // 10, 1)
+    every = max(args.steps // args.evals, 1)
     cfg = make_config("oracle_state", "quick", steps=args.steps, eval_every=every, checkpoint_every=every,
                       seed=args.seed)
     out.mkdir(parents=True, exist_ok=True)
@@ -205,6 +209,8 @@ def main(argv=None) -> int:
     r.add_argument("--steps", type=int, default=40_000)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--demos", type=int, default=DEMOS, help=f"successful demos to train on (default {DEMOS})")
+    r.add_argument("--evals", type=int, default=10,
+                   help="in-training evaluations (and snapshots), evenly spaced; the weights do not depend on it")
     r.add_argument("--root", default="runs/learnability")
     r.add_argument("--threads", type=int, default=1)
     r.add_argument("--workers", type=int, default=1, help="collection processes")

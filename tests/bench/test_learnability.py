@@ -61,3 +61,11 @@ def test_a_run_on_another_demo_count_has_its_own_store_and_name(tmp_path, capsys
     assert learnability.main(["run", "--scenario", "ThrowTrash", "--demos", "0", "--root", str(tmp_path)]) == 2
     assert "--demos 0: give at least 1 demo" in capsys.readouterr().err
     assert not any(tmp_path.iterdir()), "a refused run writes nothing"
+
+
+def test_a_run_refuses_an_evaluation_count_outside_its_steps(tmp_path, capsys):
+    for evals in ("0", "101"):
+        assert learnability.main(["run", "--scenario", "ThrowTrash", "--steps", "100", "--evals", evals,
+                                  "--root", str(tmp_path)]) == 2
+        assert f"--evals {evals}: give 1 to --steps (100)" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir()), "a refused run writes nothing"
