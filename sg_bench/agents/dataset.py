@@ -63,15 +63,12 @@ def episode_lengths(store: EpisodeStore, names: list[str]) -> list[int]:
     for name in names:
         try:
             st = os.stat(store.path / EPISODES / name / "zarr.json")
-            key = (str(store.path / EPISODES / name), st.st_mtime_ns, st.st_size)
         except OSError:  # a missing file: the store's own read says what is wrong
-            key = None
-        if key is None or key not in _LENGTHS:
-            length = store.episode_length(name)
-            if key is None:
-                lengths.append(length)
-                continue
-            _LENGTHS[key] = length
+            lengths.append(store.episode_length(name))
+            continue
+        key = (str(store.path / EPISODES / name), st.st_mtime_ns, st.st_size)
+        if key not in _LENGTHS:
+            _LENGTHS[key] = store.episode_length(name)
         lengths.append(_LENGTHS[key])
     return lengths
 
