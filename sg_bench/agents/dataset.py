@@ -30,7 +30,7 @@ import sg_bench  # noqa: F401  (registers the env ids)
 from sg_bench.agents.config import AgentConfig
 from sg_bench.agents.encoders.scene_graph import graph_keys
 from sg_bench.data.graph_cache import SceneGraphConfig, graph_episode
-from sg_bench.data.store import EPISODES, EpisodeStore
+from sg_bench.data.store import EpisodeStore
 from sg_bench.envs import proprio_parts
 from sg_bench.errors import ConfigError
 from sg_bench.tiers import get_tier
@@ -50,36 +50,13 @@ def windows_of(steps: int, cfg: AgentConfig) -> int:
     return max(steps - 1 - (d.window - d.exec_offset - d.n_action_steps) + 1, 0)
 
 
-_LENGTHS: dict[tuple[str, int, int], int] = {}
-"""Checked episode lengths read by this process, keyed by the episode's metadata file (path, mtime, size)."""
-
-
-def episode_lengths(store: EpisodeStore, names: list[str]) -> list[int]:
-    """`EpisodeStore.episode_length` of each episode of `names`, remembered while its metadata file (``zarr.json``,
-    which holds the length and its checksum) is unchanged: a status table or a sweep resolves the same store's
-    budget for every cell, and opening 200 episodes each time took seconds. An episode collected again (its seed
-    quarantined, then re-collected) has a new file, so it is read and checked again."""
-    lengths = []
-    for name in names:
-        try:
-            st = os.stat(store.path / EPISODES / name / "zarr.json")
-        except OSError:  # a missing file: the store's own read says what is wrong
-            lengths.append(store.episode_length(name))
-            continue
-        key = (str(store.path / EPISODES / name), st.st_mtime_ns, st.st_size)
-        if key not in _LENGTHS:
-            _LENGTHS[key] = store.episode_length(name)
-        lengths.append(_LENGTHS[key])
-    return lengths
-
-
 def count_train_windows(path: str | os.PathLike, cfg: AgentConfig, max_episodes: int | None = None) -> int:
     """How many training windows `TrainingData(path, cfg)` holds, from the episodes' checked lengths alone (no
     array is read): what a tier's epoch budget (`sg_bench.tiers.Budget`) counts."""
     store = EpisodeStore(path)
     names = store.episodes()[:max_episodes]
     train = names[:max(len(names) - cfg.train.val_episodes, 0)]
-    return sum(windows_of(n, cfg) for n in episode_lengths(store, train))
+    return sum(windows_of(store.episode_length(n), cfg) for n in train)
 
 
 def with_budget(cfg: AgentConfig, path: str | os.PathLike | None, max_episodes: int | None = None) -> AgentConfig:

@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 
 from sg_bench.agents import Agent, make_config, train
-from sg_bench.agents.config import config_to_dict
+from sg_bench.agents.config import AgentConfig, config_to_dict
 from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, store_fingerprint, with_budget
 from sg_bench.agents.presets import with_task
 from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate
@@ -74,13 +74,17 @@ def agent_config(cell: Cell, ctx: SweepContext | None = None):
     return cfg
 
 
-def train_dir(cell: Cell, ctx: SweepContext) -> Path:
-    """The cell's agent run, keyed by its resolved config: a changed recipe trains a new run beside the old one."""
-    return ctx.cell_dir(cell) / f"train-{config_hash(config_to_dict(agent_config(cell, ctx)))[:10]}"
+def train_dir(cell: Cell, ctx: SweepContext, cfg: AgentConfig | None = None) -> Path:
+    """The cell's agent run, keyed by its resolved config (`cfg`, else `agent_config`): a changed recipe trains a
+    new run beside the old one."""
+    cfg = cfg or agent_config(cell, ctx)
+    return ctx.cell_dir(cell) / f"train-{config_hash(config_to_dict(cfg))[:10]}"
 
 
-def final_snapshot(cell: Cell, ctx: SweepContext) -> Path:
-    return train_dir(cell, ctx) / "snapshots" / f"step_{agent_config(cell, ctx).train.steps:07d}.pt"
+def final_snapshot(cell: Cell, ctx: SweepContext, cfg: AgentConfig | None = None) -> Path:
+    """The cell's last snapshot (of its resolved config `cfg`, else `agent_config`)."""
+    cfg = cfg or agent_config(cell, ctx)
+    return train_dir(cell, ctx, cfg) / "snapshots" / f"step_{cfg.train.steps:07d}.pt"
 
 
 def _last_row(path: Path) -> dict[str, str] | None:
@@ -280,17 +284,23 @@ def recipe_episodes(cell: Cell, ctx: SweepContext) -> int:
     return max((len(want & seeds) for seeds in _recipe_seeds(cell, ctx).values()), default=0)
 
 
+def _evaluated_as(row: dict) -> tuple | None:
+    """What a results row was evaluated as: env, its kwargs, method, tier, training seed and checkpoint."""
+    policy = (row.get("config") or {}).get("policy") or {}
+    return (row.get("env_id"), json.dumps(row.get("env_kwargs"), sort_keys=True), row.get("method"), row.get("tier"),
+            row.get("train_seed"), policy.get("checkpoint"))
+
+
 def _recipe_seeds(cell: Cell, ctx: SweepContext) -> dict[str, set[int]]:
     """The evaluation seeds logged for `cell` with its final snapshot's path and resolved agent config, per
     evaluation config hash."""
-    want_ckpt, want_cfg = str(final_snapshot(cell, ctx)), config_hash(config_to_dict(agent_config(cell, ctx)))
+    cfg = agent_config(cell, ctx)
+    want = (cell.env_id, json.dumps(cell.kwargs, sort_keys=True), cell.method, cell.tier, cell.seed,
+            str(final_snapshot(cell, ctx, cfg)))
+    want_cfg = config_hash(config_to_dict(cfg))
     seeds_by_hash: dict[str, set[int]] = {}
-    for r in ctx.log().rows():
-        policy = (r.get("config") or {}).get("policy") or {}
-        if (r.get("env_id"), r.get("env_kwargs"), r.get("method"), r.get("tier"), r.get("train_seed")) != (
-                cell.env_id, cell.kwargs, cell.method, cell.tier, cell.seed) or policy.get("checkpoint") != want_ckpt:
-            continue
-        if config_hash(policy.get("agent_config") or {}) == want_cfg:
+    for r in ctx.log().grouped(_evaluated_as).get(want, []):
+        if config_hash(r["config"]["policy"].get("agent_config") or {}) == want_cfg:
             seeds_by_hash.setdefault(r.get("config_hash"), set()).add(r.get("seed"))
     return seeds_by_hash
 

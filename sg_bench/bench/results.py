@@ -13,8 +13,8 @@ import fcntl
 import hashlib
 import json
 import os
-from collections.abc import Iterable
-from dataclasses import dataclass
+from collections.abc import Callable, Hashable, Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +77,8 @@ class _Parsed:
     tail: bytes
     rows: list[dict[str, Any]]
     keys: set[tuple]
+    groups: dict[Callable, tuple[int, dict[Hashable, list[dict[str, Any]]]]] = field(default_factory=dict)
+    """`ResultsLog.grouped`'s groups per key function, with how many of `rows` they hold."""
 
 
 # Per process, per log path: a sweep asks every cell's done check of the same log, so each read parses only the
@@ -130,6 +132,21 @@ class ResultsLog:
         treat them as read-only."""
         seen = self._parsed()
         return [dict(r) for r in seen.rows] if seen else []
+
+    def grouped(self, key: Callable[[dict[str, Any]], Hashable]) -> dict[Hashable, list[dict[str, Any]]]:
+        """The complete rows by ``key(row)`` (rows whose key is None left out), kept per process and per `key`
+        (give a module-level function) and brought up to date with the log, so that asking once per cell of a
+        grid reads each row once. The rows are this process's cache of the log: read-only."""
+        seen = self._parsed()
+        if seen is None:
+            return {}
+        n, groups = seen.groups.get(key, (0, {}))
+        for row in seen.rows[n:]:
+            k = key(row)
+            if k is not None:
+                groups.setdefault(k, []).append(row)
+        seen.groups[key] = (len(seen.rows), groups)
+        return groups
 
     def done(self) -> set[tuple]:
         seen = self._parsed()

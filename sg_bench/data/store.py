@@ -62,6 +62,8 @@ TMP_PREFIX = ".tmp-"
 EPISODE_NAME = re.compile(r"ep_\d{6,}(\.\d+)?")
 ATTRS_CHECKSUM = "attrs_crc32c"
 _warned_strays: set[tuple[str, str, tuple[str, ...]]] = set()
+_ATTRS: dict[tuple[str, int, int], dict[str, Any]] = {}
+"""Checked episode attributes read by this process, keyed by the episode's metadata file (path, mtime, size)."""
 COMPRESSOR = ZstdCodec(level=0, checksum=True)  # level 0 = zstd's default (3), what zarr picks when not told
 
 
@@ -218,7 +220,7 @@ class EpisodeStore:
                                                "format")}
         eps = []
         for n in self.episodes(split) if names is None else names:
-            attrs = dict(self.open_episode(n, split).attrs)
+            attrs = self.episode_attrs(n, split)
             eps.append((n, int(attrs["steps"]), attrs.get("checksums")))
         return hashlib.sha256(json.dumps([meta, eps], sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -319,12 +321,24 @@ class EpisodeStore:
                                 "written (steps, checksums or array records differ from their checksum)")
         return group
 
+    def episode_attrs(self, name: str, split: str = EPISODES) -> dict[str, Any]:
+        """The episode's checked attributes (`open_episode`; read-only), remembered per process while its metadata
+        file (``zarr.json``, which holds them and their checksum) is unchanged: a sweep's status resolves the
+        same stores' budgets and fingerprints for every cell, and opening every episode each time took seconds.
+        An episode edited or collected again has a new file, so it is read and checked again."""
+        path = os.path.abspath(os.path.join(self.path, split, name))
+        try:
+            st = os.stat(os.path.join(path, "zarr.json"))
+        except OSError:  # a missing file: opening the episode says what is wrong
+            return dict(self.open_episode(name, split).attrs)
+        key = (path, st.st_mtime_ns, st.st_size)
+        if key not in _ATTRS:
+            _ATTRS[key] = dict(self.open_episode(name, split).attrs)
+        return _ATTRS[key]
+
     def episode_length(self, name: str, split: str = EPISODES) -> int:
         """The episode's number of steps, from its checked attributes: every reader takes the length from here."""
-        group = self._open.get((split, name))
-        if group is None:
-            group = self._open[(split, name)] = self.open_episode(name, split)
-        return int(group.attrs["steps"])
+        return int(self.episode_attrs(name, split)["steps"])
 
     def read_array(self, name: str, key: str, split: str = EPISODES, sel=slice(None)) -> np.ndarray:
         """Array `key` of episode `split/name`, verified; `sel` indexes it (its first element selects steps).

@@ -734,7 +734,8 @@ def test_the_quick_tier_trains_the_camera_method_alone_in_bf16_and_channels_last
     assert (plain.train.bf16, plain.encoder.channels_last) == (False, False), "only a tier that says so"
 
 
-def test_the_budget_remembers_checked_lengths_until_an_episode_changes(store, tmp_path, monkeypatch):
+def test_the_budget_and_fingerprint_remember_checked_attributes_until_an_episode_changes(store, tmp_path,
+                                                                                         monkeypatch):
     import shutil
 
     from sg_bench.agents.dataset import count_train_windows
@@ -743,12 +744,13 @@ def test_the_budget_remembers_checked_lengths_until_an_episode_changes(store, tm
     copy = tmp_path / "store"
     shutil.copytree(store, copy)
     cfg = smoke("oracle_state")
-    windows = count_train_windows(copy, cfg)
+    windows, fingerprint = count_train_windows(copy, cfg), EpisodeStore(copy).fingerprint()
     opened = []
     real = EpisodeStore.open_episode
     monkeypatch.setattr(EpisodeStore, "open_episode", lambda self, name, split="episodes": (
         opened.append(name), real(self, name, split))[1])
     assert count_train_windows(copy, cfg) == windows and opened == [], "unchanged episodes are not opened again"
+    assert EpisodeStore(copy).fingerprint() == fingerprint and opened == []
     first = EpisodeStore(copy).episodes()[0]
     meta = copy / "episodes" / first / "zarr.json"
     doc = json.loads(meta.read_text())

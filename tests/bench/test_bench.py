@@ -113,6 +113,24 @@ def test_results_log_rereads_only_appends_and_notices_a_rewrite_or_replacement(t
     assert log.rows() == [] and log.done() == set()
 
 
+def _parity(row):
+    return None if row.get("skip") else row["seed"] % 2
+
+
+def test_results_log_grouped_follows_appends_and_rewrites(tmp_path):
+    log = ResultsLog(tmp_path / "r.jsonl")
+    assert log.grouped(_parity) == {}  # no file yet
+    for i in range(3):
+        log.append({"seed": i})
+    log.append({"seed": 4, "skip": True})
+    assert {k: [r["seed"] for r in v] for k, v in log.grouped(_parity).items()} == {0: [0, 2], 1: [1]}
+    log.append({"seed": 5})
+    log.append({"seed": 6})
+    assert {k: [r["seed"] for r in v] for k, v in log.grouped(_parity).items()} == {0: [0, 2, 6], 1: [1, 5]}
+    log.path.write_text('{"seed": 9}\n')  # rewritten: the groups start again from the new file
+    assert {k: [r["seed"] for r in v] for k, v in log.grouped(_parity).items()} == {1: [9]}
+
+
 def _append_many(path, k):
     log = ResultsLog(path)
     for i in range(50):
