@@ -92,6 +92,27 @@ def test_grip_in_proprio_appends_the_grip_points_world_position_and_follows_the_
         SpotPlayground(obs_mode="state", grip_in_proprio="yes")
 
 
+def test_state_frame_body_gives_the_object_poses_in_the_base_frame():
+    world, body = SpotPlayground(obs_mode="state"), SpotPlayground(obs_mode="state", state_frame="body")
+    ow, _ = world.reset(seed=0)
+    ob, _ = body.reset(seed=0)
+    np.testing.assert_allclose(ob["state"], ow["state"], atol=1e-5)  # at reset the base is at the origin, facing +x
+    for _ in range(15):  # walk forward while turning left
+        ow, *_ = world.step(action(world, vx=0.5, wz=0.8, mode=0.0))
+        ob, *_ = body.step(action(body, vx=0.5, wz=0.8, mode=0.0))
+    x, y, yaw = body.base.pose(body.data)
+    assert yaw > 0.5 and np.hypot(x, y) > 0.2
+    box = body.data.body("box")
+    rot = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    np.testing.assert_allclose(ob["state"][:3], rot.T @ (box.xpos - [x, y, 0]), atol=1e-5)
+    turned = np.zeros(9)
+    mujoco.mju_quat2Mat(turned, ob["state"][3:7].astype(np.float64))
+    np.testing.assert_allclose(turned.reshape(3, 3), rot.T @ box.xmat.reshape(3, 3), atol=1e-5)
+    np.testing.assert_allclose(ow["state"][:3], box.xpos, atol=1e-5)  # the world frame is unchanged
+    with pytest.raises(ConfigError, match="state_frame='robot' is not supported; choose one of"):
+        SpotPlayground(obs_mode="state", state_frame="robot")
+
+
 def test_manipulation_mode_holds_the_base_and_moves_the_arm():
     env = SpotPlayground(obs_mode="state")
     env.reset(seed=0)

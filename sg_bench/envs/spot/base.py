@@ -47,6 +47,7 @@ from sg_bench.envs.robots.spot_legs import SHIPPED_POLICY, LocomotionPolicy
 from sg_bench.errors import ConfigError
 
 GRASP_MODES = ("assisted", "physical")
+STATE_FRAMES = ("world", "body")
 ARM_MAX_SPEED = 3.0
 """rad/s: how fast the arm's servo targets may move (the experts move them at most 1.5 rad/s). Without it an
 in-range action that jumps the targets across the range drove the wrist into the body hard enough for MuJoCo to
@@ -76,6 +77,10 @@ class SpotEnv(MujocoTaskEnv):
             `SHIPPED_POLICY`); checked at construction (a missing or unusable file is refused with the reason).
         grip_in_proprio: append the grip point's world position to the proprioception (part ``grip``): the
             arm's reach without forward kinematics from the joints, as the Franka's ``tcp_pos`` gives it.
+        state_frame: the frame of the object poses in ``obs_mode="state"``'s privileged ``state``: ``"world"``
+            (the odometry frame at reset, the default) or ``"body"`` (the robot's base frame: positions relative to
+            the base, turned by its yaw; orientations turned by it too). The task-specific extras after the poses
+            (a door's angle) do not depend on the frame.
     """
 
     camera_names = ("front", "hand")
@@ -88,7 +93,7 @@ class SpotEnv(MujocoTaskEnv):
 
     def __init__(self, *, base_controller: str = "holonomic", grasp_mode: str = "assisted",
                  robot_visual: str = "collision", locomotion_policy: str | os.PathLike | None = None,
-                 grip_in_proprio: bool = False, **kwargs):
+                 grip_in_proprio: bool = False, state_frame: str = "world", **kwargs):
         if base_controller not in BASES:
             raise ConfigError(f"base_controller={base_controller!r} is not supported; choose one of {BASES}")
         if grasp_mode not in GRASP_MODES:
@@ -97,6 +102,9 @@ class SpotEnv(MujocoTaskEnv):
             raise ConfigError(f"robot_visual={robot_visual!r} is not supported; choose one of {ROBOT_VISUALS}")
         if not isinstance(grip_in_proprio, bool):
             raise ConfigError(f"grip_in_proprio={grip_in_proprio!r}: give True or False")
+        if state_frame not in STATE_FRAMES:
+            raise ConfigError(f"state_frame={state_frame!r} is not supported; choose one of {STATE_FRAMES}")
+        self.state_frame = state_frame
         self.base_name, self.grasp_mode, self.robot_visual = base_controller, grasp_mode, robot_visual
         self.grip_in_proprio = grip_in_proprio
         self._policy: LocomotionPolicy | None = None
@@ -210,6 +218,21 @@ class SpotEnv(MujocoTaskEnv):
 
     def grip_position(self) -> np.ndarray:
         return self.data.site_xpos[self._grip_site].copy()
+
+    def _state_vector(self) -> np.ndarray:
+        state = super()._state_vector()
+        if self.state_frame == "world":
+            return state
+        x, y, yaw = self.base.pose(self.data)
+        n = len(self._object_body_ids)
+        poses = state[:7 * n].reshape(n, 7).astype(np.float64)
+        c, s = np.cos(yaw), np.sin(yaw)
+        dx, dy = poses[:, 0] - x, poses[:, 1] - y
+        poses[:, 0], poses[:, 1] = c * dx + s * dy, -s * dx + c * dy
+        turn = np.array([np.cos(-yaw / 2), 0.0, 0.0, np.sin(-yaw / 2)])  # about z by -yaw, (w, x, y, z)
+        for q in poses[:, 3:]:
+            mujoco.mju_mulQuat(q, turn, q.copy())
+        return np.concatenate([poses.ravel(), state[7 * n:]]).astype(np.float32)
 
     def _proprio_parts(self) -> list[tuple[str, np.ndarray]]:
         d = self.data
