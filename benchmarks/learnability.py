@@ -44,7 +44,8 @@ SCENARIOS = {
     # the same Spot tasks with the grip point's world position in the proprioception (the representation probe)
     "ThrowTrashGrip": ("sg_bench/ThrowTrash-v0", {"grip_in_proprio": True}),
     "HeatUpTeaGrip": ("sg_bench/HeatUpTea-v0", {"grip_in_proprio": True}),
-    # HeatUpTea with the objects' poses in the robot's base frame (the frame probe)
+    # the same Spot tasks with the objects' poses in the robot's base frame (the frame probe)
+    "ThrowTrashBody": ("sg_bench/ThrowTrash-v0", {"state_frame": "body"}),
     "HeatUpTeaBody": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
 }
 DEMOS = 200
