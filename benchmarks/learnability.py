@@ -47,7 +47,12 @@ SCENARIOS = {
     # the same Spot tasks with the objects' poses in the robot's base frame (the frame probe)
     "ThrowTrashBody": ("sg_bench/ThrowTrash-v0", {"state_frame": "body"}),
     "HeatUpTeaBody": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
+    # ...and demos whose grasp stops vary (the expert's stop="varied"; the data probe)
+    "ThrowTrashStop": ("sg_bench/ThrowTrash-v0", {}),
+    "HeatUpTeaStop": ("sg_bench/HeatUpTea-v0", {}),
 }
+EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"}}
+"""The scripted expert's options (`sg-bench collect --expert-option`) of the scenarios that collect with any."""
 DEMOS = 200
 RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")
 
@@ -81,7 +86,7 @@ def run(args) -> int:
         return 2
     store, out = run_paths(Path(args.root), args.scenario, args.steps, args.seed, args.demos)
     collect(env_id, args.demos, store, seed=0, workers=args.workers, env_kwargs=kwargs, obs_mode="state",
-            progress=not args.quiet)
+            progress=not args.quiet, expert_options=EXPERT_OPTIONS.get(args.scenario))
     every = max(args.steps // args.evals, 1)
     cfg = make_config("oracle_state", "quick", steps=args.steps, eval_every=every, checkpoint_every=every,
                       seed=args.seed)

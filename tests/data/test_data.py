@@ -337,6 +337,38 @@ def test_expert_options_choose_the_script_and_travel_with_the_store(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+def test_spot_experts_stop_at_the_standoff_or_off_it_with_stop_varied():
+    """ThrowTrash's expert stops to grasp the box at its standoff (the box 0.8 m straight ahead of the base), or
+    with stop=varied at a stop drawn per approach, and the IK still reaches the box from there."""
+    from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.experts.spot import STOP_REACH, STOP_YAW
+    from sg_bench.envs.rollout import run_episode
+
+    env = gym.make("sg_bench/ThrowTrash-v0", obs_mode="state")
+    base = env.unwrapped
+
+    def box_at_stop(stop: str, seed: int) -> np.ndarray:
+        """The box in the base frame at the first arm move (the base has stopped in front of the box)."""
+        seen: list[np.ndarray] = []
+
+        def on_step(step):
+            if step.action[10] > 0.5 and not seen:
+                x, y, yaw = base.base.pose(base.data)
+                d = base.data.body("box").xpos[:2] - [x, y]
+                seen.append(np.array([np.cos(yaw) * d[0] + np.sin(yaw) * d[1],
+                                      -np.sin(yaw) * d[0] + np.cos(yaw) * d[1]]))
+        assert run_episode(env, make_expert(env, stop=stop), seed, on_step=on_step).final_info["is_success"]
+        return seen[0]
+
+    exact = np.array([box_at_stop("exact", s) for s in range(2)])
+    varied = np.array([box_at_stop("varied", s) for s in range(4)])
+    assert np.abs(exact[:, 1]).max() < 0.01 and np.ptp(exact[:, 0]) < 0.01, "the standoff, straight ahead"
+    assert np.ptp(varied[:, 1]) > 0.03 and np.abs(varied[:, 1]).max() < 0.9 * STOP_YAW + 0.01
+    assert np.abs(varied[:, 0] - exact[0, 0]).max() < STOP_REACH + 0.01
+    with pytest.raises(ConfigError, match=r"stop='random': choose one of \('exact', 'varied'\)"):
+        make_expert(env, stop="random")
+
+
 def test_corrupt_store_is_rejected_with_the_fix(dataset, tmp_path):
     import shutil
 

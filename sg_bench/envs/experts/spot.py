@@ -24,6 +24,9 @@ from sg_bench.envs.tabletop.base import rotation_error
 
 ARM_READY = np.array([0.0, -1.0, 1.8, 0.0, 0.8, 0.0])  # unfolded in front of the body: a good IK seed
 
+STOP_REACH = 0.06  # m: with stop="varied", a grasp's stop lies up to this much nearer or further than the standoff
+STOP_YAW = 0.12  # rad: ...and its heading up to this much off the object (about 10 cm across, at the reach)
+
 DOWN = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # gripper x axis pointing down
 
 
@@ -43,8 +46,14 @@ class SpotExpert:
 
     look_speed = 1.0  # normalised yaw rate of a look-around (1 rad/s)
 
-    def __init__(self, env, knowledge: str = "privileged"):
+    OPTIONS = {"stop": ("exact", "varied")}
+    """``stop``: where the base stops to grasp: at the task's standoff from the object, facing it (the default), or
+    off that by a draw per approach, up to `STOP_REACH` nearer or further and `STOP_YAW` in heading, so that the
+    demos' arm reaches cover the stops a learned base makes (the IK reaches the object from wherever it stopped)."""
+
+    def __init__(self, env, knowledge: str = "privileged", stop: str = "exact"):
         self.env = env
+        self.stop = stop
         self.belief = Belief(env, knowledge)
         self._script: Iterator[np.ndarray] | None = None
         self.modes: list[int] = []
@@ -68,7 +77,17 @@ class SpotExpert:
         self.modes = []
         self.arm_target = ARM_STOW.copy()
         self.gripper = 1.0
+        # drawn from the env's generator only when used, so that the default's demos are the same as before
+        self._stop_rng = np.random.default_rng(int(self.env.np_random.integers(2**31))) if self.stop == "varied" \
+            else None
         self._script = self.script()
+
+    def stop_offset(self) -> tuple[float, float]:
+        """(nearer or further, heading) of the next grasp's stop from the standoff: (0, 0) with ``stop="exact"``."""
+        if self._stop_rng is None:
+            return 0.0, 0.0
+        return (float(self._stop_rng.uniform(-STOP_REACH, STOP_REACH)),
+                float(self._stop_rng.uniform(-STOP_YAW, STOP_YAW)))
 
     def act(self, obs=None, info=None) -> np.ndarray:
         if self._script is None:
@@ -245,7 +264,8 @@ class ThrowTrashExpert(SpotExpert):
         box = self.belief.pos("box")[:2]
         yaw = float(np.arctan2(box[1] - here[1], box[0] - here[0]))
         u = np.array([np.cos(yaw), np.sin(yaw)])
-        yield from self.walk_to(lambda: (self.belief.pos("box")[:2] - self.reach * u, yaw))
+        along, turn = self.stop_offset()
+        yield from self.walk_to(lambda: (self.belief.pos("box")[:2] - (self.reach + along) * u, yaw + turn))
 
     def look_around(self):
         yield from self.look_for("trash_can")  # then `approach_box` turns back to the box the shorter way
@@ -409,10 +429,12 @@ class HeatUpTeaExpert(SpotExpert):
 
         env = self.env
         half = CUP_COLLIDER * CUP_RADIUS
+        along, turn = self.stop_offset()
+
         def to_cup():
             cup, here = self.belief.pos("cup")[:2], env.base.pose(env.data)[:2]
             yaw = float(np.arctan2(cup[1] - here[1], cup[0] - here[0]))
-            return cup - self.reach * np.array([np.cos(yaw), np.sin(yaw)]), yaw
+            return cup - (self.reach + along) * np.array([np.cos(yaw), np.sin(yaw)]), yaw + turn
 
         for attempt in range(3):
             yield from self.walk_to(to_cup, max_steps=600)
