@@ -50,8 +50,10 @@ SCENARIOS = {
     # ...and demos whose grasp stops vary (the expert's stop="varied"; the data probe)
     "ThrowTrashStop": ("sg_bench/ThrowTrash-v0", {}),
     "HeatUpTeaStop": ("sg_bench/HeatUpTea-v0", {}),
+    "HeatUpTeaBodyStop": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),  # both
 }
-EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"}}
+EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"},
+                  "HeatUpTeaBodyStop": {"stop": "varied"}}
 """The scripted expert's options (`sg-bench collect --expert-option`) of the scenarios that collect with any."""
 DEMOS = 200
 RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")
