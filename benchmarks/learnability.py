@@ -152,8 +152,9 @@ def report(args) -> int:
                          "success_rate": r["success_rate"], "mean_subtasks": r["mean_subtasks"]})
     quick = Path(args.quick_curves)
     if quick.exists():
+        # the tier's own demos are the default expert's: a scenario of other expert options has no quick cell
         names = {(env_id.split("/")[1].rsplit("-v", 1)[0], _scenario_label(kwargs)): s
-                 for s, (env_id, kwargs) in SCENARIOS.items()}
+                 for s, (env_id, kwargs) in SCENARIOS.items() if s not in EXPERT_OPTIONS}
         for r in csv.DictReader(open(quick)):
             if r["method"] != "oracle_state" or r["tier"] != "quick" or r["current"] != "True":
                 continue

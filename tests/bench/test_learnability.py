@@ -46,6 +46,24 @@ def test_the_report_reads_the_copied_runs_and_a_working_run_replaces_its_copy(tm
     assert rows[-1]["success_rate"] == "0.7"
 
 
+def test_the_quick_tiers_curve_joins_the_scenario_of_its_own_demos(tmp_path):
+    """The quick tier's HeatUpTea cell is drawn beside HeatUpTea's runs, not beside HeatUpTeaStop's (the same env,
+    demos of another expert option) nor HeatUpTeaGrip's (another env kwarg)."""
+    root, out = tmp_path / "runs", tmp_path / "out"
+    for scenario in ("HeatUpTea", "HeatUpTeaStop", "HeatUpTeaGrip"):
+        _run(root / scenario / "oracle_state_steps30000_seed0", [0.1, 0.3])
+    quick = tmp_path / "curves.csv"
+    with open(quick, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "tier", "current", "task", "scenario", "step", "cpu_minutes", "episodes",
+                    "success_rate", "mean_subtasks"])
+        w.writerow(["oracle_state", "quick", "True", "HeatUpTea", "default", 8000, 14.0, 20, 0.0, 0.45])
+    args = type("Args", (), {"root": str(root), "out": str(out), "quick_curves": str(quick)})
+    assert learnability.report(args) == 0
+    tier_rows = [r["scenario"] for r in csv.DictReader(open(out / "curves.csv")) if r["run"] == "quick_tier_8000"]
+    assert tier_rows == ["HeatUpTea"]
+
+
 def test_a_report_with_no_run_says_what_to_run(tmp_path, capsys):
     args = type("Args", (), {"root": str(tmp_path / "runs"), "out": str(tmp_path / "out"),
                              "quick_curves": str(tmp_path / "none.csv")})
