@@ -50,10 +50,11 @@ SCENARIOS = {
     # ...and demos whose grasp stops vary (the expert's stop="varied"; the data probe)
     "ThrowTrashStop": ("sg_bench/ThrowTrash-v0", {}),
     "HeatUpTeaStop": ("sg_bench/HeatUpTea-v0", {}),
-    "HeatUpTeaBodyStop": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),  # both
+    "ThrowTrashBodyStop": ("sg_bench/ThrowTrash-v0", {"state_frame": "body"}),  # both
+    "HeatUpTeaBodyStop": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
 }
 EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"},
-                  "HeatUpTeaBodyStop": {"stop": "varied"}}
+                  "ThrowTrashBodyStop": {"stop": "varied"}, "HeatUpTeaBodyStop": {"stop": "varied"}}
 """The scripted expert's options (`sg-bench collect --expert-option`) of the scenarios that collect with any."""
 DEMOS = 200
 RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")
