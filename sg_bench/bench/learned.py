@@ -171,7 +171,8 @@ def _frozen_encoder_missing(cfg) -> bool:
 
 
 def _train_progress(cell: Cell, ctx: SweepContext) -> str:
-    out, steps = train_dir(cell, ctx), agent_config(cell, ctx).train.steps
+    cfg = agent_config(cell, ctx)
+    out, steps = train_dir(cell, ctx, cfg), cfg.train.steps
     loss, evals = _last_row(out / "loss.csv"), _last_row(out / "evals.csv")
     text = f"step {int(loss['step']) if loss else 0}/{steps}"
     if loss:
