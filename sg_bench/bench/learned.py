@@ -313,8 +313,9 @@ class CheckpointEvaluate:
     def applies(self, cell: Cell) -> bool:
         return not cell.is_expert
 
-    def config(self, cell: Cell, ctx: SweepContext) -> tuple[Agent, EvalConfig]:
-        return checkpoint_eval(final_snapshot(cell, ctx), cell.env_id, cell.kwargs, threads=ctx.workers())
+    def config(self, cell: Cell, ctx: SweepContext, snapshot: Path | None = None) -> tuple[Agent, EvalConfig]:
+        snapshot = final_snapshot(cell, ctx) if snapshot is None else snapshot
+        return checkpoint_eval(snapshot, cell.env_id, cell.kwargs, threads=ctx.workers())
 
     def logged(self, cell: Cell, ctx: SweepContext) -> int:
         """The cell's evaluation seeds logged with its current recipe (`recipe_episodes`), for the status table."""
@@ -323,16 +324,18 @@ class CheckpointEvaluate:
     def done(self, cell: Cell, ctx: SweepContext) -> bool:
         """The final snapshot's evaluation is logged; or, where the snapshot is not on this machine (results
         committed from another), the log holds every evaluation seed of the cell's recipe (`recipe_logged`)."""
-        if not final_snapshot(cell, ctx).exists():
+        snapshot = final_snapshot(cell, ctx)
+        if not snapshot.exists():
             return recipe_logged(cell, ctx)
-        return evaluation_done(self.config(cell, ctx)[1], ctx, ctx.episodes_for(cell))
+        return evaluation_done(self.config(cell, ctx, snapshot)[1], ctx, ctx.episodes_for(cell))
 
     def run(self, cell: Cell, ctx: SweepContext) -> None:
         """On ``ctx.workers()`` processes of one torch thread each when the cell has more than one CPU (the env
         steps on one core, so processes beat threads); the rows are the same either way but for their timings."""
-        agent, cfg = self.config(cell, ctx)
+        snapshot = final_snapshot(cell, ctx)
+        agent, cfg = self.config(cell, ctx, snapshot)
         workers = ctx.workers()
-        factory = checkpoint_factory(final_snapshot(cell, ctx), agent, workers)
+        factory = checkpoint_factory(snapshot, agent, workers)
         evaluate(factory, cell.env_id, ctx.episodes_for(cell), config=cfg, log=ctx.log(), videos=ctx.videos,
                  video_dir=ctx.cell_dir(cell) / "videos", command=ctx.command, workers=workers)
 
