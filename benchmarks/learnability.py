@@ -52,9 +52,12 @@ SCENARIOS = {
     "HeatUpTeaStop": ("sg_bench/HeatUpTea-v0", {}),
     "ThrowTrashBodyStop": ("sg_bench/ThrowTrash-v0", {"state_frame": "body"}),  # both
     "HeatUpTeaBodyStop": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
+    # ...with the stop before the microwave door's handle varied too (stop="varied_all")
+    "HeatUpTeaBodyStopAll": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
 }
 EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"},
-                  "ThrowTrashBodyStop": {"stop": "varied"}, "HeatUpTeaBodyStop": {"stop": "varied"}}
+                  "ThrowTrashBodyStop": {"stop": "varied"}, "HeatUpTeaBodyStop": {"stop": "varied"},
+                  "HeatUpTeaBodyStopAll": {"stop": "varied_all"}}
 """The scripted expert's options (`sg-bench collect --expert-option`) of the scenarios that collect with any."""
 DEMOS = 200
 RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")

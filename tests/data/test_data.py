@@ -365,8 +365,41 @@ def test_spot_experts_stop_at_the_standoff_or_off_it_with_stop_varied():
     assert np.abs(exact[:, 1]).max() < 0.01 and np.ptp(exact[:, 0]) < 0.01, "the standoff, straight ahead"
     assert np.ptp(varied[:, 1]) > 0.03 and np.abs(varied[:, 1]).max() < 0.9 * STOP_YAW + 0.01
     assert np.abs(varied[:, 0] - exact[0, 0]).max() < STOP_REACH + 0.01
-    with pytest.raises(ConfigError, match=r"stop='random': choose one of \('exact', 'varied'\)"):
+    with pytest.raises(ConfigError, match=r"stop='random': choose one of \('exact', 'varied', 'varied_all'\)"):
         make_expert(env, stop="random")
+
+
+def test_heat_up_tea_expert_varies_the_door_stop_only_with_stop_varied_all():
+    """Before the microwave door's handle the expert stops facing the oven (within the walk's 0.05 rad) with
+    stop=exact and stop=varied alike; with stop=varied_all its heading is drawn off that, and the arm still grasps
+    the handle from there."""
+    from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.experts.spot import STOP_YAW
+    from sg_bench.envs.rollout import run_episode
+
+    env = gym.make("sg_bench/HeatUpTea-v0", obs_mode="state")
+    base = env.unwrapped
+
+    def door_stop(stop: str, seed: int) -> float:
+        """The base's heading off the oven's at its first arm move (stopped before the door), once it held the door."""
+        heading: list[float] = []
+        held: set = set()
+
+        def on_step(step):
+            if step.action[10] > 0.5 and not heading:
+                q = base.data.body("microwave").xquat
+                oven = np.arctan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+                heading.append((base.base.pose(base.data)[2] - oven + np.pi) % (2 * np.pi) - np.pi)
+            held.add(base.grasp.held)
+        run_episode(env, make_expert(env, stop=stop), seed, on_step=on_step, max_steps=250)
+        assert "microwave_door" in held, f"stop={stop} seed {seed}: the door's handle was never grasped"
+        return heading[0]
+
+    exact = [door_stop("exact", s) for s in range(3)]
+    assert [door_stop("varied", s) for s in range(3)] == exact, "varied leaves the door's stop as it is"
+    assert max(map(abs, exact)) < 0.06
+    varied_all = np.abs([door_stop("varied_all", s) for s in range(4)])
+    assert varied_all.max() > 0.08 and varied_all.max() < STOP_YAW + 0.06
 
 
 def test_corrupt_store_is_rejected_with_the_fix(dataset, tmp_path):

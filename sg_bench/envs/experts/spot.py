@@ -46,10 +46,12 @@ class SpotExpert:
 
     look_speed = 1.0  # normalised yaw rate of a look-around (1 rad/s)
 
-    OPTIONS = {"stop": ("exact", "varied")}
+    OPTIONS = {"stop": ("exact", "varied", "varied_all")}
     """``stop``: where the base stops to grasp: at the task's standoff from the object, facing it (the default), or
     off that by a draw per approach, up to `STOP_REACH` nearer or further and `STOP_YAW` in heading, so that the
-    demos' arm reaches cover the stops a learned base makes (the IK reaches the object from wherever it stopped)."""
+    demos' arm reaches cover the stops a learned base makes (the IK reaches the object from wherever it stopped).
+    ``"varied"`` varies the stops before the objects' grasps (the box, the cup); ``"varied_all"`` the stop before
+    the microwave door's handle too (the same as ``"varied"`` where a task has no door)."""
 
     def __init__(self, env, knowledge: str = "privileged", stop: str = "exact"):
         self.env = env
@@ -78,13 +80,14 @@ class SpotExpert:
         self.arm_target = ARM_STOW.copy()
         self.gripper = 1.0
         # drawn from the env's generator only when used, so that the default's demos are the same as before
-        self._stop_rng = np.random.default_rng(int(self.env.np_random.integers(2**31))) if self.stop == "varied" \
+        self._stop_rng = np.random.default_rng(int(self.env.np_random.integers(2**31))) if self.stop != "exact" \
             else None
         self._script = self.script()
 
-    def stop_offset(self) -> tuple[float, float]:
-        """(nearer or further, heading) of the next grasp's stop from the standoff: (0, 0) with ``stop="exact"``."""
-        if self._stop_rng is None:
+    def stop_offset(self, fixture: bool = False) -> tuple[float, float]:
+        """(nearer or further, heading) of the next grasp's stop from the standoff: (0, 0) with ``stop="exact"``,
+        and before a fixture's handle (`fixture`) unless ``stop="varied_all"``."""
+        if self._stop_rng is None or (fixture and self.stop != "varied_all"):
             return 0.0, 0.0
         return (float(self._stop_rng.uniform(-STOP_REACH, STOP_REACH)),
                 float(self._stop_rng.uniform(-STOP_YAW, STOP_YAW)))
@@ -391,7 +394,8 @@ class HeatUpTeaExpert(SpotExpert):
 
         env = self.env
         front = -MW_DEPTH / 2 - 0.02
-        yield from self.walk_to(lambda: (self.mw_pose([front - 1.0, -0.1]), self.mw_yaw()))
+        along, turn = self.stop_offset(fixture=True)
+        yield from self.walk_to(lambda: (self.mw_pose([front - 1.0 - along, -0.1]), self.mw_yaw() + turn))
         for _attempt in range(3):
             rot = self.mw_rot()
             jaw = side_grasp_site(self.from_microwave(env.handle(0.0)), 0.011, rot)
