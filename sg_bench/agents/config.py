@@ -19,6 +19,7 @@ BACKBONES = ("unet", "transformer")
 HEADS = ("diffusion", "chunk")
 PREDICTION_TYPES = ("epsilon", "sample")
 OBS_MODES = ("rgbd", "state")
+STATE_FRAMES = ("world", "body")
 GRAPH_ABLATION_KEYS = ("centroid", "bbox")
 
 
@@ -55,6 +56,11 @@ class ObsConfig:
     """Parts of ``proprio`` the agent does not see, by the env's names (`MujocoTaskEnv.proprio_parts`, e.g. Spot's
     ``("base_velocity", "legs")``): they normalise to 0 in training and at test, so the agent keeps its input
     size and cannot read them."""
+    state_frame: str = _added("world")
+    """The frame of the privileged ``state``'s object poses: ``"world"``, or ``"body"``, the mobile robot's base
+    frame (the Spot envs' ``state_frame``): the training data's state is rebuilt by replaying each demo in an env
+    built with it, and the evaluation env is built with it, so one env's code gives both. The same information,
+    an object's offset from the robot read directly instead of through the base pose."""
 
     def __post_init__(self):
         _check(self.obs_mode in OBS_MODES, f"obs_mode={self.obs_mode!r}: use one of {OBS_MODES}")
@@ -69,6 +75,10 @@ class ObsConfig:
                f"proprio_drop {list(self.proprio_drop)} names a part twice")
         _check(not self.proprio_drop or "proprio" in self.lowdim_keys,
                f"proprio_drop {list(self.proprio_drop)} but 'proprio' is not in lowdim_keys {list(self.lowdim_keys)}")
+        _check(self.state_frame in STATE_FRAMES, f"state_frame={self.state_frame!r}: use one of {STATE_FRAMES}")
+        _check(self.state_frame == "world" or "state" in self.lowdim_keys,
+               f"state_frame={self.state_frame!r} turns the privileged state, but 'state' is not in lowdim_keys "
+               f"{list(self.lowdim_keys)}")
 
     @property
     def graph(self) -> dict[str, Any]:

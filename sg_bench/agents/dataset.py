@@ -20,6 +20,7 @@ import json
 import os
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -85,21 +86,43 @@ def graph_wrapper_kwargs(cfg: AgentConfig) -> dict:
     return dict(cfg.obs.graph)
 
 
+def state_env_kwargs(cfg: AgentConfig) -> dict[str, Any]:
+    """The env kwargs that give the agent's privileged state its frame (``obs.state_frame``): none for the world's."""
+    return {"state_frame": cfg.obs.state_frame} if cfg.obs.state_frame != "world" else {}
+
+
+def _make_env(env_id: str, cfg: AgentConfig, **kwargs) -> gym.Env:
+    """`gym.make` with the state frame's kwargs; an env without a base frame is a `ConfigError` saying so."""
+    frame = state_env_kwargs(cfg)
+    try:
+        return gym.make(env_id, **(kwargs | frame))
+    except TypeError as exc:
+        if frame and "state_frame" in str(exc):
+            raise ConfigError(f"obs.state_frame={cfg.obs.state_frame!r}: {env_id} has no robot base frame (the Spot "
+                              "tasks take state_frame); use obs.state_frame=world") from None
+        raise
+
+
 def make_eval_env(cfg: AgentConfig, env_id: str, env_kwargs: dict | None = None, image_size: int = 128) -> gym.Env:
-    """The env stack an agent needs: the raw env (``obs_mode``), or `SceneGraphObservation` with the preset's kwargs."""
+    """The env stack an agent needs: the raw env (``obs_mode``, the state in ``obs.state_frame``), or
+    `SceneGraphObservation` with the preset's kwargs."""
     kwargs = dict(env_kwargs or {})
     if cfg.obs.obs_mode == "rgbd":
         kwargs["image_size"] = image_size
-    env = gym.make(env_id, obs_mode=cfg.obs.obs_mode, **kwargs)
+    env = _make_env(env_id, cfg, obs_mode=cfg.obs.obs_mode, **kwargs)
     if cfg.obs.scene_graph:
         env = SceneGraphObservation(env, **graph_wrapper_kwargs(cfg))
     return env
 
 
-def replay_env(store: EpisodeStore) -> gym.Env:
-    """The env a replay steps: the dataset's env in state mode (privileged state, no rendering)."""
+def replay_env(store: EpisodeStore, cfg: AgentConfig | None = None) -> gym.Env:
+    """The env a replay steps: the dataset's env in state mode (privileged state, no rendering), its state in the
+    frame of `cfg`'s ``obs.state_frame`` when given."""
     meta = store.meta
-    return gym.make(meta["env_id"], obs_mode="state", **dict(meta.get("env_kwargs") or {}))
+    kwargs = dict(meta.get("env_kwargs") or {})
+    if cfg is None:
+        return gym.make(meta["env_id"], obs_mode="state", **kwargs)
+    return _make_env(meta["env_id"], cfg, obs_mode="state", **kwargs)
 
 
 def replay_episode(store: EpisodeStore, name: str, keys: tuple[str, ...], env: gym.Env) -> dict[str, np.ndarray]:
@@ -172,15 +195,18 @@ class TrainingData:
         arrays = {"action": self.store.read_array(name, "action")}
         keys = [k for k in self.keys if k != "*_rgb"] + (sorted(k for k in stored if k.endswith("_rgb"))
                                                          if "*_rgb" in self.keys else [])
-        rebuilt = [k for k in keys if k not in stored]
+        # a stored state in another frame than the agent's is rebuilt in its frame
+        turned = bool(state_env_kwargs(self.cfg)) and \
+            self.env_kwargs.get("state_frame", "world") != self.cfg.obs.state_frame
+        rebuilt = [k for k in keys if k not in stored or (k == "state" and turned)]
         for k in keys:
-            if k in stored:
+            if k not in rebuilt:
                 arrays[k] = self.store.read_array(name, k)
         graph = [k for k in rebuilt if k.startswith("sg_")]
         if graph:
             arrays.update({k: v for k, v in graph_episode(self.path, name, self.graph_config).items() if k in graph})
         state = tuple(k for k in rebuilt if not k.startswith("sg_"))
-        if state == ("state",) and self._state_is_stored_poses(name):
+        if state == ("state",) and self.cfg.obs.state_frame == "world" and self._state_is_stored_poses(name):
             pos, quat = self.store.read_array(name, "object_pos"), self.store.read_array(name, "object_quat")
             arrays["state"] = np.concatenate([pos, quat], axis=2).reshape(len(pos), -1).astype(np.float32)
         elif state:
@@ -210,9 +236,10 @@ class TrainingData:
 
     def _cached_replay(self, name: str, kind: str, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
         group = self.store.open_episode(name)
+        frame = [state_env_kwargs(self.cfg)] if state_env_kwargs(self.cfg) else []  # the world's: the tags as before
         tag = hashlib.sha256(json.dumps([self.store.meta.get("env_id"), self.store.meta.get("env_kwargs"),
                                          self.store.meta.get("image_size"), int(group.attrs["steps"]),
-                                         int(group.attrs["seed"]), kind, sg_bench.__version__],
+                                         int(group.attrs["seed"]), kind, sg_bench.__version__, *frame],
                                         default=str).encode()).hexdigest()[:12]
         cache = Path(f"{self.path}.agent_cache") / kind / f"{name}-{tag}.npz"
         if cache.exists():
@@ -220,7 +247,7 @@ class TrainingData:
                 if all(k in z for k in keys):
                     return {k: z[k] for k in keys}
         if kind not in self._envs:
-            self._envs[kind] = replay_env(self.store)
+            self._envs[kind] = replay_env(self.store, self.cfg)
         arrays = replay_episode(self.store, name, keys, self._envs[kind])
         cache.parent.mkdir(parents=True, exist_ok=True)
         tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")

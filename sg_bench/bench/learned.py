@@ -25,7 +25,7 @@ import torch
 
 from sg_bench.agents import Agent, make_config, train
 from sg_bench.agents.config import AgentConfig, config_to_dict
-from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, store_fingerprint, with_budget
+from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, state_env_kwargs, store_fingerprint, with_budget
 from sg_bench.agents.presets import with_task
 from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate
 from sg_bench.bench.grid import Cell
@@ -237,7 +237,8 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
     env_id = env_id or trained_on
     if env_id is None:
         raise ConfigError(f"{path} names no training env: pass --env")
-    kwargs = dict(env_kwargs if env_kwargs is not None else ds.get("env_kwargs") or {})
+    # the env gives the state in the agent's frame (a body-frame agent's rows say so in their env kwargs)
+    kwargs = dict(env_kwargs if env_kwargs is not None else ds.get("env_kwargs") or {}) | state_env_kwargs(cfg)
     return agent, EvalConfig(
         env_id, kwargs, method=cfg.method, tier=cfg.tier, obs_mode=cfg.obs.obs_mode,
         image_size=int(ds.get("image_size") or get_tier(cfg.tier).image_size),

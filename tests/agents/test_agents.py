@@ -861,3 +861,43 @@ def test_the_quick_tier_hides_spots_velocity_and_legs_from_the_camera_and_graph_
     assert with_task(make_config("scene_graph", "smoke"), spot).obs.proprio_drop == ()  # a quick-tier rule
     cell = agent_config(Cell(spot, "scene_graph", "quick"), SweepContext(root=str(tmp_path)))
     assert cell.obs.proprio_drop == ("base_velocity", "legs")
+
+
+def test_a_body_frame_state_is_the_spot_envs_own_in_training_and_at_test(tmp_path):
+    """``obs.state_frame="body"`` on a store collected in the world frame: its training state is what a
+    body-frame env gives for the same demo (positions relative to the base, turned by its yaw), and so is its
+    evaluation env's; a task without a robot base refuses it, and so does a config that reads no state."""
+    import gymnasium as gym
+
+    spot = "sg_bench/ThrowTrash-v0"
+    world, body = tmp_path / "world", tmp_path / "body"
+    collect(spot, 2, world, obs_mode="state", progress=False)
+    collect(spot, 2, body, obs_mode="state", progress=False, env_kwargs={"state_frame": "body"})
+    cfg = smoke("oracle_state")
+    turned = override_config(cfg, ["obs.state_frame=body"])
+    as_world, as_body = TrainingData(world, cfg), TrainingData(world, turned)
+    reference = TrainingData(body, cfg)  # the state a body-frame env stored: its own transform
+    env = gym.make(spot, obs_mode="state")
+    sizes = dict(env.unwrapped.proprio_parts())
+    env.close()
+    start = sum(size for name, size in sizes.items() if list(sizes).index(name) < list(sizes).index("base_pose"))
+    for w, b, ref in zip(as_world.train_eps + as_world.val_eps, as_body.train_eps + as_body.val_eps,
+                         reference.train_eps + reference.val_eps, strict=True):
+        np.testing.assert_allclose(b["state"], ref["state"], atol=1e-5)
+        x, y, yaw = w["proprio"][:, start:start + 3].T
+        box = w["state"][:, :2] - np.stack([x, y], 1)
+        np.testing.assert_allclose(b["state"][:, 0], np.cos(yaw) * box[:, 0] + np.sin(yaw) * box[:, 1], atol=1e-4)
+        np.testing.assert_allclose(b["state"][:, 1], -np.sin(yaw) * box[:, 0] + np.cos(yaw) * box[:, 1], atol=1e-4)
+        assert np.abs(b["state"][:, :2] - w["state"][:, :2]).max() > 0.5, "the frames differ"
+    env, ref_env = make_eval_env(turned, spot), gym.make(spot, obs_mode="state", state_frame="body")
+    np.testing.assert_array_equal(env.reset(seed=7)[0]["state"], ref_env.reset(seed=7)[0]["state"])
+    env.close(), ref_env.close()
+    from sg_bench.bench.learned import checkpoint_eval
+
+    train(override_config(turned, ["train.steps=2", "train.checkpoint_every=2"]), world, tmp_path / "run",
+          progress=False)
+    assert checkpoint_eval(tmp_path / "run" / "last.pt")[1].env_kwargs == {"state_frame": "body"}
+    with pytest.raises(ConfigError, match="has no robot base frame"):
+        make_eval_env(turned, ENV)
+    with pytest.raises(ConfigError, match="'state' is not in lowdim_keys"):
+        override_config(smoke("rgb"), ["obs.state_frame=body"])
