@@ -3,7 +3,8 @@
 Stored arrays (``proprio``, ``action``, cameras) are read from the episode store. The graph keys come from the
 offline graph pass (`sg_bench.data.graph_cache.graph_episode`: the wrapper's own per-step code over the stored
 frames, cached in the store, in the preset's mode). The privileged ``state`` of ``obs_mode="state"`` is rebuilt by
-the stored object poses when the task adds no extras to them (checked against a real reset), else by replay: the
+the stored object poses when the task adds no extras to them and their frame is the world's (checked against a real
+reset), else by replay (in the agent's ``obs.state_frame``): the
 env is reset with the episode's seed and stepped with its stored actions, each step checked against the stored
 proprio so that a diverging replay is an error, not silent bad data; a replay is cached beside the store
 (``<store>.agent_cache/``), keyed by the episode and the package version.
@@ -196,8 +197,9 @@ class TrainingData:
         keys = [k for k in self.keys if k != "*_rgb"] + (sorted(k for k in stored if k.endswith("_rgb"))
                                                          if "*_rgb" in self.keys else [])
         # a stored state in another frame than the agent's is rebuilt in its frame
-        turned = bool(state_env_kwargs(self.cfg)) and \
-            self.env_kwargs.get("state_frame", "world") != self.cfg.obs.state_frame
+        stored_frame = self.env_kwargs.get("state_frame", "world")
+        turned = bool(state_env_kwargs(self.cfg)) and stored_frame != self.cfg.obs.state_frame
+        frame = self.cfg.obs.state_frame if turned else stored_frame
         rebuilt = [k for k in keys if k not in stored or (k == "state" and turned)]
         for k in keys:
             if k not in rebuilt:
@@ -206,7 +208,7 @@ class TrainingData:
         if graph:
             arrays.update({k: v for k, v in graph_episode(self.path, name, self.graph_config).items() if k in graph})
         state = tuple(k for k in rebuilt if not k.startswith("sg_"))
-        if state == ("state",) and self.cfg.obs.state_frame == "world" and self._state_is_stored_poses(name):
+        if state == ("state",) and frame == "world" and self._state_is_stored_poses(name):  # world poses only
             pos, quat = self.store.read_array(name, "object_pos"), self.store.read_array(name, "object_quat")
             arrays["state"] = np.concatenate([pos, quat], axis=2).reshape(len(pos), -1).astype(np.float32)
         elif state:
