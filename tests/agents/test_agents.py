@@ -901,3 +901,7 @@ def test_a_body_frame_state_is_the_spot_envs_own_in_training_and_at_test(tmp_pat
         make_eval_env(turned, ENV)
     with pytest.raises(ConfigError, match="'state' is not in lowdim_keys"):
         override_config(smoke("rgb"), ["obs.state_frame=body"])
+    from sg_bench.agents.config import STATE_FRAMES
+    from sg_bench.envs.spot.base import STATE_FRAMES as ENV_FRAMES
+
+    assert STATE_FRAMES == ENV_FRAMES, "the config offers the frames the Spot envs take"
