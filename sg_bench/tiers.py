@@ -100,6 +100,9 @@ class Tier:
     hidden_proprio: tuple[str, ...] = ()
     """Parts of the robot's proprioception (the env's `proprio_parts` names) the camera and graph methods do not
     read, on every task whose robot has them (`sg_bench.agents.presets.with_task`)."""
+    mobile_state_frame: str = "world"
+    """The frame of the privileged-state method's object poses on the mobile-base tasks (the Spot tasks'
+    ``state_frame``: ``"world"`` or ``"body"``, the robot's base frame; `sg_bench.agents.presets.with_task`)."""
 
     def __post_init__(self):
         if self.demos is not None and self.demos < 1:
@@ -107,6 +110,9 @@ class Tier:
         for field in ("image_size", "eval_episodes"):
             if getattr(self, field) < 1:
                 raise ConfigError(f"tier {self.name}: {field}={getattr(self, field)} must be >= 1")
+        if self.mobile_state_frame not in ("world", "body"):
+            raise ConfigError(f"tier {self.name}: mobile_state_frame={self.mobile_state_frame!r}: use 'world' or "
+                              "'body'")
 
     def budget_for(self, lowdim: bool) -> Budget:
         return self.budget_lowdim if lowdim else self.budget
@@ -163,6 +169,11 @@ TIERS: dict[str, Tier] = {
         rgb_resnet_width=16, rgb_encoder=(("channels_last", True),), rgb_train=(("bf16", True),),
         prediction_type="epsilon", prediction_type_lowdim="sample", graph_appearance="frozen",
         hidden_proprio=("base_velocity", "legs"),
+        # The state policy reads the Spot tasks' object poses in the robot's base frame, where the offset of what
+        # it grasps from its base is the state itself: ThrowTrash 64 % [50, 76] of 50 in the world frame -> 88 %
+        # [76, 94] (30k steps, the tier's demos); HeatUpTea 30 % -> 35 % of 20 in training
+        # (leaderboard/diagnostics/learnability).
+        mobile_state_frame="body",
     ),
     "paper": Tier(
         "paper", demos=None, image_size=128, eval_episodes=100,

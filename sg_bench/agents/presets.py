@@ -82,10 +82,19 @@ def proprio_part_names(env_id: str) -> tuple[str, ...]:
 
 def with_task(cfg: AgentConfig, env_id: str) -> AgentConfig:
     """`cfg` with its tier's rules for the task `env_id`: the proprioception parts a camera or graph method does
-    not read there (`Tier.hidden_proprio`, those of them the task's robot has). The privileged-state method, the
-    tiers without such a rule and the tasks whose robot has none of those parts keep `cfg` as it is."""
-    hidden = get_tier(cfg.tier).hidden_proprio
-    if not hidden or cfg.encoder.kind == "lowdim" or "proprio" not in cfg.obs.lowdim_keys:
+    not read there (`Tier.hidden_proprio`, those of them the task's robot has), and the frame of the
+    privileged-state method's object poses on a mobile-base task (`Tier.mobile_state_frame`). The tiers without
+    such rules and the tasks they do not touch keep `cfg` as it is."""
+    from sg_bench.envs import SPOT_IDS
+
+    tier = get_tier(cfg.tier)
+    if cfg.encoder.kind == "lowdim":
+        frame = tier.mobile_state_frame
+        if frame == "world" or "state" not in cfg.obs.lowdim_keys or env_id not in SPOT_IDS:
+            return cfg
+        return replace(cfg, obs=replace(cfg.obs, state_frame=frame))
+    hidden = tier.hidden_proprio
+    if not hidden or "proprio" not in cfg.obs.lowdim_keys:
         return cfg
     parts = proprio_part_names(env_id)
     drop = tuple(p for p in hidden if p in parts)

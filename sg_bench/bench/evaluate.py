@@ -38,6 +38,7 @@ from sg_bench.bench.results import ResultsLog, config_hash, episode_key, provena
 from sg_bench.envs.experts import KNOWLEDGE, expert_revision, make_expert
 from sg_bench.envs.policy import PolicyError, check_policy
 from sg_bench.envs.rollout import EVAL_SEED, EpisodeRecord, run_episode, run_episodes
+from sg_bench.envs.spot.base import STATE_FRAMES
 from sg_bench.errors import ConfigError
 from sg_bench.wrappers import SceneGraphObservation
 from sg_bench.wrappers.graph_core import SceneGraphConfig, learned_detector_path
@@ -94,9 +95,17 @@ class EvalConfig:
     """The training seed of a learned policy (None for experts)."""
     policy: dict[str, Any] = field(default_factory=dict)
     """What identifies the policy: knowledge level, checkpoint path and fingerprint, agent config."""
+    state_frame: str = "world"
+    """The frame of the privileged ``state``'s object poses (the Spot envs' ``state_frame``): what the policy
+    observes, not the task, so it is not one of the scenario's `env_kwargs`. Recorded only where not the world's."""
 
     def __post_init__(self):
         gym.spec(self.env_id)  # an unknown id fails here, naming it
+        if self.state_frame not in STATE_FRAMES:
+            raise ConfigError(f"state_frame={self.state_frame!r}: use one of {STATE_FRAMES}")
+        if self.state_frame != "world" and "state_frame" in self.env_kwargs:
+            raise ConfigError(f"state_frame={self.state_frame!r} and env_kwargs state_frame="
+                              f"{self.env_kwargs['state_frame']!r}: give the frame once")
         if self.obs_mode not in ("state", "rgbd"):
             raise ConfigError(f"obs_mode={self.obs_mode!r}: use 'state' or 'rgbd'")
         if self.graph_kwargs is not None and self.obs_mode != "rgbd":
@@ -111,7 +120,10 @@ class EvalConfig:
         return scenario_of(self.env_id, self.env_kwargs)
 
     def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(asdict(self), sort_keys=True, default=str))
+        d = asdict(self)
+        if d["state_frame"] == "world":  # the default: the rows (and hashes) of every world-frame config as before
+            del d["state_frame"]
+        return json.loads(json.dumps(d, sort_keys=True, default=str))
 
     @property
     def hash(self) -> str:
@@ -127,6 +139,8 @@ class EvalConfig:
         kwargs = dict(self.env_kwargs)
         if self.obs_mode == "rgbd":
             kwargs["image_size"] = self.image_size
+        if self.state_frame != "world":
+            kwargs["state_frame"] = self.state_frame
         env = gym.make(self.env_id, obs_mode=self.obs_mode, render_mode="rgb_array" if render else None, **kwargs)
         if self.graph_kwargs is not None:
             env = SceneGraphObservation(env, **self.graph_kwargs)

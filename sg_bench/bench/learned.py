@@ -25,7 +25,7 @@ import torch
 
 from sg_bench.agents import Agent, make_config, train
 from sg_bench.agents.config import AgentConfig, config_to_dict
-from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, state_env_kwargs, store_fingerprint, with_budget
+from sg_bench.agents.dataset import TrainingData, graph_wrapper_kwargs, store_fingerprint, with_budget
 from sg_bench.agents.presets import with_task
 from sg_bench.bench.evaluate import EvalConfig, eval_seeds, evaluate
 from sg_bench.bench.grid import Cell
@@ -237,10 +237,15 @@ def checkpoint_eval(path: str | Path, env_id: str | None = None, env_kwargs: dic
     env_id = env_id or trained_on
     if env_id is None:
         raise ConfigError(f"{path} names no training env: pass --env")
-    # the env gives the state in the agent's frame (a body-frame agent's rows say so in their env kwargs)
-    kwargs = dict(env_kwargs if env_kwargs is not None else ds.get("env_kwargs") or {}) | state_env_kwargs(cfg)
+    kwargs = dict(env_kwargs if env_kwargs is not None else ds.get("env_kwargs") or {})
+    frame = cfg.obs.state_frame
+    if frame != "world":  # the env gives the state in the agent's frame; the scenario stays the task's
+        given = kwargs.pop("state_frame", frame)
+        if given != frame:
+            raise ConfigError(f"{path} reads its state in the {frame!r} frame (obs.state_frame), not "
+                              f"state_frame={given!r}: drop that env kwarg")
     return agent, EvalConfig(
-        env_id, kwargs, method=cfg.method, tier=cfg.tier, obs_mode=cfg.obs.obs_mode,
+        env_id, kwargs, method=cfg.method, tier=cfg.tier, obs_mode=cfg.obs.obs_mode, state_frame=frame,
         image_size=int(ds.get("image_size") or get_tier(cfg.tier).image_size),
         graph_kwargs=graph_wrapper_kwargs(cfg) if cfg.obs.scene_graph else None, train_seed=cfg.train.seed,
         policy={"checkpoint": str(path), "checkpoint_sha256": file_sha256(path),

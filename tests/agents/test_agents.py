@@ -863,6 +863,23 @@ def test_the_quick_tier_hides_spots_velocity_and_legs_from_the_camera_and_graph_
     assert cell.obs.proprio_drop == ("base_velocity", "legs")
 
 
+def test_the_quick_tier_gives_the_state_policy_spots_objects_in_its_base_frame(tmp_path):
+    from sg_bench.agents.presets import with_task
+    from sg_bench.bench.grid import Cell
+    from sg_bench.bench.learned import agent_config
+    from sg_bench.bench.sweep import SweepContext
+    from sg_bench.envs import SPOT_IDS
+
+    for spot in SPOT_IDS:
+        assert with_task(make_config("oracle_state", "quick"), spot).obs.state_frame == "body"
+        assert with_task(make_config("oracle_state", "smoke"), spot).obs.state_frame == "world"  # a quick-tier rule
+        for method in ("scene_graph", "rgb"):  # no state to turn
+            assert with_task(make_config(method, "quick"), spot).obs.state_frame == "world"
+    assert with_task(make_config("oracle_state", "quick"), ENV).obs.state_frame == "world"  # no mobile base
+    ctx = SweepContext(root=str(tmp_path))
+    assert agent_config(Cell("sg_bench/HeatUpTea-v0", "oracle_state", "quick"), ctx).obs.state_frame == "body"
+
+
 def test_a_body_frame_state_is_the_spot_envs_own_in_training_and_at_test(tmp_path):
     """``obs.state_frame="body"`` on a store collected in the world frame: its training state is what a
     body-frame env gives for the same demo (positions relative to the base, turned by its yaw), and so is its
@@ -891,12 +908,21 @@ def test_a_body_frame_state_is_the_spot_envs_own_in_training_and_at_test(tmp_pat
         assert np.abs(b["state"][:, :2] - w["state"][:, :2]).max() > 0.5, "the frames differ"
     env, ref_env = make_eval_env(turned, spot), gym.make(spot, obs_mode="state", state_frame="body")
     np.testing.assert_array_equal(env.reset(seed=7)[0]["state"], ref_env.reset(seed=7)[0]["state"])
-    env.close(), ref_env.close()
+    env.close()
     from sg_bench.bench.learned import checkpoint_eval
 
     train(override_config(turned, ["train.steps=2", "train.checkpoint_every=2"]), world, tmp_path / "run",
           progress=False)
-    assert checkpoint_eval(tmp_path / "run" / "last.pt")[1].env_kwargs == {"state_frame": "body"}
+    evaluated = checkpoint_eval(tmp_path / "run" / "last.pt")[1]
+    # the frame is what the policy observes, not the task: the rows keep the task's scenario and record the frame
+    assert (evaluated.env_kwargs, evaluated.scenario, evaluated.state_frame) == ({}, "default", "body")
+    assert evaluated.to_dict()["state_frame"] == "body"
+    env = evaluated.make_env()
+    np.testing.assert_array_equal(env.reset(seed=7)[0]["state"], ref_env.reset(seed=7)[0]["state"])
+    env.close()
+    with pytest.raises(ConfigError, match=r"reads its state in the 'body' frame.*not state_frame='world'"):
+        checkpoint_eval(tmp_path / "run" / "last.pt", env_kwargs={"state_frame": "world"})
+    ref_env.close()
     with pytest.raises(ConfigError, match="has no robot base frame"):
         make_eval_env(turned, ENV)
     with pytest.raises(ConfigError, match="'state' is not in lowdim_keys"):

@@ -516,6 +516,18 @@ def test_config_hash_changes_with_what_defines_the_cell():
         EvalConfig(PB, graph_kwargs={})
 
 
+def test_the_state_frame_is_recorded_beside_the_scenario_not_in_it():
+    spot = "sg_bench/ThrowTrash-v0"
+    world, body = EvalConfig(spot, method="oracle_state"), EvalConfig(spot, method="oracle_state", state_frame="body")
+    assert "state_frame" not in world.to_dict()  # the world's default: the hashes of the rows logged before it
+    assert (body.scenario, body.to_dict()["state_frame"]) == (world.scenario, "body") == ("default", "body")
+    assert body.hash != world.hash
+    with pytest.raises(ConfigError, match=r"state_frame='robot': use one of \('world', 'body'\)"):
+        EvalConfig(spot, state_frame="robot")
+    with pytest.raises(ConfigError, match="give the frame once"):
+        EvalConfig(spot, {"state_frame": "body"}, state_frame="body")
+
+
 def test_cli_evaluate_and_leaderboard(tmp_path, capsys):
     res = tmp_path / "r.jsonl"
     assert main(["evaluate", "--expert", "privileged", "--env", "PineappleBowl-v0", "--episodes", "2",
