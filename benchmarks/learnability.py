@@ -54,10 +54,12 @@ SCENARIOS = {
     "HeatUpTeaBodyStop": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
     # ...with the stop before the microwave door's handle varied too (stop="varied_all")
     "HeatUpTeaBodyStopAll": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
+    # ...with the door handle's position in the state (`grasp_points_in_state`; the grasp-target probe)
+    "HeatUpTeaBodyStopHandle": ("sg_bench/HeatUpTea-v0", {"state_frame": "body", "grasp_points_in_state": True}),
 }
 EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"},
                   "ThrowTrashBodyStop": {"stop": "varied"}, "HeatUpTeaBodyStop": {"stop": "varied"},
-                  "HeatUpTeaBodyStopAll": {"stop": "varied_all"}}
+                  "HeatUpTeaBodyStopAll": {"stop": "varied_all"}, "HeatUpTeaBodyStopHandle": {"stop": "varied"}}
 """The scripted expert's options (`sg-bench collect --expert-option`) of the scenarios that collect with any."""
 DEMOS = 200
 RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")

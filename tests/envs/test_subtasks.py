@@ -11,6 +11,7 @@ from sg_bench.envs.tabletop.clean_table import CleanTableEnv
 from sg_bench.envs.tabletop.feed_animals import FeedAnimalsEnv
 from sg_bench.envs.tabletop.feed_giraffe import FeedGiraffeEnv
 from sg_bench.envs.tabletop.pineapple_bowl import PineappleBowlEnv
+from sg_bench.errors import ConfigError
 
 
 def settle(env, steps=10):
@@ -252,3 +253,44 @@ def test_heat_up_tea_long_is_the_same_builder_further_apart():
         type(short)(cup_distance=(1.0, 0.5))
     with pytest.raises(ValueError, match="layout"):
         type(short)(layout="upstairs")
+
+
+def test_heat_up_tea_gives_its_door_handle_in_the_state_where_asked():
+    """``grasp_points_in_state=True`` appends the handle, the point the expert's gripper closes on, in the state's
+    frame; without it the state is as it was."""
+    import gymnasium as gym
+
+    from sg_bench.envs.experts import make_expert
+    from sg_bench.envs.rollout import run_episode
+
+    plain = gym.make("sg_bench/HeatUpTea-v0", obs_mode="state")
+    env = gym.make("sg_bench/HeatUpTea-v0", obs_mode="state", grasp_points_in_state=True)
+    body = gym.make("sg_bench/HeatUpTea-v0", obs_mode="state", grasp_points_in_state=True, state_frame="body")
+    n = plain.observation_space["state"].shape[0]
+    assert env.observation_space["state"].shape[0] == body.observation_space["state"].shape[0] == n + 3
+    s_plain, s_world = plain.reset(seed=5)[0]["state"], env.reset(seed=5)[0]["state"]
+    np.testing.assert_array_equal(s_world[:n], s_plain)
+    u = env.unwrapped
+    handle = u.from_microwave(u.handle())
+    np.testing.assert_allclose(s_world[n:], handle, atol=1e-5)
+    closing = []
+    run_episode(env, make_expert(env, knowledge="privileged"), 5, max_steps=110,
+                on_step=lambda *a: closing.append((u.holding("microwave_door"), env.unwrapped._state_vector()[n:],
+                                                   u.grip_position())))
+    held = [(point, grip) for is_held, point, grip in closing if is_held]
+    assert held, "the expert holds the door within 110 steps"
+    assert np.linalg.norm(held[0][0] - held[0][1]) < 0.03, "the point is where the gripper holds the handle"
+    # in the base frame: the same point relative to the base, turned by its yaw
+    b = body.unwrapped
+    body.reset(seed=5)
+    for _ in range(20):
+        body.step(np.array([0.6, 0.2, 0.5] + [0.0] * (body.action_space.shape[0] - 3), dtype=np.float32))
+    x, y, yaw = b.base.pose(b.data)
+    assert abs(yaw) > 0.3
+    rel = b.from_microwave(b.handle()) - [x, y, 0]
+    rot = np.array([[np.cos(yaw), np.sin(yaw), 0], [-np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    np.testing.assert_allclose(b._state_vector()[n:], rot @ rel, atol=1e-5)
+    with pytest.raises(ConfigError, match=r"grasp_points_in_state='yes': give True or False"):
+        gym.make("sg_bench/HeatUpTea-v0", grasp_points_in_state="yes")
+    for e in (plain, env, body):
+        e.close()

@@ -81,6 +81,9 @@ class SpotEnv(MujocoTaskEnv):
             (the odometry frame at reset, the default) or ``"body"`` (the robot's base frame: positions relative to
             the base, turned by its yaw; orientations turned by it too). The task-specific extras after the poses
             (a door's angle) do not depend on the frame.
+        grasp_points_in_state: append to that ``state`` the positions of what the arm grasps where it is not an
+            object's origin (HeatUpTea's door handle; `grasp_points`), in the state's frame, after the extras, as
+            the field's state observations give a grasp target beside the object poses.
     """
 
     camera_names = ("front", "hand")
@@ -93,15 +96,18 @@ class SpotEnv(MujocoTaskEnv):
 
     def __init__(self, *, base_controller: str = "holonomic", grasp_mode: str = "assisted",
                  robot_visual: str = "collision", locomotion_policy: str | os.PathLike | None = None,
-                 grip_in_proprio: bool = False, state_frame: str = "world", **kwargs):
+                 grip_in_proprio: bool = False, state_frame: str = "world", grasp_points_in_state: bool = False,
+                 **kwargs):
         if base_controller not in BASES:
             raise ConfigError(f"base_controller={base_controller!r} is not supported; choose one of {BASES}")
         if grasp_mode not in GRASP_MODES:
             raise ConfigError(f"grasp_mode={grasp_mode!r} is not supported; choose one of {GRASP_MODES}")
         if robot_visual not in ROBOT_VISUALS:
             raise ConfigError(f"robot_visual={robot_visual!r} is not supported; choose one of {ROBOT_VISUALS}")
-        if not isinstance(grip_in_proprio, bool):
-            raise ConfigError(f"grip_in_proprio={grip_in_proprio!r}: give True or False")
+        for name, flag in (("grip_in_proprio", grip_in_proprio), ("grasp_points_in_state", grasp_points_in_state)):
+            if not isinstance(flag, bool):
+                raise ConfigError(f"{name}={flag!r}: give True or False")
+        self.grasp_points_in_state = grasp_points_in_state
         if state_frame not in STATE_FRAMES:
             raise ConfigError(f"state_frame={state_frame!r} is not supported; choose one of {STATE_FRAMES}")
         self.state_frame = state_frame
@@ -219,16 +225,32 @@ class SpotEnv(MujocoTaskEnv):
     def grip_position(self) -> np.ndarray:
         return self.data.site_xpos[self._grip_site].copy()
 
+    def grasp_points(self) -> np.ndarray:
+        """(k, 3) world positions of what the arm grasps where it is not an object's origin (none here)."""
+        return np.zeros((0, 3))
+
+    def _to_state_frame(self, points: np.ndarray) -> np.ndarray:
+        """World positions (k, 3) in the state's frame (``state_frame``)."""
+        if self.state_frame == "world":
+            return points
+        x, y, yaw = self.base.pose(self.data)
+        c, s = np.cos(yaw), np.sin(yaw)
+        dx, dy = points[:, 0] - x, points[:, 1] - y
+        return np.stack([c * dx + s * dy, -s * dx + c * dy, points[:, 2]], 1)
+
+    def _state_extras(self) -> np.ndarray:
+        if not self.grasp_points_in_state:
+            return super()._state_extras()
+        return np.concatenate([super()._state_extras(), self._to_state_frame(self.grasp_points()).ravel()])
+
     def _state_vector(self) -> np.ndarray:
         state = super()._state_vector()
         if self.state_frame == "world":
             return state
-        x, y, yaw = self.base.pose(self.data)
+        yaw = self.base.pose(self.data)[2]
         n = len(self._object_body_ids)
         poses = state[:7 * n].reshape(n, 7).astype(np.float64)
-        c, s = np.cos(yaw), np.sin(yaw)
-        dx, dy = poses[:, 0] - x, poses[:, 1] - y
-        poses[:, 0], poses[:, 1] = c * dx + s * dy, -s * dx + c * dy
+        poses[:, :3] = self._to_state_frame(poses[:, :3])
         turn = np.array([np.cos(-yaw / 2), 0.0, 0.0, np.sin(-yaw / 2)])  # about z by -yaw, (w, x, y, z)
         for q in poses[:, 3:]:
             mujoco.mju_mulQuat(q, turn, q.copy())

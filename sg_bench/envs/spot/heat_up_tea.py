@@ -233,8 +233,12 @@ class HeatUpTeaEnv(SpotEnv):
         inside = self.cup_inside() and not self.holding("cup") and self.door_angle() > WIDE_OPEN
         return np.array([self.door_angle() > OPENED, picked, inside])
 
+    def grasp_points(self) -> np.ndarray:
+        """The door handle's centre, in the world."""
+        return self.from_microwave(self.handle())[None]
+
     def _state_extras(self) -> np.ndarray:
-        return np.array([self.door_angle()])
+        return np.concatenate([[self.door_angle()], super()._state_extras()])
 
     def _episode_info(self) -> dict:
         return {"door_angle": self.door_angle()}
