@@ -79,8 +79,8 @@ class SpotEnv(MujocoTaskEnv):
             arm's reach without forward kinematics from the joints, as the Franka's ``tcp_pos`` gives it.
         state_frame: the frame of the object poses in ``obs_mode="state"``'s privileged ``state``: ``"world"``
             (the odometry frame at reset, the default) or ``"body"`` (the robot's base frame: positions relative to
-            the base, turned by its yaw; orientations turned by it too). The task-specific extras after the poses
-            (a door's angle) do not depend on the frame.
+            the base, turned by its yaw; orientations turned by it too). The task's own extras after the poses (a
+            door's angle) do not depend on the frame; the grasp points do.
         grasp_points_in_state: append to that ``state`` the positions of what the arm grasps where it is not an
             object's origin (HeatUpTea's door handle; `grasp_points`), in the state's frame, after the extras, as
             the field's state observations give a grasp target beside the object poses.
