@@ -102,7 +102,8 @@ class Tier:
     read, on every task whose robot has them (`sg_bench.agents.presets.with_task`)."""
     mobile_state_frame: str = "world"
     """The frame of the privileged-state method's object poses on the mobile-base tasks (the Spot tasks'
-    ``state_frame``: ``"world"`` or ``"body"``, the robot's base frame; `sg_bench.agents.presets.with_task`)."""
+    ``state_frame``: ``"world"`` or ``"body"``, the robot's base frame; `sg_bench.agents.presets.with_task`, where
+    `ObsConfig` checks the value)."""
 
     def __post_init__(self):
         if self.demos is not None and self.demos < 1:
@@ -110,9 +111,6 @@ class Tier:
         for field in ("image_size", "eval_episodes"):
             if getattr(self, field) < 1:
                 raise ConfigError(f"tier {self.name}: {field}={getattr(self, field)} must be >= 1")
-        if self.mobile_state_frame not in ("world", "body"):
-            raise ConfigError(f"tier {self.name}: mobile_state_frame={self.mobile_state_frame!r}: use 'world' or "
-                              "'body'")
 
     def budget_for(self, lowdim: bool) -> Budget:
         return self.budget_lowdim if lowdim else self.budget
