@@ -1,10 +1,10 @@
-"""How much execution noise a tabletop expert tolerates (`sg-bench collect --action-noise`): its success rate
-and how far the noise pushes the tcp off the path of the same seed's clean episode.
+"""How much execution noise an expert tolerates (`sg-bench collect --action-noise`): its success rate and how far
+the noise pushes the tabletop tcp, or the Spot base, off the path of the same seed's clean episode.
 
     python benchmarks/expert_noise.py [--env sg_bench/FeedAnimals-v0] [--seeds 10] [--sigmas 0 0.05 0.1 0.2 0.3]
 
-Per sigma: successes, the largest tcp distance (state observations' proprio) from the nearest point of the clean
-path, averaged over the episodes and its maximum, and the mean episode length (the clean episodes are the
+Per sigma: successes, the largest tcp (Spot: base) distance (state observations' proprio) from the nearest point of
+the clean path, averaged over the episodes and its maximum, and the mean episode length (the clean episodes are the
 baseline, measured in the same run).
 """
 
@@ -23,6 +23,7 @@ from sg_bench.data.collect import record_episode  # noqa: E402
 from sg_bench.envs.experts import make_expert  # noqa: E402
 
 TCP = slice(-7, -4)  # the tabletop proprio's tcp position (then its quaternion)
+BASE_XY = slice(10, 12)  # the Spot proprio's odometry x, y (after the arm, gripper and base velocity)
 
 
 def main() -> None:
@@ -33,14 +34,15 @@ def main() -> None:
     args = ap.parse_args()
     env = gym.make(args.env, obs_mode="state")
     expert = make_expert(env)
-    clean = {s: record_episode(env, expert, s)[0]["proprio"][:, TCP] for s in range(args.seeds)}
-    print(f"{args.env}, {args.seeds} seeds: sigma | successes | tcp off the clean path, mean of episode maxima "
-          "(max) | mean steps")
+    where = BASE_XY if hasattr(expert, "modes") else TCP  # the Spot experts record their modes
+    clean = {s: record_episode(env, expert, s)[0]["proprio"][:, where] for s in range(args.seeds)}
+    print(f"{args.env}, {args.seeds} seeds: sigma | successes | {'base' if where is BASE_XY else 'tcp'} off the "
+          "clean path, mean of episode maxima (max) | mean steps")
     for sigma in args.sigmas:
         ok, off, steps = 0, [], []
         for s in range(args.seeds):
             arrays, attrs, success = record_episode(env, expert, s, sigma)
-            path = arrays["proprio"][:, TCP]
+            path = arrays["proprio"][:, where]
             off.append(np.linalg.norm(path[:, None] - clean[s][None], axis=-1).min(axis=1).max())
             ok += success
             steps.append(attrs["steps"])

@@ -56,11 +56,17 @@ SCENARIOS = {
     "HeatUpTeaBodyStopAll": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
     # ...with the door handle's position in the state (`grasp_points_in_state`; the grasp-target probe)
     "HeatUpTeaBodyStopHandle": ("sg_bench/HeatUpTea-v0", {"state_frame": "body", "grasp_points_in_state": True}),
+    # ...with DART demos: the base's walks executed with noise, the expert's corrections the labels (the drift probe)
+    "HeatUpTeaBodyStopDart": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
 }
 EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"},
                   "ThrowTrashBodyStop": {"stop": "varied"}, "HeatUpTeaBodyStop": {"stop": "varied"},
-                  "HeatUpTeaBodyStopAll": {"stop": "varied_all"}, "HeatUpTeaBodyStopHandle": {"stop": "varied"}}
+                  "HeatUpTeaBodyStopAll": {"stop": "varied_all"}, "HeatUpTeaBodyStopHandle": {"stop": "varied"},
+                  "HeatUpTeaBodyStopDart": {"stop": "varied"}}
 """The scripted expert's options (`sg-bench collect --expert-option`) of the scenarios that collect with any."""
+ACTION_NOISE = {"HeatUpTeaBodyStopDart": 0.1}
+"""The execution noise (`sg-bench collect --action-noise`) of the scenarios whose demos are DART-style: 0.1 is the
+most at which HeatUpTea's expert still succeeded on every seed (`benchmarks/expert_noise.py`; 0.2: 1 of 6)."""
 DEMOS = 200
 RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")
 
@@ -94,7 +100,8 @@ def run(args) -> int:
         return 2
     store, out = run_paths(Path(args.root), args.scenario, args.steps, args.seed, args.demos)
     collect(env_id, args.demos, store, seed=0, workers=args.workers, env_kwargs=kwargs, obs_mode="state",
-            progress=not args.quiet, expert_options=EXPERT_OPTIONS.get(args.scenario))
+            progress=not args.quiet, expert_options=EXPERT_OPTIONS.get(args.scenario),
+            action_noise=ACTION_NOISE.get(args.scenario, 0.0))
     every = max(args.steps // args.evals, 1)
     cfg = make_config("oracle_state", "quick", steps=args.steps, eval_every=every, checkpoint_every=every,
                       seed=args.seed)

@@ -121,8 +121,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--kwarg", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--overwrite", action="store_true", help="replace an existing store at --out")
     p.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
-                   help="tabletop: execute the expert's actions with correlated noise of this std (normalised "
-                        "units) and record its corrections (DART-style demos); 0: clean")
+                   help="execute the expert's motion (the tabletop twist, the Spot base while walking) with "
+                        "correlated noise of this std (normalised units) and record its corrections (DART-style "
+                        "demos); 0: clean")
     p.add_argument("--expert-option", action="append", default=[], metavar="KEY=VALUE",
                    help="a script option of the task's expert (CleanTable: toy_order=nearest|listed); recorded in "
                         "the store's metadata")

@@ -5,12 +5,14 @@ store already holds, so a killed collection loses only the episodes in flight. C
 holds `episodes` successful demos. Workers are spawned processes (an EGL context does not survive fork), each
 with its own env, writing its episodes straight into the store.
 
-``action_noise=sigma`` (tabletop experts) collects DART-style demos (Laskey et al., 2017): the env executes the
-expert's action plus temporally correlated Gaussian noise on the motion dims (`NoisyExecution`), and the demo's
-``action`` is the expert's own action in the state the noise led to; the executed one is kept as
-``executed_action``. The tabletop experts servo from the current pose every step, so the demos show them
-correcting the kind of drift a learned policy makes. The store's metadata records sigma, so a noisy and a clean
-collection never mix in one store.
+``action_noise=sigma`` collects DART-style demos (Laskey et al., 2017): the env executes the expert's action plus
+temporally correlated Gaussian noise on the motion dims (`NoisyExecution`), and the demo's ``action`` is the
+expert's own action in the state the noise led to; the executed one is kept as ``executed_action``. The motion dims
+are those the expert servoes from the current state every step (`NOISED_DIMS`): the tabletop twist, and the Spot
+base's velocity command on locomotion steps (its walks re-read the base pose every step; its arm moves are
+interpolated joint targets, not servoed, so the arm, the gripper and the mode are never noised). So the demos show
+the expert correcting the kind of drift a learned policy makes. The store's metadata records sigma, so a noisy and
+a clean collection never mix in one store.
 """
 
 from __future__ import annotations
@@ -41,17 +43,21 @@ from sg_bench.provenance import provenance
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 MOTION_DIMS = 6
 """The tabletop action's twist (linear and angular velocity); the seventh dim, the gripper, is never noised."""
+SPOT_BASE_DIMS, SPOT_MODE_DIM = 3, 10
+"""The Spot action's base velocity command (vx, vy, wz) and its mode flag (> 0.5: manipulation, the base still)."""
 NOISE_CORRELATION = 0.9
 """Per-step correlation of `NoisyExecution`'s AR(1) noise (about ten control steps of drift, not jitter)."""
 
 
 class NoisyExecution:
-    """A policy running `expert` with AR(1) Gaussian noise on the action's motion dims (the tabletop twist, not
-    the gripper): ``n_t = rho n_{t-1} + sqrt(1 - rho^2) sigma eps_t``, executed action ``clip(a + n, -1, 1)``.
-    ``clean`` is the expert's action of the last step, the demo's label. Seeded per episode."""
+    """A policy running `expert` with AR(1) Gaussian noise on the action's first `motion_dims` dims (the tabletop
+    twist, the Spot base): ``n_t = rho n_{t-1} + sqrt(1 - rho^2) sigma eps_t``, executed action ``clip(a + n, -1,
+    1)``. With `mode_dim`, only steps whose clean action is in locomotion (that dim at most 0.5) are noised; the
+    noise process runs on through the others, so the draws do not depend on the script. ``clean`` is the expert's
+    action of the last step, the demo's label. Seeded per episode."""
 
-    def __init__(self, expert, sigma: float, motion_dims: int, seed: int):
-        self.expert, self.sigma, self.dims = expert, float(sigma), int(motion_dims)
+    def __init__(self, expert, sigma: float, motion_dims: int, seed: int, mode_dim: int | None = None):
+        self.expert, self.sigma, self.dims, self.mode_dim = expert, float(sigma), int(motion_dims), mode_dim
         self.rng = np.random.default_rng([int(seed), 0xDA27])
         self.clean: np.ndarray | None = None
 
@@ -64,8 +70,10 @@ class NoisyExecution:
         rho = NOISE_CORRELATION
         self.noise = rho * self.noise + np.sqrt(1 - rho**2) * self.sigma * self.rng.standard_normal(self.dims)
         out = self.clean.copy()
-        out[: self.dims] = np.clip(out[: self.dims] + self.noise, -1.0, 1.0)
+        if self.mode_dim is None or out[self.mode_dim] <= 0.5:
+            out[: self.dims] = np.clip(out[: self.dims] + self.noise, -1.0, 1.0)
         return out
+
 
 
 def default_episodes(env_id: str) -> int:
@@ -98,7 +106,9 @@ def record_episode(env: gym.Env, expert, seed: int,
     """Run the expert for one episode (its actions executed with `NoisyExecution` noise when `action_noise`);
     returns per-step arrays, episode attrs and success."""
     base = env.unwrapped
-    noisy = NoisyExecution(expert, action_noise, MOTION_DIMS, seed) if action_noise else None
+    spot = hasattr(expert, "modes")  # the Spot experts record the mode they command
+    dims, mode_dim = (SPOT_BASE_DIMS, SPOT_MODE_DIM) if spot else (MOTION_DIMS, None)
+    noisy = NoisyExecution(expert, action_noise, dims, seed, mode_dim) if action_noise else None
     model, data = base.model, base.data
     state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
     steps: dict[str, list] = {}
@@ -128,7 +138,7 @@ def record_episode(env: gym.Env, expert, seed: int,
     rec = run_episode(env, noisy or expert, seed, on_step=after, before_step=before)
     info, truncated = rec.final_info, rec.truncated
     arrays = {k: np.stack(v) for k, v in steps.items()}
-    if hasattr(expert, "modes"):  # Spot: the raw mode the expert commanded and the supplement's smoothed target
+    if spot:  # Spot: the raw mode the expert commanded and the supplement's smoothed target
         arrays["mode_raw"] = np.asarray(expert.modes, dtype=np.int8)
         arrays["mode_smoothed"] = smoothed_mode(arrays["mode_raw"])
     extra = {k: v for k, v in info.items()
@@ -185,9 +195,6 @@ def validate_config(env_id: str, env_kwargs: dict, image_size: int, obs_mode: st
     """Build the env (and its expert) once with the given settings, so a bad id, kwarg, size or noise fails here
     with its own message, before any store is touched or worker started."""
     gym.spec(env_id)
-    if action_noise and env_id not in TABLETOP_IDS:
-        raise ConfigError(f"action_noise={action_noise}: noisy execution is for the tabletop experts, which servo "
-                          f"from the current pose every step; {env_id} is not one ({sorted(TABLETOP_IDS)})")
     if not 0.0 <= action_noise <= 1.0 or not np.isfinite(action_noise):
         raise ConfigError(f"action_noise={action_noise}: give a standard deviation in [0, 1] of the normalised "
                           "action (FeedAnimals' expert still succeeds at 0.1, about 3 cm off its clean path, and "

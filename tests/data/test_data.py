@@ -248,7 +248,7 @@ def test_mismatched_or_existing_store_is_refused(dataset, tmp_path):
 def test_noisy_execution_records_the_experts_corrections(tmp_path):
     """DART-style demos: the env runs the expert's action plus correlated noise on the twist (never the gripper),
     the demo's label is the expert's own action; the noise is seeded by the episode; noisy and clean collections
-    never share a store; Spot experts are refused."""
+    never share a store; a Spot expert's base is noised while it walks, nothing else."""
     from sg_bench.data.collect import record_episode
     from sg_bench.envs.experts import make_expert
 
@@ -288,8 +288,16 @@ def test_noisy_execution_records_the_experts_corrections(tmp_path):
         with pytest.raises(ConfigError, match="standard deviation in"):
             collect(ENV, 1, tmp_path / "bad", obs_mode="state", action_noise=bad, progress=False)
     assert not (tmp_path / "bad").exists()
-    with pytest.raises(ConfigError, match="tabletop experts"):
-        collect("sg_bench/ThrowTrash-v0", 1, tmp_path / "spot", obs_mode="state", action_noise=0.1, progress=False)
+    spot = tmp_path / "spot"  # a Spot expert's walks are noised, nothing else
+    assert collect("sg_bench/ThrowTrash-v0", 1, spot, obs_mode="state", action_noise=0.1, progress=False)[
+        "episodes"] == 1
+    name = EpisodeStore(spot).episodes()[0]
+    label, run = EpisodeStore(spot).read_array(name, "action"), EpisodeStore(spot).read_array(name, "executed_action")
+    walking = label[:, 10] <= 0.5
+    assert walking.any() and (~walking).any()
+    assert np.abs(run[walking, :3] - label[walking, :3]).mean() > 0.02  # the base command on locomotion steps
+    assert np.array_equal(run[~walking], label[~walking])  # manipulation steps run as labelled
+    assert np.array_equal(run[:, 3:], label[:, 3:])  # the arm, the gripper and the mode never
 
 
 def test_expert_options_choose_the_script_and_travel_with_the_store(tmp_path):
