@@ -14,6 +14,8 @@ and 90th percentile per task and object over the visible node-steps, and the fus
 object is not held; ``held`` is the share of them with the object in the gripper (a carried object keeps moving, so
 its fused points restart often). ``never seen``: how far the object's box reaches beyond the fused points' box on
 its least-seen side (the median over the node-steps): a part that no view has shown, which no fusion can place.
+``fused restarts``: how often a node dropped its points (its object moved and no rigid motion of them explained
+the new view); ``fused moves tracked``: how often a move in view was tracked instead (`FusedCentres.tracks`).
 
 Cost: the graph's own update per step (detection, tracking, crops, centroids) for each estimator, against the task
 env's step: over the accuracy episodes (wall time), and in a tabletop scene with 16 toy apples in the start view,
@@ -59,6 +61,7 @@ class Record:
         self.env_s = 0.0
         self.steps = 0
         self.restarts = defaultdict(int)
+        self.tracked = defaultdict(int)
 
 
 def episode(env: SceneGraphObservation, fused_graph, seed: int, record: Record, task: str) -> bool:
@@ -108,6 +111,7 @@ def episode(env: SceneGraphObservation, fused_graph, seed: int, record: Record, 
         env.graph.update = update
     for node_index, n in enumerate(fused_graph.nodes):
         record.restarts[(task, names[n.instance_id])] += int(fused_graph.fused.restarts[node_index])
+        record.tracked[(task, names[n.instance_id])] += int(fused_graph.fused.tracked[node_index])
     record.graph_s["frame"] += timed["frame"]
     record.env_s += rec.env_s
     record.steps += rec.steps + 1
@@ -180,8 +184,8 @@ def main() -> None:
     records = accuracy(tasks, seeds, args.image_size)
     say()
     say("| task | object | visible node-steps | held | frame median | frame p90 | fused median | fused p90 | "
-        "fused median, not held | never seen | fused restarts |")
-    say("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        "fused median, not held | never seen | fused restarts | fused moves tracked |")
+    say("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     missed = []
     for task, record in records.items():
         for (_, name), rows in sorted(record.errors.items()):
@@ -192,7 +196,7 @@ def main() -> None:
             free_med = f"{np.median(free) * 100:.1f}" if len(free) else "-"
             say(f"| {task} | {name} | {len(e)} | {e[:, 2].mean():.0%} | {med[0]:.1f} | {p90[0]:.1f} | "
                 f"{med[1]:.1f} | {p90[1]:.1f} | {free_med} | {np.median(e[:, 3]) * 100:.1f} | "
-                f"{record.restarts[(task, name)]} |")
+                f"{record.restarts[(task, name)]} | {record.tracked[(task, name)]} |")
             if med[1] >= TARGET_M * 100:
                 missed.append(f"{task}/{name} ({med[1]:.1f} cm)")
     say()

@@ -17,7 +17,14 @@ from sg_bench.wrappers import SceneGraphObservation, to_graph_instance
 from sg_bench.wrappers.adapters import name_words
 from sg_bench.wrappers.perception.detectors import Detection, GroundTruthDetector
 from sg_bench.wrappers.perception.entities import LLMExtractor, VocabularyExtractor, parse_entity_list, resolve_entities
-from sg_bench.wrappers.perception.fusion import MAX_POINTS, FrameView, FusedCentres, interior_points
+from sg_bench.wrappers.perception.fusion import (
+    MAX_POINTS,
+    TRACK_SHARE,
+    FrameView,
+    FusedCentres,
+    interior_points,
+    register,
+)
 from sg_bench.wrappers.perception.geometry import (
     backproject,
     crop_resize,
@@ -577,6 +584,70 @@ def test_fused_centre_keeps_a_flat_disc_on_its_surface():
         env.close()
     assert along["frame"] > 0.02, f"the setup: the frame centroid lies {along['frame']:.3f} m behind the disc"
     assert abs(along["fused"]) < 0.015, f"fused: {along['fused']:.3f} m along the ray"
+
+
+def test_register_recovers_a_rigid_motion_and_refuses_another_shape():
+    # An L of two panels (a door and its edge, 1.5 cm voxels), seen again turned 4 degrees about a vertical axis at
+    # its far end and partly: the view shows 60 % of it, plus a part never seen before (off the model).
+    g = np.stack(np.meshgrid(np.arange(0, 0.45, 0.015), np.arange(0, 0.3, 0.015)), -1).reshape(-1, 2)
+    model = np.r_[np.c_[g[:, 0], np.zeros(len(g)), g[:, 1]], np.c_[np.zeros(len(g)), g[:, 0] / 3, g[:, 1]]]
+    a = np.deg2rad(4.0)
+    rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    hinge = np.array([0.45, 0.0, 0.0])
+    rng = np.random.default_rng(0)
+    seen = model[rng.random(len(model)) < 0.6]
+    new = np.c_[rng.uniform(0.0, 0.45, 40), np.full(40, -0.1), rng.uniform(0.3, 0.4, 40)]  # unseen before
+    view = np.r_[(seen - hinge) @ rot.T + hinge, new] + rng.normal(0.0, 0.001, (len(seen) + 40, 3))
+    r, t, share = register(model, view, 0.0175)
+    moved = model @ r.T + t
+    truth = (model - hinge) @ rot.T + hinge
+    assert np.abs(moved - truth).max() < 0.01, f"{np.abs(moved - truth).max():.4f} m off the true motion"
+    assert share > TRACK_SHARE
+    ball = rng.normal(size=(300, 3))  # another shape where the model was: a ball 30 cm across
+    ball = model.mean(axis=0) + 0.15 * ball / np.linalg.norm(ball, axis=1, keepdims=True)
+    assert register(model, ball, 0.0175)[2] < TRACK_SHARE
+
+
+def test_fused_centre_follows_a_door_swung_in_view(monkeypatch):
+    # HeatUpTea, seed 0: the arm pulls the microwave door open by about 43 degrees in view of the cameras (steps
+    # 82-105). Tracked, the door keeps every part seen of it, moved with it (measured: 2.3 cm off at step 127, no
+    # restart, 13 moves tracked); started again from each view instead, only the part in view stays (9.7 cm, 14
+    # restarts).
+    def door_error(track: bool) -> tuple[float, int, int]:
+        env = SceneGraphObservation(gym.make("sg_bench/HeatUpTea-v0", image_size=64), centroid="fused")
+        base = env.unwrapped
+        if not track:
+            monkeypatch.setattr(FusedCentres, "tracks", lambda self, node, points, view: False)
+        out = {}
+
+        def look(obs, t):
+            for i in np.flatnonzero(obs["sg_node_visible"]):
+                node = env.nodes[i]
+                if base.object_names[node.instance_id] == "microwave_door":
+                    lo, hi = base.object_boxes()[node.instance_id - 1]
+                    out["error"] = float(np.linalg.norm(obs["sg_node_centroid"][i] - (lo + hi) / 2))
+                    out["restarts"] = int(env.graph.fused.restarts[i])
+                    out["tracked"] = int(env.graph.fused.tracked[i])
+
+        steps = {"t": 0}
+
+        def on_step(step):
+            steps["t"] += 1
+            look(step.next_obs, steps["t"])
+            if steps["t"] == 127:
+                raise StopIteration
+
+        try:
+            run_episode(env, make_expert(env), 0, on_reset=lambda obs, info: look(obs, 0), on_step=on_step)
+        except StopIteration:
+            pass
+        env.close()
+        return out["error"], out["restarts"], out["tracked"]
+
+    error, restarts, tracked = door_error(track=True)
+    assert error < 0.045 and restarts == 0 and tracked >= 10, (error, restarts, tracked)
+    error, restarts, tracked = door_error(track=False)
+    assert error > 0.08 and restarts >= 5 and tracked == 0, "the setup: without tracking the door restarts"
 
 
 def test_fused_points_per_node_are_bounded():

@@ -15,7 +15,13 @@ An object that moves (carried, pushed, dropped) makes the old points wrong. Each
 what the node holds, both ways, by free space (`judge`): a new point where the node's last view saw past it (the old
 depth at that pixel lies behind the point), or an old point where the new view sees past it, cannot belong to a
 static object. When more than `MOVED_SHARE` of the points that the views can judge say so, or the new points all lie
-far outside the node's box (`FusedCentres.margin`), the node forgets its points and starts again from the new view.
+far outside the node's box (`FusedCentres.margin`), the node's object has moved. A small move in view (a door
+swung by the arm, a carried toy) is tracked when it can be: the node's voxels are registered rigidly onto the new
+view's points (`register`: trimmed point-to-point ICP from where they were, as object-level fusion tracks each
+object's pose), and the move is kept when most of the view's points then lie on the moved voxels and the new view no
+longer sees through them (`FusedCentres.tracks`). The node then keeps everything seen of it, moved with it. A jump
+(the points far outside the box) or a move that no rigid motion explains makes the node forget its points and
+start again from the new view.
 Both checks read the whole frame (`FrameView`): an old point that now projects beside the node's mask, where the
 view sees past it, is as much evidence as one on it (a panel swung about one end, seen again only near that
 end). A view too thin to add points (a door seen edge-on) is still checked against the old points. Not judged,
@@ -39,10 +45,11 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from sg_bench.wrappers.perception.geometry import CROSS, backproject_pixels, touches_border
 
-VERSION = 3
+VERSION = 4
 """Bump when what the estimator reports changes: the offline graphs of ``centroid="fused"`` key it."""
 VOXEL_M = 0.015
 """Side of a node's voxels (m) until the node outgrows `MAX_VOXELS`."""
@@ -82,6 +89,20 @@ LARGE_M = 0.2
 """A node whose box is longer than this is a fixture's size (a cabinet, an oven, a shelf): a view of it cut by the
 frame's edge can show any part of it, far outside the part seen so far, so such a view's place is no evidence of
 motion (free space still is). Objects that are carried are smaller."""
+TRACK_POINTS = 128
+"""Points of a view that a registration (`register`) matches at most, evenly spread (against all the voxels)."""
+TRACK_ITERS = 20
+"""ICP iterations at most of a registration."""
+TRACK_REACH_M = 0.05
+"""Farthest match of a registration's first iteration (m): a move in view between two frames is smaller; the reach
+shrinks by `TRACK_SHRINK` an iteration to the tolerance."""
+TRACK_SHRINK = 0.6
+TRACK_STILL_M = 2e-4
+"""A registration stops once an iteration moves no point by more than this (m)."""
+TRACK_TOL_M = 0.01
+"""A view's point lies on the moved voxels within this (m), plus half a voxel."""
+TRACK_SHARE = 0.5
+"""Share of a view's points that must lie on the moved voxels for a registration to be kept."""
 _AXIS_BITS = 18
 """Bits of each voxel index in a key (the node's index above them): +-2**17 voxels from the origin."""
 _NODE_SHIFT = 3 * _AXIS_BITS
@@ -291,13 +312,49 @@ def _voxel_keys(points: np.ndarray, voxel: np.ndarray, node: np.ndarray) -> np.n
             | idx[:, 2])
 
 
+def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation R and translation t that take the points `src` (N, 3) closest to `dst` (N, 3) in the least
+    squares, ``dst ~ src @ R.T + t`` (Kabsch; a reflection is never returned)."""
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    u, _, vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    r = vt.T @ u.T
+    if np.linalg.det(r) < 0:
+        vt[2] = -vt[2]
+        r = vt.T @ u.T
+    return r, cd - r @ cs
+
+
+def register(model: np.ndarray, points: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The rigid motion that takes a node's voxel points `model` (M, 3) onto a new view's `points` (N, 3): trimmed
+    point-to-point ICP from no motion, on `TRACK_POINTS` of the points at most (evenly spread). Each iteration
+    matches every point to its nearest moved model point within a reach that shrinks from `TRACK_REACH_M` to `tol`
+    (a newly seen part of the object has no match) and solves for the motion of the matches (`kabsch`), until the
+    motion changes by less than `TRACK_STILL_M` at the points or `TRACK_ITERS` have run. Returns R, t (``moved =
+    model @ R.T + t``) and the share of those points within `tol` of the moved model (0 when too few matched)."""
+    tree = cKDTree(model)
+    points = points[spread(np.array([len(points)]), TRACK_POINTS)]
+    r, t = np.eye(3), np.zeros(3)
+    for reach in np.maximum(tol, TRACK_REACH_M * TRACK_SHRINK ** np.arange(TRACK_ITERS)):
+        local = (points - t) @ r  # the points in the model's frame
+        d, j = tree.query(local, distance_upper_bound=reach)
+        ok = np.isfinite(d)
+        if np.count_nonzero(ok) < MIN_JUDGED:
+            return r, t, 0.0
+        r_new, t_new = kabsch(model[j[ok]], points[ok])
+        step = float(np.abs(local @ (r_new.T - r.T) + (t_new - t)).max())  # how far the update moves a point
+        r, t = r_new, t_new
+        if reach <= tol and step < TRACK_STILL_M:  # converged
+            break
+    return r, t, float(np.mean(np.isfinite(tree.query((points - t) @ r, distance_upper_bound=tol)[0])))
+
+
 class FusedCentres:
     """The fused points of every node of one camera stream.
 
     The voxels of all nodes live in one table sorted by key (the node's index in the top bits): ``keys`` and
     ``points`` (N, 3), the first point that fell into each voxel. Per node: its box (``lo``, ``hi``; NaN before any
-    point) of every point since its last start, voxel side, last view and how often it started again
-    (``restarts``).
+    point) of every point since its last start, voxel side, last view, how often it started again (``restarts``)
+    and how often a move of it was tracked (``tracked``).
     """
 
     def __init__(self, max_nodes: int, voxel: float = VOXEL_M, max_voxels: int = MAX_VOXELS):
@@ -315,6 +372,7 @@ class FusedCentres:
         self.hi = np.full((n, 3), np.nan)
         self.voxel = np.full(n, self.base_voxel)
         self.restarts = np.zeros(n, np.int64)
+        self.tracked = np.zeros(n, np.int64)
         self.look = np.zeros((n, 2))
         self._centre = np.full((n, 3), np.nan)
         self.last_view: list[FrameView | None] = [None] * n
@@ -412,7 +470,10 @@ class FusedCentres:
         sizes = np.bincount(owner, minlength=len(nodes))
         starts = np.cumsum(sizes) - sizes
         p_lo, p_hi = np.minimum.reduceat(points, starts), np.maximum.reduceat(points, starts)
-        self.forget(nodes[self._moved(nodes, owner, points, p_lo, p_hi, view, np.array(cut))])
+        moved, apart = self._moved(nodes, owner, points, p_lo, p_hi, view, np.array(cut))
+        for j in np.flatnonzero(moved & ~apart):  # a move in view: tracked where a rigid motion explains it
+            moved[j] = not self.tracks(int(nodes[j]), points[owner == j], view)
+        self.forget(nodes[moved])
         self._add(nodes[owner], points)
         self.lo[nodes] = np.fmin(self.lo[nodes], p_lo)  # NaN (no box yet) gives way
         self.hi[nodes] = np.fmax(self.hi[nodes], p_hi)
@@ -423,13 +484,41 @@ class FusedCentres:
         self._centre[nodes] = self.centres(nodes)
         return nodes
 
+    def tracks(self, node: int, points: np.ndarray, view: FrameView) -> bool:
+        """Whether a rigid motion of the node's voxels explains its new view (`points`, seen in `view`): `register`
+        them onto the points (`TRACK_POINTS` of them at most, evenly spread); kept when `TRACK_SHARE` of the points
+        then lie on the moved voxels and the view does not see through them (`judge`). A kept motion moves every
+        voxel of the node, its box and its views' direction with it (counted in ``tracked``)."""
+        lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
+        if hi - lo < MIN_JUDGED:
+            return False
+        held, voxel = self.points[lo:hi], float(self.voxel[node])
+        r, t, share = register(held, points, TRACK_TOL_M + voxel / 2)
+        if share < TRACK_SHARE:
+            return False
+        moved = held @ r.T + t
+        probe = moved[spread(np.array([hi - lo]), JUDGED_POINTS)]
+        past, agree = judge([view], np.zeros(len(probe), np.intp), np.full(len(probe), node), probe,
+                            slack=0.5 * voxel, coarse_m=COARSE_VOXELS * voxel)
+        if _contradicted(np.zeros(len(probe), np.intp), past, agree, 1)[0]:
+            return False
+        keys, first = np.unique(_voxel_keys(moved, np.full(len(moved), voxel), np.full(len(moved), node)),
+                                return_index=True)  # the node's keys stay one run of the sorted table
+        self.keys = np.concatenate([self.keys[:lo], keys, self.keys[hi:]])
+        self.points = np.concatenate([self.points[:lo], moved[first], self.points[hi:]])
+        self.lo[node], self.hi[node] = moved.min(axis=0), moved.max(axis=0)
+        self.look[node] = r[:2, :2] @ self.look[node]
+        self.tracked[node] += 1
+        return True
+
     def _moved(self, nodes: np.ndarray, owner: np.ndarray, points: np.ndarray, p_lo: np.ndarray,
-               p_hi: np.ndarray, view: FrameView, cut: np.ndarray) -> np.ndarray:
+               p_hi: np.ndarray, view: FrameView, cut: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per node of `nodes`: whether its new points (`points` of ``nodes[owner]``, boxes `p_lo`, `p_hi`, seen
-        in `view`; `cut`: reaching the frame's edge) say that its object moved."""
+        in `view`; `cut`: reaching the frame's edge) say that its object moved, and whether they lie far apart
+        from its box (a jump, not a move in view)."""
         known = ~np.isnan(self.lo[nodes, 0])
         if not known.any():
-            return known
+            return known, known
         m = self.margin(nodes)[:, None]
         apart = (known & ~(cut & self.large(nodes))
                  & (np.any(p_hi < self.lo[nodes] - m, axis=1) | np.any(p_lo > self.hi[nodes] + m, axis=1)))
@@ -451,7 +540,7 @@ class FusedCentres:
                             np.concatenate([self.points[idx], points[pick]]),
                             slack=np.concatenate([0.5 * self.voxel[nodes[own]], np.zeros(int(pick.sum()))]),
                             coarse_m=COARSE_VOXELS * voxel)
-        return apart | (known & _contradicted(np.concatenate([own, owner[pick]]), past, agree, n))
+        return apart | (known & _contradicted(np.concatenate([own, owner[pick]]), past, agree, n)), apart
 
     def _judged_voxels(self, nodes: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The voxels the motion check projects of each node of `nodes` with `known` points: `JUDGED_POINTS` of
