@@ -610,8 +610,8 @@ def test_register_recovers_a_rigid_motion_and_refuses_another_shape():
 
 def test_fused_centre_follows_a_door_swung_in_view(monkeypatch):
     # HeatUpTea, seed 0: the arm pulls the microwave door open by about 43 degrees in view of the cameras (steps
-    # 82-105). Tracked, the door keeps every part seen of it, moved with it (measured: 2.3 cm off at step 127, no
-    # restart, 13 moves tracked); started again from each view instead, only the part in view stays (9.7 cm, 14
+    # 82-105). Tracked, the door keeps every part seen of it, moved with it (measured: 1.9 cm off at step 127, no
+    # restart, 14 moves tracked); started again from each view instead, only the part in view stays (9.7 cm, 14
     # restarts).
     def door_error(track: bool) -> tuple[float, int, int]:
         env = SceneGraphObservation(gym.make("sg_bench/HeatUpTea-v0", image_size=64), centroid="fused")

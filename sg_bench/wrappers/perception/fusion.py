@@ -49,7 +49,7 @@ from scipy.spatial import cKDTree
 
 from sg_bench.wrappers.perception.geometry import CROSS, backproject_pixels, touches_border
 
-VERSION = 4
+VERSION = 5
 """Bump when what the estimator reports changes: the offline graphs of ``centroid="fused"`` key it."""
 VOXEL_M = 0.015
 """Side of a node's voxels (m) until the node outgrows `MAX_VOXELS`."""
@@ -91,13 +91,13 @@ frame's edge can show any part of it, far outside the part seen so far, so such 
 motion (free space still is). Objects that are carried are smaller."""
 TRACK_POINTS = 128
 """Points of a view that a registration (`register`) matches at most, evenly spread (against all the voxels)."""
-TRACK_ITERS = 20
+TRACK_ITERS = 40
 """ICP iterations at most of a registration."""
 TRACK_REACH_M = 0.05
 """Farthest match of a registration's first iteration (m): a move in view between two frames is smaller; the reach
 shrinks by `TRACK_SHRINK` an iteration to the tolerance."""
 TRACK_SHRINK = 0.6
-TRACK_STILL_M = 2e-4
+TRACK_STILL_M = 5e-5
 """A registration stops once an iteration moves no point by more than this (m)."""
 TRACK_TOL_M = 0.01
 """A view's point lies on the moved voxels within this (m), plus half a voxel."""
@@ -326,11 +326,12 @@ def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def register(model: np.ndarray, points: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
     """The rigid motion that takes a node's voxel points `model` (M, 3) onto a new view's `points` (N, 3): trimmed
-    point-to-point ICP from no motion, on `TRACK_POINTS` of the points at most (evenly spread). Each iteration
-    matches every point to its nearest moved model point within a reach that shrinks from `TRACK_REACH_M` to `tol`
-    (a newly seen part of the object has no match) and solves for the motion of the matches (`kabsch`), until the
-    motion changes by less than `TRACK_STILL_M` at the points or `TRACK_ITERS` have run. Returns R, t (``moved =
-    model @ R.T + t``) and the share of those points within `tol` of the moved model (0 when too few matched)."""
+    point-to-point ICP from no motion, `TRACK_POINTS` of the view's points at most (evenly spread) against every
+    voxel. Each iteration matches every point to its nearest moved voxel within a reach that shrinks from
+    `TRACK_REACH_M` to `tol` (a newly seen part of the object has no match) and solves for the motion of the
+    matches (`kabsch`), until an iteration moves no point by more than `TRACK_STILL_M` or `TRACK_ITERS` have run.
+    Returns R, t (``moved = model @ R.T + t``) and the share of the points within `tol` of the moved model (0 when
+    too few matched)."""
     tree = cKDTree(model)
     points = points[spread(np.array([len(points)]), TRACK_POINTS)]
     r, t = np.eye(3), np.zeros(3)
@@ -486,7 +487,7 @@ class FusedCentres:
 
     def tracks(self, node: int, points: np.ndarray, view: FrameView) -> bool:
         """Whether a rigid motion of the node's voxels explains its new view (`points`, seen in `view`): `register`
-        them onto the points (`TRACK_POINTS` of them at most, evenly spread); kept when `TRACK_SHARE` of the points
+        them onto the points; kept when `TRACK_SHARE` of the points
         then lie on the moved voxels and the view does not see through them (`judge`). A kept motion moves every
         voxel of the node, its box and its views' direction with it (counted in ``tracked``)."""
         lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
