@@ -58,11 +58,13 @@ SCENARIOS = {
     "HeatUpTeaBodyStopHandle": ("sg_bench/HeatUpTea-v0", {"state_frame": "body", "grasp_points_in_state": True}),
     # ...with DART demos: the base's walks executed with noise, the expert's corrections the labels (the drift probe)
     "HeatUpTeaBodyStopDart": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
+    # HeatUpTeaLong with HeatUpTea's best recipe: the base frame and varied stops
+    "HeatUpTeaLongBodyStop": ("sg_bench/HeatUpTeaLong-v0", {"state_frame": "body"}),
 }
 EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"},
                   "ThrowTrashBodyStop": {"stop": "varied"}, "HeatUpTeaBodyStop": {"stop": "varied"},
                   "HeatUpTeaBodyStopAll": {"stop": "varied_all"}, "HeatUpTeaBodyStopHandle": {"stop": "varied"},
-                  "HeatUpTeaBodyStopDart": {"stop": "varied"}}
+                  "HeatUpTeaBodyStopDart": {"stop": "varied"}, "HeatUpTeaLongBodyStop": {"stop": "varied"}}
 """The scripted expert's options (`sg-bench collect --expert-option`) of the scenarios that collect with any."""
 ACTION_NOISE = {"HeatUpTeaBodyStopDart": 0.1}
 """The execution noise (`sg-bench collect --action-noise`) of the scenarios whose demos are DART-style: 0.1 is the
