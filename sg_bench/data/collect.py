@@ -8,11 +8,11 @@ with its own env, writing its episodes straight into the store.
 ``action_noise=sigma`` collects DART-style demos (Laskey et al., 2017): the env executes the expert's action plus
 temporally correlated Gaussian noise on the motion dims (`NoisyExecution`), and the demo's ``action`` is the
 expert's own action in the state the noise led to; the executed one is kept as ``executed_action``. The motion dims
-are those the expert servoes from the current state every step (`NOISED_DIMS`): the tabletop twist, and the Spot
-base's velocity command on locomotion steps (its walks re-read the base pose every step; its arm moves are
-interpolated joint targets, not servoed, so the arm, the gripper and the mode are never noised). So the demos show
-the expert correcting the kind of drift a learned policy makes. The store's metadata records sigma, so a noisy and
-a clean collection never mix in one store.
+are those the expert servoes from the current state every step: the tabletop twist (`MOTION_DIMS`), the Spot
+base's velocity command on locomotion steps (`SPOT_BASE_DIMS`; its walks re-read the base pose every step; its arm
+moves are interpolated joint targets, not servoed, so the arm, the gripper and the mode are never noised). So the
+demos show the expert correcting the kind of drift a learned policy makes. The store's metadata records sigma, so a
+noisy and a clean collection never mix in one store.
 """
 
 from __future__ import annotations
@@ -73,7 +73,6 @@ class NoisyExecution:
         if self.mode_dim is None or out[self.mode_dim] <= 0.5:
             out[: self.dims] = np.clip(out[: self.dims] + self.noise, -1.0, 1.0)
         return out
-
 
 
 def default_episodes(env_id: str) -> int:

@@ -487,9 +487,9 @@ class FusedCentres:
 
     def tracks(self, node: int, points: np.ndarray, view: FrameView) -> bool:
         """Whether a rigid motion of the node's voxels explains its new view (`points`, seen in `view`): `register`
-        them onto the points; kept when `TRACK_SHARE` of the points
-        then lie on the moved voxels and the view does not see through them (`judge`). A kept motion moves every
-        voxel of the node, its box and its views' direction with it (counted in ``tracked``)."""
+        them onto the points; kept when `TRACK_SHARE` of the points then lie on the moved voxels and the view does
+        not see through them (`judge`). A kept motion moves every voxel of the node, its box and its views'
+        direction with it (counted in ``tracked``)."""
         lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
         if hi - lo < MIN_JUDGED:
             return False
