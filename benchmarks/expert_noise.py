@@ -22,8 +22,17 @@ import sg_bench  # noqa: E402, F401
 from sg_bench.data.collect import record_episode  # noqa: E402
 from sg_bench.envs.experts import make_expert  # noqa: E402
 
-TCP = slice(-7, -4)  # the tabletop proprio's tcp position (then its quaternion)
-BASE_XY = slice(10, 12)  # the Spot proprio's odometry x, y (after the arm, gripper and base velocity)
+
+def position_slice(env) -> tuple[str, slice]:
+    """Which proprio values are the position the noise pushes, named by the env's `proprio_parts`: the tabletop
+    tcp (x, y, z), or the Spot base's odometry x, y."""
+    start, parts = 0, {}
+    for name, size in env.unwrapped.proprio_parts():
+        parts[name] = slice(start, start + size)
+        start += size
+    if "tcp_pos" in parts:
+        return "tcp", parts["tcp_pos"]
+    return "base", slice(parts["base_pose"].start, parts["base_pose"].start + 2)
 
 
 def main() -> None:
@@ -34,10 +43,10 @@ def main() -> None:
     args = ap.parse_args()
     env = gym.make(args.env, obs_mode="state")
     expert = make_expert(env)
-    where = BASE_XY if hasattr(expert, "modes") else TCP  # the Spot experts record their modes
+    what, where = position_slice(env)
     clean = {s: record_episode(env, expert, s)[0]["proprio"][:, where] for s in range(args.seeds)}
-    print(f"{args.env}, {args.seeds} seeds: sigma | successes | {'base' if where is BASE_XY else 'tcp'} off the "
-          "clean path, mean of episode maxima (max) | mean steps")
+    print(f"{args.env}, {args.seeds} seeds: sigma | successes | {what} off the clean path, mean of episode maxima "
+          "(max) | mean steps")
     for sigma in args.sigmas:
         ok, off, steps = 0, [], []
         for s in range(args.seeds):

@@ -291,8 +291,9 @@ def test_noisy_execution_records_the_experts_corrections(tmp_path):
     spot = tmp_path / "spot"  # a Spot expert's walks are noised, nothing else
     assert collect("sg_bench/ThrowTrash-v0", 1, spot, obs_mode="state", action_noise=0.1, progress=False)[
         "episodes"] == 1
-    name = EpisodeStore(spot).episodes()[0]
-    label, run = EpisodeStore(spot).read_array(name, "action"), EpisodeStore(spot).read_array(name, "executed_action")
+    spot_store = EpisodeStore(spot)
+    name = spot_store.episodes()[0]
+    label, run = spot_store.read_array(name, "action"), spot_store.read_array(name, "executed_action")
     walking = label[:, 10] <= 0.5
     assert walking.any() and (~walking).any()
     assert np.abs(run[walking, :3] - label[walking, :3]).mean() > 0.02  # the base command on locomotion steps
