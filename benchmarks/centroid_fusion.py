@@ -1,21 +1,25 @@
-"""The two node-centre estimators of the scene graph side by side: ``SceneGraphConfig.centroid="frame"`` (the
-current view's centroid) and ``"fused"`` (the centre of the box of every view's points so far), on the same expert
-episodes of every task, against the simulator's object centres; and what each costs per step.
+"""The node-centre estimators of the scene graph side by side: ``SceneGraphConfig.centroid="frame"`` (the current
+view's centroid), ``"fused"`` (the centre of the box of every view's points so far) and ``"fused"`` with the
+objects' sizes known (``SceneGraphConfig.sizes`` from ``env.unwrapped.object_sizes()``, the models' own: the box
+completed to that size on the sides no view bounded), on the same expert episodes of every task, against the
+simulator's object centres; and what each costs per step.
 
     python benchmarks/centroid_fusion.py [--seeds 3] [--image-size 64] [--tasks PineappleBowl,...] [--cost-steps 150]
         [--out leaderboard/diagnostics/centroid_fusion.md]
 
-Accuracy: each episode runs once, behind `SceneGraphObservation` with ``centroid="frame"``; a second `SceneGraph`
-with ``centroid="fused"`` reads the same camera frame after the reset and after every step (the experts act on
-the simulator's state, so both see one trajectory). On every step, for every visible node, the error is the
-distance from its centroid to the centre of its object's drawn geometry (``env.unwrapped.object_boxes()``, its
-world-frame bounding box, whose middle ``benchmarks/scene_graph.py`` measures against). The table gives the median
-and 90th percentile per task and object over the visible node-steps, and the fused median over the steps when the
-object is not held; ``held`` is the share of them with the object in the gripper (a carried object keeps moving, so
-its fused points restart often). ``never seen``: how far the object's box reaches beyond the fused points' box on
-its least-seen side (the median over the node-steps): a part that no view has shown, which no fusion can place.
-``fused restarts``: how often a node dropped its points (its object moved and no rigid motion of them explained
-the new view); ``fused moves tracked``: how often a move in view was tracked instead (`FusedCentres.tracks`).
+Accuracy: each episode runs once, behind `SceneGraphObservation` with ``centroid="frame"``; two more `SceneGraph`s,
+``centroid="fused"`` without and with the sizes, read the same camera frame after the reset and after every step
+(the experts act on the simulator's state, so all see one trajectory). On every step, for every visible node, the
+error is the distance from its centroid to the centre of its object's drawn geometry
+(``env.unwrapped.object_boxes()``, its world-frame bounding box, whose middle ``benchmarks/scene_graph.py``
+measures against). The table gives the median and 90th percentile per task and object over the visible
+node-steps, and the fused median over the steps when the object is not held; ``held`` is the share of them with
+the object in the gripper (a carried object keeps moving, so its fused points restart often). ``never seen``: how
+far the object's box reaches beyond the fused points' box on its least-seen side (the median over the node-steps):
+a part that no view has shown, which no fusion of the views alone can place. ``fused restarts``: how often a node
+dropped its points (its object moved and no rigid motion of them explained the new view); ``fused moves
+tracked``: how often a move in view was tracked instead (`FusedCentres.tracks`). ``sized``: the fused estimator
+with the sizes known.
 
 Cost: the graph's own update per step (detection, tracking, crops, centroids) for each estimator, against the task
 env's step: over the accuracy episodes (wall time), and in a tabletop scene with 16 toy apples in the start view,
@@ -52,20 +56,20 @@ TARGET_M = 0.03
 
 
 class Record:
-    """Per task and object: each visible node-step's errors (frame, fused), whether the object was held, and
-    how far the object reaches beyond the fused points on its least-seen side."""
+    """Per task and object: each visible node-step's errors (frame, fused, fused with sizes), whether the object
+    was held, and how far the object reaches beyond the fused points on its least-seen side."""
 
     def __init__(self):
-        self.errors: dict[tuple[str, str], list[tuple[float, float, bool, float]]] = defaultdict(list)
-        self.graph_s = {"frame": 0.0, "fused": 0.0}
+        self.errors: dict[tuple[str, str], list[tuple[float, float, bool, float, float]]] = defaultdict(list)
+        self.graph_s = {"frame": 0.0, "fused": 0.0, "sized": 0.0}
         self.env_s = 0.0
         self.steps = 0
         self.restarts = defaultdict(int)
         self.tracked = defaultdict(int)
 
 
-def episode(env: SceneGraphObservation, fused_graph, seed: int, record: Record, task: str) -> bool:
-    """One expert episode; both graphs' node errors go into `record`. Returns the episode's success."""
+def episode(env: SceneGraphObservation, fused_graph, sized_graph, seed: int, record: Record, task: str) -> bool:
+    """One expert episode; the three graphs' node errors go into `record`. Returns the episode's success."""
     base = env.unwrapped
     names = base.object_names
     timed = {"frame": 0.0}
@@ -83,9 +87,13 @@ def episode(env: SceneGraphObservation, fused_graph, seed: int, record: Record, 
         frame = env.adapter.read(env.env, obs)
         t0 = time.perf_counter()
         fused_graph.update(frame)
-        record.graph_s["fused"] += time.perf_counter() - t0
+        t1 = time.perf_counter()
+        sized_graph.update(frame)
+        record.graph_s["fused"] += t1 - t0
+        record.graph_s["sized"] += time.perf_counter() - t1
         boxes = base.object_boxes()
         fused_by_id = {n.instance_id: k for k, n in enumerate(fused_graph.nodes) if n.visible}
+        sized = {n.instance_id: n.centroid for n in sized_graph.nodes if n.visible}
         for i in np.flatnonzero(obs["sg_node_visible"]):
             node = env.nodes[i]
             k = fused_by_id.get(node.instance_id)
@@ -99,10 +107,12 @@ def episode(env: SceneGraphObservation, fused_graph, seed: int, record: Record, 
             unseen = np.nanmax(np.maximum(np.r_[f.lo[k] - lo, hi - f.hi[k]], 0.0), initial=0.0)
             record.errors[(task, name)].append((float(np.linalg.norm(obs["sg_node_centroid"][i] - truth)),
                                                 float(np.linalg.norm(fused_graph.nodes[k].centroid - truth)),
-                                                bool(base.holding(name)), float(unseen)))
+                                                bool(base.holding(name)), float(unseen),
+                                                float(np.linalg.norm(sized[node.instance_id] - truth))))
 
     def on_reset(obs, info):
         fused_graph.reset()
+        sized_graph.reset()
         observe(obs)
 
     try:
@@ -124,9 +134,11 @@ def accuracy(tasks: list[str], seeds: range, image_size: int) -> dict[str, Recor
         task = task_name(env_id)
         env = SceneGraphObservation(gym.make(env_id, image_size=image_size, **TASK_KWARGS.get(task, {})))
         fused_graph = scene_graph_for(env.adapter, replace(env.config, centroid="fused"), env_name(env))
+        sized_graph = scene_graph_for(env.adapter, replace(env.config, centroid="fused",
+                                                           sizes=env.unwrapped.object_sizes()), env_name(env))
         record = out[task] = Record()
         t0 = time.time()
-        wins = sum(episode(env, fused_graph, seed, record, task) for seed in seeds)
+        wins = sum(episode(env, fused_graph, sized_graph, seed, record, task) for seed in seeds)
         env.close()
         print(f"  {task}: {len(seeds)} episodes ({wins} succeeded), {record.steps} steps, {time.time() - t0:.0f} s",
               flush=True)
@@ -138,10 +150,11 @@ def cost(steps: int, num_toys: int = 16, image_size: int = 128) -> dict[str, flo
     same frames of the many-toys scene, the wrist camera swaying sideways (every view new, the toys in view)."""
     env = ManyToysEnv(num_toys=num_toys, image_size=image_size)
     wrappers = {m: SceneGraphObservation(env, max_nodes=num_toys, centroid=m) for m in ("frame", "fused")}
+    wrappers["sized"] = SceneGraphObservation(env, max_nodes=num_toys, centroid="fused", sizes=env.object_sizes())
     obs, _ = env.reset(seed=0)
     action = np.zeros(env.action_space.shape, np.float32)
     action[-1] = -1.0
-    cpu = {"env": 0.0, "frame": 0.0, "fused": 0.0}
+    cpu = {"env": 0.0, "frame": 0.0, "fused": 0.0, "sized": 0.0}
     nodes = {}
     for m, w in wrappers.items():
         w.graph.reset()
@@ -184,9 +197,9 @@ def main() -> None:
     records = accuracy(tasks, seeds, args.image_size)
     say()
     say("| task | object | visible node-steps | held | frame median | frame p90 | fused median | fused p90 | "
-        "fused median, not held | never seen | fused restarts | fused moves tracked |")
-    say("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    missed = []
+        "fused median, not held | never seen | fused restarts | fused moves tracked | sized median | sized p90 |")
+    say("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    missed = {"fused": [], "sized": []}
     for task, record in records.items():
         for (_, name), rows in sorted(record.errors.items()):
             e = np.array(rows)
@@ -196,24 +209,31 @@ def main() -> None:
             free_med = f"{np.median(free) * 100:.1f}" if len(free) else "-"
             say(f"| {task} | {name} | {len(e)} | {e[:, 2].mean():.0%} | {med[0]:.1f} | {p90[0]:.1f} | "
                 f"{med[1]:.1f} | {p90[1]:.1f} | {free_med} | {np.median(e[:, 3]) * 100:.1f} | "
-                f"{record.restarts[(task, name)]} | {record.tracked[(task, name)]} |")
-            if med[1] >= TARGET_M * 100:
-                missed.append(f"{task}/{name} ({med[1]:.1f} cm)")
+                f"{record.restarts[(task, name)]} | {record.tracked[(task, name)]} | "
+                f"{np.median(e[:, 4]) * 100:.1f} | {np.percentile(e[:, 4], 90) * 100:.1f} |")
+            for col, key in ((1, "fused"), (4, "sized")):
+                if np.median(e[:, col]) >= TARGET_M:
+                    missed[key].append(f"{task}/{name} ({np.median(e[:, col]) * 100:.1f} cm)")
     say()
-    say(f"fused median under {TARGET_M * 100:.0f} cm: "
-        + ("every object" if not missed else "all but " + ", ".join(missed)))
+    for key, label in (("fused", "fused"), ("sized", "fused with the sizes known")):
+        say(f"{label}: median under {TARGET_M * 100:.0f} cm for "
+            + ("every object" if not missed[key] else "all but " + ", ".join(missed[key])))
     say()
-    say("| task | env step ms | frame graph ms | frame / env | fused graph ms | fused / env |")
-    say("|---|---:|---:|---:|---:|---:|")
+    say("| task | env step ms | frame graph ms | frame / env | fused graph ms | fused / env | sized graph ms | "
+        "sized / env |")
+    say("|---|---:|---:|---:|---:|---:|---:|---:|")
     for task, r in records.items():
-        env_ms, fr, fu = (1e3 * v / r.steps for v in (r.env_s, r.graph_s["frame"], r.graph_s["fused"]))
-        say(f"| {task} | {env_ms:.2f} | {fr:.2f} | {fr / env_ms:.1%} | {fu:.2f} | {fu / env_ms:.1%} |")
+        env_ms, fr, fu, sz = (1e3 * v / r.steps for v in (r.env_s, r.graph_s["frame"], r.graph_s["fused"],
+                                                          r.graph_s["sized"]))
+        say(f"| {task} | {env_ms:.2f} | {fr:.2f} | {fr / env_ms:.1%} | {fu:.2f} | {fu / env_ms:.1%} | {sz:.2f} | "
+            f"{sz / env_ms:.1%} |")
     if args.cost_steps:
         c = cost(args.cost_steps)
         say()
         say(f"16 toys in view, 128x128, {args.cost_steps} steps, CPU time: env step {c['env']:.2f} ms; "
             f"frame {c['frame']:.2f} ms ({c['frame'] / c['env']:.1%} of the env step); "
-            f"fused {c['fused']:.2f} ms ({c['fused'] / c['env']:.1%})")
+            f"fused {c['fused']:.2f} ms ({c['fused'] / c['env']:.1%}); with the sizes known {c['sized']:.2f} ms "
+            f"({c['sized'] / c['env']:.1%})")
     if args.out:
         prov = provenance()
         head = ["# Node centres: the frame and fused estimators on expert episodes", "",

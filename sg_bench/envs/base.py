@@ -464,20 +464,33 @@ class MujocoTaskEnv(gym.Env):
                         break
         return out
 
+    def _object_corners(self, k: int) -> np.ndarray:
+        """(8 G, 3) world-frame corners of the boxes of object k's drawn geometry (all of it where none is drawn)."""
+        signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+        geoms = self._object_geoms[k]
+        drawn = geoms[self.model.geom_group[geoms] <= 2]
+        corners = []
+        for g in drawn if len(drawn) else geoms:
+            center, half = self.model.geom_aabb[g, :3], self.model.geom_aabb[g, 3:]
+            corners.append((center + signs * half) @ self.data.geom_xmat[g].reshape(3, 3).T + self.data.geom_xpos[g])
+        return np.concatenate(corners)
+
     def object_boxes(self) -> np.ndarray:
         """(K, 2, 3) world-frame bounding box (low corner, high corner) of each object's drawn geometry."""
         out = np.zeros((len(self._object_bodies), 2, 3))
-        signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
-        for k, geoms in enumerate(self._object_geoms):
-            drawn = geoms[self.model.geom_group[geoms] <= 2]
-            geoms = drawn if len(drawn) else geoms
-            corners = []
-            for g in geoms:
-                center, half = self.model.geom_aabb[g, :3], self.model.geom_aabb[g, 3:]
-                local = center + signs * half
-                corners.append(local @ self.data.geom_xmat[g].reshape(3, 3).T + self.data.geom_xpos[g])
-            pts = np.concatenate(corners)
+        for k in range(len(self._object_bodies)):
+            pts = self._object_corners(k)
             out[k] = pts.min(axis=0), pts.max(axis=0)
+        return out
+
+    def object_sizes(self) -> dict[str, tuple[float, float, float]]:
+        """Each object's size, as its model gives it: the extents (m) of its drawn geometry's box in its own
+        body's frame (x, y, z of the body: length and width in plan, and height for an upright object), the
+        same in every pose. For `SceneGraphConfig.sizes`."""
+        out = {}
+        for k, body in enumerate(self._object_body_ids):
+            pts = (self._object_corners(k) - self.data.xpos[body]) @ self.data.xmat[body].reshape(3, 3)
+            out[self.object_names[k + 1]] = tuple(float(v) for v in pts.max(axis=0) - pts.min(axis=0))
         return out
 
     def object_centers(self) -> np.ndarray:

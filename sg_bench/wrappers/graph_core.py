@@ -106,6 +106,12 @@ class SceneGraphConfig:
     the surface points of every view of the node so far (`sg_bench.wrappers.perception.fusion`), which converges
     on a large object's centre as more of it is seen, leaves a flat object on its surface, and starts again when
     the views say the object moved (``benchmarks/centroid_fusion.py`` measures both)."""
+    sizes: tuple[tuple[str, float, float, float], ...] = ()
+    """Known object sizes for ``centroid="fused"``: ``(entity, length, width, height)`` each (metres; length and
+    width of the object's upright box in plan, in either order), or a mapping ``{entity: (length, width,
+    height)}``, as a robot knows its fixtures from their models. A node of such an entity has its box completed
+    to that size on the sides no view bounded (`FusedCentres.completed`): what stays out of every view of a large
+    object (a shelf's top above the frame). Empty (the default): none is known."""
 
     detector: str = "ground_truth"
     """Who finds the objects: ``"ground_truth"`` (the simulator's instance segmentation, `GroundTruthDetector`)
@@ -121,6 +127,10 @@ class SceneGraphConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "drop", tuple(self.drop))
+        object.__setattr__(self, "sizes", _known_sizes(self.sizes))
+        if self.sizes and self.centroid != "fused":
+            raise ConfigError(f"sizes complete the fused node centres; centroid={self.centroid!r} does not use "
+                              "them: set centroid='fused' or leave sizes empty")
         if isinstance(self.image_size, list):
             object.__setattr__(self, "image_size", tuple(self.image_size))
         if not set(self.drop) <= set(DROPPABLE):
@@ -166,7 +176,7 @@ class SceneGraphConfig:
         for derived in ("memory", "drop", "warn_after"):
             out.pop(derived)
         for late, default in (("encoder", "crop"), ("edge_hold", 0.0), ("centroid", "frame"), ("noise", "oracle"),
-                              ("noise_seed", 0), ("detector", "ground_truth")):
+                              ("noise_seed", 0), ("detector", "ground_truth"), ("sizes", ())):
             if out[late] == default:  # the default before the field existed: caches built then keep their key
                 out.pop(late)
         if out.get("centroid") == "fused":
@@ -178,6 +188,25 @@ class SceneGraphConfig:
             raise ConfigError("a graph built with an encoder object has no reproducible config: the offline cache "
                               "needs encoder='crop' or 'dinov2:PATH'")
         return out
+
+
+def _known_sizes(sizes) -> tuple[tuple[str, float, float, float], ...]:
+    """`SceneGraphConfig.sizes` as sorted ``(entity, length, width, height)`` tuples, checked."""
+    rows = sizes.items() if isinstance(sizes, dict) else [(row[0], row[1:]) for row in sizes]
+    out = []
+    for row in rows:
+        name, dims = row
+        dims = () if isinstance(dims, (str, bytes)) or not hasattr(dims, "__len__") else tuple(dims)
+        if not isinstance(name, str) or len(dims) != 3 or not all(
+                isinstance(d, (int, float, np.integer, np.floating)) and not isinstance(d, (bool, np.bool_))
+                and np.isfinite(d) and d > 0 for d in dims):
+            raise ConfigError(f"sizes: {name!r}: {dims!r} should be an entity name and three positive sizes in "
+                              "metres (length, width, height), e.g. sizes={'microwave': (0.48, 0.56, 0.52)}")
+        out.append((name, *(float(d) for d in dims)))
+    names = [row[0] for row in out]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"sizes: an entity is given twice in {sorted(names)}: give one size per entity")
+    return tuple(sorted(out))
 
 
 LEARNED = "learned:"
@@ -276,6 +305,7 @@ class SceneGraph:
         """Seconds each stage of the last `update` took: detect, associate (tracking and new nodes), features
         (appearance and centroids of the nodes seen), assemble (the output arrays)."""
         self.appearance_key = "crop" if self.encoder.kind == "crop" else "embedding"
+        self._sizes = {name: dims for name, *dims in self.config.sizes}
         self._specs = None
         self.reset()
 
@@ -349,6 +379,8 @@ class SceneGraph:
                 continue
             self.nodes.append(Node(det.entity, det.instance_id))
             seen[len(self.nodes) - 1] = det
+            if self.fused is not None and self.entities[det.entity] in self._sizes:
+                self.fused.sizes[len(self.nodes) - 1] = self._sizes[self.entities[det.entity]]
             tracked_masks.append(det.mask)
         # Features of every node seen in this frame.
         t2 = time.perf_counter()

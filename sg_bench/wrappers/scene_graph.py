@@ -85,6 +85,9 @@ class SceneGraphObservation(gym.Wrapper):
         noise: perception noise between the detector and the graph, a level of
             `sg_bench.wrappers.perception.noise.NOISE_LEVELS` (``"oracle"``, the default: none; ``"mild"``,
             ``"realistic"``, ``"harsh"``), drawn per episode from the reset seed and `noise_seed`.
+        sizes: known object sizes ``{entity: (length, width, height)}`` (m), with ``centroid="fused"``: a node's
+            box is completed to its object's size on the sides no view has bounded (`SceneGraphConfig.sizes`;
+            an sg_bench env's own are ``env.unwrapped.object_sizes()``).
 
     ``self.config`` is the `SceneGraphConfig` of these settings (``from_config`` builds the wrapper from one;
     the offline graph cache takes the same object).
@@ -95,7 +98,7 @@ class SceneGraphObservation(gym.Wrapper):
                  extractor=None, detector=None, tracker="auto", encoder="crop", crop_size: int = 32,
                  keep_original: bool = True, image_size: int | tuple[int, int] | None = None,
                  min_pixels: int = 4, warn_after: int = 50, edge_hold: float = 0.0, centroid: str = "frame",
-                 noise: str = "oracle", noise_seed: int = 0):
+                 noise: str = "oracle", noise_seed: int = 0, sizes=()):
         super().__init__(env)
         tracker_obj = None if isinstance(tracker, str) else tracker
         self.config = SceneGraphConfig(
@@ -103,7 +106,7 @@ class SceneGraphObservation(gym.Wrapper):
             tau_m=tau_m, crop_size=crop_size, min_pixels=min_pixels,
             tracker=tracker if isinstance(tracker, str) else "auto", image_size=image_size, warn_after=warn_after,
             edge_hold=edge_hold, centroid=centroid, encoder=encoder if isinstance(encoder, str) else "custom",
-            noise=noise, noise_seed=noise_seed,
+            noise=noise, noise_seed=noise_seed, sizes=sizes,
             detector=detector if isinstance(detector, str) else ("ground_truth" if detector is None else "custom"))
         for name, value in (("encoder", encoder), ("detector", detector)):
             if value == "custom":

@@ -22,6 +22,7 @@ from sg_bench.wrappers.perception.fusion import (
     TRACK_SHARE,
     FrameView,
     FusedCentres,
+    beside,
     interior_points,
     register,
 )
@@ -687,6 +688,106 @@ def test_fused_points_are_cleared_at_reset():
     assert env.graph.fused.restarts.sum() == 0
     fresh, _ = SceneGraphObservation(FakeCameraEnv({"cube": (0.1, 0.1, 0.05, 0.1)}), centroid="fused").reset(seed=0)
     np.testing.assert_array_equal(again["sg_node_centroid"], fresh["sg_node_centroid"])
+
+
+def test_a_known_size_completes_a_box_on_the_sides_no_view_bounded():
+    # The plate (x in [0.7, 0.9], y in [0.1, 0.3]) first seen cut by the frame's right edge at x 0.8.
+    def plate_centre(sizes):
+        env = SceneGraphObservation(FakeCameraEnv(), centroid="fused", sizes=sizes)
+        env.reset(seed=0)
+        obs, *_ = env.step(np.array([0.3]))
+        plate = node_of(env, "plate")
+        return obs["sg_node_centroid"][plate], env.graph.fused.bound[plate]
+
+    known, bound = plate_centre({"plate": (0.2, 0.2, 0.02)})
+    assert list(bound) == [True, True, True, False, True, True], "the frame's edge cuts the plate's high x side"
+    assert abs(known[0] - 0.8) < 0.01 and abs(known[1] - 0.2) < 0.01, f"known size: {known}"
+    unknown, _ = plate_centre({})
+    assert unknown[0] < 0.77, "the setup: without the size, the centre of the part seen"
+    # A flat cube (x, y in [-0.1, 0.1]) partly under a plate held 30 cm high (x from 0.05): the cube's side there
+    # stays unbound.
+    env = SceneGraphObservation(FakeCameraEnv({"cube": (0.0, 0.0, 0.1, 0.02), "plate": (0.15, 0.0, 0.1, 0.3)}),
+                                centroid="fused", sizes={"cube": (0.2, 0.2, 0.02)})
+    obs, _ = env.reset(seed=0)
+    cube = node_of(env, "cube")
+    assert list(env.graph.fused.bound[cube][[0, 3]]) == [True, False]
+    assert abs(obs["sg_node_centroid"][cube][0]) < 0.01, obs["sg_node_centroid"][cube]
+    assert env.graph.fused.hi[cube][0] < 0.04, "the setup: the points end before the plate"
+
+
+def test_beside_marks_pixels_next_to_a_nearer_mask_or_the_frame_edge_only():
+    depth = np.full((32, 32), 2.0, np.float32)
+    label = np.zeros((32, 32), np.uint16)
+    label[8:24, 8:16], label[8:24, 16:24] = 1, 2  # node 0 to the left of node 1
+    depth[8:24, 16:24] = 1.0  # node 1 is nearer
+    view = FrameView(depth, label, np.zeros_like(label, bool), np.zeros_like(label, bool), np.eye(4),
+                     (32.0, 32.0, 16.0, 16.0))
+    near = beside(view)
+    assert near[12, 15] and near[12, 12] and not near[12, 9], "node 0's pixels within reach of the nearer node 1"
+    assert not near[12, 16:20].any(), "node 1 ends where it does: node 0 lies behind it"
+    assert near[0].all() and near[:, -1].all(), "the frame's edge"
+
+
+def test_completed_puts_a_known_plan_side_where_the_views_bounded_it():
+    # Points of a 0.40 x 0.10 x 0.30 box; the views bounded both x sides, the low y side and the bottom.
+    x, y, z = np.meshgrid(np.linspace(0, 0.4, 27), np.linspace(0, 0.1, 7), np.linspace(0, 0.3, 21))
+    points = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    fused = FusedCentres(max_nodes=1)
+    fused._add(np.zeros(len(points), np.int64), points)
+    fused.lo[0], fused.hi[0] = points.min(axis=0), points.max(axis=0)
+    fused.sizes[0] = (0.5, 0.4, 0.5)  # the 0.4 side along x, where both sides were seen: 0.5 along y
+    fused.bound[0] = [True, True, True, True, False, False]
+    lo, hi = (box[0] for box in fused.completed([0]))
+    np.testing.assert_allclose(lo, [0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(hi, [0.4, 0.5, 0.5], atol=1e-6)
+    fused.bound[0] = False  # no side bounded: the remainder half to each side, the centre where it was
+    lo, hi = (box[0] for box in fused.completed([0]))
+    np.testing.assert_allclose((lo + hi) / 2, [0.2, 0.05, 0.15], atol=1e-6)
+    # Every side bounded, the views along +x, 0.5 long: the front is what they saw, the rest is the hidden back.
+    fused.bound[0], fused.look[0], fused.sizes[0] = True, (1.0, 0.0), (0.1, 0.5, 0.3)
+    lo, hi = (box[0] for box in fused.completed([0]))
+    np.testing.assert_allclose(lo, [0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(hi, [0.5, 0.1, 0.3], atol=1e-6)
+
+
+def test_bad_known_sizes_are_refused_with_the_fix():
+    with pytest.raises(ValueError, match="set centroid='fused'"):
+        SceneGraphObservation(FakeCameraEnv(), sizes={"plate": (0.2, 0.2, 0.02)})
+    for bad in ({"plate": (0.2, -0.2, 0.02)}, {"plate": (0.2, 0.2)}, {"plate": "big"}, {"plate": (0.2, True, 1)}):
+        with pytest.raises(ValueError, match="three positive sizes in metres"):
+            SceneGraphObservation(FakeCameraEnv(), centroid="fused", sizes=bad)
+    with pytest.raises(ValueError, match="given twice"):
+        SceneGraphObservation(FakeCameraEnv(), centroid="fused", sizes=[("plate", 1, 1, 1), ("plate", 2, 2, 2)])
+    config = SceneGraphObservation(FakeCameraEnv(), centroid="fused", sizes={"plate": (0.2, 0.2, 0.02)}).config
+    assert config.sizes == (("plate", 0.2, 0.2, 0.02),)
+    assert config.memory_graph_fields()["sizes"] == (("plate", 0.2, 0.2, 0.02),)
+    assert "sizes" not in SceneGraphObservation(FakeCameraEnv(), centroid="fused").config.memory_graph_fields()
+
+
+def test_known_sizes_place_a_shelf_whose_top_no_view_shows():
+    # FeedGiraffe, seed 0: the bookshelf's top lies above the wrist camera's frame in every view (measured over
+    # seeds 0-2: 4.3 cm off at the median without its size, 0.6 cm with it; benchmarks/centroid_fusion.py).
+    errors = {}
+    for sizes in (False, True):
+        env = SceneGraphObservation(gym.make("sg_bench/FeedGiraffe-v0", image_size=64), centroid="fused")
+        if sizes:
+            env = SceneGraphObservation(gym.make("sg_bench/FeedGiraffe-v0", image_size=64), centroid="fused",
+                                        sizes=env.unwrapped.object_sizes())
+        base, out = env.unwrapped, []
+
+        def look(obs, env=env, base=base, out=out):
+            for i in np.flatnonzero(obs["sg_node_visible"]):
+                node = env.nodes[i]
+                if base.object_names[node.instance_id] == "bookshelf":
+                    truth = base.object_centers()[node.instance_id - 1]
+                    out.append(float(np.linalg.norm(obs["sg_node_centroid"][i] - truth)))
+
+        run_episode(env, make_expert(env), 0, on_reset=lambda obs, info, look=look: look(obs),
+                    on_step=lambda step, look=look: look(step.next_obs))
+        errors[sizes] = float(np.median(out))
+        env.close()
+    assert errors[False] > 0.03, f"the setup: {errors[False]:.3f} m without the size"
+    assert errors[True] < 0.015, f"{errors[True]:.3f} m with the size"
 
 
 def test_a_bad_centroid_estimator_is_refused_with_the_choices():

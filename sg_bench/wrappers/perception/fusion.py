@@ -6,7 +6,9 @@ of the world-frame surface points of every view so far and reports its centre, w
 centre as more of it comes into view and stays put while it is out of view. Nothing is pushed along the viewing
 ray, so a flat object stays on its surface. A compact object (a cup, a toy) seen from one side is completed: it is
 taken to be as deep as it is wide in plan, so its centre lies behind the middle of the surface seen
-(`FusedCentres.centres`). What no view shows of a large object (the top of a shelf above the frame) stays unknown.
+(`FusedCentres.centres`). What no view shows of a large object (the top of a shelf above the frame) stays
+unknown, unless the object's size is known (`SceneGraphConfig.sizes`, `FusedCentres.sizes`): its box is then
+completed to that size on the sides no view has bounded (`FusedCentres.completed`).
 
 Points come from a mask's interior only (`interior_points`): a mask's edge pixels can hold the depth of what lies
 beside or behind the object, and one such point would stretch the box for good.
@@ -103,6 +105,17 @@ TRACK_TOL_M = 0.01
 """A view's point lies on the moved voxels within this (m), plus half a voxel."""
 TRACK_SHARE = 0.5
 """Share of a view's points that must lie on the moved voxels for a registration to be kept."""
+BESIDE_PX = RIM_PX + 2
+"""A view bounds a side of a node's box only with points farther than this from the frame's edge and from every
+nearer mask (`beside`, `FusedCentres.bound`): nearer, the object may go on out of the frame or behind the other."""
+EDGE_PX = 1.5
+"""How far inside a mask's edge its interior points end (pixels): its edge pixels are dropped, and a pixel's point
+lies at its middle. A known size's remainder gives a bound side up to this much (`FusedCentres.completed`)."""
+OCCLUDER_M = 0.02
+"""Another mask counts as in front of a pixel (`beside`) where it is this much nearer to the camera (m)."""
+LOOK_SHARE = 0.5
+"""A known size's remainder along a horizontal axis whose two sides the views bounded goes to the side facing
+away from the views (the object's own hidden back) when their mean direction lies this much along that axis."""
 _AXIS_BITS = 18
 """Bits of each voxel index in a key (the node's index above them): +-2**17 voxels from the origin."""
 _NODE_SHIFT = 3 * _AXIS_BITS
@@ -194,6 +207,28 @@ class FrameView:
         k = intrinsics
         return cls(np.array(depth, np.float32), label, rim, depth_edges(depth, intrinsics), extrinsics,
                    (k[0, 0], k[1, 1], k[0, 2], k[1, 2]), bool(overlap))
+
+
+def beside(view: FrameView) -> np.ndarray:
+    """(H, W) bool: the pixels of `view` within `BESIDE_PX` of the frame's edge, or of where their mask meets
+    another one nearer to the camera by `OCCLUDER_M`: where what the view shows of an object may go on out of the
+    frame or behind another object. A mask that meets a farther one (a toy before a shelf) ends where its object
+    does. Only the nodes' masks are known occluders: what the detector does not name (the robot's own arm) is
+    not."""
+    label, depth = view.label, view.depth
+    hidden = np.zeros_like(label)  # a mask's pixels next to a nearer mask's, holding its label
+    for first, second in (((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
+                          ((slice(None, -1), slice(None)), (slice(1, None), slice(None)))):
+        la, lb, za, zb = label[first], label[second], depth[first], depth[second]
+        meet = (la != lb) & (la > 0) & (lb > 0)
+        behind = meet & (za > zb + OCCLUDER_M)
+        hidden[first][behind] = la[behind]
+        behind = meet & (zb > za + OCCLUDER_M)
+        hidden[second][behind] = lb[behind]
+    out = (cv2.dilate(hidden, np.ones((2 * BESIDE_PX + 1,) * 2, np.uint8)) == label) & (label > 0)
+    out[:BESIDE_PX] = out[-BESIDE_PX:] = True
+    out[:, :BESIDE_PX] = out[:, -BESIDE_PX:] = True
+    return out
 
 
 def depth_edges(depth: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
@@ -355,7 +390,8 @@ class FusedCentres:
     The voxels of all nodes live in one table sorted by key (the node's index in the top bits): ``keys`` and
     ``points`` (N, 3), the first point that fell into each voxel. Per node: its box (``lo``, ``hi``; NaN before any
     point) of every point since its last start, voxel side, last view, how often it started again (``restarts``)
-    and how often a move of it was tracked (``tracked``).
+    and how often a move of it was tracked (``tracked``); its known size (``sizes``: length, width, height of its
+    upright box, NaN where unknown; set by the caller) and which sides of its box a view bounded (``bound``).
     """
 
     def __init__(self, max_nodes: int, voxel: float = VOXEL_M, max_voxels: int = MAX_VOXELS):
@@ -377,6 +413,17 @@ class FusedCentres:
         self.look = np.zeros((n, 2))
         self._centre = np.full((n, 3), np.nan)
         self.last_view: list[FrameView | None] = [None] * n
+        self.sizes = np.full((n, 3), np.nan)
+        """(max_nodes, 3) the known size of each node's object: the length and width of its upright box in plan
+        (in either order) and its height (m); NaN: unknown (`completed`)."""
+        self.bound = np.zeros((n, 6), bool)
+        """(max_nodes, 6) whether a view bounded each side of the node's box (low x, y, z, high x, y, z): its
+        points reached that side away from the frame's edge and from other masks (`BESIDE_PX`)."""
+        self.turn = np.full(n, np.nan)
+        """(max_nodes,) the plan turn (rad) of each node's voxels' minimum-area rectangle; NaN until asked for
+        (`completed`) and again once its voxels change."""
+        self.pixel = np.zeros(n)
+        """(max_nodes,) the side of a pixel (m) at the node's median depth in its last view of known size."""
 
     # ------------------------------------------------------------------ queries
     def centre(self, node: int) -> np.ndarray | None:
@@ -399,7 +446,63 @@ class FusedCentres:
         complete = ((np.max(size, axis=1) <= COMPACT_M) & (size[:, 2] >= FLAT_SHARE * plan) & (norm > 0)
                     & (wide > deep))
         c[complete, :2] += ((wide - deep) / 2)[complete, None] * v[complete]
+        sized = np.flatnonzero(np.isfinite(self.sizes[nodes, 0]) & np.isfinite(c[:, 0]))
+        if len(sized):
+            lo, hi = self.completed(nodes[sized])
+            c[sized] = (lo + hi) / 2
         return c
+
+    def completed(self, nodes) -> tuple[np.ndarray, np.ndarray]:
+        """The boxes (low, high corners, (len(nodes), 3) each) of `nodes`, of known size (``sizes``) and with
+        points, completed to it: to the box that the object's upright box of that size spans in the world, turned
+        as the node's voxels lie in plan (their minimum-area rectangle), or as the world's axes where the points
+        fit those clearly better (a round object's rectangle lies any way). Along each axis where the points' box
+        is shorter, the remainder goes to the side no view bounded (``bound``), past the `EDGE_PX` pixels a bound
+        side takes, and half to each side where neither was; where both were, along a horizontal axis, to the
+        side facing away from the views (a box seen from its front hides its back), else nowhere. Which turn, and
+        which known plan side lies along its first axis: those whose world box the points fit best (none beyond
+        it, and its span where the views bounded both sides; "clearly": by a voxel); where both plan sides fit as
+        well (within a voxel), the box is the mean of the two completions."""
+        nodes = np.atleast_1d(np.asarray(nodes, np.int64))
+        for i in nodes[np.isnan(self.turn[nodes])]:
+            first, last = np.searchsorted(self.keys, [i << _NODE_SHIFT, (i + 1) << _NODE_SHIFT])
+            if last > first:
+                self.turn[i] = np.deg2rad(cv2.minAreaRect(self.points[first:last, :2].astype(np.float32))[2])
+        lo, hi = self.lo[nodes], self.hi[nodes]
+        seen, bound = hi - lo, self.bound[nodes]
+        length, width, height = self.sizes[nodes].T
+        # four candidates a node: the rectangle's turn or none, each known plan side along the first axis
+        turn = np.stack([self.turn[nodes], self.turn[nodes], np.zeros(len(nodes)), np.zeros(len(nodes))], 1)
+        a = np.stack([length, width, length, width], 1)
+        b = np.stack([width, length, width, length], 1)
+        cos, sin = np.abs(np.cos(turn)), np.abs(np.sin(turn))
+        spans = np.stack([cos * a + sin * b, sin * a + cos * b, np.repeat(height[:, None], 4, 1)], -1)
+        gap = spans[..., :2] - seen[:, None, :2]
+        both = bound[:, :3] & bound[:, 3:]
+        misfit = np.sum(np.maximum(-gap, 0.0) + np.abs(gap) * both[:, None, :2], axis=-1)
+        misfit[np.isnan(turn)] = np.inf  # no rectangle yet: the world's axes only
+        voxel = self.voxel[nodes, None]
+        axes = misfit[:, 2:].min(axis=1, keepdims=True) < misfit[:, :2].min(axis=1, keepdims=True) - voxel
+        misfit[:, :2][np.repeat(axes, 2, 1)] = np.inf  # the rectangle's turn unless the axes fit clearly better
+        misfit[:, 2:][np.repeat(~axes, 2, 1)] = np.inf
+        pick = misfit < misfit.min(axis=1, keepdims=True) + voxel
+        short = np.where(np.isnan(spans), 0.0, np.maximum(spans - seen[:, None], 0.0))
+        look = self.look[nodes] / np.maximum(np.hypot(*self.look[nodes].T), 1e-12)[:, None]
+        low, high = bound[:, None, :3], bound[:, None, 3:]
+        give = np.minimum(EDGE_PX * self.pixel[nodes, None, None], short / 2)  # a bound side's points end
+        give = np.where(low | high, give, short / 2)  # inside the mask's edge; an unbound pair halves it
+        rest = short - give * (low + high)
+        lo_c = lo[:, None] - give * low - rest * ~low * high
+        hi_c = hi[:, None] + give * high + rest * ~high * low
+        back = low & high
+        back[..., 2] = False  # the rest of a pair of bound sides: to the back, along a horizontal axis
+        along = np.c_[look, np.zeros(len(nodes))][:, None]
+        hi_c += rest * back * (along >= LOOK_SHARE)
+        lo_c -= rest * back * (along <= -LOOK_SHARE)
+        lo_c -= np.where(~low & ~high, give, 0.0)
+        hi_c += np.where(~low & ~high, give, 0.0)
+        weight = pick / pick.sum(axis=1, keepdims=True)
+        return (np.einsum("nk,nkd->nd", weight, lo_c), np.einsum("nk,nkd->nd", weight, hi_c))
 
     def voxel_count(self, node: int) -> int:
         lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
@@ -436,6 +539,8 @@ class FusedCentres:
         self.voxel[nodes] = self.base_voxel
         self.restarts[nodes] += 1
         self.look[nodes] = 0.0
+        self.bound[nodes] = False
+        self.turn[nodes] = np.nan
         self._centre[nodes] = np.nan
         for i in nodes:
             self.last_view[i] = None
@@ -476,6 +581,9 @@ class FusedCentres:
             moved[j] = not self.tracks(int(nodes[j]), points[owner == j], view)
         self.forget(nodes[moved])
         self._add(nodes[owner], points)
+        if np.isfinite(self.sizes[nodes, 0]).any():
+            self._bound(nodes, owner, points, beside(view)[rows[keep], cols[keep]], p_lo, p_hi,
+                        z[keep] * 2 * per_px)
         self.lo[nodes] = np.fmin(self.lo[nodes], p_lo)  # NaN (no box yet) gives way
         self.hi[nodes] = np.fmax(self.hi[nodes], p_hi)
         for i in nodes:
@@ -484,6 +592,28 @@ class FusedCentres:
         self.look[nodes] += ray / np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
         self._centre[nodes] = self.centres(nodes)
         return nodes
+
+    def _bound(self, nodes: np.ndarray, owner: np.ndarray, points: np.ndarray, near_edge: np.ndarray,
+               p_lo: np.ndarray, p_hi: np.ndarray, pixel: np.ndarray) -> None:
+        """Update ``bound`` of the nodes of known size among `nodes` from their new points (`points` of
+        ``nodes[owner]``, grouped by it; `near_edge` each: `beside`; boxes `p_lo`, `p_hi`; `pixel`: each point's
+        pixel side in metres), before their boxes take them in; ``pixel`` keeps the view's mean pixel side. A side
+        that the view extends by more than a voxel is bound when the view's points within a voxel of it include
+        one not near an edge; one the view reaches within a voxel, bound if it was or the view bounds it."""
+        voxel = self.voxel[nodes]
+        reach = np.c_[-p_lo, p_hi]  # each side's extreme, outwards
+        out = np.c_[-points, points]
+        hits = (out >= reach[owner] - voxel[owner, None]) & ~near_edge[:, None]
+        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        bounds = np.zeros((len(nodes), 6), bool)
+        bounds[owner[starts]] = np.logical_or.reduceat(hits, starts, axis=0)
+        held = np.c_[-self.lo[nodes], self.hi[nodes]]  # NaN before any point: every side grows
+        grows = ~(reach <= held + voxel[:, None])
+        sized = np.isfinite(self.sizes[nodes, 0])
+        new = np.where(grows, bounds, self.bound[nodes] | ((reach >= held - voxel[:, None]) & bounds))
+        self.bound[nodes[sized]] = new[sized]
+        count = np.bincount(owner, minlength=len(nodes))
+        self.pixel[nodes[sized]] = (np.bincount(owner, weights=pixel, minlength=len(nodes)) / count)[sized]
 
     def tracks(self, node: int, points: np.ndarray, view: FrameView) -> bool:
         """Whether a rigid motion of the node's voxels explains its new view (`points`, seen in `view`): `register`
@@ -509,6 +639,7 @@ class FusedCentres:
         self.points = np.concatenate([self.points[:lo], moved[first], self.points[hi:]])
         self.lo[node], self.hi[node] = moved.min(axis=0), moved.max(axis=0)
         self.look[node] = r[:2, :2] @ self.look[node]
+        self.turn[node] = np.nan
         self.tracked[node] += 1
         return True
 
@@ -573,7 +704,8 @@ class FusedCentres:
             new = self.keys[np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)] != keys
             if not new.any():
                 return
-            keys, points = keys[new], points[new]
+            keys, points, node = keys[new], points[new], node[new]
+        self.turn[np.unique(node)] = np.nan
         keys, first = np.unique(keys, return_index=True)
         at = np.searchsorted(self.keys, keys)
         self.keys = np.insert(self.keys, at, keys)
