@@ -23,7 +23,8 @@ with the sizes known.
 
 Cost: the graph's own update per step (detection, tracking, crops, centroids) for each estimator, against the task
 env's step: over the accuracy episodes (wall time), and in a tabletop scene with 16 toy apples in the start view,
-all named by the instruction, at 128x128 (CPU time of the process, both estimators on the same frames, alternated).
+all named by the instruction, at 128x128 (CPU time of the process; each estimator in passes of its own over the
+same trajectory, its update right after each env step, as in use: `cost`).
 """
 
 from __future__ import annotations
@@ -53,6 +54,8 @@ from sg_bench.wrappers.scene_graph import env_name, scene_graph_for  # noqa: E40
 TASK_KWARGS = {"CleanTable": {"num_toys": 3}}
 TARGET_M = 0.03
 """The fused estimator's target: a median error under 3 cm for every object."""
+COST_TARGET = 0.10
+"""The wrapper's target cost with 16 objects in view: under this share of the env step."""
 
 
 class Record:
@@ -146,34 +149,39 @@ def accuracy(tasks: list[str], seeds: range, image_size: int) -> dict[str, Recor
 
 
 def cost(steps: int, num_toys: int = 16, image_size: int = 128) -> dict[str, float]:
-    """CPU ms per step of the env step and of each estimator's graph update (adapter read included) on the
-    same frames of the many-toys scene, the wrist camera swaying sideways (every view new, the toys in view)."""
-    env = ManyToysEnv(num_toys=num_toys, image_size=image_size)
-    wrappers = {m: SceneGraphObservation(env, max_nodes=num_toys, centroid=m) for m in ("frame", "fused")}
-    wrappers["sized"] = SceneGraphObservation(env, max_nodes=num_toys, centroid="fused", sizes=env.object_sizes())
-    obs, _ = env.reset(seed=0)
-    action = np.zeros(env.action_space.shape, np.float32)
-    action[-1] = -1.0
-    cpu = {"env": 0.0, "frame": 0.0, "fused": 0.0, "sized": 0.0}
-    nodes = {}
-    for m, w in wrappers.items():
+    """CPU ms per step of the env step and of each estimator's graph update (adapter read included) in the
+    many-toys scene, the wrist camera swaying sideways (every view new, the toys in view). Each estimator has
+    passes of its own over the same trajectory (same seed and actions), its update right after each env step as
+    in use (a second update after the same step would find the caches warm); the passes run in the order frame,
+    fused, sized, sized, fused, frame, and each estimator's share is of the env steps of its own passes."""
+    out = {}
+    for m in ("frame", "fused", "sized", "sized", "fused", "frame"):
+        env = ManyToysEnv(num_toys=num_toys, image_size=image_size)
+        kw = {"centroid": "fused", "sizes": env.object_sizes()} if m == "sized" else {"centroid": m}
+        w = SceneGraphObservation(env, max_nodes=num_toys, **kw)
+        obs, _ = env.reset(seed=0)
         w.graph.reset()
-        nodes[m] = w._update(obs)[1]["sg_num_nodes"]
-    for t in range(steps):
-        action[1] = 0.15 * np.sin(2 * np.pi * t / 60)
-        t0 = time.process_time()
-        obs, *_ = env.step(action)
-        cpu["env"] += time.process_time() - t0
-        for m, w in wrappers.items():
+        w._update(obs)
+        action = np.zeros(env.action_space.shape, np.float32)
+        action[-1] = -1.0
+        env_s = graph_s = 0.0
+        for t in range(steps):
+            action[1] = 0.15 * np.sin(2 * np.pi * t / 60)
             t0 = time.process_time()
+            obs, *_ = env.step(action)
+            t1 = time.process_time()
             w._update(obs)
-            cpu[m] += time.process_time() - t0
-    for m, w in wrappers.items():
-        nodes[m] = int(np.sum([n.visible for n in w.nodes]))
-    env.close()
-    if len(set(nodes.values())) != 1 or nodes["frame"] != num_toys:
-        raise SystemExit(f"the cost scene should show {num_toys} nodes to both estimators, got {nodes}")
-    return {k: 1e3 * v / steps for k, v in cpu.items()}
+            env_s, graph_s = env_s + t1 - t0, graph_s + time.process_time() - t1
+        nodes = int(np.sum([n.visible for n in w.nodes]))
+        env.close()
+        if nodes != num_toys:
+            raise SystemExit(f"the cost scene should show {num_toys} nodes to every estimator, {m} saw {nodes}")
+        e, g = out.get(m, (0.0, 0.0))
+        out[m] = (e + env_s, g + graph_s)
+    res = {m: 1e3 * g / (2 * steps) for m, (_, g) in out.items()}
+    res.update({f"{m}_env": 1e3 * e / (2 * steps) for m, (e, _) in out.items()})
+    res["env"] = float(np.mean([res[f"{m}_env"] for m in out]))
+    return res
 
 
 def main() -> None:
@@ -230,10 +238,11 @@ def main() -> None:
     if args.cost_steps:
         c = cost(args.cost_steps)
         say()
-        say(f"16 toys in view, 128x128, {args.cost_steps} steps, CPU time: env step {c['env']:.2f} ms; "
-            f"frame {c['frame']:.2f} ms ({c['frame'] / c['env']:.1%} of the env step); "
-            f"fused {c['fused']:.2f} ms ({c['fused'] / c['env']:.1%}); with the sizes known {c['sized']:.2f} ms "
-            f"({c['sized'] / c['env']:.1%})")
+        share = {m: c[m] / c[f"{m}_env"] for m in ("frame", "fused", "sized")}
+        say(f"16 toys in view, 128x128, {args.cost_steps} steps a pass, two passes each, CPU time: env step "
+            f"{c['env']:.2f} ms; frame {c['frame']:.2f} ms ({share['frame']:.1%} of the env step); fused "
+            f"{c['fused']:.2f} ms ({share['fused']:.1%}); with the sizes known {c['sized']:.2f} ms "
+            f"({share['sized']:.1%}); target: under {COST_TARGET:.0%}")
     if args.out:
         prov = provenance()
         head = ["# Node centres: the frame and fused estimators on expert episodes", "",

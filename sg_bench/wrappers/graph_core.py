@@ -467,10 +467,15 @@ class SceneGraph:
         out["sg_node_entity"][:] = -1
         out["sg_node_last_seen"][:] = -1
         app = out[f"sg_node_{self.appearance_key}"]
-        for i, node in enumerate(self.nodes):
-            out["sg_node_mask"][i], out["sg_node_visible"][i] = 1, int(node.visible)
-            out["sg_node_entity"][i], out["sg_node_last_seen"][i] = node.entity, node.last_seen
-            out["sg_node_bbox"][i], out["sg_node_centroid"][i] = node.bbox, node.centroid + node.centroid_offset
+        nodes, n = self.nodes, len(self.nodes)
+        if n:
+            out["sg_node_mask"][:n] = 1
+            out["sg_node_visible"][:n] = [node.visible for node in nodes]
+            out["sg_node_entity"][:n] = [node.entity for node in nodes]
+            out["sg_node_last_seen"][:n] = [node.last_seen for node in nodes]
+            out["sg_node_bbox"][:n] = [node.bbox for node in nodes]
+            out["sg_node_centroid"][:n] = [node.centroid + node.centroid_offset for node in nodes]
+        for i, node in enumerate(nodes):
             if node.appearance is not None:
                 app[i] = node.appearance
         out[f"sg_root_{self.appearance_key}"] = np.asarray(self.encoder.encode_image(frame.rgb),

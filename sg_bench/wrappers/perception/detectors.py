@@ -63,13 +63,9 @@ class GroundTruthDetector:
                               "none: use a learned detector (GroundingDINODetector)")
         lut = self._entity_lut(frame, entities, entity_objects)
         seg = frame.segmentation
-        ids, counts = np.unique(seg, return_counts=True)
-        out = []
-        for iid, n in zip(ids.tolist(), counts.tolist(), strict=True):
-            if iid <= 0 or iid >= len(lut) or lut[iid] < 0 or n < self.min_pixels:
-                continue
-            out.append(Detection(seg == iid, int(lut[iid]), 1.0, iid))
-        return out
+        counts = np.bincount(seg[(seg > 0) & (seg < len(lut))], minlength=len(lut))  # pixels of each named id
+        return [Detection(seg == iid, int(lut[iid]), 1.0, iid)
+                for iid in np.flatnonzero((lut >= 0) & (counts >= self.min_pixels)).tolist()]
 
 
 class GroundingDINODetector:

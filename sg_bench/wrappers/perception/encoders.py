@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from sg_bench.errors import ConfigError
-from sg_bench.wrappers.perception.geometry import crop_resize, resize
+from sg_bench.wrappers.perception.geometry import crop_resize, crop_squares, resize
 
 
 class CropStore:
@@ -24,7 +24,8 @@ class CropStore:
         self.shape = (size, size, 3)
 
     def encode(self, rgb: np.ndarray, bboxes: list[np.ndarray], masks: list[np.ndarray]) -> list[np.ndarray]:
-        return [crop_resize(rgb, b, self.size) for b in bboxes]
+        squares = crop_squares(np.array(bboxes, np.float32), *rgb.shape[:2]).tolist() if bboxes else []
+        return [crop_resize(rgb, b, self.size, square=q) for b, q in zip(bboxes, squares, strict=True)]
 
     def encode_image(self, rgb: np.ndarray) -> np.ndarray:
         return resize(rgb, self.size)

@@ -165,7 +165,9 @@ class FrameView:
         node = label[rows, cols]
         order = np.argsort(node, kind="stable")
         rows, cols = rows[order], cols[order]
-        owner = np.searchsorted(np.array([i for i, _, _ in seen]) + 1, node[order])
+        position = np.zeros(max(i for i, _, _ in seen) + 2, np.intp)  # a label's position in `seen`
+        position[[i + 1 for i, _, _ in seen]] = np.arange(n)
+        owner = position[node[order]]
         z = self.depth[rows, cols]
         n_valid = np.bincount(owner, minlength=n)
         ok = n_valid >= MIN_POINTS
@@ -252,8 +254,8 @@ def judge(views: list[FrameView], frame: np.ndarray, node: np.ndarray, points: n
     where a pixel is wider than `coarse_m` at its depth (such a pixel can span an opening of the object, seen
     farther than its rim)."""
     past, agree = np.zeros(len(points), bool), np.zeros(len(points), bool)
-    slack = np.broadcast_to(slack, len(points))
-    coarse_m = np.broadcast_to(coarse_m, len(points))
+    slack = np.full(len(points), slack) if np.ndim(slack) == 0 else slack
+    coarse_m = np.full(len(points), coarse_m) if np.ndim(coarse_m) == 0 else coarse_m
     for g, v in enumerate(views):
         pick = np.flatnonzero(frame == g)
         if not len(pick):
@@ -470,13 +472,14 @@ class FusedCentres:
                 self.turn[i] = np.deg2rad(cv2.minAreaRect(self.points[first:last, :2].astype(np.float32))[2])
         lo, hi = self.lo[nodes], self.hi[nodes]
         seen, bound = hi - lo, self.bound[nodes]
-        length, width, height = self.sizes[nodes].T
+        height = self.sizes[nodes, 2]
         # four candidates a node: the rectangle's turn or none, each known plan side along the first axis
-        turn = np.stack([self.turn[nodes], self.turn[nodes], np.zeros(len(nodes)), np.zeros(len(nodes))], 1)
-        a = np.stack([length, width, length, width], 1)
-        b = np.stack([width, length, width, length], 1)
+        turn = np.zeros((len(nodes), 4))
+        turn[:, :2] = self.turn[nodes, None]
+        a, b = self.sizes[nodes][:, [0, 1, 0, 1]], self.sizes[nodes][:, [1, 0, 1, 0]]
         cos, sin = np.abs(np.cos(turn)), np.abs(np.sin(turn))
-        spans = np.stack([cos * a + sin * b, sin * a + cos * b, np.repeat(height[:, None], 4, 1)], -1)
+        spans = np.empty((len(nodes), 4, 3))
+        spans[..., 0], spans[..., 1], spans[..., 2] = cos * a + sin * b, sin * a + cos * b, height[:, None]
         gap = spans[..., :2] - seen[:, None, :2]
         both = bound[:, :3] & bound[:, 3:]
         misfit = np.sum(np.maximum(-gap, 0.0) + np.abs(gap) * both[:, None, :2], axis=-1)
@@ -496,13 +499,13 @@ class FusedCentres:
         hi_c = hi[:, None] + give * high + rest * ~high * low
         back = low & high
         back[..., 2] = False  # the rest of a pair of bound sides: to the back, along a horizontal axis
-        along = np.c_[look, np.zeros(len(nodes))][:, None]
+        along = np.concatenate([look, np.zeros((len(nodes), 1))], axis=1)[:, None]
         hi_c += rest * back * (along >= LOOK_SHARE)
         lo_c -= rest * back * (along <= -LOOK_SHARE)
         lo_c -= np.where(~low & ~high, give, 0.0)
         hi_c += np.where(~low & ~high, give, 0.0)
         weight = pick / pick.sum(axis=1, keepdims=True)
-        return (np.einsum("nk,nkd->nd", weight, lo_c), np.einsum("nk,nkd->nd", weight, hi_c))
+        return (weight[..., None] * lo_c).sum(axis=1), (weight[..., None] * hi_c).sum(axis=1)
 
     def voxel_count(self, node: int) -> int:
         lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
@@ -601,13 +604,13 @@ class FusedCentres:
         that the view extends by more than a voxel is bound when the view's points within a voxel of it include
         one not near an edge; one the view reaches within a voxel, bound if it was or the view bounds it."""
         voxel = self.voxel[nodes]
-        reach = np.c_[-p_lo, p_hi]  # each side's extreme, outwards
-        out = np.c_[-points, points]
+        reach = np.concatenate([-p_lo, p_hi], axis=1)  # each side's extreme, outwards
+        out = np.concatenate([-points, points], axis=1)
         hits = (out >= reach[owner] - voxel[owner, None]) & ~near_edge[:, None]
-        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        starts = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
         bounds = np.zeros((len(nodes), 6), bool)
         bounds[owner[starts]] = np.logical_or.reduceat(hits, starts, axis=0)
-        held = np.c_[-self.lo[nodes], self.hi[nodes]]  # NaN before any point: every side grows
+        held = np.concatenate([-self.lo[nodes], self.hi[nodes]], axis=1)  # NaN before any point: every side grows
         grows = ~(reach <= held + voxel[:, None])
         sized = np.isfinite(self.sizes[nodes, 0])
         new = np.where(grows, bounds, self.bound[nodes] | ((reach >= held - voxel[:, None]) & bounds))
@@ -651,8 +654,9 @@ class FusedCentres:
         known = ~np.isnan(self.lo[nodes, 0])
         if not known.any():
             return known, known
-        m = self.margin(nodes)[:, None]
-        apart = (known & ~(cut & self.large(nodes))
+        longest = np.max(self.hi[nodes] - self.lo[nodes], axis=-1)  # `margin` and `large` of each
+        m = np.maximum(APART_M, longest)[:, None]
+        apart = (known & ~(cut & (longest > LARGE_M))
                  & (np.any(p_hi < self.lo[nodes] - m, axis=1) | np.any(p_lo > self.hi[nodes] + m, axis=1)))
         n = len(nodes)
         # The node's voxels against the new view (view 0) ...

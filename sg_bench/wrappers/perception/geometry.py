@@ -149,14 +149,24 @@ def _interpolation(src_side: int, dst_side: int) -> int:
     return cv2.INTER_AREA if src_side >= dst_side else cv2.INTER_LINEAR
 
 
-def crop_resize(rgb: np.ndarray, bbox: np.ndarray, size: int, pad: float = 0.1) -> np.ndarray:
-    """Square crop (size, size, 3) uint8 around a normalised box, padded by `pad` (at least 4 px wide); image
-    edges are replicated where the square leaves the image; area interpolation when shrinking."""
-    h, w = rgb.shape[:2]
-    x0, x1, y0, y1 = bbox
+def crop_squares(bboxes: np.ndarray, h: int, w: int, pad: float = 0.1) -> np.ndarray:
+    """(N, 3) int: the square crop (row0, col0, side) round each normalised box of `bboxes` (N, 4) in an image of
+    (h, w), padded by `pad` (at least 4 px wide); it may leave the image (`crop_resize`)."""
+    b = np.asarray(bboxes, np.float32).reshape(-1, 4)
+    x0, x1, y0, y1 = b.T
     cx, cy = (x0 + x1) / 2 * w, (y0 + y1) / 2 * h
-    side = max(int(np.ceil(max((x1 - x0) * w, (y1 - y0) * h) * (1 + pad))), 4)
-    c0, r0 = int(np.floor(cx - side / 2)), int(np.floor(cy - side / 2))
+    side = np.maximum(np.ceil(np.maximum((x1 - x0) * w, (y1 - y0) * h) * (1 + pad)).astype(np.int64), 4)
+    half = (side / 2).astype(np.float32)  # exact; the corners in float32, as the box
+    return np.stack([np.floor(cy - half), np.floor(cx - half), side], 1).astype(np.int64)
+
+
+def crop_resize(rgb: np.ndarray, bbox: np.ndarray, size: int, pad: float = 0.1,
+                square: tuple[int, int, int] | None = None) -> np.ndarray:
+    """Square crop (size, size, 3) uint8 around a normalised box, padded by `pad` (at least 4 px wide); image
+    edges are replicated where the square leaves the image; area interpolation when shrinking. `square`: the
+    box's `crop_squares` row, when already known."""
+    h, w = rgb.shape[:2]
+    r0, c0, side = square if square is not None else crop_squares(bbox, h, w, pad)[0].tolist()
     c1, r1 = c0 + side, r0 + side
     patch = np.ascontiguousarray(rgb[max(r0, 0):min(r1, h), max(c0, 0):min(c1, w)])  # the box is in the image
     if r0 < 0 or c0 < 0 or r1 > h or c1 > w:
