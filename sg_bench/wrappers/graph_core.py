@@ -424,11 +424,12 @@ class SceneGraph:
         report their centres. A view with too few interior points to fuse (a sliver, a far object) gives its own
         centroid when the node has no points yet, or when that centroid lies far outside their box
         (`FusedCentres.holds`: the object moved, the points are dropped)."""
-        added = self.fused.update(frame.depth, frame.intrinsics, frame.extrinsics, frame.max_depth, seen).tolist()
+        added = self.fused.update(frame.depth, frame.intrinsics, frame.extrinsics, frame.max_depth, seen)
+        centres = dict(zip(added.tolist(), self.fused.reported(added), strict=True))
         for i, mask, window in seen:
             node = self.nodes[i]
-            if i in added:
-                node.centroid = self.fused.centre(i).astype(np.float32)
+            if i in centres:
+                node.centroid = centres[i]
                 continue
             centroid = robust_centroid(frame.depth, mask, frame.intrinsics, frame.extrinsics, frame.max_depth,
                                        window=window)

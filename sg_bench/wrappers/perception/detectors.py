@@ -64,8 +64,9 @@ class GroundTruthDetector:
         lut = self._entity_lut(frame, entities, entity_objects)
         seg = frame.segmentation
         counts = np.bincount(seg[(seg > 0) & (seg < len(lut))], minlength=len(lut))  # pixels of each named id
-        return [Detection(seg == iid, int(lut[iid]), 1.0, iid)
-                for iid in np.flatnonzero((lut >= 0) & (counts >= self.min_pixels)).tolist()]
+        ids = np.flatnonzero((lut >= 0) & (counts >= self.min_pixels))
+        masks = seg == ids[:, None, None]  # every mask in one pass
+        return [Detection(mask, int(lut[iid]), 1.0, iid) for iid, mask in zip(ids.tolist(), masks, strict=True)]
 
 
 class GroundingDINODetector:

@@ -161,19 +161,20 @@ class FrameView:
         inner[:, :-1] &= label[:, :-1] == label[:, 1:]
         inner[0] = inner[-1] = inner[:, 0] = inner[:, -1] = False
         inner &= (self.depth > 1e-4) & (self.depth < 0.999 * max_depth)  # a valid depth (NaN fails both)
-        rows, cols = np.nonzero(inner)
-        node = label[rows, cols]
-        order = np.argsort(node, kind="stable")
-        rows, cols = rows[order], cols[order]
+        flat = np.flatnonzero(inner)
+        node = label.ravel()[flat]
+        flat = flat[np.argsort(node, kind="stable")]
+        rows, cols = np.divmod(flat, label.shape[1])
         position = np.zeros(max(i for i, _, _ in seen) + 2, np.intp)  # a label's position in `seen`
         position[[i + 1 for i, _, _ in seen]] = np.arange(n)
-        owner = position[node[order]]
-        z = self.depth[rows, cols]
+        owner = position[label.ravel()[flat]]
+        z = self.depth.ravel()[flat]
         n_valid = np.bincount(owner, minlength=n)
         ok = n_valid >= MIN_POINTS
         median = np.zeros(n)
-        by_depth = np.argsort(owner + z / max_depth)  # each group's depths in order (0 <= z / max_depth < 1)
-        median[ok] = z[by_depth][(np.cumsum(n_valid) - n_valid + n_valid // 2)[ok]]
+        if ok.any():  # each group's middle depth: its place in the order of (group, depth) (0 <= z / max_depth < 1)
+            middle = (np.cumsum(n_valid) - n_valid + n_valid // 2)[ok]
+            median[ok] = z[np.argpartition(owner + z / max_depth, middle)[middle]]
         windows = np.array([window for _, _, window in seen], np.float64)
         apparent = (windows[:, 1] - windows[:, 0] + windows[:, 3] - windows[:, 2]) * per_px
         band = np.maximum(0.1, DEPTH_BAND * apparent * median)
@@ -218,16 +219,15 @@ def beside(view: FrameView) -> np.ndarray:
     does. Only the nodes' masks are known occluders: what the detector does not name (the robot's own arm) is
     not."""
     label, depth = view.label, view.depth
+    on, lifted = label > 0, depth + OCCLUDER_M
     hidden = np.zeros_like(label)  # a mask's pixels next to a nearer mask's, holding its label
     for first, second in (((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
                           ((slice(None, -1), slice(None)), (slice(1, None), slice(None)))):
-        la, lb, za, zb = label[first], label[second], depth[first], depth[second]
-        meet = (la != lb) & (la > 0) & (lb > 0)
-        behind = meet & (za > zb + OCCLUDER_M)
-        hidden[first][behind] = la[behind]
-        behind = meet & (zb > za + OCCLUDER_M)
-        hidden[second][behind] = lb[behind]
-    out = (cv2.dilate(hidden, np.ones((2 * BESIDE_PX + 1,) * 2, np.uint8)) == label) & (label > 0)
+        la, lb = label[first], label[second]
+        meet = (la != lb) & on[first] & on[second]
+        np.copyto(hidden[first], la, where=meet & (depth[first] > lifted[second]))
+        np.copyto(hidden[second], lb, where=meet & (depth[second] > lifted[first]))
+    out = (cv2.dilate(hidden, np.ones((2 * BESIDE_PX + 1,) * 2, np.uint8)) == label) & on
     out[:BESIDE_PX] = out[-BESIDE_PX:] = True
     out[:, :BESIDE_PX] = out[:, -BESIDE_PX:] = True
     return out
@@ -256,9 +256,11 @@ def judge(views: list[FrameView], frame: np.ndarray, node: np.ndarray, points: n
     past, agree = np.zeros(len(points), bool), np.zeros(len(points), bool)
     slack = np.full(len(points), slack) if np.ndim(slack) == 0 else slack
     coarse_m = np.full(len(points), coarse_m) if np.ndim(coarse_m) == 0 else coarse_m
+    grouped = len(frame) < 2 or bool(np.all(frame[1:] >= frame[:-1]))  # each view's points one run: slices
+    bounds = np.searchsorted(frame, np.arange(len(views) + 1)) if grouped else None
     for g, v in enumerate(views):
-        pick = np.flatnonzero(frame == g)
-        if not len(pick):
+        pick = slice(bounds[g], bounds[g + 1]) if grouped else np.flatnonzero(frame == g)
+        if (pick.stop - pick.start if grouped else len(pick)) == 0:
             continue
         t = v.extrinsics
         cam = (points[pick] - t[:3, 3]) @ t[:3, :3]
@@ -269,14 +271,14 @@ def judge(views: list[FrameView], frame: np.ndarray, node: np.ndarray, points: n
         z = np.where(front, z, 1.0)
         col = np.floor(fx * cam[:, 0] / z + cx)
         row = np.floor(fy * cam[:, 1] / z + cy)
-        inside = front & (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        inside = front & (np.minimum(row, col) >= 0) & (row < h) & (col < w)
         flat = np.where(inside, row * w + col, 0).astype(np.intp)
         seen = v.depth.ravel()[flat]
         own = inside & (v.label.ravel()[flat] == node[pick] + 1)
         pixel = z / fx
         edge = v.edge.ravel()[flat]
         on_own = own & ~edge & (pixel <= coarse_m[pick])
-        judged_off = ~own & ~edge & ~v.rim.ravel()[flat]  # off the node's mask, clear of rims and depth edges
+        judged_off = ~(own | edge | v.rim.ravel()[flat])  # off the node's mask, clear of rims and depth edges
         tol = FREE_TOL_M + slack[pick] + pixel
         past[pick] = inside & (seen > z + tol) & (on_own | judged_off)
         agree[pick] = on_own & (np.abs(seen - z) <= tol)
@@ -334,11 +336,12 @@ def _contradicted(which: np.ndarray, past: np.ndarray, agree: np.ndarray, n: int
 
 
 def spread(sizes: np.ndarray, most: int) -> np.ndarray:
-    """Which of ``sum(sizes)`` items (runs of `sizes` each) to keep: every k-th of a run, at most `most` a run."""
-    starts = np.cumsum(sizes) - sizes
-    stride = -(-sizes // most)
-    run = np.repeat(np.arange(len(sizes)), sizes)
-    return (np.arange(len(run)) - starts[run]) % np.maximum(stride, 1)[run] == 0
+    """Which of ``sum(sizes)`` items (runs of `sizes` each) to keep, in order: the indices of every k-th item of a
+    run, at most `most` a run."""
+    stride = np.maximum(-(-sizes // most), 1)
+    kept = -(-sizes // stride)
+    run = np.repeat(np.arange(len(sizes)), kept)
+    return (np.cumsum(sizes) - sizes)[run] + (np.arange(len(run)) - (np.cumsum(kept) - kept)[run]) * stride[run]
 
 
 def _voxel_keys(points: np.ndarray, voxel: np.ndarray, node: np.ndarray) -> np.ndarray:
@@ -432,6 +435,10 @@ class FusedCentres:
         """World-frame centre of the node (`centres`), or None before any point."""
         return None if np.isnan(self._centre[node, 0]) else self._centre[node].copy()
 
+    def reported(self, nodes: np.ndarray) -> np.ndarray:
+        """(len(nodes), 3) float32: the centres of `nodes` since their last update (NaN before any point)."""
+        return self._centre[nodes].astype(np.float32)
+
     def centres(self, nodes: np.ndarray) -> np.ndarray:
         """(len(nodes), 3) centres of the boxes of `nodes`. A compact node (box at most `COMPACT_M` long, not
         flat) is taken to be as deep as it is wide in plan: seen from one side, so that its box is shallower along
@@ -466,20 +473,21 @@ class FusedCentres:
         it, and its span where the views bounded both sides; "clearly": by a voxel); where both plan sides fit as
         well (within a voxel), the box is the mean of the two completions."""
         nodes = np.atleast_1d(np.asarray(nodes, np.int64))
-        for i in nodes[np.isnan(self.turn[nodes])]:
-            first, last = np.searchsorted(self.keys, [i << _NODE_SHIFT, (i + 1) << _NODE_SHIFT])
-            if last > first:
-                self.turn[i] = np.deg2rad(cv2.minAreaRect(self.points[first:last, :2].astype(np.float32))[2])
-        lo, hi = self.lo[nodes], self.hi[nodes]
+        stale = nodes[np.isnan(self.turn[nodes])]
+        if len(stale):
+            ends = np.searchsorted(self.keys, np.stack([stale << _NODE_SHIFT, (stale + 1) << _NODE_SHIFT], 1))
+            for i, (first, last) in zip(stale.tolist(), ends.tolist(), strict=True):
+                if last > first:
+                    self.turn[i] = np.deg2rad(cv2.minAreaRect(self.points[first:last, :2].astype(np.float32))[2])
+        lo, hi, sizes = self.lo[nodes], self.hi[nodes], self.sizes[nodes]
         seen, bound = hi - lo, self.bound[nodes]
-        height = self.sizes[nodes, 2]
         # four candidates a node: the rectangle's turn or none, each known plan side along the first axis
         turn = np.zeros((len(nodes), 4))
         turn[:, :2] = self.turn[nodes, None]
-        a, b = self.sizes[nodes][:, [0, 1, 0, 1]], self.sizes[nodes][:, [1, 0, 1, 0]]
+        a, b = sizes[:, [0, 1, 0, 1]], sizes[:, [1, 0, 1, 0]]
         cos, sin = np.abs(np.cos(turn)), np.abs(np.sin(turn))
         spans = np.empty((len(nodes), 4, 3))
-        spans[..., 0], spans[..., 1], spans[..., 2] = cos * a + sin * b, sin * a + cos * b, height[:, None]
+        spans[..., 0], spans[..., 1], spans[..., 2] = cos * a + sin * b, sin * a + cos * b, sizes[:, 2, None]
         gap = spans[..., :2] - seen[:, None, :2]
         both = bound[:, :3] & bound[:, 3:]
         misfit = np.sum(np.maximum(-gap, 0.0) + np.abs(gap) * both[:, None, :2], axis=-1)
@@ -490,21 +498,24 @@ class FusedCentres:
         misfit[:, 2:][np.repeat(~axes, 2, 1)] = np.inf
         pick = misfit < misfit.min(axis=1, keepdims=True) + voxel
         short = np.where(np.isnan(spans), 0.0, np.maximum(spans - seen[:, None], 0.0))
-        look = self.look[nodes] / np.maximum(np.hypot(*self.look[nodes].T), 1e-12)[:, None]
+        half = short / 2
         low, high = bound[:, None, :3], bound[:, None, 3:]
-        give = np.minimum(EDGE_PX * self.pixel[nodes, None, None], short / 2)  # a bound side's points end
-        give = np.where(low | high, give, short / 2)  # inside the mask's edge; an unbound pair halves it
-        rest = short - give * (low + high)
-        lo_c = lo[:, None] - give * low - rest * ~low * high
-        hi_c = hi[:, None] + give * high + rest * ~high * low
+        either = low | high
+        # a bound side's points end inside the mask's edge; an unbound pair halves the remainder
+        give = np.where(either, np.minimum(EDGE_PX * self.pixel[nodes, None, None], half), half)
+        rest = short - give * either
+        look = self.look[nodes] / np.maximum(np.hypot(*self.look[nodes].T), 1e-12)[:, None]
         back = low & high
         back[..., 2] = False  # the rest of a pair of bound sides: to the back, along a horizontal axis
+        lo_c = lo[:, None] - give * low - rest * (~low & high)
+        hi_c = hi[:, None] + give * high + rest * (~high & low)
         along = np.concatenate([look, np.zeros((len(nodes), 1))], axis=1)[:, None]
-        hi_c += rest * back * (along >= LOOK_SHARE)
-        lo_c -= rest * back * (along <= -LOOK_SHARE)
-        lo_c -= np.where(~low & ~high, give, 0.0)
-        hi_c += np.where(~low & ~high, give, 0.0)
-        weight = pick / pick.sum(axis=1, keepdims=True)
+        hi_c += rest * (back & (along >= LOOK_SHARE))
+        lo_c -= rest * (back & (along <= -LOOK_SHARE))
+        unbound = np.where(either, 0.0, give)
+        lo_c -= unbound
+        hi_c += unbound
+        weight = pick / np.count_nonzero(pick, axis=1)[:, None]
         return (weight[..., None] * lo_c).sum(axis=1), (weight[..., None] * hi_c).sum(axis=1)
 
     def voxel_count(self, node: int) -> int:
@@ -606,7 +617,7 @@ class FusedCentres:
         voxel = self.voxel[nodes]
         reach = np.concatenate([-p_lo, p_hi], axis=1)  # each side's extreme, outwards
         out = np.concatenate([-points, points], axis=1)
-        hits = (out >= reach[owner] - voxel[owner, None]) & ~near_edge[:, None]
+        hits = (out >= (reach - voxel[:, None])[owner]) & ~near_edge[:, None]
         starts = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
         bounds = np.zeros((len(nodes), 6), bool)
         bounds[owner[starts]] = np.logical_or.reduceat(hits, starts, axis=0)
@@ -651,32 +662,33 @@ class FusedCentres:
         """Per node of `nodes`: whether its new points (`points` of ``nodes[owner]``, boxes `p_lo`, `p_hi`, seen
         in `view`; `cut`: reaching the frame's edge) say that its object moved, and whether they lie far apart
         from its box (a jump, not a move in view)."""
-        known = ~np.isnan(self.lo[nodes, 0])
+        lo, hi = self.lo[nodes], self.hi[nodes]
+        known = ~np.isnan(lo[:, 0])
         if not known.any():
             return known, known
-        longest = np.max(self.hi[nodes] - self.lo[nodes], axis=-1)  # `margin` and `large` of each
+        longest = np.max(hi - lo, axis=-1)  # `margin` and `large` of each
         m = np.maximum(APART_M, longest)[:, None]
-        apart = (known & ~(cut & (longest > LARGE_M))
-                 & (np.any(p_hi < self.lo[nodes] - m, axis=1) | np.any(p_lo > self.hi[nodes] + m, axis=1)))
+        apart = known & ~(cut & (longest > LARGE_M)) & ((p_hi < lo - m) | (p_lo > hi + m)).any(axis=1)
         n = len(nodes)
         # The node's voxels against the new view (view 0) ...
         idx, own = self._judged_voxels(nodes, known)
         # ... and the new points against each node's last view (views 1..).
-        pick = known[owner] & spread(np.bincount(owner, minlength=n), JUDGED_POINTS)
-        views, slot, last = [view], {}, np.zeros(n, np.intp)
-        for j in np.flatnonzero(known):  # a node with points has a last view; nodes seen together share it
-            v = self.last_view[nodes[j]]
+        pick = spread(np.bincount(owner, minlength=n), JUDGED_POINTS)
+        pick = pick[known[owner[pick]]]
+        views, slot = [view], {}
+        for v in [self.last_view[i] for i in nodes[known].tolist()]:  # nodes seen together share their last view
             if id(v) not in slot:
                 slot[id(v)] = len(views)
                 views.append(v)
-            last[j] = slot[id(v)]
-        voxel = np.concatenate([self.voxel[nodes[own]], self.voxel[nodes[owner[pick]]]])
-        past, agree = judge(views, np.concatenate([np.zeros(len(own), np.intp), last[owner[pick]]]),
-                            np.concatenate([nodes[own], nodes[owner[pick]]]),
+        last = np.zeros(n, np.intp)
+        last[known] = [slot[id(self.last_view[i])] for i in nodes[known].tolist()]
+        which = np.concatenate([own, owner[pick]])
+        voxel = self.voxel[nodes[which]]
+        past, agree = judge(views, np.concatenate([np.zeros(len(own), np.intp), last[owner[pick]]]), nodes[which],
                             np.concatenate([self.points[idx], points[pick]]),
-                            slack=np.concatenate([0.5 * self.voxel[nodes[own]], np.zeros(int(pick.sum()))]),
+                            slack=np.concatenate([0.5 * voxel[:len(own)], np.zeros(len(pick))]),
                             coarse_m=COARSE_VOXELS * voxel)
-        return apart | (known & _contradicted(np.concatenate([own, owner[pick]]), past, agree, n)), apart
+        return apart | (known & _contradicted(which, past, agree, n)), apart
 
     def _judged_voxels(self, nodes: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The voxels the motion check projects of each node of `nodes` with `known` points: `JUDGED_POINTS` of
@@ -684,10 +696,10 @@ class FusedCentres:
         node_of = self.keys >> _NODE_SHIFT
         first = np.searchsorted(node_of, nodes)
         count = np.where(known, np.searchsorted(node_of, nodes, side="right") - first, 0)
-        own = np.repeat(np.arange(len(nodes)), count)
-        idx = np.arange(len(own)) - np.repeat(np.cumsum(count) - count, count) + first[own]
-        keep = spread(count, JUDGED_POINTS)
-        return idx[keep], own[keep]
+        keep = spread(count, JUDGED_POINTS)  # positions in the nodes' runs of the table, one after another
+        ends = np.cumsum(count)
+        own = np.searchsorted(ends, keep, side="right")
+        return keep - (ends - count)[own] + first[own], own
 
     def _gone(self, nodes: np.ndarray, view: FrameView) -> np.ndarray:
         """Per node of `nodes` seen in `view` too thinly to add points (a door seen edge-on, a sliver): whether the
