@@ -25,6 +25,7 @@ from sg_bench.wrappers.perception.fusion import (
     beside,
     interior_points,
     register,
+    spread,
 )
 from sg_bench.wrappers.perception.geometry import (
     backproject,
@@ -726,6 +727,20 @@ def test_beside_marks_pixels_next_to_a_nearer_mask_or_the_frame_edge_only():
     assert near[12, 15] and near[12, 12] and not near[12, 9], "node 0's pixels within reach of the nearer node 1"
     assert not near[12, 16:20].any(), "node 1 ends where it does: node 0 lies behind it"
     assert near[0].all() and near[:, -1].all(), "the frame's edge"
+
+
+def test_spread_keeps_every_kth_item_of_each_run_at_most_most_a_run():
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        sizes, most = rng.integers(0, 300, rng.integers(1, 20)), int(rng.integers(1, 100))
+        kept = spread(sizes, most)
+        starts = np.cumsum(sizes) - sizes
+        for k, (start, size) in enumerate(zip(starts, sizes, strict=True)):
+            mine = kept[(kept >= start) & (kept < start + size)] - start
+            stride = max(-(-size // most), 1)
+            np.testing.assert_array_equal(mine, np.arange(0, size, stride), err_msg=f"run {k} of {sizes}, {most}")
+            assert len(mine) <= most
+        assert np.all(np.diff(kept) > 0)  # in order, each once
 
 
 def test_completed_puts_a_known_plan_side_where_the_views_bounded_it():

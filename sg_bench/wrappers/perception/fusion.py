@@ -400,8 +400,8 @@ class FusedCentres:
     """
 
     def __init__(self, max_nodes: int, voxel: float = VOXEL_M, max_voxels: int = MAX_VOXELS):
-        if max_nodes > 1 << (63 - _NODE_SHIFT):
-            raise ValueError(f"max_nodes={max_nodes}: a voxel key holds at most {1 << (63 - _NODE_SHIFT)} nodes")
+        if max_nodes >= 1 << (63 - _NODE_SHIFT):  # the key past the last node's must fit too
+            raise ValueError(f"max_nodes={max_nodes}: a voxel key holds at most {(1 << (63 - _NODE_SHIFT)) - 1} nodes")
         self.max_nodes, self.base_voxel, self.max_voxels = max_nodes, voxel, max_voxels
         self.reset()
 
@@ -693,9 +693,8 @@ class FusedCentres:
     def _judged_voxels(self, nodes: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The voxels the motion check projects of each node of `nodes` with `known` points: `JUDGED_POINTS` of
         each at most, evenly spread; (their indices in ``points``, their node's position in `nodes`)."""
-        node_of = self.keys >> _NODE_SHIFT
-        first = np.searchsorted(node_of, nodes)
-        count = np.where(known, np.searchsorted(node_of, nodes, side="right") - first, 0)
+        first, last = np.searchsorted(self.keys, np.stack([nodes << _NODE_SHIFT, (nodes + 1) << _NODE_SHIFT]))
+        count = np.where(known, last - first, 0)
         keep = spread(count, JUDGED_POINTS)  # positions in the nodes' runs of the table, one after another
         ends = np.cumsum(count)
         own = np.searchsorted(ends, keep, side="right")
@@ -726,14 +725,17 @@ class FusedCentres:
         at = np.searchsorted(self.keys, keys)
         self.keys = np.insert(self.keys, at, keys)
         self.points = np.insert(self.points, at, points[first], axis=0)
-        node_of = self.keys >> _NODE_SHIFT
-        big = np.flatnonzero(np.bincount(node_of, minlength=self.max_nodes) > self.max_voxels)
+        big = np.flatnonzero(self._voxel_counts() > self.max_voxels)
         while len(big):
             self.voxel[big] *= 2
+            node_of = self.keys >> _NODE_SHIFT
             coarse = np.isin(node_of, big)
             keys = self.keys.copy()
             keys[coarse] = _voxel_keys(self.points[coarse], self.voxel[node_of[coarse]], node_of[coarse])
             self.keys, first = np.unique(keys, return_index=True)
             self.points = self.points[first]
-            node_of = self.keys >> _NODE_SHIFT
-            big = np.flatnonzero(np.bincount(node_of, minlength=self.max_nodes) > self.max_voxels)
+            big = np.flatnonzero(self._voxel_counts() > self.max_voxels)
+
+    def _voxel_counts(self) -> np.ndarray:
+        """(max_nodes,) how many voxels each node holds."""
+        return np.diff(np.searchsorted(self.keys, np.arange(self.max_nodes + 1, dtype=np.int64) << _NODE_SHIFT))
