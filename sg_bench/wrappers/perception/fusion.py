@@ -257,13 +257,14 @@ def judge(views: list[FrameView], frame: np.ndarray, node: np.ndarray, points: n
     slack = np.full(len(points), slack) if np.ndim(slack) == 0 else slack
     coarse_m = np.full(len(points), coarse_m) if np.ndim(coarse_m) == 0 else coarse_m
     grouped = len(frame) < 2 or bool(np.all(frame[1:] >= frame[:-1]))  # each view's points one run: slices
-    bounds = np.searchsorted(frame, np.arange(len(views) + 1)) if grouped else None
+    ends = np.searchsorted(frame, np.arange(len(views) + 1)) if grouped else None
     for g, v in enumerate(views):
-        pick = slice(bounds[g], bounds[g + 1]) if grouped else np.flatnonzero(frame == g)
-        if (pick.stop - pick.start if grouped else len(pick)) == 0:
+        pick = slice(ends[g], ends[g + 1]) if grouped else np.flatnonzero(frame == g)
+        mine = points[pick]
+        if not len(mine):
             continue
         t = v.extrinsics
-        cam = (points[pick] - t[:3, 3]) @ t[:3, :3]
+        cam = (mine - t[:3, 3]) @ t[:3, :3]
         fx, fy, cx, cy = v.params
         h, w = v.depth.shape
         z = cam[:, 2]
