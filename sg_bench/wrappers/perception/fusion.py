@@ -617,11 +617,11 @@ class FusedCentres:
         one not near an edge; one the view reaches within a voxel, bound if it was or the view bounds it."""
         voxel = self.voxel[nodes]
         reach = np.concatenate([-p_lo, p_hi], axis=1)  # each side's extreme, outwards
-        out = np.concatenate([-points, points], axis=1)
-        hits = (out >= (reach - voxel[:, None])[owner]) & ~near_edge[:, None]
+        clear = np.where(near_edge[:, None], -np.inf, np.concatenate([-points, points], axis=1))  # not near an edge
         starts = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
         bounds = np.zeros((len(nodes), 6), bool)
-        bounds[owner[starts]] = np.logical_or.reduceat(hits, starts, axis=0)
+        bounds[owner[starts]] = (np.maximum.reduceat(clear, starts, axis=0)
+                                 >= (reach - voxel[:, None])[owner[starts]])  # a clear point within a voxel of it
         held = np.concatenate([-self.lo[nodes], self.hi[nodes]], axis=1)  # NaN before any point: every side grows
         grows = ~(reach <= held + voxel[:, None])
         sized = np.isfinite(self.sizes[nodes, 0])
