@@ -30,6 +30,7 @@ from sg_bench.wrappers.perception.fusion import (
 from sg_bench.wrappers.perception.geometry import (
     backproject,
     crop_resize,
+    crop_squares,
     erode,
     mask_window,
     mean_point,
@@ -812,6 +813,17 @@ def test_a_bad_centroid_estimator_is_refused_with_the_choices():
         SceneGraphObservation(FakeCameraEnv(), centroid="fused", edge_hold=0.05)
     assert "centroid" not in SceneGraphObservation(FakeCameraEnv()).config.memory_graph_fields()
     assert SceneGraphObservation(FakeCameraEnv(), centroid="fused").config.memory_graph_fields()["centroid"] == "fused"
+
+
+def test_crop_squares_pads_each_box_to_a_square_that_may_leave_the_image():
+    boxes = np.array([[0.25, 0.5, 0.5, 0.625],  # 16 x 8 px in 64 x 64: 16 * 1.1 -> 18, centred on (36, 24)
+                      [0.5, 0.51, 0.5, 0.51],  # under a pixel: at least 4 px
+                      [0.0, 0.1, 0.0, 0.1]])  # at the corner: the square starts outside the image
+    np.testing.assert_array_equal(crop_squares(boxes, 64, 64), [[27, 15, 18], [30, 30, 4], [-1, -1, 8]])
+    np.testing.assert_array_equal(crop_squares(boxes[2], 48, 64), [[-2, -1, 8]])  # 6.4 x 4.8 px, centre (2.4, 3.2)
+    rgb = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    for box, square in zip(boxes, crop_squares(boxes, 48, 64).tolist(), strict=True):  # the batch, box by box
+        np.testing.assert_array_equal(crop_resize(rgb, box, 8, square=square), crop_resize(rgb, box, 8))
 
 
 def test_image_ops_use_area_interpolation_and_replicate_edges():
