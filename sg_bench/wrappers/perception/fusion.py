@@ -476,8 +476,8 @@ class FusedCentres:
         nodes = np.atleast_1d(np.asarray(nodes, np.int64))
         stale = nodes[np.isnan(self.turn[nodes])]
         if len(stale):
-            ends = np.searchsorted(self.keys, np.stack([stale << _NODE_SHIFT, (stale + 1) << _NODE_SHIFT], 1))
-            for i, (first, last) in zip(stale.tolist(), ends.tolist(), strict=True):
+            firsts, ends = self._runs(stale)
+            for i, first, last in zip(stale.tolist(), firsts.tolist(), ends.tolist(), strict=True):
                 if last > first:
                     self.turn[i] = np.deg2rad(cv2.minAreaRect(self.points[first:last, :2].astype(np.float32))[2])
         lo, hi, sizes = self.lo[nodes], self.hi[nodes], self.sizes[nodes]
@@ -520,8 +520,13 @@ class FusedCentres:
         return (weight[..., None] * lo_c).sum(axis=1), (weight[..., None] * hi_c).sum(axis=1)
 
     def voxel_count(self, node: int) -> int:
-        lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
-        return int(hi - lo)
+        first, last = self._runs(np.array([node]))
+        return int(last[0] - first[0])
+
+    def _runs(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where the voxels of each of `nodes` lie in the sorted table: (first, end) indices, one run a node."""
+        nodes = np.asarray(nodes, np.int64)
+        return tuple(np.searchsorted(self.keys, np.stack([nodes << _NODE_SHIFT, (nodes + 1) << _NODE_SHIFT])))
 
     def margin(self, nodes) -> np.ndarray:
         """How far outside the boxes of `nodes` a view shows their objects elsewhere: `APART_M`, or the box's
@@ -635,7 +640,7 @@ class FusedCentres:
         them onto the points; kept when `TRACK_SHARE` of the points then lie on the moved voxels and the view does
         not see through them (`judge`). A kept motion moves every voxel of the node, its box and its views'
         direction with it (counted in ``tracked``)."""
-        lo, hi = np.searchsorted(self.keys, [node << _NODE_SHIFT, (node + 1) << _NODE_SHIFT])
+        lo, hi = (int(e[0]) for e in self._runs(np.array([node])))
         if hi - lo < MIN_JUDGED:
             return False
         held, voxel = self.points[lo:hi], float(self.voxel[node])
@@ -694,7 +699,7 @@ class FusedCentres:
     def _judged_voxels(self, nodes: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The voxels the motion check projects of each node of `nodes` with `known` points: `JUDGED_POINTS` of
         each at most, evenly spread; (their indices in ``points``, their node's position in `nodes`)."""
-        first, last = np.searchsorted(self.keys, np.stack([nodes << _NODE_SHIFT, (nodes + 1) << _NODE_SHIFT]))
+        first, last = self._runs(nodes)
         count = np.where(known, last - first, 0)
         keep = spread(count, JUDGED_POINTS)  # positions in the nodes' runs of the table, one after another
         ends = np.cumsum(count)
@@ -739,4 +744,5 @@ class FusedCentres:
 
     def _voxel_counts(self) -> np.ndarray:
         """(max_nodes,) how many voxels each node holds."""
-        return np.diff(np.searchsorted(self.keys, np.arange(self.max_nodes + 1, dtype=np.int64) << _NODE_SHIFT))
+        first, end = self._runs(np.arange(self.max_nodes))
+        return end - first
