@@ -29,6 +29,7 @@ import platform
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 SCENARIOS = {
@@ -60,15 +61,21 @@ SCENARIOS = {
     "HeatUpTeaBodyStopDart": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
     # HeatUpTeaLong with HeatUpTea's best recipe: the base frame and varied stops
     "HeatUpTeaLongBodyStop": ("sg_bench/HeatUpTeaLong-v0", {"state_frame": "body"}),
+    # ...and the state through a symlog before its normalisation (the resolution probe: 1 cm beside 28 m)
+    "HeatUpTeaLongBodyStopSymlog": ("sg_bench/HeatUpTeaLong-v0", {"state_frame": "body"}),
+    "HeatUpTeaBodyStopSymlog": ("sg_bench/HeatUpTea-v0", {"state_frame": "body"}),
 }
 EXPERT_OPTIONS = {"ThrowTrashStop": {"stop": "varied"}, "HeatUpTeaStop": {"stop": "varied"},
                   "ThrowTrashBodyStop": {"stop": "varied"}, "HeatUpTeaBodyStop": {"stop": "varied"},
                   "HeatUpTeaBodyStopAll": {"stop": "varied_all"}, "HeatUpTeaBodyStopHandle": {"stop": "varied"},
-                  "HeatUpTeaBodyStopDart": {"stop": "varied"}, "HeatUpTeaLongBodyStop": {"stop": "varied"}}
+                  "HeatUpTeaBodyStopDart": {"stop": "varied"}, "HeatUpTeaLongBodyStop": {"stop": "varied"},
+                  "HeatUpTeaLongBodyStopSymlog": {"stop": "varied"}, "HeatUpTeaBodyStopSymlog": {"stop": "varied"}}
 """The scripted expert's options (`sg-bench collect --expert-option`) of the scenarios that collect with any."""
 ACTION_NOISE = {"HeatUpTeaBodyStopDart": 0.1}
 """The execution noise (`sg-bench collect --action-noise`) of the scenarios whose demos are DART-style: 0.1 is the
 most at which HeatUpTea's expert still succeeded on every seed (`benchmarks/expert_noise.py`; 0.2: 1 of 6)."""
+OBS_OPTIONS = {"HeatUpTeaLongBodyStopSymlog": {"state_symlog": 0.5}, "HeatUpTeaBodyStopSymlog": {"state_symlog": 0.5}}
+"""The agent's `ObsConfig` fields that a scenario changes from the quick recipe's (0.5 m: the arm's reach)."""
 DEMOS = 200
 RUN_LOGS = ("evals.csv", "loss.csv", "config.json", "command.json", "sessions.csv")
 
@@ -107,6 +114,8 @@ def run(args) -> int:
     every = max(args.steps // args.evals, 1)
     cfg = make_config("oracle_state", "quick", steps=args.steps, eval_every=every, checkpoint_every=every,
                       seed=args.seed)
+    if args.scenario in OBS_OPTIONS:
+        cfg = replace(cfg, obs=replace(cfg.obs, **OBS_OPTIONS[args.scenario]))
     out.mkdir(parents=True, exist_ok=True)
     (out / "command.json").write_text(json.dumps({"argv": sys.argv, "commit": _commit(),
                                                    "machine": platform.node(), "processor": platform.processor()}))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -61,6 +62,11 @@ class ObsConfig:
     frame (the Spot envs' ``state_frame``): the training data's state is rebuilt by replaying each demo in an env
     built with it, and the evaluation env is built with it, so one env's code gives both. The same information,
     an object's offset from the robot read directly instead of through the base pose."""
+    state_symlog: float = _added(0.0)
+    """0: the privileged ``state`` is min-max normalised as it is. A scale ``s`` > 0 (in the state's units, metres
+    for positions): each of its dimensions passes through ``sign(x) * ln(1 + |x| / s)`` first, so that a 1 cm
+    offset near the robot keeps its resolution beside a range of tens of metres (HeatUpTeaLong's 24-28 m walk in
+    the base frame). Monotone per dimension: the same information, resolved where it is small."""
 
     def __post_init__(self):
         _check(self.obs_mode in OBS_MODES, f"obs_mode={self.obs_mode!r}: use one of {OBS_MODES}")
@@ -78,6 +84,12 @@ class ObsConfig:
         _check(self.state_frame in STATE_FRAMES, f"state_frame={self.state_frame!r}: use one of {STATE_FRAMES}")
         _check(self.state_frame == "world" or "state" in self.lowdim_keys,
                f"state_frame={self.state_frame!r} turns the privileged state, but 'state' is not in lowdim_keys "
+               f"{list(self.lowdim_keys)}")
+        _check(isinstance(self.state_symlog, (int, float)) and not isinstance(self.state_symlog, bool)
+               and math.isfinite(self.state_symlog) and self.state_symlog >= 0,
+               f"state_symlog={self.state_symlog!r}: give 0 (linear) or a positive scale in the state's units")
+        _check(self.state_symlog == 0 or "state" in self.lowdim_keys,
+               f"state_symlog={self.state_symlog} scales the privileged state, but 'state' is not in lowdim_keys "
                f"{list(self.lowdim_keys)}")
 
     @property

@@ -266,6 +266,8 @@ class TrainingData:
             out[key] = {"min": data.min(0).reshape(self.shapes[key]), "max": data.max(0).reshape(self.shapes[key])}
         if self.cfg.obs.proprio_drop:
             out["proprio"]["keep"] = self.proprio_keep()
+        if self.cfg.obs.state_symlog:
+            out["state"]["symlog"] = np.float64(self.cfg.obs.state_symlog)
         if self.cfg.encoder.kind == "scene_graph":
             pts = np.concatenate([e["sg_node_centroid"][e["sg_node_mask"] > 0] for e in self.train_eps])
             if len(pts) == 0:
