@@ -33,7 +33,7 @@ def checkpoint_payload(agent, dataset: dict[str, Any], ema_state: dict | None = 
         "config": config_to_dict(agent.cfg),
         "dataset": dict(dataset),
         "shapes": {k: list(v) for k, v in agent.shapes.items()},
-        "stats": {k: {s: np.asarray(a).tolist() for s, a in v.items()} for k, v in agent.normalizer.stats().items()},
+        "stats": {k: {s: np.asarray(a).tolist() for s, a in v.items()} for k, v in agent.stats().items()},
         "model": {k: v.detach().clone() for k, v in agent.state_dict().items()},  # a copy: EMA swaps weights in place
         "ema": ema_state,
         **training,

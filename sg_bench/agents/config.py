@@ -67,6 +67,13 @@ class ObsConfig:
     for positions): each of its dimensions passes through ``sign(x) * ln(1 + |x| / s)`` first, so that a 1 cm
     offset near the robot keeps its resolution beside a range of tens of metres (HeatUpTeaLong's 24-28 m walk in
     the base frame). Monotone per dimension: the same information, resolved where it is small."""
+    centroid_frame: str = _added("world")
+    """The frame of the graph nodes' centroids as the agent reads them: ``"world"`` (the wrapper's, the paper's:
+    anchored by odometry), or ``"body"``: each centroid re-expressed in the robot base's frame from the odometry
+    pose in ``proprio`` (its ``base_pose`` part; the Spot tasks), in training and at test alike. The same
+    information: a remembered node's world centroid, seen from where the robot stands now."""
+    centroid_symlog: float = _added(0.0)
+    """``state_symlog`` for the graph nodes' centroids (0: linear)."""
 
     def __post_init__(self):
         _check(self.obs_mode in OBS_MODES, f"obs_mode={self.obs_mode!r}: use one of {OBS_MODES}")
@@ -85,12 +92,23 @@ class ObsConfig:
         _check(self.state_frame == "world" or "state" in self.lowdim_keys,
                f"state_frame={self.state_frame!r} turns the privileged state, but 'state' is not in lowdim_keys "
                f"{list(self.lowdim_keys)}")
-        _check(isinstance(self.state_symlog, (int, float)) and not isinstance(self.state_symlog, bool)
-               and math.isfinite(self.state_symlog) and self.state_symlog >= 0,
-               f"state_symlog={self.state_symlog!r}: give 0 (linear) or a positive scale in the state's units")
+        for name in ("state_symlog", "centroid_symlog"):
+            value = getattr(self, name)
+            _check(isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                   and value >= 0, f"{name}={value!r}: give 0 (linear) or a positive scale in the data's units")
         _check(self.state_symlog == 0 or "state" in self.lowdim_keys,
                f"state_symlog={self.state_symlog} scales the privileged state, but 'state' is not in lowdim_keys "
                f"{list(self.lowdim_keys)}")
+        _check(self.centroid_frame in STATE_FRAMES,
+               f"centroid_frame={self.centroid_frame!r}: use one of {STATE_FRAMES}")
+        located = self.scene_graph and "centroid" not in dict(self.graph_kwargs).get("drop", ())
+        _check((self.centroid_frame == "world" and self.centroid_symlog == 0) or located,
+               f"centroid_frame={self.centroid_frame!r}, centroid_symlog={self.centroid_symlog}: the agent reads no "
+               "graph centroids (scene_graph=False or drop holds 'centroid'); leave them at 'world' and 0")
+        odometry = "proprio" in self.lowdim_keys and "base_pose" not in self.proprio_drop
+        _check(self.centroid_frame == "world" or odometry,
+               "centroid_frame='body' reads the base's odometry pose from 'proprio': keep 'proprio' in lowdim_keys "
+               f"{list(self.lowdim_keys)} and 'base_pose' out of proprio_drop {list(self.proprio_drop)}")
 
     @property
     def graph(self) -> dict[str, Any]:

@@ -31,6 +31,7 @@ from tqdm import tqdm
 import sg_bench  # noqa: F401  (registers the env ids)
 from sg_bench.agents.config import AgentConfig
 from sg_bench.agents.encoders.scene_graph import graph_keys
+from sg_bench.agents.frames import BASE_POSE_AT, centroids_in_base_frame
 from sg_bench.data.graph_cache import SceneGraphConfig, graph_episode
 from sg_bench.data.store import EpisodeStore
 from sg_bench.envs import proprio_parts
@@ -269,11 +270,34 @@ class TrainingData:
         if self.cfg.obs.state_symlog:
             out["state"]["symlog"] = np.float64(self.cfg.obs.state_symlog)
         if self.cfg.encoder.kind == "scene_graph":
-            pts = np.concatenate([e["sg_node_centroid"][e["sg_node_mask"] > 0] for e in self.train_eps])
+            at = self.base_pose_at() if self.cfg.obs.centroid_frame == "body" else None
+            pts = np.concatenate([self._centroids(e, at)[e["sg_node_mask"] > 0] for e in self.train_eps])
             if len(pts) == 0:
                 raise ValueError(f"{self.path}: no graph node was ever present; the graph is empty")
             out["sg_node_centroid"] = {"min": pts.min(0), "max": pts.max(0)}
+            if at is not None:
+                out["sg_node_centroid"][BASE_POSE_AT] = np.int64(at)
+            if self.cfg.obs.centroid_symlog:
+                out["sg_node_centroid"]["symlog"] = np.float64(self.cfg.obs.centroid_symlog)
         return out
+
+    @staticmethod
+    def _centroids(episode: dict[str, np.ndarray], at: int | None) -> np.ndarray:
+        """An episode's node centroids as the agent reads them: the world's, or the base frame's (`at`)."""
+        if at is None:
+            return episode["sg_node_centroid"]
+        return centroids_in_base_frame(*(torch.as_tensor(episode[k]) for k in ("sg_node_centroid", "sg_node_mask",
+                                                                                "proprio")), at).numpy()
+
+    def base_pose_at(self) -> int:
+        """Where the base's odometry pose (x, y, yaw) sits in ``proprio`` (its ``base_pose`` part)."""
+        parts = proprio_parts(self.env_id, self.env_kwargs) or ()
+        names = [name for name, _ in parts]
+        if "base_pose" not in names:
+            raise ConfigError(f"obs.centroid_frame='body': {self.env_id}'s proprio has no base_pose part (its parts: "
+                              f"{names or 'unnamed'}); the base frame needs a mobile base (the Spot tasks), use "
+                              "obs.centroid_frame=world")
+        return sum(size for _, size in parts[:names.index("base_pose")])
 
     def proprio_keep(self) -> np.ndarray:
         """(D,) bool: the ``proprio`` dimensions the agent sees: all but the parts named in ``obs.proprio_drop``."""

@@ -547,6 +547,77 @@ def test_each_observation_kind_trains_and_acts_in_every_task(env_id, method, tas
     env.close()
 
 
+def test_base_frame_centroids_are_the_spot_envs_own_body_frame():
+    """`centroids_in_base_frame` from the world positions and the proprio's odometry pose gives what a Spot env
+    built with ``state_frame="body"`` reports for the same objects; absent nodes stay 0."""
+    import gymnasium as gym
+
+    from sg_bench.agents.frames import centroids_in_base_frame
+
+    spot = "sg_bench/ThrowTrash-v0"
+    world, body = gym.make(spot, obs_mode="state"), gym.make(spot, obs_mode="state", state_frame="body")
+    parts = world.unwrapped.proprio_parts()
+    at = sum(size for name, size in parts[:[n for n, _ in parts].index("base_pose")])
+    (w, _), (b, _) = world.reset(seed=4), body.reset(seed=4)
+    action = world.action_space.sample() * 0
+    action[:3] = [0.8, 0.3, 0.5]  # walk and turn, so that the base is off the origin and turned
+    for _ in range(30):
+        (w, *_), (b, *_) = world.step(action), body.step(action)
+    world.close(), body.close()
+    n = len(w["state"]) // 7
+    pos = torch.as_tensor(w["state"][:7 * n].reshape(n, 7)[:, :3])
+    got = centroids_in_base_frame(pos, torch.ones(n), torch.as_tensor(w["proprio"]), at)
+    np.testing.assert_allclose(got.numpy(), b["state"][:7 * n].reshape(n, 7)[:, :3], atol=1e-4)
+    assert abs(float(w["proprio"][at + 2])) > 0.1 and np.abs(got.numpy() - pos.numpy()).max() > 0.5
+    hidden = centroids_in_base_frame(pos, torch.tensor([1.0] + [0.0] * (n - 1)), torch.as_tensor(w["proprio"]), at)
+    assert torch.equal(hidden[1:], torch.zeros(n - 1, 3)) and torch.equal(hidden[0], got[0])
+
+
+def test_a_graph_agent_reads_base_frame_centroids_in_training_and_at_test(task_stores, store, tmp_path):
+    from sg_bench.agents.frames import centroids_in_base_frame
+
+    spot = "sg_bench/ThrowTrash-v0"
+    cfg = override_config(smoke("scene_graph", steps=2, checkpoint_every=2),
+                          ["obs.centroid_frame=body", "obs.centroid_symlog=0.5"])
+    data = TrainingData(task_stores[spot], cfg)
+    stats = data.stats()["sg_node_centroid"]
+    at = int(stats["base_pose_at"])
+    assert at == 10  # arm (6), gripper (1), base velocity (3), then the base pose
+    ep = data.train_eps[0]
+    turned = centroids_in_base_frame(*(torch.as_tensor(ep[k]) for k in ("sg_node_centroid", "sg_node_mask",
+                                                                        "proprio")), at).numpy()
+    present = ep["sg_node_mask"] > 0
+    assert stats["min"].tolist() <= turned[present].min(0).tolist() and np.isclose(turned[present].min(0),
+                                                                                    stats["min"]).any()
+    train(cfg, task_stores[spot], tmp_path / "run", progress=False)
+    agent = Agent.from_checkpoint(tmp_path / "run" / "last.pt", env_id=spot)
+    assert agent.base_pose_at == 10 and float(agent.stats()["sg_node_centroid"]["symlog"]) == 0.5
+    env = make_eval_env(agent.cfg, spot, image_size=32)
+    obs, _ = env.reset(seed=100_000)
+    action = env.action_space.sample() * 0
+    action[:3] = [0.8, 0.3, 0.5]  # off the origin and turned: the frames differ
+    for _ in range(20):
+        obs, *_ = env.step(action)
+    batch = {k: torch.as_tensor(np.asarray(v))[None, None] for k, v in obs.items()}
+    seen = agent._normalized(batch)["sg_node_centroid"][0, 0]
+    want = agent.normalizer.normalize("sg_node_centroid", centroids_in_base_frame(
+        batch["sg_node_centroid"], batch["sg_node_mask"], batch["proprio"].float(), 10))[0, 0]
+    assert torch.allclose(seen, want) and not torch.allclose(
+        seen, agent.normalizer.normalize("sg_node_centroid", batch["sg_node_centroid"].float())[0, 0])
+    agent.reset(seed=0)
+    assert np.isfinite(agent.select_action(obs)).all()
+    env.close()
+    with pytest.raises(ConfigError, match="has no base_pose part"):
+        TrainingData(store, cfg).stats()
+    for bad, why in ((["obs.centroid_frame=body", "obs.scene_graph=false", "obs.graph_kwargs=[]"], "reads no graph"),
+                     (["obs.centroid_symlog=0.5", 'obs.graph_kwargs=[["drop", ["centroid"]], ["memory", true]]'],
+                      "reads no graph"),
+                     (["obs.centroid_frame=body", 'obs.proprio_drop=["base_pose"]'], "out of proprio_drop"),
+                     (["obs.centroid_frame=up"], "use one of")):
+        with pytest.raises(ConfigError, match=why):
+            override_config(smoke("scene_graph"), bad)
+
+
 def test_graph_methods_train_and_act_on_frozen_dinov2_features(store, tmp_path):
     """The paper tier's appearance: a local DINOv2 checkpoint (a tiny random one here), cached by the offline graph
     pass under its own key, projected per token by the encoder; the eval wrapper builds the same encoder."""
@@ -798,6 +869,38 @@ def test_a_keep_mask_hides_dimensions_whatever_their_value():
         norm.unnormalize("proprio", x)
     with pytest.raises(ValueError, match="keep mask for 'proprio' has shape"):
         Normalizer({"proprio": {"min": np.zeros(3), "max": np.ones(3), "keep": np.ones(2, bool)}})
+
+
+def test_a_symlog_scale_resolves_small_values_beside_a_wide_range():
+    norm = Normalizer({"state": {"min": np.array([-28.0, -1.0]), "max": np.array([28.0, 1.0]), "symlog": 0.5}})
+    x = torch.tensor([[-28.0, -1.0], [28.0, 1.0], [0.0, 0.0], [0.01, 0.5]])
+    got = norm.normalize("state", x).numpy()
+    # by hand: sign(x) ln(1 + |x| / 0.5), then min-max over the ends' images
+    np.testing.assert_allclose(got[:3], [[-1, -1], [1, 1], [0, 0]], atol=1e-6)
+    np.testing.assert_allclose(got[3], [np.log1p(0.02) / np.log1p(56.0), np.log1p(1.0) / np.log1p(2.0)], rtol=1e-5)
+    assert got[3, 0] > 10 * 0.01 / 28.0  # 1 cm near 0 spans over 10x more of the range than it does linearly
+    again = Normalizer(norm.stats())
+    assert float(again.stats()["state"]["symlog"]) == 0.5
+    assert torch.equal(again.normalize("state", x), norm.normalize("state", x))
+    with pytest.raises(ValueError, match="never unnormalised"):
+        norm.unnormalize("state", x)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="give a positive scale"):
+            Normalizer({"state": {"min": np.zeros(1), "max": np.ones(1), "symlog": bad}})
+
+
+def test_the_state_symlog_trains_into_the_checkpoint_and_is_refused_where_it_cannot_apply(store, tmp_path):
+    cfg = make_config("oracle_state", "smoke", val_episodes=1, steps=3, checkpoint_every=3)
+    train(override_config(cfg, ["obs.state_symlog=0.5"]), store, tmp_path, progress=False)
+    agent = Agent.from_checkpoint(tmp_path / "last.pt")
+    assert agent.cfg.obs.state_symlog == 0.5
+    assert float(agent.normalizer.stats()["state"]["symlog"]) == 0.5
+    assert "symlog" not in agent.normalizer.stats()["proprio"]
+    for bad in (-0.5, float("inf"), True):
+        with pytest.raises(ConfigError, match="give 0 \\(linear\\) or a positive scale"):
+            ObsConfig(lowdim_keys=("state",), obs_mode="state", state_symlog=bad)
+    with pytest.raises(ConfigError, match="'state' is not in lowdim_keys"):
+        ObsConfig(lowdim_keys=("proprio",), state_symlog=0.5)
 
 
 def test_the_proprio_parts_are_the_proprio_in_order():

@@ -28,6 +28,7 @@ from sg_bench.agents.diffusion.unet import ConditionalUnet1D
 from sg_bench.agents.encoders import build_encoder, image_keys
 from sg_bench.agents.encoders.appearance import APPEARANCE_KEYS
 from sg_bench.agents.encoders.scene_graph import graph_keys
+from sg_bench.agents.frames import BASE_POSE_AT, centroids_in_base_frame
 from sg_bench.errors import ConfigError
 
 FROZEN_FEATURES = "frozen_features"
@@ -96,7 +97,15 @@ class DiffusionAgent(nn.Module):
         if need:
             raise KeyError(f"{cfg.method}: normalisation statistics missing for {need}; compute them over the training "
                            "data (TrainingData.stats)")
-        self.normalizer = Normalizer({k: stats[k] for k in ("action", *self.norm_keys)})
+        self.base_pose_at = None
+        if cfg.obs.centroid_frame == "body":
+            at = stats.get("sg_node_centroid", {}).get(BASE_POSE_AT)
+            if at is None:
+                raise KeyError(f"{cfg.method}: obs.centroid_frame='body' needs the base pose's place in proprio "
+                               f"(stats['sg_node_centroid'][{BASE_POSE_AT!r}], from TrainingData.stats)")
+            self.base_pose_at = int(np.asarray(at))
+        self.normalizer = Normalizer({k: {s: v for s, v in stats[k].items() if s != BASE_POSE_AT}
+                                      for k in ("action", *self.norm_keys)})
         self.encoder = build_encoder(cfg, self.shapes)
         if cfg.encoder.frozen_from:
             self.encoder.requires_grad_(False)
@@ -162,7 +171,18 @@ class DiffusionAgent(nn.Module):
             feat = self.encoder(self._normalized(obs))
         return feat.flatten(1) if self.cfg.diffusion.backbone == "unet" else feat
 
+    def stats(self) -> dict[str, dict[str, np.ndarray]]:
+        """The statistics this agent was built from (for checkpoints): the normaliser's, and where the base pose
+        sits in ``proprio`` when the centroids are read in the base frame."""
+        out = self.normalizer.stats()
+        if self.base_pose_at is not None:
+            out["sg_node_centroid"][BASE_POSE_AT] = np.int64(self.base_pose_at)
+        return out
+
     def _normalized(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        if self.base_pose_at is not None and "sg_node_centroid" in obs:
+            obs = dict(obs, sg_node_centroid=centroids_in_base_frame(obs["sg_node_centroid"], obs["sg_node_mask"],
+                                                                      obs["proprio"], self.base_pose_at))
         return {k: (self.normalizer.normalize(k, v.float()) if k in self.norm_keys else v) for k, v in obs.items()
                 if k in self.obs_keys or k in APPEARANCE_KEYS}
 
