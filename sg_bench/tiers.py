@@ -104,6 +104,12 @@ class Tier:
     """The frame of the privileged-state method's object poses on the mobile-base tasks (the Spot tasks'
     ``state_frame``: ``"world"`` or ``"body"``, the robot's base frame; `sg_bench.agents.presets.with_task`, where
     `ObsConfig` checks the value)."""
+    mobile_centroid_frame: str = "world"
+    """The frame in which the graph methods read their nodes' centroids on the mobile-base tasks
+    (`ObsConfig.centroid_frame`: ``"world"``, the wrapper's, or ``"body"``, seen from the robot's base by its
+    odometry; `sg_bench.agents.presets.with_task`)."""
+    mobile_centroid_symlog: float = 0.0
+    """The graph methods' centroid symlog scale on the mobile-base tasks (`ObsConfig.centroid_symlog`; 0: linear)."""
 
     def __post_init__(self):
         if self.demos is not None and self.demos < 1:

@@ -83,8 +83,9 @@ def proprio_part_names(env_id: str) -> tuple[str, ...]:
 def with_task(cfg: AgentConfig, env_id: str) -> AgentConfig:
     """`cfg` with its tier's rules for the task `env_id`: the proprioception parts a camera or graph method does
     not read there (`Tier.hidden_proprio`, those of them the task's robot has), and the frame of the
-    privileged-state method's object poses on a mobile-base task (`Tier.mobile_state_frame`). The tiers without
-    such rules and the tasks they do not touch keep `cfg` as it is."""
+    privileged-state method's object poses on a mobile-base task (`Tier.mobile_state_frame`), and the frame and
+    symlog of a graph method's centroids there (`Tier.mobile_centroid_frame`, `mobile_centroid_symlog`). The tiers
+    without such rules and the tasks they do not touch keep `cfg` as it is."""
     from sg_bench.envs import SPOT_IDS
 
     tier = get_tier(cfg.tier)
@@ -94,11 +95,16 @@ def with_task(cfg: AgentConfig, env_id: str) -> AgentConfig:
             return cfg
         return replace(cfg, obs=replace(cfg.obs, state_frame=frame))
     hidden = tier.hidden_proprio
-    if not hidden or "proprio" not in cfg.obs.lowdim_keys:
-        return cfg
-    parts = proprio_part_names(env_id)
-    drop = tuple(p for p in hidden if p in parts)
-    return replace(cfg, obs=replace(cfg.obs, proprio_drop=drop)) if drop else cfg
+    if hidden and "proprio" in cfg.obs.lowdim_keys:
+        parts = proprio_part_names(env_id)
+        drop = tuple(p for p in hidden if p in parts)
+        if drop:
+            cfg = replace(cfg, obs=replace(cfg.obs, proprio_drop=drop))
+    located = cfg.obs.scene_graph and "centroid" not in cfg.obs.graph.get("drop", ())
+    if located and env_id in SPOT_IDS:
+        cfg = replace(cfg, obs=replace(cfg.obs, centroid_frame=tier.mobile_centroid_frame,
+                                       centroid_symlog=tier.mobile_centroid_symlog))
+    return cfg
 
 
 def make_config(method: str, tier: str = "quick", **train_overrides) -> AgentConfig:

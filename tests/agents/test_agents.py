@@ -983,6 +983,27 @@ def test_the_quick_tier_gives_the_state_policy_spots_objects_in_its_base_frame(t
     assert agent_config(Cell("sg_bench/HeatUpTea-v0", "oracle_state", "quick"), ctx).obs.state_frame == "body"
 
 
+def test_a_tier_reads_the_spot_graph_centroids_from_the_base_where_it_says_so(monkeypatch):
+    from sg_bench.agents.presets import with_task
+    from sg_bench.envs import SPOT_IDS
+    from sg_bench.tiers import TIERS
+
+    monkeypatch.setitem(TIERS, "smoke", replace(TIERS["smoke"], mobile_centroid_frame="body",
+                                                mobile_centroid_symlog=0.5))
+    for spot in SPOT_IDS:
+        for method in ("scene_graph", "visible_objects"):
+            obs = with_task(make_config(method, "smoke"), spot).obs
+            assert (obs.centroid_frame, obs.centroid_symlog, obs.proprio_drop) == ("body", 0.5, ())
+        for method in ("sg_no_3d", "sg_no_location", "rgb", "oracle_state"):  # no centroid to turn
+            obs = with_task(make_config(method, "smoke"), spot).obs
+            assert (obs.centroid_frame, obs.centroid_symlog) == ("world", 0.0)
+    obs = with_task(make_config("scene_graph", "smoke"), ENV).obs  # no mobile base
+    assert (obs.centroid_frame, obs.centroid_symlog) == ("world", 0.0)
+    monkeypatch.undo()
+    obs = with_task(make_config("scene_graph", "smoke"), SPOT_IDS[0]).obs
+    assert (obs.centroid_frame, obs.centroid_symlog) == ("world", 0.0)
+
+
 def test_a_body_frame_state_is_the_spot_envs_own_in_training_and_at_test(tmp_path):
     """``obs.state_frame="body"`` on a store collected in the world frame: its training state is what a
     body-frame env gives for the same demo (positions relative to the base, turned by its yaw), and so is its
