@@ -181,7 +181,8 @@ TIERS: dict[str, Tier] = {
         # The graph methods read their nodes' centroids on the Spot tasks as seen from the base (by the odometry
         # pose in their proprio), through a symlog of scale 0.5 m: ThrowTrash's scene_graph in training, 20 seeds,
         # 0 % -> 50 % at 9880 steps and 15 % -> 90 % at 14820 against the world-frame recipe's seed-1 run, the
-        # same budget (leaderboard/diagnostics/Spot_graph_base_frame).
+        # same budget, and 98 % [89, 100] of 50 against 20 % and 46 % for the world-frame seeds
+        # (leaderboard/diagnostics/Spot_graph_base_frame).
         mobile_centroid_frame="body", mobile_centroid_symlog=0.5,
     ),
     "paper": Tier(

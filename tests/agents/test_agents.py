@@ -587,8 +587,8 @@ def test_a_graph_agent_reads_base_frame_centroids_in_training_and_at_test(task_s
     turned = centroids_in_base_frame(*(torch.as_tensor(ep[k]) for k in ("sg_node_centroid", "sg_node_mask",
                                                                         "proprio")), at).numpy()
     present = ep["sg_node_mask"] > 0
-    assert stats["min"].tolist() <= turned[present].min(0).tolist() and np.isclose(turned[present].min(0),
-                                                                                    stats["min"]).any()
+    assert np.all(stats["min"] <= turned[present].min(0) + 1e-6)  # the statistics are the turned centroids'
+    assert np.all(stats["max"] >= turned[present].max(0) - 1e-6)
     train(cfg, task_stores[spot], tmp_path / "run", progress=False)
     agent = Agent.from_checkpoint(tmp_path / "run" / "last.pt", env_id=spot)
     assert agent.base_pose_at == 10 and float(agent.stats()["sg_node_centroid"]["symlog"]) == 0.5

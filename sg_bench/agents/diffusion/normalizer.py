@@ -85,7 +85,7 @@ class Normalizer(nn.Module):
         return (x - offset) / scale
 
     def stats(self) -> dict[str, dict[str, np.ndarray]]:
-        """The min/max (and keep masks) this normaliser was built from (for checkpoints)."""
+        """The min/max (and keep masks, symlog scales) this normaliser was built from (for checkpoints)."""
         out = {}
         for k in self.keys:
             out[k] = {what: getattr(self, self._name(k, what)).numpy().copy()
